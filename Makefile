@@ -1,0 +1,43 @@
+# rvt_ros: `make install`, `make test`, `make demo`. Works on a fresh Debian 12 with Python 3.11 and apt.
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+APT_PACKAGES := libusb-1.0-0 libgl1 libgomp1
+# The CPU wheel of torch at hand; without the pin pip pulls a multi-GB CUDA build.
+TORCH  ?= torch==2.13.0
+export HF_HUB_OFFLINE := 1
+
+.PHONY: install test test-all demo bench clean
+
+install: $(STAMP)
+
+$(STAMP): setup.py package.xml
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "apt: installing$$missing"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH)"
+	$(PY) -m pip install -q -e ".[test]"
+	touch $(STAMP)
+
+# Fast tests plus a representative few slow end-to-end tests (see pytest.ini markers).
+test: install
+	$(PY) -m pytest -q test -m "not slow or ci"
+
+# Everything, slow end-to-end tests included.
+test-all: install
+	$(PY) -m pytest -q test
+
+demo: install
+	$(VENV)/bin/rvt-ros demo --out demo_output
+
+bench: install
+	$(VENV)/bin/rvt-ros bench all --out bench_output
+
+clean:
+	rm -rf $(VENV) build install log *.egg-info demo_output bench_output

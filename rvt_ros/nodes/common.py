@@ -1,0 +1,111 @@
+"""What every rvt_ros node shares: QoS profiles, fast numpy <-> message conversion, JSON String
+helpers and a `run()` that spins a node and shuts down cleanly on SIGINT/SIGTERM."""
+from __future__ import annotations
+
+import signal
+import sys
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from rvt_ros import schemas
+
+#: Data we record or act on: reliable, a few messages deep.
+RELIABLE = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST
+)
+#: Large messages (images, views): reliable but shallow, so a slow reader never queues seconds of data.
+RELIABLE_SHALLOW = QoSProfile(
+    depth=2, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST
+)
+#: Latched state (/sim/episode, statuses, camera_info, pose): late joiners get the last message.
+LATCHED = QoSProfile(
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+)
+
+_IMAGE_DTYPES = {"rgb8": (np.uint8, 3), "mono8": (np.uint8, 1), "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1)}
+
+
+def _encoding_layout(encoding: str) -> tuple[type, int]:
+    if encoding in _IMAGE_DTYPES:
+        return _IMAGE_DTYPES[encoding]
+    if encoding.startswith("32FC"):
+        return np.float32, int(encoding[4:])
+    raise ValueError(f"unsupported image encoding {encoding!r}")
+
+
+def numpy_to_image(array: np.ndarray, encoding: str, stamp: Time, frame_id: str = "") -> Image:
+    """(H, W[, C]) array -> sensor_msgs/Image, copied as bytes (lists are ~100x slower)."""
+    dtype, channels = _encoding_layout(encoding)
+    array = np.ascontiguousarray(array, dtype=dtype)
+    msg = Image()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = int(array.shape[0]), int(array.shape[1])
+    msg.encoding = encoding
+    msg.is_bigendian = 0
+    msg.step = msg.width * channels * np.dtype(dtype).itemsize
+    msg.data = array.tobytes()
+    return msg
+
+
+def image_to_numpy(msg: Image) -> np.ndarray:
+    """sensor_msgs/Image -> (H, W) or (H, W, C) array. Raises ValueError on a bad size or encoding."""
+    dtype, channels = _encoding_layout(msg.encoding)
+    row_bytes = msg.width * channels * np.dtype(dtype).itemsize
+    if msg.step < row_bytes or len(msg.data) < msg.step * msg.height:
+        raise ValueError(f"image {msg.width}x{msg.height} {msg.encoding}: {len(msg.data)} bytes is too short")
+    buf = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, memoryview)) else msg.data, dtype=np.uint8)
+    rows = buf[: msg.step * msg.height].reshape(msg.height, msg.step)[:, :row_bytes]
+    out = np.ascontiguousarray(rows).view(dtype)
+    if msg.is_bigendian != (sys.byteorder == "big") and np.dtype(dtype).itemsize > 1:
+        out = out.byteswap()
+    return out.reshape(msg.height, msg.width, channels) if channels > 1 else out.reshape(msg.height, msg.width)
+
+
+def json_msg(schema: str, message: dict) -> String:
+    """A std_msgs/String carrying `message`, validated against msg_schemas/<schema>.schema.json."""
+    return String(data=schemas.dumps(schema, message))
+
+
+def stamp_to_sec(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def sec_to_stamp(t: float) -> Time:
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def run(node_factory, args=None, threads: int = 2) -> None:
+    """Create the node and spin it until SIGINT/SIGTERM, then destroy it and shut down cleanly.
+
+    `node_factory` is called after rclpy.init. A node may define `close()` for its own cleanup.
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    # SIGTERM (the launcher's stop) takes the same clean path as Ctrl-C.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        node = node_factory()
+        executor = MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()

@@ -1,0 +1,54 @@
+"""ament_python package rvt_ros: installs with pip (venv) or colcon (ROS workspace)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "rvt_ros"
+
+# One console script per node of the node table (ARCHITECTURE.md), plus the `rvt-ros` tool.
+NODES = [
+    "sim_node",
+    "camera_node",
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
+    package_data={PACKAGE: ["config/*.xml", "profiles/*.yaml", "assets/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/msg_schemas", glob("msg_schemas/*.json")),
+    ],
+    python_requires=">=3.10",
+    install_requires=[
+        # The ROS 2 Jazzy wheels; never mix in the unprefixed `ros-*` (a newer release).
+        "ros-jazzy-rclpy[fastrtps]",
+        "ros-jazzy-common-interfaces",
+        # The CPU wheel at hand; a looser spec pulls a multi-GB CUDA build. GPU users install their own torch first.
+        "torch>=2.4",
+        "numpy>=1.26,<3",
+        "scipy>=1.11",
+        "pybullet==3.2.7",
+        "pin>=3.0",
+        "ruckig>=0.12",
+        "toppra>=0.6",
+        "open3d>=0.18",
+        "rosbags>=0.10",
+        "safetensors>=0.4",
+        "jsonschema>=4.20",
+        "pyyaml>=6",
+        "tqdm>=4.66",
+        "matplotlib>=3.8",
+        "imageio>=2.34",
+    ],
+    extras_require={
+        "test": ["pytest>=8", "pytest-timeout>=2.3", "catkin_pkg>=1.0", "colcon-common-extensions>=0.3"],
+    },
+    entry_points={
+        "console_scripts": [f"{n} = {PACKAGE}.nodes.{n}:main" for n in NODES]
+        + ["rvt-ros = rvt_ros.cli:main"],
+    },
+    zip_safe=False,
+)
