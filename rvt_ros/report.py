@@ -1,0 +1,44 @@
+"""Benchmark reporting: every `rvt-ros bench ...` prints a table and writes the same rows as JSON."""
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+
+def machine() -> dict:
+    import os
+
+    import torch
+
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def print_table(title: str, rows: list[dict]) -> str:
+    """Render rows (dicts with the same keys) as a markdown table, print and return it."""
+    if not rows:
+        text = f"## {title}\n(no rows)\n"
+    else:
+        keys = list(rows[0].keys())
+        fmt = lambda v: f"{v:.3g}" if isinstance(v, float) else str(v)  # noqa: E731
+        lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+        lines += ["| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows]
+        text = f"## {title}\n" + "\n".join(lines) + "\n"
+    print(text)
+    return text
+
+
+def write_json(path: str | Path, name: str, rows: list[dict], **extra) -> Path:
+    """Write {"benchmark": name, "machine": ..., "rows": rows, ...} to path; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"benchmark": name, "machine": machine(), "rows": rows, **extra}, indent=2))
+    return path
