@@ -1,0 +1,47 @@
+"""The `rvt-ros` command. Each subcommand lives in the module that owns the concept; this file only
+dispatches (imports are lazy, so `rvt-ros say` does not load torch)."""
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: command -> ("module:function", help). The function takes argv (list of str) and returns an exit code.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "launch": ("rvt_ros.launcher:main", "start the nodes of a profile (shipped name or YAML path)"),
+    "say": ("rvt_ros.nodes.tools:say", "publish a language command on /rvt/command"),
+    "topics": ("rvt_ros.nodes.tools:topics", "list topics and their types"),
+    "echo": ("rvt_ros.nodes.tools:echo", "print messages of a topic (images summarized)"),
+    "param": ("rvt_ros.nodes.tools:param", "set a node parameter: NODE NAME VALUE"),
+    "reset": ("rvt_ros.nodes.tools:reset", "reset the sim (/sim/reset)"),
+    "demo": ("rvt_ros.nodes.demo:main", "run the main job and write pictures under demo_output/"),
+    "views": ("rvt_ros.perception.views_tool:main", "write a PNG of the 5 virtual views (live topic or bag)"),
+    "bench render": ("rvt_ros.perception.bench:main", "benchmark fusion + rendering"),
+    "bench control": ("rvt_ros.control.bench:main", "benchmark IK, planning and executor latency"),
+    "bench model": ("rvt_ros.policy.bench:main", "benchmark the MVT presets and decision latency"),
+}
+
+
+def _usage() -> str:
+    width = max(len(c) for c in COMMANDS)
+    lines = ["usage: rvt-ros COMMAND [ARGS...]", "", "commands:"]
+    lines += [f"  {c.ljust(width)}  {h}" for c, (_, h) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    for words in (2, 1):
+        name = " ".join(argv[:words])
+        if len(argv) >= words and name in COMMANDS:
+            target = COMMANDS[name][0]
+            module, function = target.split(":")
+            return int(getattr(importlib.import_module(module), function)(argv[words:]) or 0)
+    print(f"rvt-ros: unknown command {' '.join(argv[:2])!r}\n\n{_usage()}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
