@@ -9,6 +9,9 @@ PACKAGE = "rvt_ros"
 NODES = [
     "sim_node",
     "camera_node",
+    "fusion_node",
+    "policy_node",
+    "executor_node",
 ]
 
 setup(
