@@ -1,0 +1,140 @@
+"""A capsule model of the Panda, for self-collision and for checks against a sensed point cloud.
+
+Each link is one capsule (a segment a-b in the link frame plus a radius), fitted once to the
+surface of pybullet_data's franka_panda collision meshes (the smallest-volume capsule along the
+mesh's principal axis that encloses points sampled densely on its triangles). The fit is
+conservative: every collision-mesh point lies inside its capsule.
+
+Inputs are link placements (4x4 homogeneous, panda_link0 frame) computed by `PandaIK.link_poses`;
+this module does no kinematics of its own, so it stays a small, testable piece of geometry.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A segment a-b (m, in `link`'s frame) swept by a sphere of radius_m."""
+
+    link: str
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    radius_m: float
+
+
+#: Fitted to meshes/collision/*.obj of pybullet_data/franka_panda (see module docstring).
+#: The fingers' capsules are in the finger frames, which `finger_poses` computes from the hand.
+PANDA_CAPSULES: tuple[Capsule, ...] = (
+    Capsule("panda_link0", (-0.031, -0.002, 0.065), (-0.059, -0.001, 0.053), 0.121),
+    Capsule("panda_link1", (-0.004, -0.001, -0.123), (-0.001, -0.063, -0.031), 0.106),
+    Capsule("panda_link2", (0.0, -0.027, 0.066), (0.0, -0.129, 0.0), 0.105),
+    Capsule("panda_link3", (0.070, 0.057, -0.005), (-0.008, -0.005, -0.063), 0.089),
+    Capsule("panda_link4", (-0.011, 0.006, 0.057), (-0.091, 0.067, -0.005), 0.089),
+    Capsule("panda_link5", (0.0, 0.091, -0.012), (-0.004, -0.005, -0.215), 0.097),
+    Capsule("panda_link6", (0.049, 0.012, 0.014), (0.049, 0.012, 0.014), 0.106),
+    Capsule("panda_link7", (-0.004, -0.005, 0.082), (0.029, 0.029, 0.084), 0.054),
+    Capsule("panda_hand", (0.0, -0.082, 0.021), (0.001, 0.078, 0.025), 0.048),
+    Capsule("panda_leftfinger", (0.0, 0.017, 0.008), (-0.001, 0.009, 0.046), 0.019),
+    Capsule("panda_rightfinger", (0.0, 0.017, 0.008), (-0.001, 0.009, 0.046), 0.019),
+)
+LINKS = tuple(c.link for c in PANDA_CAPSULES)
+_IDX = {name: i for i, name in enumerate(LINKS)}
+
+#: Pairs checked for self-collision: links at least three joints apart. Neighbours overlap by
+#: construction (capsules are fat around the joints) and cannot collide given the joint limits.
+SELF_COLLISION_PAIRS: tuple[tuple[int, int], ...] = tuple(
+    (_IDX[a], _IDX[b])
+    for a, bs in (
+        ("panda_link0", ("panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
+        ("panda_link1", ("panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
+        ("panda_link2", ("panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
+        ("panda_link3", ("panda_hand", "panda_leftfinger", "panda_rightfinger")),
+    )
+    for b in bs
+)
+
+#: Finger joint origin in the hand frame (URDF panda_finger_joint1/2), m.
+_FINGER_ORIGIN_Z_M = 0.0584
+
+
+def finger_poses(hand: np.ndarray, finger_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right finger frames (4x4) from the hand frame (4x4) and one finger's opening (m).
+
+    Left slides along +y of the hand, right along -y and is turned by pi about z (as in the URDF).
+    """
+    left = hand.copy()
+    left[:3, 3] = hand[:3, 3] + hand[:3, :3] @ np.array([0.0, finger_m, _FINGER_ORIGIN_Z_M])
+    right = hand.copy()
+    right[:3, :3] = hand[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
+    right[:3, 3] = hand[:3, 3] + hand[:3, :3] @ np.array([0.0, -finger_m, _FINGER_ORIGIN_Z_M])
+    return left, right
+
+
+_A_LOCAL = np.array([c.a for c in PANDA_CAPSULES])
+_B_LOCAL = np.array([c.b for c in PANDA_CAPSULES])
+RADII_M = np.array([c.radius_m for c in PANDA_CAPSULES])
+
+
+def world_capsules(link_poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """{link name: 4x4} -> segment ends A (K,3), B (K,3) in panda_link0 and radii (K,), m.
+
+    `link_poses` must hold every link in LINKS (PandaIK.link_poses provides them).
+    """
+    T = np.stack([link_poses[name] for name in LINKS])  # (K,4,4)
+    A = np.einsum("kij,kj->ki", T[:, :3, :3], _A_LOCAL) + T[:, :3, 3]
+    B = np.einsum("kij,kj->ki", T[:, :3, :3], _B_LOCAL) + T[:, :3, 3]
+    return A, B, RADII_M.copy()
+
+
+def segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Closest distance between segments p1-q1 and p2-q2, all (M,3) -> (M,), m.
+
+    The clamped closest-point parameterization (Ericson, Real-Time Collision Detection, 5.1.9).
+    """
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    denom = a * e - b * b
+    eps = 1e-12
+    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
+    s = np.where(a > eps, s, 0.0)
+    t = np.where(e > eps, (b * s + f) / np.maximum(e, eps), 0.0)
+    # Clamp t, then recompute s for the clamped t.
+    t_lo, t_hi = t < 0.0, t > 1.0
+    t = np.clip(t, 0.0, 1.0)
+    s = np.where(t_lo & (a > eps), np.clip(-c / np.maximum(a, eps), 0.0, 1.0), s)
+    s = np.where(t_hi & (a > eps), np.clip((b - c) / np.maximum(a, eps), 0.0, 1.0), s)
+    c1 = p1 + s[:, None] * d1
+    c2 = p2 + t[:, None] * d2
+    return np.linalg.norm(c1 - c2, axis=1)
+
+
+def self_collision_depth(A: np.ndarray, B: np.ndarray, R: np.ndarray, margin_m: float = 0.0) -> float:
+    """Deepest overlap (m, > 0 means colliding) over SELF_COLLISION_PAIRS, capsules grown by margin_m."""
+    i = np.array([p[0] for p in SELF_COLLISION_PAIRS])
+    j = np.array([p[1] for p in SELF_COLLISION_PAIRS])
+    d = segment_distance(A[i], B[i], A[j], B[j])
+    return float(np.max(R[i] + R[j] + 2 * margin_m - d))
+
+
+def point_capsule_distance(points: np.ndarray, A: np.ndarray, B: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Signed distance of each point (N,3) to each capsule (K): (N,K), m (negative = inside)."""
+    ab = B - A  # (K,3)
+    L2 = np.maximum(np.einsum("kj,kj->k", ab, ab), 1e-12)
+    ap = points[:, None, :] - A[None, :, :]  # (N,K,3)
+    t = np.clip(np.einsum("nkj,kj->nk", ap, ab) / L2, 0.0, 1.0)
+    closest = A[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - closest, axis=2) - R[None, :]
+
+
+def points_near_robot(points: np.ndarray, A: np.ndarray, B: np.ndarray, R: np.ndarray, margin_m: float) -> np.ndarray:
+    """(N,3) -> (N,) bool: within margin_m of any capsule (the robot's own points in a cloud)."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=bool)
+    return np.min(point_capsule_distance(points, A, B, R), axis=1) < margin_m

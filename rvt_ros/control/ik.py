@@ -1,0 +1,168 @@
+"""Inverse kinematics of the Panda's grasp point with Pinocchio: damped least squares on the SE(3)
+log error, seeded restarts, the real Franka limits, nearest-to-seed choice and a capsule
+self-collision filter.
+
+    ik = PandaIK()
+    q = ik.solve(position, quaternion_xyzw, q_seed)   # (3,) m, (4,) x y z w, (7,) rad -> (7,) rad
+    pos, quat = ik.forward(q)                         # tool frame panda_grasptarget in panda_link0
+"""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from scipy.spatial.transform import Rotation
+
+from rvt_ros.control import collision, franka
+
+
+class IKError(RuntimeError):
+    """No acceptable joint solution for a pose; `reason` says why (for status messages)."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+def _se3(position, quaternion_xyzw) -> pin.SE3:
+    p = np.asarray(position, dtype=float).reshape(3)
+    qt = np.asarray(quaternion_xyzw, dtype=float).reshape(4)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(qt))):
+        raise IKError("target pose has NaN or infinite values")
+    n = np.linalg.norm(qt)
+    if n < 1e-6:
+        raise IKError("target quaternion has zero length")
+    return pin.SE3(Rotation.from_quat(qt / n).as_matrix(), p)
+
+
+class PandaIK:
+    """Pinocchio model of the 7 arm joints (fingers fixed), tool frame panda_grasptarget.
+
+    tol_pos_m / tol_rot_rad: convergence on the position and rotation error.
+    restarts: random restarts after the seeded attempt. max_iters: DLS iterations per attempt.
+    damping: DLS lambda^2. self_collision_margin_m: capsules grown (> 0) or shrunk (< 0) for the
+    self-collision filter (the fitted capsules are fat, so a small negative margin avoids rejecting
+    poses the real arm reaches). A solution reached by descending from the seed itself is taken at
+    once: DLS follows the branch the seed is on, so it does not flip the elbow. Otherwise restarts
+    collect up to max_solutions solutions and the one nearest the seed wins.
+    """
+
+    def __init__(
+        self,
+        tol_pos_m: float = 1e-5,
+        tol_rot_rad: float = 1e-4,
+        max_iters: int = 40,
+        restarts: int = 30,
+        damping: float = 1e-6,
+        self_collision: bool = True,
+        self_collision_margin_m: float = -0.01,
+        max_solutions: int = 3,
+        seed: int = 0,
+    ):
+        full = pin.buildModelFromUrdf(str(franka.urdf_path()))
+        lock = [full.getJointId(n) for n in franka.FINGER_JOINTS]
+        self.model = pin.buildReducedModel(full, lock, pin.neutral(full))
+        self.data = self.model.createData()
+        self.tool_id = self.model.getFrameId(franka.TOOL_FRAME)
+        self._link_ids = {name: self.model.getFrameId(name) for name in collision.LINKS if "finger" not in name}
+        self.q_min = franka.Q_MIN.copy()
+        self.q_max = franka.Q_MAX.copy()
+        self.tol_pos_m, self.tol_rot_rad = tol_pos_m, tol_rot_rad
+        self.max_iters, self.restarts, self.damping = max_iters, restarts, damping
+        self.self_collision = self_collision
+        self.self_collision_margin_m = self_collision_margin_m
+        self.max_solutions = max_solutions
+        self._rng = np.random.default_rng(seed)
+
+    # ---- forward kinematics -------------------------------------------------------------------
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """q (7,) rad -> tool position (3,) m and quaternion (4,) x y z w, in panda_link0."""
+        T = self.tool_pose(q)
+        return T[:3, 3].copy(), Rotation.from_matrix(T[:3, :3]).as_quat()
+
+    def tool_pose(self, q: np.ndarray) -> np.ndarray:
+        """q (7,) rad -> 4x4 pose of panda_grasptarget in panda_link0."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self.data.oMf[self.tool_id].homogeneous.copy()
+
+    def link_poses(self, q: np.ndarray, finger_m: float = franka.FINGER_MAX_M) -> dict[str, np.ndarray]:
+        """q (7,) rad, one finger's opening (m) -> {link: 4x4} for every capsule of collision.LINKS."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        out = {name: self.data.oMf[fid].homogeneous for name, fid in self._link_ids.items()}
+        out["panda_leftfinger"], out["panda_rightfinger"] = collision.finger_poses(out["panda_hand"], finger_m)
+        return out
+
+    def capsules(self, q: np.ndarray, finger_m: float = franka.FINGER_MAX_M):
+        """World capsules at q: A (K,3), B (K,3), radii (K,), m (see collision.world_capsules)."""
+        return collision.world_capsules(self.link_poses(q, finger_m))
+
+    def self_colliding(self, q: np.ndarray, finger_m: float = franka.FINGER_MAX_M) -> bool:
+        """True if the capsule model (grown by self_collision_margin_m) overlaps itself at q."""
+        A, B, R = self.capsules(q, finger_m)
+        return collision.self_collision_depth(A, B, R, self.self_collision_margin_m) > 0.0
+
+    # ---- inverse kinematics -------------------------------------------------------------------
+    def _descend(self, target: pin.SE3, q: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Damped least squares from q towards target, clamped to the joint limits each step."""
+        model, data, fid = self.model, self.data, self.tool_id
+        eye6 = np.eye(6) * self.damping
+        for _ in range(self.max_iters):
+            pin.computeJointJacobians(model, data, q)  # runs forward kinematics too
+            iMd = pin.updateFramePlacement(model, data, fid).actInv(target)
+            err = pin.log6(iMd).vector
+            if np.linalg.norm(err[:3]) < self.tol_pos_m and np.linalg.norm(err[3:]) < self.tol_rot_rad:
+                return q, True
+            # The local Jacobian stands in for Jlog6 @ J: equal at convergence and cheaper per step.
+            J = pin.getFrameJacobian(model, data, fid, pin.LOCAL)
+            dq = J.T @ np.linalg.solve(J @ J.T + eye6, err)
+            step = np.max(np.abs(dq))
+            if step > 1.0:  # trust region: long steps near singularities overshoot
+                dq *= 1.0 / step
+            q = np.clip(q + dq, self.q_min, self.q_max)
+        return q, False
+
+    def _acceptable(self, q: np.ndarray) -> bool:
+        return not (self.self_collision and self.self_colliding(q))
+
+    def solve(self, position, quaternion_xyzw, q_seed=None) -> np.ndarray:
+        """Tool pose (3,) m + (4,) x y z w in panda_link0 -> joints (7,) rad within the Franka limits.
+
+        The seeded attempt comes first; restarts (near the seed, then uniform in the limits) add
+        solutions, and the one nearest the seed is returned. Raises IKError with the reason.
+        """
+        target = _se3(position, quaternion_xyzw)
+        seed = franka.Q_READY.copy() if q_seed is None else np.asarray(q_seed, dtype=float).reshape(7)
+        if not np.all(np.isfinite(seed)):
+            raise IKError("IK seed has NaN values")
+        seed_in = np.clip(seed, self.q_min, self.q_max)
+        solutions: list[np.ndarray] = []
+        converged_colliding = 0
+        for attempt in range(self.restarts + 1):
+            if attempt == 0:
+                start = seed_in
+            elif attempt <= 3:
+                start = np.clip(seed_in + self._rng.normal(0.0, 0.3 * attempt, 7), self.q_min, self.q_max)
+            else:
+                start = self._rng.uniform(self.q_min, self.q_max)
+            q, ok = self._descend(target, start.copy())
+            if not ok:
+                continue
+            if not self._acceptable(q):
+                converged_colliding += 1
+                continue
+            if attempt == 0:
+                return q
+            solutions.append(q)
+            if len(solutions) >= self.max_solutions:
+                break
+        if not solutions:
+            if converged_colliding:
+                raise IKError("target pose is reachable only in self-colliding configurations")
+            raise IKError("target pose is unreachable within the Franka joint limits")
+        return min(solutions, key=lambda s: float(np.sum((s - seed) ** 2)))
+
+    def pose_error(self, q: np.ndarray, position, quaternion_xyzw) -> tuple[float, float]:
+        """Remaining error of the tool at q against a target: (position m, rotation deg)."""
+        p, quat = self.forward(q)
+        dp = float(np.linalg.norm(p - np.asarray(position, dtype=float)))
+        dr = Rotation.from_quat(quat) * Rotation.from_quat(np.asarray(quaternion_xyzw, dtype=float)).inv()
+        return dp, float(np.degrees(dr.magnitude()))

@@ -1,0 +1,148 @@
+"""PandaIK: FK against pybullet, IK success on reachable and top-down poses, limits, nearest-to-seed,
+errors with reasons, and the capsule self-collision model against pybullet's mesh contacts."""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rvt_ros.control import collision, franka
+from rvt_ros.control.ik import IKError, PandaIK
+
+
+@pytest.fixture(scope="module")
+def ik():
+    return PandaIK()
+
+
+@pytest.fixture(scope="module")
+def bullet():
+    """A DIRECT pybullet world with the Panda; returns (client, body, arm joint ids, finger ids, link names)."""
+    cid = pb.connect(pb.DIRECT)
+    body = pb.loadURDF(str(franka.urdf_path()), useFixedBase=True, flags=pb.URDF_USE_SELF_COLLISION, physicsClientId=cid)
+    infos = [pb.getJointInfo(body, j, physicsClientId=cid) for j in range(pb.getNumJoints(body, physicsClientId=cid))]
+    arm = [i[0] for n in franka.ARM_JOINTS for i in infos if i[1].decode() == n]
+    fingers = [i[0] for n in franka.FINGER_JOINTS for i in infos if i[1].decode() == n]
+    links = {-1: franka.BASE_FRAME, **{i[0]: i[12].decode() for i in infos}}
+    yield cid, body, arm, fingers, links
+    pb.disconnect(cid)
+
+
+def _set(bullet, q, finger_m=0.04):
+    cid, body, arm, fingers, _ = bullet
+    for j, v in zip(arm, q):
+        pb.resetJointState(body, j, float(v), physicsClientId=cid)
+    for j in fingers:
+        pb.resetJointState(body, j, finger_m, physicsClientId=cid)
+
+
+def _reachable_poses(ik, n, seed):
+    """FK of random in-limit, self-collision-free configurations: (q, position, quaternion)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
+        if not ik.self_colliding(q):
+            out.append((q, *ik.forward(q)))
+    return out
+
+
+def test_forward_matches_pybullet_grasptarget(ik, bullet):
+    cid, body, _, _, links = bullet
+    tool = next(i for i, n in links.items() if n == franka.TOOL_FRAME)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
+        _set(bullet, q)
+        state = pb.getLinkState(body, tool, computeForwardKinematics=True, physicsClientId=cid)
+        pos, quat = ik.forward(q)
+        assert np.allclose(pos, state[4], atol=1e-6)
+        # q and -q are the same rotation
+        assert min(np.abs(quat - state[5]).max(), np.abs(quat + state[5]).max()) < 1e-6
+
+
+def test_ik_solves_random_reachable_poses(ik):
+    poses = _reachable_poses(ik, 300, seed=1)
+    solved = 0
+    for _, pos, quat in poses:
+        try:
+            q = ik.solve(pos, quat, franka.Q_READY)
+        except IKError:
+            continue
+        solved += 1
+        assert franka.within_limits(q)
+        dp, dr = ik.pose_error(q, pos, quat)
+        assert dp < 1e-4 and dr < 0.05
+    assert solved / len(poses) >= 0.98, f"solved {solved}/{len(poses)}"
+
+
+def test_ik_solves_every_top_down_tabletop_grasp(ik):
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        pos = np.array([rng.uniform(0.3, 0.75), rng.uniform(-0.3, 0.3), rng.uniform(0.005, 0.25)])
+        quat = Rotation.from_euler("xyz", [180.0, 0.0, rng.uniform(-180, 180)], degrees=True).as_quat()
+        q = ik.solve(pos, quat, franka.Q_READY)  # raises (fails the test) if unsolved
+        dp, dr = ik.pose_error(q, pos, quat)
+        assert dp < 1e-4 and dr < 0.05
+        assert not ik.self_colliding(q)
+
+
+def test_ik_returns_the_solution_nearest_the_seed(ik):
+    rng = np.random.default_rng(3)
+    for q_true, pos, quat in _reachable_poses(ik, 50, seed=4):
+        seed = np.clip(q_true + rng.normal(0.0, 0.05, 7), franka.Q_MIN, franka.Q_MAX)
+        q = ik.solve(pos, quat, seed)
+        # the redundant joint may slide a little along the self-motion, but no branch flip (> 1 rad)
+        assert np.max(np.abs(q - q_true)) < 0.5
+
+
+def test_ik_errors_have_reasons(ik):
+    down = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat()
+    with pytest.raises(IKError, match="unreachable"):
+        ik.solve([2.0, 0.0, 0.3], down, franka.Q_READY)
+    with pytest.raises(IKError, match="NaN"):
+        ik.solve([np.nan, 0.0, 0.3], down, franka.Q_READY)
+    with pytest.raises(IKError, match="zero length"):
+        ik.solve([0.5, 0.0, 0.3], [0, 0, 0, 0], franka.Q_READY)
+
+
+def test_segment_distance_known_cases():
+    p = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0.0]])
+    q = np.array([[1, 0, 0], [1, 0, 0], [1, 0, 0], [0, 0, 0.0]])  # last: a point
+    p2 = np.array([[0, 1, 0], [2, 0, 1], [0.5, -1, 1], [0, 3, 4.0]])
+    q2 = np.array([[1, 1, 0], [3, 0, 1], [0.5, 1, 1], [0, 3, 4.0]])
+    d = collision.segment_distance(p, q, p2, q2)
+    assert np.allclose(d, [1.0, np.sqrt(2.0), 1.0, 5.0])
+
+
+def test_capsules_catch_pybullet_self_collisions(ik, bullet):
+    """Every configuration whose collision meshes interpenetrate (>1.5 cm, pairs we check) is flagged,
+    and the ready pose is free."""
+    cid, body, _, _, links = bullet
+    pairs = {frozenset((collision.LINKS[a], collision.LINKS[b])) for a, b in collision.SELF_COLLISION_PAIRS}
+    assert not ik.self_colliding(franka.Q_READY)
+    rng = np.random.default_rng(5)
+    colliding = caught = 0
+    for _ in range(1500):
+        q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
+        _set(bullet, q)
+        pb.performCollisionDetection(physicsClientId=cid)
+        deep = [
+            c
+            for c in pb.getContactPoints(body, body, physicsClientId=cid)
+            if frozenset((links[c[3]], links[c[4]])) in pairs and c[8] < -0.015
+        ]
+        if deep:
+            colliding += 1
+            caught += ik.self_colliding(q)
+    assert colliding >= 10  # the sample does contain self-collisions
+    assert caught == colliding
+
+
+def test_points_near_robot_marks_the_arm_only(ik):
+    A, B, R = ik.capsules(franka.Q_READY)
+    hand = ik.link_poses(franka.Q_READY)["panda_hand"][:3, 3]
+    pts = np.array([hand, [0.0, 0.0, 0.2], [0.6, 0.4, 0.02], [0.8, -0.3, 0.3]])
+    near = collision.points_near_robot(pts, A, B, R, margin_m=0.02)
+    assert near.tolist() == [True, True, False, False]
