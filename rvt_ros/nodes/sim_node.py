@@ -1,0 +1,197 @@
+"""sim_node: the pybullet world (rvt_ros.sim.world.World) on ROS.
+
+Physics runs in its own thread at 240 Hz, no faster than real time (times real_time_factor <= 1).
+Every `steps_per_publish` steps it publishes /clock, /joint_states, /sim/object_poses and
+/sim/object_joints with one identical stamp. It emulates the joint_trajectory_controller topics of
+panda_arm_controller and panda_hand_controller; /sim/reset rebuilds the scene from the task,
+variation and seed parameters; /sim/episode (latched JSON) says what is built.
+Rejected trajectories are logged and reported on /sim/controller_events (std_msgs/String).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Pose, PoseArray
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.sim.controller import TrajectoryError
+from rvt_ros.sim.world import PHYSICS_HZ, World
+
+
+def trajectory_args(msg: JointTrajectory) -> dict:
+    """JointTrajectory -> JointTrajectoryController.validate() keyword arguments."""
+    stamp = stamp_to_sec(msg.header.stamp)
+    return {
+        "joint_names": list(msg.joint_names),
+        "times_s": [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points],
+        "positions": [np.asarray(p.positions, dtype=float) for p in msg.points],
+        "velocities": [np.asarray(p.velocities, dtype=float) for p in msg.points],
+        "accelerations": [np.asarray(p.accelerations, dtype=float) for p in msg.points],
+        "start_s": None if stamp == 0 else stamp,  # header stamp 0: start on receipt
+    }
+
+
+class SimNode(Node):
+    def __init__(self):
+        super().__init__("sim_node")
+        self.declare_parameter("task", "stack_blocks")
+        self.declare_parameter("variation", 0)
+        self.declare_parameter("seed", 0)
+        self.declare_parameter("gui", False)
+        # 240 Hz physics / 2 = state topics and /clock at 120 Hz.
+        self.declare_parameter("steps_per_publish", 2)
+        # <= 1: the sim never runs faster than real time; < 1 runs it slower on a loaded machine.
+        self.declare_parameter("real_time_factor", 1.0)
+        self.declare_parameter("success_check_hz", 10.0)
+
+        p = self.get_parameter
+        self.steps_per_publish = max(1, int(p("steps_per_publish").value))
+        self.rtf = float(p("real_time_factor").value)
+        if not 0 < self.rtf <= 1.0:
+            self.get_logger().warning(f"real_time_factor {self.rtf} not in (0, 1]; using 1.0")
+            self.rtf = 1.0
+        self.success_every = max(1, round(PHYSICS_HZ / self.steps_per_publish / float(p("success_check_hz").value)))
+
+        self.lock = threading.Lock()
+        self.world = World(p("task").value, int(p("variation").value), int(p("seed").value), gui=bool(p("gui").value))
+        self.success = self.world.scene.success()
+
+        self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
+        self.pub_joints = self.create_publisher(JointState, "/joint_states", RELIABLE)
+        self.pub_poses = self.create_publisher(PoseArray, "/sim/object_poses", RELIABLE)
+        self.pub_obj_joints = self.create_publisher(JointState, "/sim/object_joints", RELIABLE)
+        self.pub_episode = self.create_publisher(String, "/sim/episode", LATCHED)
+        self.pub_events = self.create_publisher(String, "/sim/controller_events", RELIABLE)
+        self.create_subscription(
+            JointTrajectory, "/panda_arm_controller/joint_trajectory", lambda m: self.on_trajectory("arm", m), RELIABLE
+        )
+        self.create_subscription(
+            JointTrajectory, "/panda_hand_controller/joint_trajectory", lambda m: self.on_trajectory("hand", m), RELIABLE
+        )
+        self.create_service(Trigger, "/sim/reset", self.on_reset)
+        self.publish_episode()
+
+        self.running = True
+        self.thread = threading.Thread(target=self.loop, name="physics", daemon=True)
+        self.thread.start()
+        s = self.world.scene.task
+        self.get_logger().info(f"sim ready: {s.task} variation {s.variation} seed {s.seed}: '{s.description}'")
+
+    # --- physics loop -------------------------------------------------------------------------
+    def loop(self) -> None:
+        period = self.steps_per_publish / PHYSICS_HZ / self.rtf
+        next_wall = time.monotonic()
+        k = 0
+        while self.running:
+            with self.lock:
+                self.world.step(self.steps_per_publish)
+                snap = self.world.snapshot()
+                check = k % self.success_every == 0
+                success = self.world.scene.success() if check else self.success
+            try:
+                self.publish_state(snap)
+                if success != self.success:
+                    self.success = success
+                    self.publish_episode()
+            except Exception:  # the context is going down (SIGINT): stop quietly
+                if not rclpy.ok():
+                    break
+                raise
+            k += 1
+            next_wall += period
+            delay = next_wall - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.25:
+                next_wall = time.monotonic()  # far behind (loaded machine): run slower, never burst
+
+    def publish_state(self, snap) -> None:
+        stamp = sec_to_stamp(snap.time_s)
+        self.pub_clock.publish(Clock(clock=stamp))
+        js = JointState()
+        js.header.stamp = stamp
+        js.header.frame_id = BASE_FRAME
+        js.name = list(snap.joint_names)
+        js.position = snap.joint_position.tolist()
+        js.velocity = snap.joint_velocity.tolist()
+        js.effort = snap.joint_effort.tolist()
+        poses = PoseArray()
+        poses.header.stamp = stamp
+        poses.header.frame_id = BASE_FRAME
+        for row in snap.object_poses:
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = map(float, row[:3])
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = map(float, row[3:])
+            poses.poses.append(pose)
+        oj = JointState()
+        oj.header.stamp = stamp
+        oj.header.frame_id = BASE_FRAME
+        oj.name = list(snap.object_joint_names)
+        oj.position = snap.object_joint_position.tolist()
+        oj.velocity = snap.object_joint_velocity.tolist()
+        oj.effort = [0.0] * len(oj.name)  # always filled (rosbags rejects Fast CDR's padded empty array)
+        self.pub_joints.publish(js)
+        self.pub_poses.publish(poses)
+        self.pub_obj_joints.publish(oj)
+
+    def publish_episode(self) -> None:
+        with self.lock:
+            msg = self.world.episode(self.success)
+        self.pub_episode.publish(json_msg("sim_episode", msg))
+
+    # --- controller topics ----------------------------------------------------------------------
+    def on_trajectory(self, which: str, msg: JointTrajectory) -> None:
+        name = "panda_arm_controller" if which == "arm" else "panda_hand_controller"
+        try:
+            args = trajectory_args(msg)
+            with self.lock:
+                controller = self.world.arm if which == "arm" else self.world.hand
+                controller.submit(**args, now_s=self.world.time_s)
+                now = self.world.time_s
+        except (TrajectoryError, ValueError) as e:
+            self.get_logger().error(f"rejected trajectory: {e}")
+            self.pub_events.publish(String(data=f"{name}: rejected: {e}"))
+            return
+        self.pub_events.publish(String(data=f"{name}: accepted {len(msg.points)} points at {now:.4f} s"))
+
+    # --- services -----------------------------------------------------------------------------
+    def on_reset(self, request, response):
+        p = self.get_parameter
+        task, variation, seed = p("task").value, int(p("variation").value), int(p("seed").value)
+        try:
+            with self.lock:
+                self.world.reset(task, variation, seed)
+                self.success = self.world.scene.success()
+        except ValueError as e:
+            self.get_logger().error(f"reset refused: {e}")
+            response.success, response.message = False, str(e)
+            return response
+        self.publish_episode()
+        d = self.world.scene.task.description
+        self.get_logger().info(f"reset: {task} variation {variation} seed {seed}: '{d}'")
+        response.success, response.message = True, f"{task} {variation} {seed}: {d}"
+        return response
+
+    def close(self) -> None:
+        self.running = False
+        if self.thread.is_alive():
+            self.thread.join(timeout=5)
+        self.world.close()
+
+
+def main(args=None):
+    run(SimNode, args)
+
+
+if __name__ == "__main__":
+    main()
