@@ -197,7 +197,7 @@ class JointTrajectoryController:
         anchor_t = max(now_s, start)
         q_a, dq_a = self.sample(anchor_t)
         t_abs = start + traj.times_s
-        keep = t_abs > anchor_t
+        keep = t_abs >= anchor_t
         if not np.any(keep):
             # Every point is in the past: go to the last one, as fast as the limits allow.
             keep[-1] = True
@@ -207,32 +207,37 @@ class JointTrajectoryController:
         first = int(np.argmax(keep))
         dt = t_abs[first] - anchor_t
         step = np.abs(traj.positions[first] - q_a)
-        if first == 0 and traj.times_s[0] == 0 and traj.start_s is None:
+        at_anchor = dt <= 1e-9  # a point at the anchor instant replaces the current set point
+        if at_anchor:
             if np.any(step > self.group.jump_tol):
                 j = int(np.argmax(step))
                 raise TrajectoryError(
-                    f"{self.group.name}: the first point, at time_from_start 0, is {step[j]:.4f} from the current "
+                    f"{self.group.name}: the first point, due now, is {step[j]:.4f} from the current "
                     f"set point of {self.group.joints[j]}: give it time"
                 )
-        elif np.any(step / max(dt, 1e-9) > self.group.max_velocity * SPEED_TOLERANCE):
-            j = int(np.argmax(step / max(dt, 1e-9) / self.group.max_velocity))
+        elif np.any(step / dt > self.group.max_velocity * SPEED_TOLERANCE):
+            j = int(np.argmax(step / dt / self.group.max_velocity))
             raise TrajectoryError(
                 f"{self.group.name}: reaching the first point moves {self.group.joints[j]} at "
-                f"{step[j] / max(dt, 1e-9):.3f}/s, beyond its speed limit {self.group.max_velocity[j]:.3f}/s"
+                f"{step[j] / dt:.3f}/s, beyond its speed limit {self.group.max_velocity[j]:.3f}/s"
             )
         sel = slice(first, None)
         n = len(self.group.joints)
-        self._knots_t = np.concatenate([[anchor_t], t_abs[sel]])
-        self._knots_q = np.vstack([q_a, traj.positions[sel]])
-        if traj.velocities is not None:
-            self._order = 5 if traj.accelerations is not None else 3
-            self._knots_dq = np.vstack([dq_a, traj.velocities[sel]])
-            acc = traj.accelerations[sel] if traj.accelerations is not None else np.zeros((len(t_abs[sel]), n))
-            self._knots_ddq = np.vstack([np.zeros(n), acc])
+        m = len(t_abs[sel])
+        vel = traj.velocities[sel] if traj.velocities is not None else np.zeros((m, n))
+        acc = traj.accelerations[sel] if traj.accelerations is not None else np.zeros((m, n))
+        if at_anchor:
+            self._knots_t, self._knots_q, self._knots_dq, self._knots_ddq = t_abs[sel], traj.positions[sel], vel, acc
         else:
+            self._knots_t = np.concatenate([[anchor_t], t_abs[sel]])
+            self._knots_q = np.vstack([q_a, traj.positions[sel]])
+            self._knots_dq = np.vstack([dq_a, vel])
+            self._knots_ddq = np.vstack([np.zeros(n), acc])
+        if traj.velocities is None:
             self._order = 1
             self._knots_dq = np.zeros_like(self._knots_q)
-            self._knots_ddq = np.zeros_like(self._knots_q)
+        else:
+            self._order = 5 if traj.accelerations is not None else 3
 
     def submit(self, joint_names, times_s, positions, velocities=None, accelerations=None, start_s=None, now_s=0.0):
         """validate() + set_trajectory(); raises TrajectoryError and changes nothing when rejected."""

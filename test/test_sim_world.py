@@ -1,0 +1,84 @@
+"""The physics world and the scene builder without ROS: determinism, mirrors, limits, grasping."""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from rvt_ros.control import franka
+from rvt_ros.sim.controller import TrajectoryError
+from rvt_ros.sim.world import PHYSICS_HZ, World, build_scene
+
+
+@pytest.fixture
+def world():
+    w = World("stack_blocks", 0, 0)
+    yield w
+    w.close()
+
+
+def test_scene_is_deterministic_and_mirrors_follow_snapshots(world):
+    world.arm.submit(franka.ARM_JOINTS, [1.0], [franka.Q_READY + 0.2], now_s=world.time_s)
+    world.step(PHYSICS_HZ // 2)
+    snap = world.snapshot()
+    assert snap.time_s == pytest.approx(0.5)
+    mirror_client = pb.connect(pb.DIRECT)
+    try:
+        mirror = build_scene(mirror_client, "stack_blocks", 0, 0, physics=False)
+        fresh = mirror.snapshot(0.0)
+        # Built identically: the same bodies and the same initial poses as the physics world had.
+        other = pb.connect(pb.DIRECT)
+        w0 = build_scene(other, "stack_blocks", 0, 0).snapshot(0.0)
+        pb.disconnect(other)
+        assert np.array_equal(fresh.object_poses, w0.object_poses)
+        mirror.apply(snap)
+        again = mirror.snapshot(snap.time_s)
+        assert np.allclose(again.joint_position, snap.joint_position, atol=1e-12)
+        assert np.allclose(again.object_poses, snap.object_poses, atol=1e-12)
+        hand_w = world.scene.panda.link_pose(franka.HAND_FRAME)
+        hand_m = mirror.panda.link_pose(franka.HAND_FRAME)
+        assert np.allclose(hand_w, hand_m, atol=1e-9)
+    finally:
+        pb.disconnect(mirror_client)
+
+
+def test_blocks_rest_and_reset_keeps_the_clock(world):
+    world.step(PHYSICS_HZ)
+    snap = world.snapshot()
+    assert np.allclose(snap.object_poses[1:, 2], 0.025, atol=1e-3), "blocks rest on the table top"
+    assert np.abs(snap.joint_position[:7] - franka.Q_READY).max() < 1e-3, "the arm holds Q_READY"
+    t = world.time_s
+    world.reset("stack_blocks", 3, 9)
+    assert world.time_s == t and world.start_s == t
+    assert world.episode()["description"] == "stack 2 maroon blocks"
+    with pytest.raises(ValueError):
+        world.reset("stack_blocks", 999, 0)
+
+
+def test_real_joint_limits_hold_in_physics(world):
+    # A set point beyond the real limit (but inside the URDF's) is clipped by the robot model.
+    world.scene.panda.command(np.r_[franka.Q_READY[:3], -0.01, franka.Q_READY[4:]], 0.04)
+    pb.stepSimulation(physicsClientId=world.client)
+    q = world.snapshot().joint_position
+    assert q[3] <= franka.Q_MAX[3] + 1e-3
+    with pytest.raises(TrajectoryError):
+        world.arm.submit(franka.ARM_JOINTS, [2.0], [np.r_[franka.Q_READY[:3], -0.01, franka.Q_READY[4:]]], now_s=0)
+
+
+def test_gripper_closes_on_a_block_with_coupled_fingers(world):
+    """Teleport the hand around block0, close: the fingers stop at the block, symmetric."""
+    scene = world.scene
+    block = scene.task.body("block0").body_id
+    pos, _ = pb.getBasePositionAndOrientation(block, physicsClientId=world.client)
+    # Put the block between the open fingers instead of moving the arm there.
+    grasp = scene.panda.link_pose(franka.TOOL_FRAME)
+    hand = scene.panda.link_pose(franka.HAND_FRAME)
+    yaw = np.arctan2(hand[1, 0], hand[0, 0])
+    pb.resetBasePositionAndOrientation(block, grasp[:3, 3].tolist(), pb.getQuaternionFromEuler([0, 0, yaw]),
+                                       physicsClientId=world.client)
+    pb.changeDynamics(block, -1, mass=0.0, physicsClientId=world.client)  # held in place while we close
+    world.hand.submit(["panda_finger_joint1"], [1.0], [[0.0]], now_s=world.time_s)
+    world.step(PHYSICS_HZ * 3 // 2)
+    f = world.snapshot().joint_position[7:9]
+    assert f == pytest.approx([0.025, 0.025], abs=2e-3), "each finger stops at half the block width"
+    assert abs(f[0] - f[1]) < 1e-3
