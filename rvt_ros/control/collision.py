@@ -138,3 +138,57 @@ def points_near_robot(points: np.ndarray, A: np.ndarray, B: np.ndarray, R: np.nd
     if len(points) == 0:
         return np.zeros(0, dtype=bool)
     return np.min(point_capsule_distance(points, A, B, R), axis=1) < margin_m
+
+
+class ObstacleCloud:
+    """Sensed points (N,3) m as obstacles: voxel down-sampled, in a KD-tree, for capsule queries.
+
+    Capsules are tested as chains of spheres along their segments (spacing <= radius/2, each
+    sphere grown to cover the gaps), so one nearest-neighbour query answers a whole configuration.
+    """
+
+    def __init__(self, points: np.ndarray, voxel_m: float = 0.01):
+        from scipy.spatial import cKDTree
+
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        p = p[np.all(np.isfinite(p), axis=1)]
+        if len(p) and voxel_m > 0:
+            keys = np.floor(p / voxel_m).astype(np.int64)
+            _, first = np.unique(keys, axis=0, return_index=True)
+            p = p[np.sort(first)]
+        self.points = p
+        self._tree = cKDTree(p) if len(p) else None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def clearance_m(self, A: np.ndarray, B: np.ndarray, R: np.ndarray, links: np.ndarray | None = None) -> float:
+        """Smallest (point distance - capsule radius) over the capsules (K) (or the `links` subset), m.
+
+        Negative means a point lies inside a capsule. +inf with no points.
+        """
+        if self._tree is None:
+            return float("inf")
+        if links is not None:
+            A, B, R = A[links], B[links], R[links]
+        centres, radii = [], []
+        for a, b, r in zip(A, B, R):
+            length = float(np.linalg.norm(b - a))
+            n = max(1, int(np.ceil(length / (0.5 * r))))
+            t = np.linspace(0.0, 1.0, n + 1)[:, None]
+            centres.append(a + t * (b - a))
+            # a sphere of radius sqrt(r^2 + (h/2)^2) covers the capsule between neighbours h apart
+            radii.append(np.full(n + 1, np.hypot(r, 0.5 * length / n)))
+        c, rr = np.vstack(centres), np.concatenate(radii)
+        d, _ = self._tree.query(c, k=1)
+        return float(np.min(d - rr))
+
+    def without(self, mask: np.ndarray) -> "ObstacleCloud":
+        """A copy without the points where mask (N,) is True (already down-sampled)."""
+        out = ObstacleCloud(np.zeros((0, 3)))
+        out.points = self.points[~np.asarray(mask, dtype=bool)]
+        if len(out.points):
+            from scipy.spatial import cKDTree
+
+            out._tree = cKDTree(out.points)
+        return out

@@ -160,6 +160,20 @@ class PandaIK:
             raise IKError("target pose is unreachable within the Franka joint limits")
         return min(solutions, key=lambda s: float(np.sum((s - seed) ** 2)))
 
+    def solve_local(self, position, quaternion_xyzw, q_seed) -> np.ndarray:
+        """One descent from q_seed, no restarts (dense paths: stays on the seed's branch).
+
+        Same inputs and errors as `solve`; the self-collision filter applies too.
+        """
+        target = _se3(position, quaternion_xyzw)
+        seed = np.clip(np.asarray(q_seed, dtype=float).reshape(7), self.q_min, self.q_max)
+        q, ok = self._descend(target, seed.copy())
+        if not ok:
+            raise IKError("target pose is unreachable from the seed within the Franka joint limits")
+        if not self._acceptable(q):
+            raise IKError("target pose is reachable only in self-colliding configurations")
+        return q
+
     def pose_error(self, q: np.ndarray, position, quaternion_xyzw) -> tuple[float, float]:
         """Remaining error of the tool at q against a target: (position m, rotation deg)."""
         p, quat = self.forward(q)

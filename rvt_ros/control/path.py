@@ -1,0 +1,80 @@
+"""Geometric paths of the tool: straight Cartesian lines solved by dense IK, and tool-path tracing.
+
+A line is interpolated in position (linear) and rotation (slerp), solved point by point with each
+IK seeded from the previous solution, and accepted only if consecutive solutions are close (no
+branch switch mid-line) and the joints stay clear of their limits.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from rvt_ros.control import franka
+from rvt_ros.control.ik import IKError, PandaIK
+
+
+class PathError(RuntimeError):
+    """No acceptable path; `str()` is the reason."""
+
+
+def pose_matrix(position, quaternion_xyzw) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(np.asarray(quaternion_xyzw, dtype=float)).as_matrix()
+    T[:3, 3] = np.asarray(position, dtype=float)
+    return T
+
+
+def cartesian_line(
+    ik: PandaIK,
+    q_start: np.ndarray,
+    position,
+    quaternion_xyzw,
+    step_m: float = 0.005,
+    step_deg: float = 2.0,
+    max_joint_step_rad: float = 0.1,
+) -> np.ndarray:
+    """Joint waypoints (M,7) rad moving the tool in a straight line from FK(q_start) to the target.
+
+    Steps are at most step_m of translation and step_deg of rotation. Raises PathError if a point
+    is unreachable, or consecutive solutions differ by more than max_joint_step_rad (a branch
+    switch or a singularity: the joints would not follow the line between the points).
+    """
+    q0 = np.asarray(q_start, dtype=float)
+    p0, quat0 = ik.forward(q0)
+    p1 = np.asarray(position, dtype=float)
+    r0, r1 = Rotation.from_quat(quat0), Rotation.from_quat(np.asarray(quaternion_xyzw, dtype=float))
+    dist = float(np.linalg.norm(p1 - p0))
+    angle = float(np.degrees((r1 * r0.inv()).magnitude()))
+    n = max(1, int(np.ceil(max(dist / step_m, angle / step_deg))))
+    s = np.linspace(0.0, 1.0, n + 1)
+    rots = Slerp([0.0, 1.0], Rotation.concatenate([r0, r1]))(s).as_quat()
+    # Each point's IK is seeded from the previous one, with no restarts: a restart could jump branch.
+    waypoints = [q0]
+    q = q0
+    for k in range(1, n + 1):
+        p = p0 + s[k] * (p1 - p0)
+        try:
+            q_next = ik.solve_local(p, rots[k], q)
+        except IKError as e:
+            raise PathError(f"straight line: point {k}/{n} has no IK solution ({e.reason})") from None
+        if np.max(np.abs(q_next - q)) > max_joint_step_rad:
+            raise PathError(f"straight line: joint jump of {np.max(np.abs(q_next - q)):.2f} rad at point {k}/{n}")
+        waypoints.append(q_next)
+        q = q_next
+    return np.array(waypoints)
+
+
+def tool_positions(ik: PandaIK, joint_path: np.ndarray) -> np.ndarray:
+    """(N,7) rad -> (N,3) m: the tool point along a joint path (for the planned-path marker)."""
+    return np.array([ik.forward(q)[0] for q in joint_path])
+
+
+def line_deviation_m(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance (m) of points (N,3) from the segment a-b."""
+    ab = np.asarray(b, float) - np.asarray(a, float)
+    t = np.clip((points - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
+    return float(np.max(np.linalg.norm(points - (a + t[:, None] * ab), axis=1)))
+
+
+def within_limits_margin(q: np.ndarray, margin_rad: float = 0.0) -> bool:
+    return bool(np.all(q >= franka.Q_MIN + margin_rad) and np.all(q <= franka.Q_MAX - margin_rad))

@@ -1,0 +1,206 @@
+"""Motion to a keyframe pose, RLBench style: a straight tool line first, a joint-space move if the
+line fails; with collision checking, approach along the tool axis and detours via a safe height.
+
+    planner = MotionPlanner(ik)
+    plan = planner.plan(q_now, position, quaternion_xyzw, ignore_collisions=False,
+                        cloud=points, finger_m=0.04)   # -> Plan, or raises PlanError(reason)
+
+The collision model: the arm's capsules (collision.py) against the sensed cloud, after removing
+(1) the robot's own points at the current joints (capsules + a margin), (2) points held between
+closed fingers (attached to the hand), and (3) the final approach corridor at the target (the
+object being grasped or touched is meant to be there).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from rvt_ros.control import collision, franka
+from rvt_ros.control.ik import IKError, PandaIK
+from rvt_ros.control.path import PathError, cartesian_line, tool_positions
+from rvt_ros.control.trajectory import JointTrajectory, Limits, TrajectoryError, joint_move, time_parameterize
+
+
+class PlanError(RuntimeError):
+    """No acceptable motion; `reason` says why."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass
+class PlannerConfig:
+    """approach_m: length of the approach/retreat along the tool axis (m). corridor_radius_m:
+    radius of the exempt approach corridor around the target's tool axis. collision_margin_m:
+    clearance the capsules must keep from obstacle points. self_filter_margin_m: points this close
+    to the arm at the start are the arm's own. safe_height_m: detour height (m above the table);
+    the detour also clears the highest obstacle point by detour_clearance_m. voxel_m: cloud
+    down-sampling. check_every_s: collision check period along a trajectory (s)."""
+
+    approach_m: float = 0.08
+    corridor_radius_m: float = 0.10
+    collision_margin_m: float = 0.01
+    self_filter_margin_m: float = 0.03
+    safe_height_m: float = 0.35
+    detour_clearance_m: float = 0.15
+    voxel_m: float = 0.01
+    check_every_s: float = 0.04
+    limits: Limits = field(default_factory=Limits)
+    dt_s: float = 0.02
+
+
+@dataclass
+class Plan:
+    """trajectory: the whole motion (starts at q_start, ends at rest at q_goal). kind: its
+    segments, e.g. "line" or "line+joint+line". tool_path (N,3) m for display. planning_s: time."""
+
+    trajectory: JointTrajectory
+    q_goal: np.ndarray
+    kind: str
+    tool_path: np.ndarray
+    planning_s: float = 0.0
+    obstacle_points: int = 0
+
+
+def _tool_z(quat) -> np.ndarray:
+    return Rotation.from_quat(quat).as_matrix()[:, 2]
+
+
+class MotionPlanner:
+    """Plans collision-checked (or straight) motions of the Panda; see the module docstring."""
+
+    # Links whose capsules are checked against the cloud: the base and shoulder cannot move into it.
+    _MOVING = np.array([i for i, n in enumerate(collision.LINKS) if n not in ("panda_link0", "panda_link1")])
+
+    def __init__(self, ik: PandaIK | None = None, config: PlannerConfig | None = None):
+        self.ik = ik or PandaIK()
+        self.config = config or PlannerConfig()
+
+    # ---- building blocks ------------------------------------------------------------------------
+    def move(self, q0: np.ndarray, position, quat, q_goal: np.ndarray | None = None) -> JointTrajectory:
+        """Straight tool line to the pose if possible, else a Ruckig joint move to q_goal (or IK)."""
+        cfg = self.config
+        try:
+            wp = cartesian_line(self.ik, q0, position, quat)
+            return time_parameterize(wp, cfg.limits, cfg.dt_s)
+        except (PathError, TrajectoryError):
+            pass
+        if q_goal is None:
+            q_goal = self.ik.solve(position, quat, q0)
+        return joint_move(q0, q_goal, cfg.limits, dt_s=cfg.dt_s)
+
+    def line(self, q0: np.ndarray, position, quat) -> JointTrajectory:
+        """Straight tool line only (approach, retreat); raises PathError."""
+        wp = cartesian_line(self.ik, q0, position, quat)
+        return time_parameterize(wp, self.config.limits, self.config.dt_s)
+
+    def obstacles(self, cloud, q0: np.ndarray, finger_m: float, position, quat) -> collision.ObstacleCloud:
+        """The sensed cloud minus the robot's own points, attached points and the approach corridor."""
+        cfg = self.config
+        obs = collision.ObstacleCloud(np.zeros((0, 3)) if cloud is None else cloud, cfg.voxel_m)
+        if len(obs) == 0:
+            return obs
+        P = obs.points
+        A, B, R = self.ik.capsules(q0, finger_m)
+        drop = collision.points_near_robot(P, A, B, R, cfg.self_filter_margin_m)
+        # Held between the fingers (closed at all): attached to the hand, moves with it.
+        if finger_m < franka.FINGER_MAX_M - 0.002:
+            T = self.ik.tool_pose(q0)
+            local = (P - T[:3, 3]) @ T[:3, :3]
+            drop |= (np.abs(local[:, 0]) < 0.03) & (np.abs(local[:, 1]) < finger_m + 0.01) & (np.abs(local[:, 2]) < 0.04)
+        # The final approach corridor: a cylinder along the target's tool axis, from the
+        # pre-approach pose to just past the target.
+        z = _tool_z(quat)
+        rel = P - np.asarray(position, dtype=float)
+        axial = rel @ z
+        radial = np.linalg.norm(rel - axial[:, None] * z, axis=1)
+        drop |= (axial > -cfg.approach_m - 0.12) & (axial < 0.04) & (radial < cfg.corridor_radius_m)
+        return obs.without(drop)
+
+    def clearance_m(self, traj: JointTrajectory, obs: collision.ObstacleCloud, finger_m: float) -> float:
+        """Smallest clearance (m) between the moving links and the obstacles along traj."""
+        if len(obs) == 0:
+            return float("inf")
+        step = max(1, int(round(self.config.check_every_s / max(self.config.dt_s, 1e-6))))
+        idx = list(range(0, len(traj.positions), step)) + [len(traj.positions) - 1]
+        best = float("inf")
+        for i in idx:
+            A, B, R = self.ik.capsules(traj.positions[i], finger_m)
+            best = min(best, obs.clearance_m(A, B, R, self._MOVING))
+        return best
+
+    # ---- the planner ----------------------------------------------------------------------------
+    def plan(self, q0, position, quat, ignore_collisions: bool = True, cloud=None, finger_m: float = franka.FINGER_MAX_M) -> Plan:
+        """Joints now (7,) rad, target tool pose ((3,) m, (4,) xyzw) -> Plan. Raises PlanError."""
+        t_start = time.perf_counter()
+        q0 = np.asarray(q0, dtype=float)
+        position = np.asarray(position, dtype=float)
+        quat = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
+        try:
+            q_goal = self.ik.solve(position, quat, q0)
+        except IKError as e:
+            raise PlanError(f"unreachable: {e.reason}") from None
+        if ignore_collisions:
+            traj = self._or_fail(lambda: self.move(q0, position, quat, q_goal), "straight move")
+            return self._finish(traj, traj.kind, t_start, 0)
+
+        obs = self.obstacles(cloud, q0, finger_m, position, quat)
+        candidates = self._candidates(q0, position, quat, q_goal, obs)
+        reasons = []
+        for name, build in candidates:
+            try:
+                traj = build()
+            except (IKError, PathError, TrajectoryError, PlanError) as e:
+                reasons.append(f"{name}: {getattr(e, 'reason', str(e))}")
+                continue
+            c = self.clearance_m(traj, obs, finger_m)
+            if c >= self.config.collision_margin_m:
+                return self._finish(traj, traj.kind, t_start, len(obs))
+            reasons.append(f"{name}: blocked (clearance {c * 1000:.0f} mm)")
+        raise PlanError("no collision-free path: " + "; ".join(reasons))
+
+    def _candidates(self, q0, position, quat, q_goal, obs):
+        """(name, builder) in order of preference: direct approach, then a detour via a safe height."""
+        cfg = self.config
+        z = _tool_z(quat)
+        pre = position - cfg.approach_m * z
+        top = max(cfg.safe_height_m, float(obs.points[:, 2].max()) + cfg.detour_clearance_m if len(obs) else 0.0)
+        p_now, q_now_quat = self.ik.forward(q0)
+
+        def approach_from(q_start) -> JointTrajectory:
+            # the last stretch is a straight line along the tool axis
+            q_pre = self.ik.solve(pre, quat, q_goal)
+            t1 = self.move(q_start, pre, quat, q_pre)
+            return t1.then(self.line(t1.positions[-1], position, quat))
+
+        def direct() -> JointTrajectory:
+            return approach_from(q0)
+
+        def detour() -> JointTrajectory:
+            up = np.array([p_now[0], p_now[1], max(top, p_now[2])])
+            t_up = self.line(q0, up, q_now_quat) if up[2] > p_now[2] + 1e-3 else None
+            q_up = q0 if t_up is None else t_up.positions[-1]
+            over = np.array([pre[0], pre[1], max(top, pre[2])])
+            q_over = self.ik.solve(over, quat, q_goal)
+            t_over = self.move(q_up, over, quat, q_over)
+            t = t_over if t_up is None else t_up.then(t_over)
+            if over[2] > pre[2] + 1e-3:
+                t = t.then(self.line(t.positions[-1], pre, quat))
+            return t.then(self.line(t.positions[-1], position, quat))
+
+        return [("direct", direct), ("detour", detour)]
+
+    def _or_fail(self, build, what):
+        try:
+            return build()
+        except (IKError, PathError, TrajectoryError) as e:
+            raise PlanError(f"{what}: {getattr(e, 'reason', str(e))}") from None
+
+    def _finish(self, traj: JointTrajectory, kind: str, t_start: float, n_obs: int) -> Plan:
+        step = max(1, len(traj.positions) // 100)
+        path = tool_positions(self.ik, np.vstack([traj.positions[::step], traj.positions[-1:]]))
+        return Plan(traj, traj.positions[-1].copy(), kind, path, time.perf_counter() - t_start, n_obs)

@@ -1,0 +1,169 @@
+"""Motion library: straight lines stay on the line, trajectories respect the Franka limits, the
+collision-aware planner detours around a tall block, safety rejects bad targets."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rvt_ros.control import franka, gripper, path, safety
+from rvt_ros.control.ik import PandaIK
+from rvt_ros.control.planner import MotionPlanner, PlanError
+from rvt_ros.control.trajectory import Limits, joint_move, stopping, time_parameterize
+
+DOWN = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat()
+
+
+@pytest.fixture(scope="module")
+def ik():
+    return PandaIK()
+
+
+@pytest.fixture(scope="module")
+def planner(ik):
+    return MotionPlanner(ik)
+
+
+def _within_limits(traj, scale=1.0):
+    assert np.all(traj.positions >= franka.Q_MIN - 1e-6) and np.all(traj.positions <= franka.Q_MAX + 1e-6)
+    assert np.all(np.abs(traj.velocities) <= franka.DQ_MAX * scale * 1.01)
+    assert np.all(np.abs(traj.accelerations) <= franka.DDQ_MAX * 1.0)
+    assert np.all(np.diff(traj.times_s) > 0)
+    assert np.allclose(traj.velocities[-1], 0.0, atol=1e-6)
+
+
+def _dense_tool(ik, traj):
+    """Tool positions at the samples and at midpoints of the cubic Hermite between them."""
+    t, q, dq = traj.times_s, traj.positions, traj.velocities
+    h = np.diff(t)[:, None]
+    mid = 0.5 * (q[:-1] + q[1:]) + h / 8 * (dq[:-1] - dq[1:])
+    return path.tool_positions(ik, np.vstack([q, mid]))
+
+
+@pytest.mark.parametrize("goal", [[0.5, 0.2, 0.1], [0.65, -0.25, 0.3], [0.35, 0.0, 0.05]])
+def test_straight_line_stays_within_5mm(ik, planner, goal):
+    q0 = franka.Q_READY
+    p0, _ = ik.forward(q0)
+    plan = planner.plan(q0, goal, DOWN, ignore_collisions=True)
+    assert plan.kind == "line"
+    _within_limits(plan.trajectory, Limits().speed_scale)
+    dev = path.line_deviation_m(_dense_tool(ik, plan.trajectory), p0, np.array(goal))
+    assert dev < 0.005
+    dp, dr = ik.pose_error(plan.q_goal, goal, DOWN)
+    assert dp < 1e-3 and dr < 0.5
+
+
+def test_line_rejects_a_branch_switch(ik):
+    # half a turn of the wrist about the tool axis cannot be a short straight line near joint 7's limit
+    q0 = franka.Q_READY.copy()
+    q0[6] = 2.8
+    p0, quat0 = ik.forward(q0)
+    turned = (Rotation.from_quat(quat0) * Rotation.from_euler("z", 170, degrees=True)).as_quat()
+    with pytest.raises(path.PathError):
+        path.cartesian_line(ik, q0, p0, turned)
+
+
+def test_joint_move_is_time_optimal_and_within_limits():
+    q1 = franka.Q_READY + np.array([0.8, -0.3, 0.5, 0.4, -0.6, 0.3, 1.0])
+    for scale in (0.2, 0.5, 1.0):
+        lim = Limits(speed_scale=scale, accel_scale=scale, jerk_scale=0.05)
+        tr = joint_move(franka.Q_READY, q1, lim)
+        _within_limits(tr, scale)
+        assert np.allclose(tr.positions[-1], q1)
+        # some joint is at its velocity limit somewhere: the move is not needlessly slow
+        assert np.max(np.abs(tr.velocities) / lim.velocity) > 0.95
+    slow = joint_move(franka.Q_READY, q1, Limits(speed_scale=0.2, accel_scale=0.2)).duration_s
+    fast = joint_move(franka.Q_READY, q1, Limits(speed_scale=1.0, accel_scale=1.0)).duration_s
+    assert slow > 2 * fast
+
+
+def test_toppra_line_parameterization_within_limits(ik):
+    wp = path.cartesian_line(ik, franka.Q_READY, [0.6, 0.3, 0.2], DOWN)
+    tr = time_parameterize(wp)
+    _within_limits(tr, Limits().speed_scale)
+    assert np.allclose(tr.positions[0], wp[0]) and np.allclose(tr.positions[-1], wp[-1])
+
+
+def test_stopping_is_jerk_limited_and_ends_at_rest():
+    dq = franka.DQ_MAX * 0.5
+    st = stopping(franka.Q_READY, dq, np.zeros(7))
+    assert np.allclose(st.velocities[-1], 0, atol=1e-6)
+    jerk = np.diff(st.accelerations, axis=0) / np.diff(st.times_s)[:, None]
+    assert np.all(np.abs(jerk) <= franka.DDDQ_MAX * 1.01)
+    assert st.duration_s < 1.0  # stops within a second from half speed
+
+
+def _block_cloud(center_xy, size_xy, height_m, table=True):
+    x = np.arange(center_xy[0] - size_xy / 2, center_xy[0] + size_xy / 2 + 1e-9, 0.01)
+    y = np.arange(center_xy[1] - size_xy / 2, center_xy[1] + size_xy / 2 + 1e-9, 0.01)
+    z = np.arange(0.0, height_m + 1e-9, 0.01)
+    block = np.stack(np.meshgrid(x, y, z), -1).reshape(-1, 3)
+    if not table:
+        return block
+    tx, ty = np.meshgrid(np.arange(0.2, 0.85, 0.01), np.arange(-0.35, 0.35, 0.01))
+    return np.vstack([block, np.stack([tx.ravel(), ty.ravel(), np.zeros(tx.size)], 1)])
+
+
+def test_planner_detours_over_a_tall_block(ik, planner):
+    from rvt_ros.control.collision import ObstacleCloud
+
+    block = dict(center_xy=(0.55, 0.0), size_xy=0.06, height_m=0.2)
+    cloud = _block_cloud(**block)
+    q0 = ik.solve([0.55, -0.25, 0.1], DOWN, franka.Q_READY)
+    goal = [0.55, 0.25, 0.1]
+    obs = ObstacleCloud(_block_cloud(**block, table=False))
+    straight = planner.plan(q0, goal, DOWN, ignore_collisions=True)
+    assert planner.clearance_m(straight.trajectory, obs, 0.04) < 0  # the straight move hits it
+    plan = planner.plan(q0, goal, DOWN, ignore_collisions=False, cloud=cloud)
+    assert planner.clearance_m(plan.trajectory, obs, 0.04) > 0.01
+    assert plan.tool_path[:, 2].max() > 0.3
+    dp, _ = ik.pose_error(plan.q_goal, goal, DOWN)
+    assert dp < 1e-3
+
+
+def test_top_down_grasp_is_not_blocked_by_table_or_block(ik, planner):
+    cloud = _block_cloud((0.55, 0.1), 0.05, 0.05)
+    plan = planner.plan(franka.Q_READY, [0.55, 0.1, 0.025], DOWN, ignore_collisions=False, cloud=cloud)
+    # the last stretch descends along the tool axis
+    assert plan.kind.endswith("line")
+    assert plan.tool_path[-1, 2] == pytest.approx(0.025, abs=1e-3)
+
+
+def test_planner_fails_with_a_reason_when_boxed_in(ik, planner):
+    # a wall of points all around the target above the corridor: no way in
+    g = np.arange(-0.3, 0.3, 0.01)
+    xx, yy = np.meshgrid(g, g)
+    roof = np.stack([0.55 + xx.ravel(), yy.ravel(), np.full(xx.size, 0.28)], 1)
+    roof = roof[np.hypot(roof[:, 0] - 0.55, roof[:, 1]) > 0.0]
+    q0 = ik.solve([0.5, -0.2, 0.4], DOWN, franka.Q_READY)
+    with pytest.raises(PlanError, match="no collision-free path"):
+        planner.plan(q0, [0.55, 0.0, 0.05], DOWN, ignore_collisions=False, cloud=roof)
+
+
+def test_safety_rejects_bad_targets():
+    cfg = safety.SafetyConfig(max_translation_m=0.3, max_rotation_deg=90)
+    here = np.array([0.5, 0.0, 0.3])
+    safety.check_target([0.55, 0.05, 0.25], DOWN, here, DOWN, cfg)  # fine
+    cases = {
+        "NaN": ([np.nan, 0, 0.3], DOWN),
+        "outside the workspace": ([1.2, 0, 0.3], DOWN),
+        "translation jump": ([0.5, 0.0, 0.3 + 0.31 - 0.3 + 0.3], DOWN),
+        "rotation jump": ([0.5, 0.0, 0.3], Rotation.from_euler("xyz", [180, 0, 100], degrees=True).as_quat()),
+        "quaternion norm": ([0.5, 0.0, 0.3], [0, 0, 0, 2.0]),
+        "below the table": ([0.5, 0.0, -0.02], DOWN),
+    }
+    for reason, (p, q) in cases.items():
+        with pytest.raises(safety.SafetyError, match=reason):
+            safety.check_target(p, q, here, DOWN, cfg)
+    bad = np.tile(franka.Q_READY, (3, 1))
+    bad[1, 3] = 0.5  # joint 4 must stay below -0.0698
+    with pytest.raises(safety.SafetyError, match="limits of panda_joint4"):
+        safety.check_trajectory(bad, np.zeros((3, 7)))
+
+
+def test_gripper_goal_and_grasp_detection():
+    t, pos = gripper.command(False, 0.04)
+    assert pos.tolist() == [[0.0, 0.0]] and t[0] == pytest.approx(0.04 / (franka.FINGER_SPEED_MPS * 0.9))
+    assert gripper.grasped(np.array([0.02, 0.02]), np.zeros(2))  # stopped on a 4 cm block
+    assert not gripper.grasped(np.array([0.0005, 0.0005]), np.zeros(2))  # closed on nothing
+    assert not gripper.grasped(np.array([0.02, 0.02]), np.array([0.01, 0.01]))  # still moving
