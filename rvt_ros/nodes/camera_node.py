@@ -1,0 +1,220 @@
+"""camera_node: simulated RGB-D cameras rendered in a mirror of the sim (rvt_ros.sim.mirror.Mirror).
+
+It rebuilds the scene from /sim/episode, pairs /joint_states, /sim/object_poses and
+/sim/object_joints by their (identical) stamp into one snapshot, and renders the newest complete
+snapshot at rate_hz (on the node's clock: sim time under use_sim_time). Every image of a frame set
+carries the snapshot's stamp. /cameras/capture (std_srvs/Trigger) renders a frame set now and
+answers its stamp in `message` (seconds, as text).
+
+Per camera <name>: /cameras/<name>/color/image_raw (rgb8), /cameras/<name>/depth/image_raw
+(32FC1 m, NaN = no return), /cameras/<name>/camera_info and /cameras/<name>/pose (PoseStamped,
+panda_link0 <- <name>_optical_frame), the last two latched.
+"""
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from rvt_ros import schemas
+from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, numpy_to_image, run, sec_to_stamp
+from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
+from rvt_ros.sim.mirror import Mirror
+from rvt_ros.sim.world import SceneState
+
+_KEEP_STAMPS = 64  # partial snapshots kept while waiting for their other topics
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def snapshot_from_msgs(js: JointState, poses: PoseArray, obj: JointState) -> SceneState:
+    """The three state messages of one stamp -> SceneState."""
+    n = len(js.name)
+    object_poses = np.array(
+        [[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
+         for p in poses.poses], dtype=float,
+    ).reshape(-1, 7)
+    return SceneState(
+        stamp_ns(js.header.stamp) * 1e-9, tuple(js.name), np.asarray(js.position, dtype=float),
+        np.asarray(js.velocity if len(js.velocity) == n else np.zeros(n), dtype=float),
+        np.asarray(js.effort if len(js.effort) == n else np.zeros(n), dtype=float),
+        object_poses, tuple(obj.name), np.asarray(obj.position, dtype=float),
+        np.asarray(obj.velocity if len(obj.velocity) == len(obj.name) else np.zeros(len(obj.name)), dtype=float),
+    )
+
+
+def camera_info(spec, K: np.ndarray, stamp) -> CameraInfo:
+    msg = CameraInfo()
+    msg.header.stamp = stamp
+    msg.header.frame_id = spec.optical_frame
+    msg.width, msg.height = spec.width, spec.height
+    msg.distortion_model = "plumb_bob"
+    msg.d = [0.0] * 5
+    msg.k = K.reshape(-1).tolist()
+    msg.r = np.eye(3).reshape(-1).tolist()
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    msg.p = P.reshape(-1).tolist()
+    return msg
+
+
+def pose_stamped(T: np.ndarray, stamp) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = BASE_FRAME
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, T[:3, 3])
+    q = Rotation.from_matrix(T[:3, :3]).as_quat()  # x, y, z, w
+    msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = map(float, q)
+    return msg
+
+
+class CameraNode(Node):
+    def __init__(self):
+        super().__init__("camera_node")
+        self.declare_parameter(
+            "cameras", list(CAMERA_NAMES),
+            ParameterDescriptor(description="camera names (list, or comma-separated string)", dynamic_typing=True),
+        )
+        self.declare_parameter("width", 128)
+        self.declare_parameter("height", 128)
+        self.declare_parameter("rate_hz", 5.0)
+
+        names = self.get_parameter("cameras").value
+        if isinstance(names, str):
+            names = [n.strip() for n in names.split(",") if n.strip()]
+        self.specs = camera_specs(list(names), self.get_parameter("width").value, self.get_parameter("height").value)
+        self.mirror = Mirror()
+        self.render_lock = threading.Lock()
+        self.state_lock = threading.Lock()
+        self.partial: OrderedDict[int, dict] = OrderedDict()
+        self.latest: SceneState | None = None
+        self.last_rendered_ns: int | None = None
+        self.episode: dict | None = None
+
+        state_group = MutuallyExclusiveCallbackGroup()
+        render_group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(String, "/sim/episode", self.on_episode, LATCHED, callback_group=state_group)
+        for topic, kind, typ in (
+            ("/joint_states", "joints", JointState),
+            ("/sim/object_poses", "poses", PoseArray),
+            ("/sim/object_joints", "objects", JointState),
+        ):
+            self.create_subscription(
+                typ, topic, lambda m, k=kind: self.on_state(k, m), RELIABLE, callback_group=state_group
+            )
+        self.pubs = {}
+        for spec in self.specs:
+            base = f"/cameras/{spec.name}"
+            self.pubs[spec.name] = (
+                self.create_publisher(Image, f"{base}/color/image_raw", RELIABLE_SHALLOW),
+                self.create_publisher(Image, f"{base}/depth/image_raw", RELIABLE_SHALLOW),
+                self.create_publisher(CameraInfo, f"{base}/camera_info", LATCHED),
+                self.create_publisher(PoseStamped, f"{base}/pose", LATCHED),
+            )
+        self.create_service(Trigger, "/cameras/capture", self.on_capture, callback_group=render_group)
+        rate = float(self.get_parameter("rate_hz").value)
+        if rate > 0:
+            self.create_timer(1.0 / rate, self.on_timer, callback_group=render_group)
+        self.get_logger().info(
+            f"cameras {[s.name for s in self.specs]} at {self.specs[0].width}x{self.specs[0].height}, {rate} Hz"
+        )
+
+    # --- inputs -------------------------------------------------------------------------------
+    def on_episode(self, msg: String) -> None:
+        try:
+            ep = schemas.parse("sim_episode", msg.data)
+        except schemas.SchemaError as e:
+            self.get_logger().error(f"ignoring /sim/episode: {e}")
+            return
+        with self.render_lock:
+            try:
+                rebuilt = self.mirror.ensure(ep["task"], ep["variation"], ep["seed"], ep.get("start_stamp", 0.0))
+            except ValueError as e:
+                self.get_logger().error(f"cannot mirror /sim/episode: {e}")
+                return
+            self.episode = ep
+        if rebuilt:
+            with self.state_lock:
+                start_ns = int(round(self.mirror.start_s * 1e9))
+                # States from before this episode belong to the old scene.
+                if self.latest is not None and self.latest.time_s * 1e9 < start_ns - 1:
+                    self.latest = None
+            self.get_logger().info(f"mirroring {ep['task']} variation {ep['variation']} seed {ep['seed']}")
+
+    def on_state(self, kind: str, msg) -> None:
+        key = stamp_ns(msg.header.stamp)
+        with self.state_lock:
+            entry = self.partial.setdefault(key, {})
+            entry[kind] = msg
+            if len(entry) == 3:
+                del self.partial[key]
+                if self.latest is None or key > self.latest.time_s * 1e9 - 0.5:
+                    try:
+                        self.latest = snapshot_from_msgs(entry["joints"], entry["poses"], entry["objects"])
+                    except (ValueError, TypeError) as e:
+                        self.get_logger().error(f"bad state at {key} ns: {e}")
+            while len(self.partial) > _KEEP_STAMPS:
+                self.partial.popitem(last=False)
+
+    # --- rendering ----------------------------------------------------------------------------
+    def capture(self, force: bool) -> SceneState | None:
+        """Render and publish a frame set from the newest complete snapshot; returns it, or None."""
+        with self.state_lock:
+            state = self.latest
+        if state is None:
+            return None
+        key = int(round(state.time_s * 1e9))
+        if not force and key == self.last_rendered_ns:
+            return state  # nothing new since the last frame set (sim paused)
+        with self.render_lock:
+            if self.mirror.scene is None or state.time_s < self.mirror.start_s - 1e-9:
+                return None
+            try:
+                frames = self.mirror.render(state, self.specs)
+            except ValueError as e:  # the state does not fit the mirrored scene (mid-reset)
+                self.get_logger().warning(f"skipping a frame set: {e}")
+                return None
+        stamp = sec_to_stamp(state.time_s)
+        for spec in self.specs:
+            f = frames[spec.name]
+            color, depth, info, pose = self.pubs[spec.name]
+            color.publish(numpy_to_image(f.rgb, "rgb8", stamp, spec.optical_frame))
+            depth.publish(numpy_to_image(f.depth, "32FC1", stamp, spec.optical_frame))
+            info.publish(camera_info(spec, f.K, stamp))
+            pose.publish(pose_stamped(f.pose, stamp))
+        self.last_rendered_ns = key
+        return state
+
+    def on_timer(self) -> None:
+        self.capture(force=False)
+
+    def on_capture(self, request, response):
+        state = self.capture(force=True)
+        if state is None:
+            response.success, response.message = False, "no sim state or episode received yet"
+        else:
+            response.success, response.message = True, f"{state.time_s:.9f}"
+        return response
+
+    def close(self) -> None:
+        self.mirror.close()
+
+
+def main(args=None):
+    run(CameraNode, args)
+
+
+if __name__ == "__main__":
+    main()

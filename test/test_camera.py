@@ -1,0 +1,77 @@
+"""The camera library without ROS: conventions, intrinsics, the mirror against the physics world."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rvt_ros.control import franka
+from rvt_ros.perception import depth_to_points
+from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, look_at, render_frames
+from rvt_ros.sim.mirror import Mirror
+from rvt_ros.sim.world import PHYSICS_HZ, World
+
+
+@pytest.fixture
+def world():
+    w = World("stack_blocks", 2, 5)
+    yield w
+    w.close()
+
+
+def test_look_at_is_an_optical_frame():
+    T = look_at((1.0, 0.0, 0.5), (0.0, 0.0, 0.5))
+    assert np.allclose(T[:3, 2], [-1, 0, 0]), "z looks at the target"
+    assert np.allclose(T[:3, 1], [0, 0, -1]), "y points down"
+    assert np.allclose(T[:3, 0], [0, 1, 0]), "x points right (the robot's left, seen from the front)"
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3)) and np.linalg.det(T[:3, :3]) == pytest.approx(1)
+
+
+def test_specs_subsets_and_sizes():
+    assert [s.name for s in camera_specs()] == list(CAMERA_NAMES)
+    (w,) = camera_specs(["wrist"], width=64, height=48)
+    K = w.intrinsics()
+    assert (w.width, w.height) == (64, 48) and K[0, 2] == 32 and K[1, 2] == 23 and K[0, 0] == K[1, 1]
+    with pytest.raises(ValueError, match="unknown cameras"):
+        camera_specs(["front", "ceiling"])
+
+
+def test_in_process_render_back_projects_the_table_exactly(world):
+    world.step(PHYSICS_HZ // 4)
+    specs = camera_specs(width=96, height=80)  # non-square too
+    frames = render_frames(world.scene, specs, world.time_s)
+    for spec in specs:
+        f = frames[spec.name]
+        assert f.rgb.shape == (80, 96, 3) and f.rgb.dtype == np.uint8 and f.depth.dtype == np.float32
+        p = depth_to_points(f.depth, f.K, f.pose).reshape(-1, 3)
+        p = p[~np.isnan(p[:, 2])]
+        table = p[(np.abs(p[:, 2]) < 0.02) & (np.hypot(p[:, 0], p[:, 1]) > 0.2) & (p[:, 0] < 0.95) & (np.abs(p[:, 1]) < 0.85)]
+        for b, row in zip(world.scene.task.bodies, world.snapshot().object_poses):
+            table = table[np.hypot(table[:, 0] - row[0], table[:, 1] - row[1]) > (0.095 if b.kind == "platform" else 0.045)]
+        assert len(table) > 500
+        assert np.abs(table[:, 2]).max() < 1e-3, spec.name
+    assert np.isnan(frames["front"].depth).any(), "no return beyond the table is NaN"
+
+
+def test_mirror_renders_what_the_physics_world_renders(world):
+    world.arm.submit(franka.ARM_JOINTS, [1.0], [franka.Q_READY + 0.25], now_s=world.time_s)
+    world.step(PHYSICS_HZ // 2)
+    snap = world.snapshot()
+    specs = camera_specs()
+    direct = render_frames(world.scene, specs, snap.time_s)
+    mirror = Mirror()
+    try:
+        assert mirror.ensure("stack_blocks", 2, 5, world.start_s)
+        assert not mirror.ensure("stack_blocks", 2, 5, world.start_s), "no rebuild for the same episode"
+        mirrored = mirror.render(snap, specs)
+        with pytest.raises(ValueError):
+            mirror.ensure("stack_blocks", 999, 5, 1.0)
+        assert mirror.scene is not None, "a refused episode keeps the old scene"
+    finally:
+        mirror.close()
+    for name in CAMERA_NAMES:
+        a, b = direct[name], mirrored[name]
+        assert a.stamp_s == b.stamp_s == snap.time_s
+        assert np.allclose(a.pose, b.pose, atol=1e-9)
+        assert np.array_equal(np.isnan(a.depth), np.isnan(b.depth))
+        assert np.nanmax(np.abs(a.depth - b.depth)) < 1e-5
+        assert np.mean(a.rgb != b.rgb) < 0.001

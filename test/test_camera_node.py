@@ -1,0 +1,197 @@
+"""camera_node with sim_node, as real processes: frame sets, geometry, the riding wrist camera, capture."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from conftest import wait_for
+from geometry_msgs.msg import PoseArray, PoseStamped
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_srvs.srv import Trigger
+from test_sim_node import Recorder, trajectory, wait_subscribed
+from trajectory_msgs.msg import JointTrajectory
+
+from rvt_ros.control import franka
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
+from rvt_ros.perception import depth_to_points
+from rvt_ros.sim.camera import CAMERA_NAMES, DEFAULT_CAMERAS
+
+BLOCK_M = 0.05
+
+
+class Frames:
+    """Every camera topic of `names`, keyed by stamp (ns)."""
+
+    def __init__(self, node, names):
+        self.lock = threading.Lock()
+        self.by_stamp: dict[int, dict] = {}
+        self.info: dict[str, CameraInfo] = {}
+        for n in names:
+            base = f"/cameras/{n}"
+            node.create_subscription(Image, f"{base}/color/image_raw", lambda m, n=n: self._put(n, "rgb", m), RELIABLE_SHALLOW)
+            node.create_subscription(Image, f"{base}/depth/image_raw", lambda m, n=n: self._put(n, "depth", m), RELIABLE_SHALLOW)
+            node.create_subscription(PoseStamped, f"{base}/pose", lambda m, n=n: self._put(n, "pose", m), LATCHED)
+            node.create_subscription(CameraInfo, f"{base}/camera_info", lambda m, n=n: self._info(n, m), LATCHED)
+        self.names = list(names)
+
+    def _put(self, name, kind, msg):
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        with self.lock:
+            self.by_stamp.setdefault(key, {}).setdefault(name, {})[kind] = msg
+
+    def _info(self, name, msg):
+        with self.lock:
+            self.info[name] = msg
+
+    def complete(self) -> list[int]:
+        """Stamps for which every camera delivered rgb, depth and pose."""
+        with self.lock:
+            return sorted(
+                k for k, cams in self.by_stamp.items()
+                if all(len(cams.get(n, {})) == 3 for n in self.names) and len(self.info) == len(self.names)
+            )
+
+    def get(self, key):
+        with self.lock:
+            return self.by_stamp[key]
+
+
+def pose_matrix(msg: PoseStamped) -> np.ndarray:
+    p, q = msg.pose.position, msg.pose.orientation
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    T[:3, 3] = [p.x, p.y, p.z]
+    return T
+
+
+def start_graph(launch_node, ros_client, cameras=CAMERA_NAMES, **camera_params):
+    sim = launch_node("sim_node", use_sim_time=True)
+    cam = launch_node("camera_node", use_sim_time=True, cameras="[" + ",".join(cameras) + "]", **camera_params)
+    return sim, cam
+
+
+def test_four_cameras_deliver_matching_frame_sets_with_exact_geometry(launch_node, ros_client):
+    sim, cam = start_graph(launch_node, ros_client)
+    frames = Frames(ros_client, CAMERA_NAMES)
+    poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
+    wait_for(lambda: len(frames.complete()) >= 2, 90, what="two complete frame sets from all four cameras")
+    stamps = frames.complete()
+    assert stamps[-1] > stamps[0]
+    key = stamps[-1]
+    fs = frames.get(key)
+    wait_for(lambda: poses.last() is not None, 10, what="object poses")
+    blocks = [(np.array([p.position.x, p.position.y, p.position.z]),
+               Rotation.from_quat([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]))
+              for p in poses.last().poses[1:]]  # body 0 is the platform
+    platform = poses.last().poses[0].position
+
+    top_points = 0
+    for name in CAMERA_NAMES:
+        rgb = image_to_numpy(fs[name]["rgb"])
+        depth = image_to_numpy(fs[name]["depth"])
+        assert fs[name]["rgb"].encoding == "rgb8" and fs[name]["depth"].encoding == "32FC1"
+        assert rgb.shape == (128, 128, 3) and depth.shape == (128, 128)
+        info = frames.info[name]
+        K = np.array(info.k).reshape(3, 3)
+        assert info.width == 128 and info.height == 128
+        assert K[0, 2] == 64.0 and K[1, 2] == 63.0, "K carries TinyRenderer's pixel offset"
+        pts = depth_to_points(depth, K, pose_matrix(fs[name]["pose"]))
+        valid = ~np.isnan(pts[..., 2])
+        assert valid.sum() > 0.5 * valid.size
+
+        # Table top: points near z = 0, away from the props, the robot base and the table's edges.
+        p = pts[valid]
+        keep = np.abs(p[:, 2]) < 0.02
+        keep &= np.hypot(p[:, 0], p[:, 1]) > 0.2
+        keep &= (p[:, 0] > -0.35) & (p[:, 0] < 0.95) & (np.abs(p[:, 1]) < 0.85)
+        for c, _ in blocks:
+            keep &= np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) > 0.045
+        keep &= np.hypot(p[:, 0] - platform.x, p[:, 1] - platform.y) > 0.095
+        table = p[keep]
+        assert len(table) > 1500, f"{name} sees the table"
+        assert np.abs(table[:, 2]).max() < 1e-3, f"{name}: table top off by {np.abs(table[:, 2]).max() * 1e3:.2f} mm"
+
+        # Block top faces: points over a block's footprint (shrunk 5 mm), above mid-height.
+        colors = rgb[valid]
+        for k, (c, rot) in enumerate(blocks):
+            local = rot.inv().apply(p - c)
+            on_top = (np.abs(local[:, 0]) < BLOCK_M / 2 - 0.005) & (np.abs(local[:, 1]) < BLOCK_M / 2 - 0.005)
+            on_top &= p[:, 2] > 0.03
+            if on_top.any():
+                err = np.abs(p[on_top, 2] - BLOCK_M).max()
+                assert err < 2e-3, f"{name}: block{k} top face off by {err * 1e3:.2f} mm"
+                top_points += int(on_top.sum())
+                if k < 4:  # the four target blocks are red in variation 0
+                    red = colors[on_top].astype(int)
+                    assert np.all(red[:, 0] > red[:, 1] + 40), f"{name}: block{k} top is red"
+    assert top_points > 50, "the cameras see block tops"
+    assert sim.alive() and cam.alive()
+
+
+def test_wrist_camera_pose_is_forward_kinematics_at_the_frame_stamp(launch_node, ros_client):
+    import pinocchio as pin
+
+    sim, cam = start_graph(launch_node, ros_client, cameras=["wrist"], rate_hz=10.0)
+    joints = Recorder(ros_client, JointState, "/joint_states")
+    frames = Frames(ros_client, ["wrist"])
+    wait_for(lambda: len(frames.complete()) >= 1 and joints.last() is not None, 90, what="wrist frames")
+    arm = ros_client.create_publisher(JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
+    wait_subscribed(arm)
+    goal = franka.Q_READY + np.array([0.6, 0.3, -0.3, 0.4, 0.5, -0.4, 0.8])
+    t_send = stamp_to_sec(joints.last().header.stamp)
+    arm.publish(trajectory(franka.ARM_JOINTS, [(3.0, goal)]))
+    wait_for(lambda: stamp_to_sec(joints.last().header.stamp) > t_send + 3.2, 90, what="the motion to finish")
+
+    model = pin.buildModelFromUrdf(str(franka.urdf_path()))
+    data = model.createData()
+    hand = model.getFrameId(franka.HAND_FRAME)
+    mount = DEFAULT_CAMERAS["wrist"].mount_matrix()
+    q_by_stamp = {}
+    for m in joints.all():
+        d = dict(zip(m.name, m.position))
+        q_by_stamp[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = (
+            np.array([d[n] for n in franka.ARM_JOINTS]), np.array(m.velocity[:7]))
+    moving = 0
+    positions = []
+    for key in frames.complete():
+        if key not in q_by_stamp:
+            continue
+        q, dq = q_by_stamp[key]
+        qq = np.zeros(model.nq)
+        qq[:7] = q
+        pin.framesForwardKinematics(model, data, qq)
+        fk = data.oMf[hand].homogeneous @ mount
+        T = pose_matrix(frames.get(key)["wrist"]["pose"])
+        assert np.abs(T[:3, 3] - fk[:3, 3]).max() < 1e-4
+        assert np.abs(T[:3, :3] - fk[:3, :3]).max() < 1e-4
+        if np.abs(dq).max() > 0.05:
+            moving += 1
+            positions.append(T[:3, 3])
+    assert moving >= 5, f"only {moving} wrist frames while the arm moved"
+    assert np.ptp(np.array(positions), axis=0).max() > 0.05, "the wrist camera rides on the moving hand"
+    assert sim.alive() and cam.alive()
+
+
+def test_capture_service_with_one_camera(launch_node, ros_client):
+    sim, cam = start_graph(launch_node, ros_client, cameras=["front"], rate_hz=0.0)
+    frames = Frames(ros_client, ["front"])
+    capture = ros_client.create_client(Trigger, "/cameras/capture")
+    assert capture.wait_for_service(timeout_sec=60)
+
+    def call():
+        fut = capture.call_async(Trigger.Request())
+        wait_for(fut.done, 30, what="/cameras/capture")
+        return fut.result()
+
+    res = wait_for(lambda: (r := call()).success and r, 60, what="a successful capture")
+    t = float(res.message)
+    key = int(round(t * 1e9))
+    wait_for(lambda: key in frames.complete(), 30, what="the captured frame set")
+    res2 = call()
+    assert res2.success and float(res2.message) > t, "each capture is a new frame set"
+    info = frames.info["front"]
+    assert np.allclose(np.array(info.k).reshape(3, 3), DEFAULT_CAMERAS["front"].intrinsics())
+    assert ros_client.count_publishers("/cameras/wrist/color/image_raw") == 0
+    assert sim.alive() and cam.alive()
