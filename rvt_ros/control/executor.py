@@ -1,0 +1,313 @@
+"""The keyframe executor as a ROS-free state machine; executor_node only adapts it to topics.
+
+    ex = Executor(ExecutorConfig())
+    ex.joint_state(names, positions, velocities, stamp_s)   # partial messages are merged by name
+    ex.points(xyz)                                          # (N,3) m, the latest sensed cloud
+    outs = ex.action(json_text, now_s)                      # -> [Status, PathMarker, ArmGoal, ...]
+    outs = ex.tick(now_s)                                   # done detection, gripper phase
+    outs = ex.stop(now_s)                                   # jerk-limited stop, then hold
+
+An action is: validate (schema, safety) -> plan (planner.py) -> the arm trajectory -> wait until
+the trajectory time has elapsed and the joints have been still for a short hold -> the gripper goal
+-> wait until the fingers stop -> succeeded, with the remaining pose error and settled_stamp.
+Times (now_s, stamps) are the node's clock: sim time under use_sim_time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rvt_ros import schemas
+from rvt_ros.control import franka, gripper, safety
+from rvt_ros.control.ik import PandaIK
+from rvt_ros.control.planner import MotionPlanner, Plan, PlanError, PlannerConfig
+from rvt_ros.control.trajectory import JointTrajectory, TrajectoryError, stopping
+
+
+@dataclass
+class ArmGoal:
+    """A trajectory for the arm controller; times_s (N,) from the start (stamp 0 = on receipt)."""
+
+    times_s: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+    joint_names: tuple = franka.ARM_JOINTS
+
+
+@dataclass
+class HandGoal:
+    times_s: np.ndarray
+    positions: np.ndarray
+    joint_names: tuple = franka.FINGER_JOINTS
+
+
+@dataclass
+class PathMarker:
+    """The planned tool path (N,3) m in panda_link0."""
+
+    points: np.ndarray
+
+
+@dataclass
+class Status:
+    """A dict valid against msg_schemas/executor_status.schema.json."""
+
+    message: dict
+
+
+@dataclass
+class ExecutorConfig:
+    """still_rad_s / hold_s: joints slower than this for hold_s count as settled. settle_timeout_s:
+    beyond the trajectory's end, give up waiting (sim time). gripper_timeout_s likewise for the hand.
+    dry_run: plan and publish the path, move nothing."""
+
+    safety: safety.SafetyConfig = field(default_factory=safety.SafetyConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    gripper: gripper.GripperConfig = field(default_factory=gripper.GripperConfig)
+    still_rad_s: float = 0.02
+    hold_s: float = 0.15
+    settle_timeout_s: float = 5.0
+    gripper_timeout_s: float = 3.0
+    dry_run: bool = False
+
+
+@dataclass
+class _Active:
+    id: str
+    position: np.ndarray
+    quaternion: np.ndarray
+    gripper_open: bool
+    plan: Plan | None = None
+    received_wall: float = 0.0
+    start_s: float = 0.0
+    phase: str = "arm"  # arm | gripper
+    still_since: float | None = None
+    hand_start_s: float = 0.0
+    hand_end_s: float = 0.0
+    timings: dict = field(default_factory=dict)
+
+
+class Executor:
+    """See the module docstring. Not thread-safe: the node serializes calls with a lock."""
+
+    def __init__(self, config: ExecutorConfig | None = None, ik: PandaIK | None = None):
+        self.config = config or ExecutorConfig()
+        self.ik = ik or PandaIK()
+        self.planner = MotionPlanner(self.ik, self.config.planner)
+        self._pos: dict[str, float] = {}
+        self._vel: dict[str, float] = {}
+        self._cloud: np.ndarray | None = None
+        self.state = "idle"
+        self.active: _Active | None = None
+        self.last_gripper_open: bool | None = None
+        self.last_grasped: bool | None = None
+        self._last_id = ""
+
+    # ---- inputs -------------------------------------------------------------------------------
+    def joint_state(self, names, positions, velocities=None, stamp_s: float | None = None) -> None:
+        """Merge a (possibly partial) joint state by name: names (n,), positions (n,), velocities (n,) or empty."""
+        vel = list(velocities) if velocities is not None and len(velocities) == len(names) else None
+        for i, name in enumerate(names):
+            self._pos[name] = float(positions[i])
+            self._vel[name] = float(vel[i]) if vel is not None else 0.0
+
+    def points(self, xyz: np.ndarray | None) -> None:
+        self._cloud = None if xyz is None else np.asarray(xyz, dtype=float).reshape(-1, 3)
+
+    @property
+    def has_state(self) -> bool:
+        return all(j in self._pos for j in franka.ARM_JOINTS)
+
+    def q(self) -> np.ndarray:
+        return np.array([self._pos[j] for j in franka.ARM_JOINTS])
+
+    def dq(self) -> np.ndarray:
+        return np.array([self._vel.get(j, 0.0) for j in franka.ARM_JOINTS])
+
+    def fingers(self) -> tuple[np.ndarray, np.ndarray]:
+        """Finger positions (2,) m and speeds (2,) m/s; a hand that reports nothing reads as open."""
+        p = np.array([self._pos.get(j, franka.FINGER_MAX_M) for j in franka.FINGER_JOINTS])
+        v = np.array([self._vel.get(j, 0.0) for j in franka.FINGER_JOINTS])
+        return p, v
+
+    # ---- status -------------------------------------------------------------------------------
+    def _status(self, state: str, now_s: float, reason: str = "", action_id: str | None = None, **extra) -> Status:
+        self.state = state
+        if action_id is not None:
+            self._last_id = action_id
+        msg = {
+            "id": self._last_id,
+            "state": state,
+            "reason": reason,
+            "stamp": float(now_s),
+            "gripper_open": self.last_gripper_open,
+            "grasped": self.last_grasped,
+            "dry_run": bool(self.config.dry_run),
+        }
+        a = self.active
+        if a is not None:
+            msg["timings"] = {k: float(v) for k, v in a.timings.items()}
+            if a.plan is not None:
+                msg["plan"] = a.plan.kind
+        msg.update(extra)
+        return Status(schemas.validate("executor_status", msg))
+
+    def idle_status(self, now_s: float) -> Status:
+        return self._status("idle", now_s, "waiting for an action")
+
+    def _fail(self, now_s: float, reason: str, action_id: str) -> list:
+        out = [self._status("failed", now_s, reason, action_id=action_id, remaining_error=None, settled_stamp=None)]
+        self.active = None
+        return out
+
+    def _remaining_error(self) -> dict | None:
+        a = self.active
+        if a is None or not self.has_state:
+            return None
+        dp, dr = self.ik.pose_error(self.q(), a.position, a.quaternion)
+        return {"position_m": dp, "rotation_deg": dr}
+
+    # ---- actions ------------------------------------------------------------------------------
+    def action(self, text: str, now_s: float) -> list:
+        """A /rvt/action JSON text -> outputs. Anything invalid -> a failed status and no motion."""
+        wall0 = time.perf_counter()
+        try:
+            msg = schemas.parse("keyframe_action", text)
+        except schemas.SchemaError as e:
+            aid = ""
+            try:  # echo the id if the text has one, so the sender can match the failure
+                import json
+
+                aid = str(json.loads(text).get("id", ""))
+            except Exception:  # noqa: BLE001 - any garbage is just "no id"
+                pass
+            return self._fail(now_s, f"malformed action: {e}", aid)
+        aid = msg["id"]
+        if self.active is not None:
+            return [self._status("failed", now_s, f"busy: action {self.active.id!r} is still running", action_id=aid)] + [
+                self._status(self.state_of_active(), now_s, "", action_id=self.active.id)
+            ]
+        if not self.has_state:
+            return self._fail(now_s, "no /joint_states received yet", aid)
+        q0 = self.q()
+        p_now, quat_now = self.ik.forward(q0)
+        try:
+            quat = safety.check_target(msg["position"], msg["quaternion"], p_now, quat_now, self.config.safety)
+        except safety.SafetyError as e:
+            return self._fail(now_s, e.reason, aid)
+        self.active = a = _Active(aid, np.asarray(msg["position"], dtype=float), quat, bool(msg["gripper_open"]), received_wall=wall0)
+        out = [self._status("planning", now_s, action_id=aid)]
+        finger_now = float(np.mean(self.fingers()[0]))
+        try:
+            plan = self.planner.plan(
+                q0, a.position, quat, ignore_collisions=bool(msg["ignore_collisions"]), cloud=self._cloud, finger_m=finger_now
+            )
+            safety.check_trajectory(plan.trajectory.positions, plan.trajectory.velocities)
+        except (PlanError, safety.SafetyError) as e:
+            return out + self._fail(now_s, e.reason, aid)
+        a.plan = plan
+        a.timings["planning_s"] = plan.planning_s
+        out.append(PathMarker(plan.tool_path))
+        if self.config.dry_run:
+            a.timings["latency_s"] = time.perf_counter() - wall0
+            out.append(self._status("succeeded", now_s, "dry run: planned, not executed", remaining_error=self._remaining_error(), settled_stamp=float(now_s)))
+            self.active = None
+            return out
+        tr = plan.trajectory
+        a.start_s = float(now_s)
+        if len(tr.times_s) > 1:
+            # The first sample is the current state: the controller starts from its own set point.
+            out.append(ArmGoal(tr.times_s[1:], tr.positions[1:], tr.velocities[1:], tr.accelerations[1:]))
+        a.timings["latency_s"] = time.perf_counter() - wall0
+        out.append(self._status("executing", now_s))
+        return out
+
+    def state_of_active(self) -> str:
+        return "executing" if self.active is not None and self.active.plan is not None else "planning"
+
+    # ---- progress -----------------------------------------------------------------------------
+    def tick(self, now_s: float) -> list:
+        """Advance done detection; returns outputs (hand goal, final status) when something changes."""
+        a = self.active
+        if a is None or a.plan is None:
+            return []
+        cfg = self.config
+        if a.phase == "arm":
+            end = a.start_s + a.plan.trajectory.duration_s
+            if now_s < end:
+                return []
+            if np.max(np.abs(self.dq())) < cfg.still_rad_s:
+                if a.still_since is None:
+                    a.still_since = now_s
+            else:
+                a.still_since = None
+            settled = a.still_since is not None and now_s - a.still_since >= cfg.hold_s
+            if not settled and now_s - end < cfg.settle_timeout_s:
+                return []
+            if not settled:
+                err = self._remaining_error()
+                return self._fail_keep(now_s, f"arm did not settle within {cfg.settle_timeout_s} s of the trajectory end", err)
+            a.timings["execution_s"] = now_s - a.start_s
+            finger_p, _ = self.fingers()
+            times, pos = gripper.command(a.gripper_open, float(np.mean(finger_p)), cfg.gripper)
+            a.phase = "gripper"
+            a.hand_start_s = now_s
+            a.hand_end_s = now_s + float(times[-1])
+            a.still_since = None
+            self.last_gripper_open = a.gripper_open
+            return [HandGoal(times, pos)]
+        # gripper phase: the travel time has passed and the fingers have stopped (or timed out)
+        if now_s < a.hand_end_s and not (not a.gripper_open and now_s - a.hand_start_s > 0.2 and self._fingers_still()):
+            return []
+        if self._fingers_still():
+            if a.still_since is None:
+                a.still_since = now_s
+        else:
+            a.still_since = None
+        settled = a.still_since is not None and now_s - a.still_since >= cfg.hold_s
+        if not settled and now_s - a.hand_end_s < cfg.gripper_timeout_s:
+            return []
+        p, v = self.fingers()
+        self.last_grasped = (not a.gripper_open) and gripper.grasped(p, np.zeros(2), cfg.gripper)
+        a.timings["execution_s"] = now_s - a.start_s
+        out = [self._status("succeeded", now_s, "", remaining_error=self._remaining_error(), settled_stamp=float(now_s))]
+        self.active = None
+        return out
+
+    def _fingers_still(self) -> bool:
+        _, v = self.fingers()
+        return bool(np.all(np.abs(v) < self.config.gripper.still_mps))
+
+    def _fail_keep(self, now_s, reason, err) -> list:
+        out = [self._status("failed", now_s, reason, remaining_error=err, settled_stamp=None)]
+        self.active = None
+        return out
+
+    # ---- stop ---------------------------------------------------------------------------------
+    def stop(self, now_s: float) -> list:
+        """Halt at once: a jerk-limited stop from the commanded state, then hold. Returns outputs."""
+        a = self.active
+        out: list = []
+        if a is not None and a.plan is not None and a.phase == "arm" and not self.config.dry_run:
+            tr = a.plan.trajectory
+            # Start the stop from where the commanded motion will be a little later, so that the
+            # message's transport delay never makes the controller step backwards.
+            lookahead_s = 0.03
+            t = float(np.clip(now_s - a.start_s + lookahead_s, 0.0, tr.duration_s))
+            q, dq, ddq = (np.array([np.interp(t, tr.times_s, x[:, j]) for j in range(7)]) for x in (tr.positions, tr.velocities, tr.accelerations))
+            try:
+                st = stopping(q, dq, ddq)
+                pos = np.clip(st.positions, franka.Q_MIN, franka.Q_MAX)
+                out.append(ArmGoal(st.times_s + lookahead_s, pos, st.velocities, st.accelerations))
+            except TrajectoryError:
+                out.append(ArmGoal(np.array([0.2]), q[None], np.zeros((1, 7)), np.zeros((1, 7))))
+        elif a is not None and a.phase == "gripper":
+            p, _ = self.fingers()
+            out.append(HandGoal(np.array([0.05]), np.full((1, 2), float(np.mean(p)))))
+        aid = a.id if a is not None else self._last_id
+        out.append(self._status("stopped", now_s, "stop requested", action_id=aid, remaining_error=self._remaining_error()))
+        self.active = None
+        return out

@@ -1,0 +1,206 @@
+"""executor_node: keyframe actions (/rvt/action) -> arm and hand JointTrajectory goals.
+
+A thin adapter of rvt_ros.control.executor.Executor (all logic, no ROS). Subscribes /rvt/action
+(JSON, msg_schemas/keyframe_action), /joint_states (partial messages merged by name) and /rvt/points
+(PointCloud2 x, y, z float32 [+ rgb]); publishes the two trajectory topics, /executor/planned_path
+(Marker LINE_STRIP of the tool path) and /executor/status (latched JSON at each transition);
+serves /executor/stop (Trigger: jerk-limited stop, then hold).
+
+`backend` picks topic defaults: "sim" and "ros2_control" both speak the joint_trajectory_controller
+topic interface (the sim emulates it), so a real Panda only needs the controller topic parameters.
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import Point
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, PointCloud2, PointField
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from visualization_msgs.msg import Marker
+
+from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
+from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.control.planner import PlannerConfig
+from rvt_ros.control.safety import SafetyConfig
+from rvt_ros.control.trajectory import Limits
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, json_msg, run
+from rvt_ros.perception.workspace import Workspace
+
+BACKENDS = {
+    "sim": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),
+    "ros2_control": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),
+}
+
+_FLOAT_TYPES = {PointField.FLOAT32: "f4", PointField.FLOAT64: "f8"}
+
+
+def cloud_xyz(msg: PointCloud2) -> np.ndarray:
+    """PointCloud2 with float x, y, z fields (any offsets/point_step) -> (N, 3) float, NaN rows dropped."""
+    fields = {f.name: f for f in msg.fields}
+    if not all(k in fields for k in "xyz"):
+        raise ValueError(f"PointCloud2 without x, y, z fields: {sorted(fields)}")
+    order = ">" if msg.is_bigendian else "<"
+    try:
+        fmts = [order + _FLOAT_TYPES[fields[k].datatype] for k in "xyz"]
+    except KeyError:
+        raise ValueError("PointCloud2 x, y, z must be float32 or float64") from None
+    dtype = np.dtype({"names": list("xyz"), "formats": fmts, "offsets": [fields[k].offset for k in "xyz"], "itemsize": msg.point_step})
+    n = msg.width * msg.height
+    raw = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, memoryview)) else msg.data, dtype=np.uint8)
+    if len(raw) < n * msg.point_step:
+        raise ValueError(f"PointCloud2 data is {len(raw)} bytes, expected {n * msg.point_step}")
+    rec = raw[: n * msg.point_step].view(dtype)
+    xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(float)
+    return xyz[np.all(np.isfinite(xyz), axis=1)]
+
+
+def _duration(t: float) -> Duration:
+    ns = int(round(t * 1e9))
+    return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class ExecutorNode(Node):
+    def __init__(self):
+        super().__init__("executor_node")
+        P = self.declare_parameter
+        P("backend", "sim")
+        P("arm_topic", "")
+        P("hand_topic", "")
+        P("action_topic", "/rvt/action")
+        P("joint_states_topic", "/joint_states")
+        P("points_topic", "/rvt/points")
+        P("dry_run", False)
+        P("speed_scale", 0.5)
+        P("accel_scale", 0.3)
+        P("jerk_scale", 0.05)
+        P("workspace_center", list(Workspace.sim_table().center))
+        P("workspace_size", Workspace.sim_table().size)
+        P("workspace_margin_m", 0.05)
+        P("max_translation_m", 0.6)
+        P("max_rotation_deg", 180.0)
+        P("approach_m", 0.08)
+        P("safe_height_m", 0.35)
+        P("send_accelerations", False)
+        P("tick_hz", 100.0)
+        g = lambda k: self.get_parameter(k).value  # noqa: E731
+
+        backend = g("backend")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {backend!r}")
+        arm_topic = g("arm_topic") or BACKENDS[backend][0]
+        hand_topic = g("hand_topic") or BACKENDS[backend][1]
+        limits = Limits(speed_scale=g("speed_scale"), accel_scale=g("accel_scale"), jerk_scale=g("jerk_scale"))
+        cfg = ExecutorConfig(
+            safety=SafetyConfig(
+                workspace=Workspace(center=tuple(g("workspace_center")), size=g("workspace_size")),
+                margin_m=g("workspace_margin_m"),
+                max_translation_m=g("max_translation_m"),
+                max_rotation_deg=g("max_rotation_deg"),
+            ),
+            planner=PlannerConfig(approach_m=g("approach_m"), safe_height_m=g("safe_height_m"), limits=limits),
+            dry_run=bool(g("dry_run")),
+        )
+        self.send_acc = bool(g("send_accelerations"))
+        self.ex = Executor(cfg)
+        self.lock = threading.Lock()
+        cb = ReentrantCallbackGroup()
+        self.pub_arm = self.create_publisher(JointTrajectory, arm_topic, RELIABLE)
+        self.pub_hand = self.create_publisher(JointTrajectory, hand_topic, RELIABLE)
+        self.pub_status = self.create_publisher(String, "/executor/status", LATCHED)
+        self.pub_path = self.create_publisher(Marker, "/executor/planned_path", RELIABLE)
+        self.create_subscription(String, g("action_topic"), self.on_action, RELIABLE, callback_group=cb)
+        self.create_subscription(JointState, g("joint_states_topic"), self.on_joints, RELIABLE, callback_group=cb)
+        self.create_subscription(PointCloud2, g("points_topic"), self.on_points, RELIABLE_SHALLOW, callback_group=cb)
+        self.create_service(Trigger, "/executor/stop", self.on_stop, callback_group=cb)
+        self.create_timer(1.0 / g("tick_hz"), self.on_tick, callback_group=cb)
+        self.emit([self.ex.idle_status(self.now())])
+        self.get_logger().info(f"executor ready: backend {backend}, arm {arm_topic}, hand {hand_topic}, dry_run {cfg.dry_run}")
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # --- inputs ---------------------------------------------------------------------------------
+    def on_joints(self, msg: JointState) -> None:
+        self.ex.joint_state(list(msg.name), list(msg.position), list(msg.velocity))
+
+    def on_points(self, msg: PointCloud2) -> None:
+        try:
+            self.ex.points(cloud_xyz(msg))
+        except ValueError as e:
+            self.get_logger().error(f"ignored /rvt/points: {e}")
+
+    def on_action(self, msg: String) -> None:
+        with self.lock:
+            outs = self.ex.action(msg.data, self.now())
+        self.emit(outs)
+
+    def on_tick(self) -> None:
+        if not self.lock.acquire(blocking=False):
+            return  # planning in progress
+        try:
+            outs = self.ex.tick(self.now())
+        finally:
+            self.lock.release()
+        self.emit(outs)
+
+    def on_stop(self, request, response):
+        with self.lock:
+            outs = self.ex.stop(self.now())
+        self.emit(outs)
+        response.success, response.message = True, "stopped and holding"
+        return response
+
+    # --- outputs --------------------------------------------------------------------------------
+    def emit(self, outs: list) -> None:
+        for o in outs:
+            if isinstance(o, ArmGoal):
+                self.pub_arm.publish(self._trajectory(o.joint_names, o.times_s, o.positions, o.velocities, o.accelerations if self.send_acc else None))
+            elif isinstance(o, HandGoal):
+                self.pub_hand.publish(self._trajectory(o.joint_names, o.times_s, o.positions))
+            elif isinstance(o, PathMarker):
+                self.pub_path.publish(self._marker(o.points))
+            elif isinstance(o, Status):
+                m = o.message
+                if m["state"] in ("failed", "stopped"):
+                    self.get_logger().warn(f"action {m['id']!r}: {m['state']}: {m['reason']}")
+                self.pub_status.publish(json_msg("executor_status", m))
+
+    @staticmethod
+    def _trajectory(names, times, positions, velocities=None, accelerations=None) -> JointTrajectory:
+        msg = JointTrajectory()  # header stamp 0: start on receipt
+        msg.joint_names = list(names)
+        for i, t in enumerate(times):
+            p = JointTrajectoryPoint()
+            p.positions = positions[i].tolist()
+            if velocities is not None:
+                p.velocities = velocities[i].tolist()
+            if accelerations is not None:
+                p.accelerations = accelerations[i].tolist()
+            p.time_from_start = _duration(float(t))
+            msg.points.append(p)
+        return msg
+
+    def _marker(self, points: np.ndarray) -> Marker:
+        m = Marker()
+        m.header.frame_id = BASE_FRAME
+        m.header.stamp = self.get_clock().now().to_msg()
+        m.ns, m.id, m.type, m.action = "executor", 0, Marker.LINE_STRIP, Marker.ADD
+        m.scale.x = 0.005
+        m.color.r, m.color.g, m.color.b, m.color.a = 0.1, 0.8, 0.2, 1.0
+        m.pose.orientation.w = 1.0
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points]
+        return m
+
+
+def main(args=None):
+    run(ExecutorNode, args)
+
+
+if __name__ == "__main__":
+    main()

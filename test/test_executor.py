@@ -1,0 +1,150 @@
+"""The ROS-free Executor state machine, closed around the sim's own trajectory controllers (a robot
+that tracks its set point perfectly): transitions, done detection, invalid actions, stop, dry run,
+partial joint states."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rvt_ros import schemas
+from rvt_ros.control import franka
+from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
+from rvt_ros.control.safety import SafetyConfig
+from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController
+
+DOWN = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat().tolist()
+
+
+class Loop:
+    """Executor + two set-point controllers; the 'measured' state is the set point (sim time)."""
+
+    def __init__(self, ex: Executor, finger_stop_m: float | None = None):
+        self.ex = ex
+        self.arm = JointTrajectoryController(ARM, franka.Q_READY)
+        self.hand = JointTrajectoryController(HAND, np.full(2, franka.FINGER_MAX_M))
+        self.t = 0.0
+        self.finger_stop_m = finger_stop_m  # an object between the fingers stops them here
+        self.outs: list = []
+        self.feed()
+
+    def feed(self):
+        q, dq = self.arm.sample(self.t)
+        f, df = self.hand.sample(self.t)
+        if self.finger_stop_m is not None and f[0] <= self.finger_stop_m:
+            f, df = np.full(2, self.finger_stop_m), np.zeros(2)
+        self.ex.joint_state(list(franka.ARM_JOINTS), q, dq)
+        self.ex.joint_state(list(franka.FINGER_JOINTS), f, df)  # a separate, partial message
+
+    def handle(self, outs):
+        self.outs += outs
+        for o in outs:
+            if isinstance(o, ArmGoal):
+                self.arm.submit(o.joint_names, o.times_s, o.positions, o.velocities, now_s=self.t)
+            elif isinstance(o, HandGoal):
+                self.hand.submit(o.joint_names, o.times_s, o.positions, now_s=self.t)
+
+    def act(self, **fields):
+        msg = {"id": "a1", "stamp": self.t, "position": [0.5, 0.1, 0.2], "quaternion": DOWN,
+               "gripper_open": True, "ignore_collisions": True, "source": "test"}
+        msg.update(fields)
+        self.handle(self.ex.action(json.dumps(msg), self.t))
+
+    def run(self, until_s: float, dt: float = 0.01):
+        end = self.t + until_s
+        while self.t < end and self.ex.active is not None:
+            self.t += dt
+            self.feed()
+            self.handle(self.ex.tick(self.t))
+
+    def statuses(self):
+        return [o.message for o in self.outs if isinstance(o, Status)]
+
+
+@pytest.fixture(scope="module")
+def executor():
+    return Executor(ExecutorConfig())
+
+
+def test_valid_action_runs_to_success(executor):
+    loop = Loop(executor)
+    loop.act(id="go", position=[0.5, 0.15, 0.15])
+    loop.run(20.0)
+    states = [s["state"] for s in loop.statuses()]
+    assert states == ["planning", "executing", "succeeded"]
+    final = loop.statuses()[-1]
+    schemas.validate("executor_status", final)
+    assert final["id"] == "go" and final["remaining_error"]["position_m"] < 0.005
+    assert final["remaining_error"]["rotation_deg"] < 3.0
+    assert final["settled_stamp"] >= final["timings"]["execution_s"]
+    assert any(isinstance(o, PathMarker) for o in loop.outs)
+    assert final["gripper_open"] is True and final["grasped"] is False
+
+
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        ("{not json", "malformed action"),
+        (json.dumps({"id": "x", "stamp": 0}), "malformed action"),
+        ('{"id": "n", "stamp": 0, "position": [NaN, 0, 0.2], "quaternion": [1, 0, 0, 0], "gripper_open": true, "ignore_collisions": true}', "NaN"),
+        (json.dumps({"id": "o", "stamp": 0, "position": [1.5, 0, 0.2], "quaternion": DOWN, "gripper_open": True, "ignore_collisions": True}), "outside the workspace"),
+        (json.dumps({"id": "u", "stamp": 0, "position": [0.3, 0, 0.0], "quaternion": [0, 0, 0, 1], "gripper_open": True, "ignore_collisions": True}), "unreachable"),
+        (json.dumps({"id": "j", "stamp": 0, "position": [0.8, 0.3, 0.05], "quaternion": DOWN, "gripper_open": True, "ignore_collisions": True}), "translation jump"),
+    ],
+)
+def test_invalid_actions_fail_with_reason_and_no_motion(executor, text, reason):
+    loop = Loop(executor)
+    loop.handle(executor.action(text, 0.0))
+    assert not any(isinstance(o, (ArmGoal, HandGoal)) for o in loop.outs)
+    final = loop.statuses()[-1]
+    assert final["state"] == "failed" and reason in final["reason"], final
+    assert executor.active is None
+
+
+def test_close_on_an_object_reports_grasped(executor):
+    loop = Loop(executor, finger_stop_m=0.025)
+    loop.act(id="close", position=[0.45, 0.0, 0.2], gripper_open=False)
+    loop.run(20.0)
+    final = loop.statuses()[-1]
+    assert final["state"] == "succeeded" and final["grasped"] is True and final["gripper_open"] is False
+    hand = [o for o in loop.outs if isinstance(o, HandGoal)]
+    assert len(hand) == 1 and np.allclose(hand[0].positions, 0.0)
+
+
+def test_stop_halts_with_a_stop_trajectory(executor):
+    loop = Loop(executor)
+    loop.act(id="long", position=[0.6, -0.25, 0.1])
+    loop.run(0.4)  # mid-motion
+    assert executor.active is not None
+    q_before, dq_before = loop.arm.sample(loop.t)
+    assert np.max(np.abs(dq_before)) > 0.05
+    loop.handle(executor.stop(loop.t))
+    assert loop.statuses()[-1]["state"] == "stopped"
+    stop = [o for o in loop.outs if isinstance(o, ArmGoal)][-1]
+    assert stop.times_s[-1] < 1.0 and np.allclose(stop.velocities[-1], 0.0, atol=1e-6)
+    # after the stop trajectory the set point holds
+    q_end, dq_end = loop.arm.sample(loop.t + 2.0)
+    assert np.allclose(dq_end, 0.0) and np.allclose(loop.arm.sample(loop.t + 3.0)[0], q_end)
+    assert np.max(np.abs(q_end - q_before)) < 0.3
+
+
+def test_dry_run_plans_without_motion():
+    ex = Executor(ExecutorConfig(dry_run=True))
+    loop = Loop(ex)
+    loop.act(id="dry", position=[0.5, 0.15, 0.15])
+    assert not any(isinstance(o, (ArmGoal, HandGoal)) for o in loop.outs)
+    assert any(isinstance(o, PathMarker) for o in loop.outs)
+    final = loop.statuses()[-1]
+    assert final["state"] == "succeeded" and "dry run" in final["reason"] and final["dry_run"] is True
+
+
+def test_partial_joint_states_are_merged_by_name():
+    ex = Executor(ExecutorConfig(safety=SafetyConfig()))
+    assert not ex.has_state
+    ex.joint_state(list(franka.ARM_JOINTS[:4]), franka.Q_READY[:4], [])
+    assert not ex.has_state
+    ex.joint_state(["panda_finger_joint1", *franka.ARM_JOINTS[4:]][::-1], [*franka.Q_READY[4:][::-1], 0.01], [])
+    assert ex.has_state and np.allclose(ex.q(), franka.Q_READY)
+    assert ex.fingers()[0][0] == pytest.approx(0.01)
