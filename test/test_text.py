@@ -1,0 +1,92 @@
+"""Text encoders: the offline MiniLM default, command validation, caching, the optional CLIP extra."""
+import importlib.util
+import time
+
+import pytest
+import torch
+
+from rvt_ros.policy.text import (
+    ClipRN50Encoder,
+    MiniLMEncoder,
+    TextEncoderError,
+    make_text_encoder,
+    minilm_model_dir,
+    validate_command,
+)
+
+
+@pytest.fixture(scope="module")
+def minilm():
+    return MiniLMEncoder()
+
+
+def test_model_files_come_from_the_package():
+    d = minilm_model_dir()
+    assert (d / "model.safetensors").is_file() and (d / "tokenizer.json").is_file()
+
+
+def test_minilm_tokens_and_mask(minilm):
+    e = minilm.encode("  open the top drawer ")
+    assert e.tokens.shape == (77, 384) and e.tokens.dtype == torch.float32
+    assert e.mask.shape == (77,) and e.mask.dtype == torch.bool
+    n = int(e.mask.sum())
+    assert n == len(minilm.tokenizer("open the top drawer")["input_ids"])  # [CLS] ... [SEP]
+    assert bool(e.mask[:n].all()) and not bool(e.mask[n:].any())
+    assert torch.all(e.tokens[n:] == 0) and e.tokens[:n].abs().sum() > 0
+    other = minilm.encode("push the red button")
+    assert not torch.allclose(e.tokens, other.tokens)
+    tokens, mask = minilm.encode_batch(["open the top drawer", "push the red button"])
+    assert tokens.shape == (2, 77, 384) and mask.shape == (2, 77)
+    torch.testing.assert_close(tokens[0], e.tokens)
+
+
+def test_repeated_commands_are_cached(minilm):
+    minilm.encode("stack the blocks")
+    hits, misses = minilm.cache_hits, minilm.cache_misses
+    a = minilm.encode("stack the blocks")
+    b = minilm.encode("  stack the blocks")  # same command after stripping
+    assert minilm.cache_hits == hits + 2 and minilm.cache_misses == misses
+    a.tokens.zero_()  # callers get copies: the cache cannot be corrupted
+    assert torch.equal(b.tokens, minilm.encode("stack the blocks").tokens) and b.tokens.abs().sum() > 0
+
+
+@pytest.mark.parametrize("bad", ["", "   ", "x" * 300, "open\nthe drawer", "push\x00", "tab\there", 42, None])
+def test_bad_commands_are_rejected(minilm, bad):
+    with pytest.raises(TextEncoderError):
+        minilm.encode(bad)
+
+
+def test_too_many_tokens_is_rejected(minilm):
+    command = " ".join(["xq"] * 80)  # < 256 characters, > 77 word pieces
+    assert len(command) <= 256
+    with pytest.raises(TextEncoderError, match="tokens"):
+        minilm.encode(command)
+
+
+def test_validate_command():
+    assert validate_command("  push the button ") == "push the button"
+    assert validate_command("put the cup in the café") == "put the cup in the café"
+
+
+def test_clip_missing_weights_is_a_clear_error(tmp_path):
+    with pytest.raises(TextEncoderError, match="weights file"):
+        ClipRN50Encoder(tmp_path / "RN50.pt")
+    with pytest.raises(TextEncoderError, match="weights file"):
+        make_text_encoder({"name": "clip-rn50"})
+
+
+@pytest.mark.skipif(importlib.util.find_spec("open_clip") is not None, reason="open_clip is installed")
+def test_clip_without_open_clip_is_a_clear_error(tmp_path):
+    weights = tmp_path / "RN50.pt"
+    weights.write_bytes(b"not really weights")
+    with pytest.raises(TextEncoderError, match="open_clip"):
+        ClipRN50Encoder(weights)
+
+
+def test_make_text_encoder(minilm):
+    with pytest.raises(TextEncoderError, match="unknown"):
+        make_text_encoder("bert-large")
+    enc = make_text_encoder(minilm.to_config())
+    assert enc.to_config() == {"name": "minilm", "token_dim": 384, "max_tokens": 77}
+    with pytest.raises(TextEncoderError, match="384"):
+        make_text_encoder({"name": "minilm", "token_dim": 512})
