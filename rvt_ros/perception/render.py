@@ -336,7 +336,7 @@ def stack_views(views) -> np.ndarray:
 
 def unstack_views(image: np.ndarray, num_views: int = len(VIEWS)) -> torch.Tensor:
     """(V*S, S, 7) (a decoded 32FC7 /rvt/virtual_views image) -> (V, 7, S, S) float32 tensor."""
-    a = torch.as_tensor(np.ascontiguousarray(image, dtype=np.float32))
+    a = torch.tensor(np.asarray(image, dtype=np.float32))  # a copy: decoded message buffers are read-only
     H, S, C = a.shape
     if H != num_views * S:
         raise ValueError(f"virtual views image is {H}x{S}; expected height {num_views} x width")

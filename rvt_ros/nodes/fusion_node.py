@@ -1,0 +1,271 @@
+"""fusion_node: camera topics -> fused cloud + RVT virtual views.
+
+Subscribes, for each name in `cameras`: /cameras/<name>/color/image_raw (rgb8),
+/cameras/<name>/depth/image_raw (32FC1 m or 16UC1 mm), /cameras/<name>/camera_info and
+/cameras/<name>/pose (PoseStamped base <- optical; both latched).
+Publishes, each stamped with the frame set's stamp (its oldest image):
+- /rvt/points (PointCloud2 x, y, z, rgb in panda_link0);
+- /rvt/virtual_views (Image 32FC7, the 5 views stacked vertically in VIEWS order: height 5*S,
+  width S) and /rvt/virtual_views/rgb (rgb8, the views' RGB side by side: height S, width 5*S),
+  both rendered only while someone subscribes;
+- /rvt/virtual_views/config (latched String JSON: OrthoRenderer.to_config(), schema
+  virtual_views_config) so a policy can refuse views that don't match its checkpoint;
+- /fusion/status (latched String JSON, schema fusion_status) on every frame set and every second.
+
+Renderer settings: from `checkpoint` (a directory whose config.json has a "renderer" key holding
+OrthoRenderer.to_config(), and optionally "cameras") when set, else from image_size,
+workspace_center, workspace_size and splat_radius_px. A bad checkpoint is logged as an error and
+reported on /fusion/status (state error); the node then fuses nothing.
+Frame sets: see rvt_ros.perception.fusion.FrameSetAssembler (slop_s, stale_after_s, allow_partial).
+Staleness compares stamps with this node's clock: run it with use_sim_time under the sim.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from geometry_msgs.msg import PoseStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from std_msgs.msg import String
+
+from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, json_msg, numpy_to_image, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.nodes.pointcloud import points_to_cloud
+from rvt_ros.perception.fusion import FrameSet, FrameSetAssembler, fuse
+from rvt_ros.perception.render import OrthoRenderer, rgb_mosaic, stack_views
+from rvt_ros.perception.workspace import Workspace
+
+DEFAULT_CAMERAS = ["front", "left_shoulder", "right_shoulder", "wrist"]
+
+
+def renderer_from_checkpoint(path: str) -> tuple[OrthoRenderer, list[str] | None]:
+    """<checkpoint>/config.json -> (OrthoRenderer.from_config(config["renderer"]), config.get("cameras")).
+    Raises ValueError with a reason a person can act on."""
+    config_path = Path(path) / "config.json"
+    if not config_path.is_file():
+        raise ValueError(f"checkpoint {path!r}: no config.json there")
+    try:
+        config = json.loads(config_path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"checkpoint {path!r}: config.json is not readable JSON: {e}") from None
+    if not isinstance(config, dict) or "renderer" not in config:
+        raise ValueError(f"checkpoint {path!r}: config.json has no 'renderer' key")
+    renderer = OrthoRenderer.from_config(config["renderer"])
+    cameras = config.get("cameras")
+    if cameras is not None and (not isinstance(cameras, list) or not all(isinstance(c, str) for c in cameras) or not cameras):
+        raise ValueError(f"checkpoint {path!r}: 'cameras' must be a non-empty list of names, got {cameras!r}")
+    return renderer, cameras
+
+
+def pose_to_matrix(msg: PoseStamped) -> np.ndarray:
+    p, q = msg.pose.position, msg.pose.orientation
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    T[:3, 3] = (p.x, p.y, p.z)
+    return T
+
+
+class FusionNode(Node):
+    def __init__(self):
+        super().__init__("fusion_node")
+        self.declare_parameter("cameras", DEFAULT_CAMERAS)
+        self.declare_parameter("checkpoint", "")
+        self.declare_parameter("image_size", 220)
+        self.declare_parameter("workspace_center", list(Workspace.sim_table().center))
+        self.declare_parameter("workspace_size", Workspace.sim_table().size)
+        self.declare_parameter("splat_radius_px", 0)
+        self.declare_parameter("slop_s", 0.01)
+        self.declare_parameter("stale_after_s", 1.0)
+        self.declare_parameter("allow_partial", False)
+        self.declare_parameter("voxel_size_m", 0.0)
+        self.declare_parameter("device", "cpu")
+        # One thread: the machine is shared with physics, cameras and the policy.
+        self.declare_parameter("torch_threads", 1)
+        p = lambda name: self.get_parameter(name).value  # noqa: E731
+
+        self.pub_status = self.create_publisher(String, "/fusion/status", LATCHED)
+        self.last = {"state": "waiting", "message": "starting", "frame_set_stamp": None, "missing": [], "points": 0, "fuse_ms": None, "render_ms": None, "views_published": False}
+        self.cam_points: dict[str, int] = {}
+        self.lock = threading.Lock()
+        self.error = None
+        if int(p("torch_threads")) > 0:
+            torch.set_num_threads(int(p("torch_threads")))
+        self.device = torch.device(p("device"))
+        self.voxel_size_m = float(p("voxel_size_m"))
+
+        cameras = list(p("cameras"))
+        try:
+            if p("checkpoint"):
+                self.renderer, ckpt_cameras = renderer_from_checkpoint(p("checkpoint"))
+                if ckpt_cameras and ckpt_cameras != cameras:
+                    self.get_logger().info(f"cameras from the checkpoint: {ckpt_cameras} (parameter said {cameras})")
+                    cameras = ckpt_cameras
+            else:
+                ws = Workspace(tuple(float(c) for c in p("workspace_center")), float(p("workspace_size")))
+                self.renderer = OrthoRenderer(ws, image_size=int(p("image_size")), splat_radius_px=int(p("splat_radius_px")))
+            self.assembler = FrameSetAssembler(cameras, slop_s=float(p("slop_s")), stale_after_s=float(p("stale_after_s")), allow_partial=bool(p("allow_partial")))
+        except (ValueError, TypeError) as e:
+            self.error = str(e)
+            self.get_logger().error(f"fusion_node cannot start fusing: {e}")
+            self.cameras = cameras
+            self.publish_status("error", self.error)
+            return
+        self.cameras = cameras
+
+        self.pub_points = self.create_publisher(PointCloud2, "/rvt/points", RELIABLE_SHALLOW)
+        self.pub_views = self.create_publisher(Image, "/rvt/virtual_views", RELIABLE_SHALLOW)
+        self.pub_rgb = self.create_publisher(Image, "/rvt/virtual_views/rgb", RELIABLE_SHALLOW)
+        self.pub_config = self.create_publisher(String, "/rvt/virtual_views/config", LATCHED)
+        self.pub_config.publish(json_msg("virtual_views_config", self.renderer.to_config()))
+
+        # All camera callbacks in one mutually exclusive group: a frame set is fused inline, in order.
+        group = MutuallyExclusiveCallbackGroup()
+        for name in cameras:
+            base = f"/cameras/{name}"
+            self.create_subscription(Image, f"{base}/color/image_raw", lambda m, n=name: self.on_image(n, "color", m), RELIABLE, callback_group=group)
+            self.create_subscription(Image, f"{base}/depth/image_raw", lambda m, n=name: self.on_image(n, "depth", m), RELIABLE, callback_group=group)
+            self.create_subscription(CameraInfo, f"{base}/camera_info", lambda m, n=name: self.on_info(n, m), LATCHED, callback_group=group)
+            self.create_subscription(PoseStamped, f"{base}/pose", lambda m, n=name: self.on_pose(n, m), LATCHED, callback_group=group)
+        self.create_timer(1.0, self.on_timer, callback_group=MutuallyExclusiveCallbackGroup())
+        self.get_logger().info(f"fusing {cameras} into {self.renderer}")
+        self.publish_status("waiting", self.assembler.health()["message"])
+
+    # ---------------------------------------------------------------- helpers
+    def now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def publish_status(self, state: str, message: str) -> None:
+        self.last.update(state=state, message=message)
+        now = self.now_s()
+        if self.error is None:
+            with self.lock:
+                health = self.assembler.health(now)
+            cameras = health["cameras"]
+        else:
+            cameras = {n: {"state": "missing", "last_stamp": None, "age_s": None} for n in self.cameras}
+        for name, c in cameras.items():
+            if name in self.cam_points:
+                c["points"] = self.cam_points[name]
+        msg = {
+            "stamp": now,
+            **self.last,
+            "cameras": cameras,
+            "frame_sets": 0 if self.error else self.assembler.emitted,
+            "dropped_stale": 0 if self.error else self.assembler.dropped_stale,
+        }
+        self.pub_status.publish(json_msg("fusion_status", msg))
+
+    # ---------------------------------------------------------------- callbacks
+    def on_info(self, name: str, msg: CameraInfo) -> None:
+        K = np.asarray(msg.k, dtype=float).reshape(3, 3)
+        if not (K[0, 0] > 0 and K[1, 1] > 0):
+            self.get_logger().error(f"{name}: camera_info has no intrinsics (K = {K.tolist()}); ignored")
+            return
+        with self.lock:
+            self.assembler.set_intrinsics(name, K)
+        self.try_fuse()
+
+    def on_pose(self, name: str, msg: PoseStamped) -> None:
+        if msg.header.frame_id and msg.header.frame_id != BASE_FRAME:
+            self.get_logger().error(f"{name}: pose is in frame {msg.header.frame_id!r}, need {BASE_FRAME!r}; ignored", throttle_duration_sec=5.0)
+            return
+        with self.lock:
+            self.assembler.add_pose(name, stamp_to_sec(msg.header.stamp), pose_to_matrix(msg))
+        self.try_fuse()
+
+    def on_image(self, name: str, kind: str, msg: Image) -> None:
+        want = ("rgb8",) if kind == "color" else ("32FC1", "16UC1")
+        if msg.encoding not in want:
+            self.get_logger().error(f"{name} {kind}: encoding {msg.encoding!r} not supported (need {' or '.join(want)})", throttle_duration_sec=5.0)
+            return
+        try:
+            array = image_to_numpy(msg)
+        except ValueError as e:
+            self.get_logger().error(f"{name} {kind}: {e}", throttle_duration_sec=5.0)
+            return
+        stamp, now = stamp_to_sec(msg.header.stamp), self.now_s()
+        with self.lock:
+            (self.assembler.add_color if kind == "color" else self.assembler.add_depth)(name, stamp, array, now)
+        self.try_fuse()
+
+    def on_timer(self) -> None:
+        now = self.now_s()
+        with self.lock:
+            self.assembler.note_time(now)
+            health = self.assembler.health(now)
+        if health["state"] != "ok":  # a camera problem outranks the last frame set's state
+            self.get_logger().warning(health["message"], throttle_duration_sec=5.0)
+            self.publish_status(health["state"], health["message"])
+        elif self.last["state"] == "waiting":
+            self.publish_status("waiting", "cameras ok, waiting for a synchronized frame set")
+        else:
+            self.publish_status(self.last["state"], self.last["message"])
+
+    # ---------------------------------------------------------------- fusion
+    def try_fuse(self) -> None:
+        with self.lock:
+            dropped = self.assembler.dropped_stale
+            frame_set = self.assembler.pop(self.now_s())
+            if self.assembler.dropped_stale > dropped:
+                self.get_logger().warning(
+                    f"dropped a frame set older than {self.assembler.stale_after_s} s (clock {self.now_s():.3f}); "
+                    "are the camera stamps on this node's clock (use_sim_time)?",
+                    throttle_duration_sec=5.0,
+                )
+        if frame_set is not None:
+            self.process(frame_set)
+
+    def process(self, frame_set: FrameSet) -> None:
+        stamp = sec_to_stamp(frame_set.stamp)
+        self.last.update(frame_set_stamp=frame_set.stamp, missing=list(frame_set.missing))
+        t0 = time.perf_counter()
+        try:
+            cloud = fuse(frame_set.frames, self.renderer.workspace, self.voxel_size_m)
+        except ValueError as e:
+            self.get_logger().error(f"frame set at {frame_set.stamp:.3f} not fused: {e}", throttle_duration_sec=5.0)
+            self.publish_status("error", str(e))
+            return
+        fuse_ms = (time.perf_counter() - t0) * 1e3
+        self.cam_points = dict(cloud.per_camera)
+        self.last.update(points=len(cloud), fuse_ms=round(fuse_ms, 3))
+        if len(cloud) == 0:
+            empty = [n for n, k in cloud.per_camera.items() if k == 0]
+            message = f"frame set at {frame_set.stamp:.3f}: no point inside the workspace (no return or outside the cube: {', '.join(empty)}); nothing published"
+            self.get_logger().warning(message, throttle_duration_sec=5.0)
+            self.last.update(render_ms=None, views_published=False)
+            self.publish_status("empty", message)
+            return
+        self.pub_points.publish(points_to_cloud(cloud.points, cloud.colors, stamp, BASE_FRAME))
+
+        want_views = self.pub_views.get_subscription_count() > 0
+        want_rgb = self.pub_rgb.get_subscription_count() > 0
+        render_ms = None
+        if want_views or want_rgb:
+            t0 = time.perf_counter()
+            points = torch.from_numpy(cloud.points).to(self.device)
+            views = self.renderer.render(points, torch.from_numpy(cloud.colors).to(self.device)).cpu()
+            render_ms = round((time.perf_counter() - t0) * 1e3, 3)
+            if want_views:
+                self.pub_views.publish(numpy_to_image(stack_views(views), f"32FC{views.shape[1]}", stamp, BASE_FRAME))
+            if want_rgb:
+                self.pub_rgb.publish(numpy_to_image(rgb_mosaic(views), "rgb8", stamp, BASE_FRAME))
+        self.last.update(render_ms=render_ms, views_published=want_views)
+        if frame_set.partial:
+            self.publish_status("partial", f"fused without {', '.join(frame_set.missing)}")
+        else:
+            self.publish_status("ok", f"fused {len(frame_set.frames)} camera(s), {len(cloud)} points")
+
+
+def main(args=None):
+    run(FusionNode, args)
+
+
+if __name__ == "__main__":
+    main()
