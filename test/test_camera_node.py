@@ -195,3 +195,41 @@ def test_capture_service_with_one_camera(launch_node, ros_client):
     assert np.allclose(np.array(info.k).reshape(3, 3), DEFAULT_CAMERAS["front"].intrinsics())
     assert ros_client.count_publishers("/cameras/wrist/color/image_raw") == 0
     assert sim.alive() and cam.alive()
+
+
+def test_mirror_follows_a_sim_reset(launch_node, ros_client):
+    """After /sim/reset with a new seed, the camera's blocks stand where the sim's new poses say."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    sim, cam = start_graph(launch_node, ros_client, cameras=["front"], rate_hz=10.0)
+    frames = Frames(ros_client, ["front"])
+    poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
+    wait_for(lambda: len(frames.complete()) >= 1, 90, what="front frames")
+    setp = ros_client.create_client(SetParameters, "/sim_node/set_parameters")
+    reset = ros_client.create_client(Trigger, "/sim/reset")
+    assert setp.wait_for_service(timeout_sec=20) and reset.wait_for_service(timeout_sec=20)
+    req = SetParameters.Request()
+    req.parameters = [Parameter(name="seed", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=3))]
+    fut = setp.call_async(req)
+    wait_for(fut.done, 20, what="set_parameters")
+    fut = reset.call_async(Trigger.Request())
+    wait_for(fut.done, 30, what="/sim/reset")
+    assert fut.result().success
+    t_reset = stamp_to_sec(poses.last().header.stamp)
+    key = wait_for(lambda: next((k for k in frames.complete() if k * 1e-9 > t_reset + 0.5), None), 60,
+                   what="a frame set after the reset")
+    blocks = {}
+    for m in poses.all():
+        if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec == key:
+            blocks = [np.array([p.position.x, p.position.y]) for p in m.poses[1:]]
+    assert blocks, "the poses of the frame's stamp"
+    fs = frames.get(key)["front"]
+    K = np.array(frames.info["front"].k).reshape(3, 3)
+    p = depth_to_points(image_to_numpy(fs["depth"]), K, pose_matrix(fs["pose"])).reshape(-1, 3)
+    tops = p[(np.abs(p[:, 2] - BLOCK_M) < 2e-3) & (np.hypot(p[:, 0], p[:, 1]) > 0.2)]  # not the robot base
+    assert len(tops) > 20
+    # Every block-top point lies on one of the new blocks.
+    d = np.min([np.hypot(tops[:, 0] - b[0], tops[:, 1] - b[1]) for b in blocks], axis=0)
+    assert np.all(d < 0.04), "the mirror shows the new layout"
+    assert cam.alive()

@@ -82,3 +82,17 @@ def test_gripper_closes_on_a_block_with_coupled_fingers(world):
     f = world.snapshot().joint_position[7:9]
     assert f == pytest.approx([0.025, 0.025], abs=2e-3), "each finger stops at half the block width"
     assert abs(f[0] - f[1]) < 1e-3
+
+
+def test_success_when_the_blocks_are_stacked(world):
+    """Teleport 2 red blocks onto the platform: the physics world settles and reports success."""
+    scene = world.scene
+    assert not scene.success()
+    platform = pb.getBasePositionAndOrientation(scene.task.body("platform").body_id, physicsClientId=world.client)[0]
+    for k, name in enumerate(["block0", "block1"]):
+        z = 0.005 + 0.025 + 0.05 * k + 0.001
+        pb.resetBasePositionAndOrientation(scene.task.body(name).body_id, [platform[0], platform[1], z], [0, 0, 0, 1],
+                                           physicsClientId=world.client)
+    world.step(PHYSICS_HZ)
+    assert scene.success()
+    assert world.episode()["success"] is True
