@@ -79,9 +79,22 @@ def test_gripper_closes_on_a_block_with_coupled_fingers(world):
     pb.changeDynamics(block, -1, mass=0.0, physicsClientId=world.client)  # held in place while we close
     world.hand.submit(["panda_finger_joint1"], [1.0], [[0.0]], now_s=world.time_s)
     world.step(PHYSICS_HZ * 3 // 2)
-    f = world.snapshot().joint_position[7:9]
+    snap = world.snapshot()
+    f = snap.joint_position[7:9]
     assert f == pytest.approx([0.025, 0.025], abs=2e-3), "each finger stops at half the block width"
     assert abs(f[0] - f[1]) < 1e-3
+    squeeze = np.abs(snap.joint_effort[7:9])
+    assert np.all(squeeze > 1.0) and np.all(squeeze <= franka.GRIP_FORCE_N + 1e-6), squeeze
+
+
+def test_grip_force_limit_is_the_hands():
+    with pytest.raises(ValueError, match="grip force"):
+        World(grip_force_n=500.0)
+    w = World(grip_force_n=20.0)
+    try:
+        assert w.scene.panda.grip_force_n == 20.0
+    finally:
+        w.close()
 
 
 def test_success_when_the_blocks_are_stacked(world):

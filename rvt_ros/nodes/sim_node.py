@@ -22,7 +22,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.control.franka import BASE_FRAME, GRIP_FORCE_N
 from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.world import PHYSICS_HZ, World
@@ -53,6 +53,8 @@ class SimNode(Node):
         # <= 1: the sim never runs faster than real time; < 1 runs it slower on a loaded machine.
         self.declare_parameter("real_time_factor", 1.0)
         self.declare_parameter("success_check_hz", 10.0)
+        # The hand controller's grip force limit per finger, N (at most the Franka Hand's 70 N).
+        self.declare_parameter("grip_force_n", float(GRIP_FORCE_N))
 
         p = self.get_parameter
         self.steps_per_publish = max(1, int(p("steps_per_publish").value))
@@ -63,7 +65,10 @@ class SimNode(Node):
         self.success_every = max(1, round(PHYSICS_HZ / self.steps_per_publish / float(p("success_check_hz").value)))
 
         self.lock = threading.Lock()
-        self.world = World(p("task").value, int(p("variation").value), int(p("seed").value), gui=bool(p("gui").value))
+        self.world = World(
+            p("task").value, int(p("variation").value), int(p("seed").value), gui=bool(p("gui").value),
+            grip_force_n=float(p("grip_force_n").value),
+        )
         self.success = self.world.scene.success()
 
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)

@@ -41,8 +41,12 @@ class Panda:
     mirror uses physics=False: it is only ever posed with set_joint_positions().
     """
 
-    def __init__(self, client: int, physics: bool = True):
+    def __init__(self, client: int, physics: bool = True, grip_force_n: float = franka.GRIP_FORCE_N):
         self.client = client
+        if not 0 < grip_force_n <= franka.GRIP_FORCE_N:
+            raise ValueError(f"grip force {grip_force_n} N not in (0, {franka.GRIP_FORCE_N}] N")
+        #: The hand controller's force limit: each finger pushes with at most this, N.
+        self.grip_force_n = float(grip_force_n)
         flags = pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS if physics else 0
         self.body = pb.loadURDF(
             str(franka.urdf_path()), basePosition=[0, 0, 0], useFixedBase=True, flags=flags, physicsClientId=client
@@ -96,7 +100,7 @@ class Panda:
 
     def command(self, q_arm: np.ndarray, finger_m: float, dq_arm: np.ndarray | None = None) -> None:
         """Motor targets for one physics step: arm (7,) rad (optionally velocity (7,) rad/s) with the
-        real torque limits, each finger `finger_m` metres with at most GRIP_FORCE_N."""
+        real torque limits, each finger `finger_m` metres with at most grip_force_n."""
         q_arm = np.clip(np.asarray(q_arm, dtype=float), franka.Q_MIN, franka.Q_MAX)
         dq = np.zeros(7) if dq_arm is None else np.asarray(dq_arm, dtype=float)
         pb.setJointMotorControlArray(
@@ -107,7 +111,7 @@ class Panda:
         finger = float(np.clip(finger_m, franka.FINGER_MIN_M, franka.FINGER_MAX_M))
         pb.setJointMotorControlArray(
             self.body, self.fingers, pb.POSITION_CONTROL, targetPositions=[finger, finger],
-            forces=[franka.GRIP_FORCE_N] * 2, positionGains=[FINGER_POSITION_GAIN] * 2, physicsClientId=self.client,
+            forces=[self.grip_force_n] * 2, positionGains=[FINGER_POSITION_GAIN] * 2, physicsClientId=self.client,
         )
 
     def joint_states(self) -> JointStates:

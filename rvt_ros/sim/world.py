@@ -134,14 +134,16 @@ def build_table(client: int) -> int:
     )
 
 
-def build_scene(client: int, task: str, variation: int, seed: int, physics: bool = True) -> Scene:
+def build_scene(
+    client: int, task: str, variation: int, seed: int, physics: bool = True, grip_force_n: float = franka.GRIP_FORCE_N
+) -> Scene:
     """Build table + Panda (at Q_READY, fingers open) + the task's props for (task, variation, seed)
     into an empty pybullet client. physics=False builds a render-only mirror (no gravity setup, no
     finger gear constraint); the bodies, ids and initial poses are identical either way."""
     if physics:
         configure_physics(client)
     table = build_table(client)
-    panda = Panda(client, physics=physics)
+    panda = Panda(client, physics=physics, grip_force_n=grip_force_n)
     scene = tasks.build_task(client, task, variation, seed)
     return Scene(client, table, panda, scene)
 
@@ -151,7 +153,13 @@ class World:
     controllers, and sim time (steps / PHYSICS_HZ). Stepping is as fast as the caller calls
     step(); sim_node paces it to real time."""
 
-    def __init__(self, task: str = "stack_blocks", variation: int = 0, seed: int = 0, gui: bool = False):
+    def __init__(
+        self, task: str = "stack_blocks", variation: int = 0, seed: int = 0, gui: bool = False,
+        grip_force_n: float = franka.GRIP_FORCE_N,
+    ):
+        if not 0 < grip_force_n <= franka.GRIP_FORCE_N:
+            raise ValueError(f"grip force {grip_force_n} N not in (0, {franka.GRIP_FORCE_N}] N")
+        self.grip_force_n = float(grip_force_n)
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if gui:
             pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=self.client)
@@ -172,11 +180,10 @@ class World:
         if seed < 0:
             raise ValueError(f"seed must be >= 0, got {seed}")
         pb.resetSimulation(physicsClientId=self.client)
-        self.scene = build_scene(self.client, task, variation, seed)
+        self.scene = build_scene(self.client, task, variation, seed, grip_force_n=self.grip_force_n)
         self.arm = JointTrajectoryController(ARM, franka.Q_READY)
         self.hand = JointTrajectoryController(HAND, np.full(2, franka.FINGER_MAX_M))
         self.start_s = self.time_s
-        # Let the props settle onto the table before anyone looks.
         return self.scene
 
     def step(self, n: int = 1) -> None:
