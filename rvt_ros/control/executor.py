@@ -155,8 +155,8 @@ class Executor:
         msg.update(extra)
         return Status(schemas.validate("executor_status", msg))
 
-    def idle_status(self, now_s: float) -> Status:
-        return self._status("idle", now_s, "waiting for an action")
+    def idle_status(self, now_s: float, reason: str = "waiting for joint states") -> Status:
+        return self._status("idle", now_s, reason)
 
     def _fail(self, now_s: float, reason: str, action_id: str) -> list:
         out = [self._status("failed", now_s, reason, action_id=action_id, remaining_error=None, settled_stamp=None)]
@@ -171,8 +171,12 @@ class Executor:
         return {"position_m": dp, "rotation_deg": dr}
 
     # ---- actions ------------------------------------------------------------------------------
-    def action(self, text: str, now_s: float) -> list:
-        """A /rvt/action JSON text -> outputs. Anything invalid -> a failed status and no motion."""
+    def action(self, text: str, now_s: float, on_planning=None) -> list:
+        """A /rvt/action JSON text -> outputs. Anything invalid -> a failed status and no motion.
+
+        on_planning(outputs): called with the "planning" status before planning starts, so a node
+        can publish it at once (it is then not repeated in the returned list).
+        """
         wall0 = time.perf_counter()
         try:
             msg = schemas.parse("keyframe_action", text)
@@ -200,6 +204,9 @@ class Executor:
             return self._fail(now_s, e.reason, aid)
         self.active = a = _Active(aid, np.asarray(msg["position"], dtype=float), quat, bool(msg["gripper_open"]), received_wall=wall0)
         out = [self._status("planning", now_s, action_id=aid)]
+        if on_planning is not None:
+            on_planning(out)
+            out = []
         finger_now = float(np.mean(self.fingers()[0]))
         try:
             plan = self.planner.plan(

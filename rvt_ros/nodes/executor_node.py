@@ -127,7 +127,10 @@ class ExecutorNode(Node):
 
     # --- inputs ---------------------------------------------------------------------------------
     def on_joints(self, msg: JointState) -> None:
+        ready = self.ex.has_state
         self.ex.joint_state(list(msg.name), list(msg.position), list(msg.velocity))
+        if not ready and self.ex.has_state and self.ex.active is None:
+            self.emit([self.ex.idle_status(self.now(), "ready: joint states received")])
 
     def on_points(self, msg: PointCloud2) -> None:
         try:
@@ -137,7 +140,7 @@ class ExecutorNode(Node):
 
     def on_action(self, msg: String) -> None:
         with self.lock:
-            outs = self.ex.action(msg.data, self.now())
+            outs = self.ex.action(msg.data, self.now(), on_planning=self.emit)
         self.emit(outs)
 
     def on_tick(self) -> None:

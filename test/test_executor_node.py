@@ -1,0 +1,252 @@
+"""executor_node with sim_node, both real processes: actions reach their pose, invalid actions fail
+with a reason and move nothing, a close grips a block that the next action lifts, a collision-
+checked move goes around a tall (sensed) block, stop halts."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from conftest import wait_for
+from geometry_msgs.msg import PoseArray
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import JointState, PointCloud2, PointField
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import Marker
+
+from rvt_ros import schemas
+from rvt_ros.control import franka
+from rvt_ros.control.collision import ObstacleCloud
+from rvt_ros.control.ik import PandaIK
+from rvt_ros.nodes.common import RELIABLE
+
+STARTUP_S = 90.0  # generous: the machine is shared
+MOVE_S = 90.0
+ARM_TOPIC = "/panda_arm_controller/joint_trajectory"
+#: Transient local like the publisher, but deep enough to keep every transition.
+STATUS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def down(yaw_deg=0.0):
+    return Rotation.from_euler("xyz", [180.0, 0.0, yaw_deg], degrees=True).as_quat().tolist()
+
+
+class Recorder:
+    def __init__(self, node, msg_type, topic, qos=RELIABLE):
+        self.msgs, self.lock = [], threading.Lock()
+        self.sub = node.create_subscription(msg_type, topic, self._cb, qos)
+
+    def _cb(self, msg):
+        with self.lock:
+            self.msgs.append((time.monotonic(), msg))
+
+    def last(self):
+        with self.lock:
+            return self.msgs[-1][1] if self.msgs else None
+
+    def all(self):
+        with self.lock:
+            return [m for _, m in self.msgs]
+
+    def stamped(self):
+        with self.lock:
+            return list(self.msgs)
+
+
+class Rig:
+    """sim_node + executor_node + the test's publishers and recorders."""
+
+    def __init__(self, launch_node, ros_client, **executor_params):
+        self.sim = launch_node("sim_node")
+        self.ex = launch_node("executor_node", use_sim_time=True, **executor_params)
+        self.node = ros_client
+        self.joints = Recorder(ros_client, JointState, "/joint_states")
+        self.status = Recorder(ros_client, String, "/executor/status", STATUS_QOS)
+        self.arm = Recorder(ros_client, JointTrajectory, ARM_TOPIC)
+        self.path = Recorder(ros_client, Marker, "/executor/planned_path")
+        self.episode = Recorder(ros_client, String, "/sim/episode", STATUS_QOS)
+        self.poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
+        self.pub = ros_client.create_publisher(String, "/rvt/action", RELIABLE)
+        self.pub_points = ros_client.create_publisher(PointCloud2, "/rvt/points", RELIABLE)
+        wait_for(lambda: self.joints.last() is not None and any("ready" in m.data for m in self.status.all()), STARTUP_S, what="sim and executor up")
+        wait_for(lambda: self.pub.get_subscription_count() > 0, 30, what="executor subscribed to /rvt/action")
+        self.ik = PandaIK()
+        self.n = 0
+
+    def q(self, js=None):
+        d = dict(zip((js or self.joints.last()).name, (js or self.joints.last()).position))
+        return np.array([d[n] for n in franka.ARM_JOINTS])
+
+    def fingers(self):
+        d = dict(zip(self.joints.last().name, self.joints.last().position))
+        return np.array([d[n] for n in franka.FINGER_JOINTS])
+
+    def statuses(self, aid):
+        return [schemas.parse("executor_status", m.data) for m in self.status.all() if json.loads(m.data)["id"] == aid]
+
+    def send(self, position, quaternion, gripper_open=True, ignore_collisions=True, text=None, aid=None):
+        self.n += 1
+        aid = aid or f"a{self.n}"
+        if text is None:
+            text = json.dumps({"id": aid, "stamp": 0.0, "step": self.n, "position": list(position), "quaternion": list(quaternion),
+                               "gripper_open": gripper_open, "ignore_collisions": ignore_collisions, "source": "test"})
+        self.pub.publish(String(data=text))
+        return aid
+
+    def wait_done(self, aid, timeout=MOVE_S):
+        def done():
+            s = self.statuses(aid)
+            return s[-1] if s and s[-1]["state"] in ("succeeded", "failed", "stopped") else None
+
+        return wait_for(done, timeout, what=f"action {aid} to finish")
+
+    def go(self, position, quaternion, **kw):
+        aid = self.send(position, quaternion, **kw)
+        final = self.wait_done(aid)
+        assert final["state"] == "succeeded", final
+        return final
+
+    def block_poses(self):
+        ep = schemas.parse("sim_episode", self.episode.last().data)
+        wait_for(lambda: self.poses.last() is not None, 30, what="object poses")
+        out = {}
+        for body, pose in zip(ep["bodies"], self.poses.last().poses):
+            p, o = pose.position, pose.orientation
+            out[body["name"]] = (np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), body)
+        return out
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_valid_action_reaches_the_pose(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client)
+    target, quat = [0.45, 0.12, 0.25], down(30)
+    final = rig.go(target, quat)
+    dp, dr = rig.ik.pose_error(rig.q(), target, quat)
+    assert dp < 0.005 and dr < 3.0, (dp, dr)
+    assert final["remaining_error"]["position_m"] < 0.005 and final["remaining_error"]["rotation_deg"] < 3.0
+    assert final["settled_stamp"] > 0 and "latency_s" in final["timings"]
+    states = [s["state"] for s in rig.statuses(final["id"])]
+    assert states[0] == "planning" and "executing" in states and states[-1] == "succeeded"
+    assert rig.path.last() is not None and rig.path.last().type == Marker.LINE_STRIP
+    assert rig.ex.alive() and rig.sim.alive()
+
+
+@pytest.mark.slow
+def test_invalid_actions_fail_and_nothing_moves(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client)  # default jump cap 0.6 m
+    wait_for(lambda: len(rig.joints.all()) > 20, 30, what="joint states")
+    q_before = rig.q()
+    cases = {
+        "malformed": ("{oops", "malformed action"),
+        "nan": ('{"id": "nan", "stamp": 0, "position": [NaN, 0, 0.2], "quaternion": [1, 0, 0, 0], "gripper_open": true, "ignore_collisions": true}', "NaN"),
+        "outside": (None, "outside the workspace", [1.4, 0.0, 0.3], down()),
+        "unreachable": (None, "unreachable", [0.3, 0.0, 0.0], [0, 0, 0, 1]),
+        "jump": (None, "translation jump", [0.85, 0.3, 0.1], down()),  # 0.73 m from the ready pose
+    }
+    for aid, (text, reason, *pose) in cases.items():
+        if text is None:
+            rig.send(pose[0], pose[1], aid=aid)
+        else:
+            rig.pub.publish(String(data=text))
+        if aid == "malformed":  # no id to match: the latched status is the failure
+            wait_for(lambda: json.loads(rig.status.last().data)["state"] == "failed", 30, what="malformed failure")
+            final = json.loads(rig.status.last().data)
+        else:
+            final = rig.wait_done(aid, 30)
+        assert final["state"] == "failed" and reason in final["reason"], final
+    t_end = rig.joints.last().header.stamp.sec + 1.0
+    wait_for(lambda: rig.joints.last().header.stamp.sec >= t_end, 30, what="a second of sim time")
+    assert rig.arm.all() == []  # no trajectory was ever sent
+    moved = max(np.abs(rig.q(js) - q_before).max() for js in rig.joints.all()[-50:])
+    assert moved < 1e-3
+    assert rig.ex.alive()
+
+
+@pytest.mark.slow
+def test_close_grips_a_block_and_the_next_action_lifts_it(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client)
+    blocks = rig.block_poses()
+    name = next(n for n, (_, _, b) in blocks.items() if b["kind"] == "block")
+    pos, quat, body = blocks[name]
+    yaw = np.degrees(Rotation.from_quat(quat).as_euler("xyz")[2])
+    grasp = down(yaw)
+    rig.go(pos + [0, 0, 0.12], grasp, gripper_open=True)
+    rig.go(pos + [0, 0, 0.0], grasp, gripper_open=True, ignore_collisions=False)
+    final = rig.go(pos, grasp, gripper_open=False)
+    assert final["grasped"] is True, final
+    assert rig.fingers().sum() == pytest.approx(body["size_m"][0], abs=0.01)
+    rig.go(pos + [0, 0, 0.15], grasp, gripper_open=False)
+    lifted = rig.block_poses()[name][0]
+    assert lifted[2] > pos[2] + 0.1, f"block at {lifted}, started at {pos}"
+
+
+def cloud_msg(points: np.ndarray) -> PointCloud2:
+    data = np.zeros(len(points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4")])
+    data["x"], data["y"], data["z"] = points.T
+    msg = PointCloud2()
+    msg.header.frame_id = franka.BASE_FRAME
+    msg.height, msg.width = 1, len(points)
+    msg.fields = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate(("x", "y", "z", "rgb"))]
+    msg.point_step, msg.row_step = 16, 16 * len(points)
+    msg.is_dense = True
+    msg.data = data.tobytes()
+    return msg
+
+
+def tall_block(center_xy, size, height):
+    g = np.arange(-size / 2, size / 2 + 1e-9, 0.01)
+    z = np.arange(0.0, height + 1e-9, 0.01)
+    x, y, zz = np.meshgrid(center_xy[0] + g, center_xy[1] + g, z)
+    return np.stack([x.ravel(), y.ravel(), zz.ravel()], 1)
+
+
+@pytest.mark.slow
+def test_collision_checked_move_goes_around_a_tall_block(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client)
+    rig.go([0.55, -0.25, 0.1], down())
+    block = tall_block((0.55, 0.0), 0.06, 0.2)
+    tx, ty = np.meshgrid(np.arange(0.2, 0.85, 0.01), np.arange(-0.35, 0.35, 0.01))
+    table = np.stack([tx.ravel(), ty.ravel(), np.zeros(tx.size)], 1)
+    wait_for(lambda: rig.pub_points.get_subscription_count() > 0, 30, what="executor subscribed to /rvt/points")
+    rig.pub_points.publish(cloud_msg(np.vstack([block, table])))
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    final = rig.go([0.55, 0.25, 0.1], down(), ignore_collisions=False)
+    assert final["plan"].count("line") >= 3, final  # up, over, down: a detour
+    obs = ObstacleCloud(block)
+    moving = np.arange(2, 11)
+    clear = min(
+        obs.clearance_m(*rig.ik.capsules(rig.q(js)), moving) for t, js in rig.joints.stamped() if t >= t0
+    )
+    assert clear > 0.0, f"the arm's capsules came {-clear * 1000:.0f} mm into the block"
+    dp, _ = rig.ik.pose_error(rig.q(), [0.55, 0.25, 0.1], down())
+    assert dp < 0.005
+
+
+@pytest.mark.slow
+def test_stop_halts_and_holds(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client, speed_scale=0.2, accel_scale=0.2)
+    stop = ros_client.create_client(Trigger, "/executor/stop")
+    assert stop.wait_for_service(timeout_sec=30)
+    aid = rig.send([0.6, -0.25, 0.1], down())
+    wait_for(lambda: any(s["state"] == "executing" for s in rig.statuses(aid)), 60, what="executing")
+    wait_for(lambda: np.abs(rig.q() - franka.Q_READY).max() > 0.05, 60, what="the arm moving")
+    res = stop.call_async(Trigger.Request())
+    wait_for(res.done, 30, what="/executor/stop")
+    assert rig.wait_done(aid, 30)["state"] == "stopped"
+    def still():
+        js = rig.joints.last()
+        return np.max(np.abs(np.array(js.velocity[:7]))) < 0.01
+    wait_for(still, 30, what="the arm at rest")
+    q_stop = rig.q()
+    t_end = rig.joints.last().header.stamp.sec + 1.5
+    wait_for(lambda: rig.joints.last().header.stamp.sec >= t_end, 30, what="sim time")
+    assert np.abs(rig.q() - q_stop).max() < 2e-3  # holds
+    goal = rig.ik.solve([0.6, -0.25, 0.1], down(), franka.Q_READY)
+    assert np.abs(q_stop - goal).max() > 0.05  # it did not just finish the move
