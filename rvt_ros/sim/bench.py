@@ -1,0 +1,154 @@
+"""`rvt-ros bench sim`: physics and camera speed in-process, and sim_node + camera_node as processes.
+
+Rows: in-process physics steps/s; TinyRenderer ms per camera per size; the node graph's real-time
+factor (sim seconds per wall second), state message rate, and camera frame-set rate and lag
+(sim time at receipt minus the frame's stamp).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+
+def bench_physics(seconds: float) -> list[dict]:
+    from rvt_ros.control import franka
+    from rvt_ros.sim.world import PHYSICS_HZ, World
+
+    w = World()
+    w.arm.submit(franka.ARM_JOINTS, [2.0], [franka.Q_READY + 0.3], now_s=w.time_s)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        w.step(PHYSICS_HZ // 10)
+        w.snapshot()
+        n += PHYSICS_HZ // 10
+    dt = time.perf_counter() - t0
+    w.close()
+    return [{"what": "physics step + snapshot (in-process)", "value": n / dt, "unit": "steps/s",
+             "note": f"{n / dt / PHYSICS_HZ:.1f}x real time"}]
+
+
+def bench_render(repeats: int) -> list[dict]:
+    from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
+    from rvt_ros.sim.world import World
+
+    w = World()
+    rows = []
+    for size in (128, 256):
+        for name in CAMERA_NAMES:
+            specs = camera_specs([name], size, size)
+            render_frames(w.scene, specs, 0.0)
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                render_frames(w.scene, specs, 0.0)
+            rows.append({"what": f"render {name} {size}x{size}", "value": (time.perf_counter() - t0) / repeats * 1e3,
+                         "unit": "ms", "note": "TinyRenderer, one core"})
+    w.close()
+    return rows
+
+
+def bench_nodes(seconds: float) -> list[dict]:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image, JointState
+
+    from rvt_ros.nodes.common import RELIABLE, RELIABLE_SHALLOW, stamp_to_sec
+    from rvt_ros.rosenv import claim_domain_id, node_env
+
+    domain, lock = claim_domain_id()
+    env = node_env(domain)
+    os.environ.update(env)
+    procs = [
+        subprocess.Popen([sys.executable, "-m", f"rvt_ros.nodes.{name}", "--ros-args", *args], env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+        for name, args in (("sim_node", []), ("camera_node", ["-p", "use_sim_time:=true"]))
+    ]
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_sim", context=context)
+    lk = threading.Lock()
+    clock = {"sim": None}
+    js_wall: list[float] = []
+    frames: dict[str, list] = {}
+
+    def on_clock(m):
+        with lk:
+            clock["sim"] = stamp_to_sec(m.clock)
+
+    def on_js(m):
+        with lk:
+            js_wall.append(time.monotonic())
+
+    def on_image(name, m):
+        with lk:
+            if clock["sim"] is not None:
+                frames.setdefault(name, []).append((time.monotonic(), clock["sim"] - stamp_to_sec(m.header.stamp)))
+
+    node.create_subscription(Clock, "/clock", on_clock, RELIABLE)
+    node.create_subscription(JointState, "/joint_states", on_js, RELIABLE)
+    for cam in ("front", "left_shoulder", "right_shoulder", "wrist"):
+        node.create_subscription(Image, f"/cameras/{cam}/color/image_raw", lambda m, c=cam: on_image(c, m), RELIABLE_SHALLOW)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(node)
+    spin = threading.Thread(target=ex.spin, daemon=True)
+    spin.start()
+    rows = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(frames.get("wrist", [])) < 3:
+            time.sleep(0.1)
+        with lk:
+            sim0, wall0, n_js0 = clock["sim"], time.monotonic(), len(js_wall)
+            n_fr0 = {k: len(v) for k, v in frames.items()}
+        time.sleep(seconds)
+        with lk:
+            sim1, wall1, n_js1 = clock["sim"], time.monotonic(), len(js_wall)
+            lags = {k: [lag for _, lag in v[n_fr0.get(k, 0):]] for k, v in frames.items()}
+        wall = wall1 - wall0
+        rows.append({"what": "sim_node real-time factor", "value": (sim1 - sim0) / wall, "unit": "sim s / wall s",
+                     "note": "<= 1 by design"})
+        rows.append({"what": "/joint_states rate", "value": (n_js1 - n_js0) / wall, "unit": "Hz (wall)",
+                     "note": "120 Hz in sim time"})
+        for k, v in sorted(lags.items()):
+            rows.append({"what": f"camera {k} frames", "value": len(v) / wall, "unit": "Hz (wall)",
+                         "note": f"lag {np.median(v) * 1e3:.0f} ms sim (median)" if v else "none"})
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        for p in procs:
+            os.killpg(p.pid, signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+        lock.close()
+    return rows
+
+
+def main(argv=None) -> int:
+    from rvt_ros.report import print_table, write_json
+
+    ap = argparse.ArgumentParser(prog="rvt-ros bench sim", description=__doc__)
+    ap.add_argument("--out", default="bench_output", help="folder for sim.json")
+    ap.add_argument("--seconds", type=float, default=5.0, help="measuring time per part, s")
+    ap.add_argument("--no-nodes", action="store_true", help="skip the node-process part")
+    a = ap.parse_args(argv)
+    rows = bench_physics(a.seconds) + bench_render(10)
+    if not a.no_nodes:
+        rows += bench_nodes(a.seconds)
+    print_table("sim and cameras", rows)
+    print(write_json(os.path.join(a.out, "sim.json"), "sim", rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
