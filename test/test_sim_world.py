@@ -109,3 +109,38 @@ def test_success_when_the_blocks_are_stacked(world):
     world.step(PHYSICS_HZ)
     assert scene.success()
     assert world.episode()["success"] is True
+
+
+def test_the_arm_picks_and_lifts_a_block(world):
+    """A full pick with the arm (pybullet's own IK, so this test depends on no other module):
+    down over block0, close, lift 15 cm. The block comes along, held across its faces."""
+    scene, panda = world.scene, world.scene.panda
+    block = scene.task.body("block0").body_id
+    pos, quat = pb.getBasePositionAndOrientation(block, physicsClientId=world.client)
+    yaw = pb.getEulerFromQuaternion(quat)[2]
+    tool = panda.link_index[franka.TOOL_FRAME]
+
+    def ik(target):
+        q = pb.calculateInverseKinematics(
+            panda.body, tool, list(target), pb.getQuaternionFromEuler([np.pi, 0, yaw]),
+            lowerLimits=[*franka.Q_MIN, 0, 0], upperLimits=[*franka.Q_MAX, 0.04, 0.04],
+            jointRanges=[*(franka.Q_MAX - franka.Q_MIN), 0.04, 0.04], restPoses=[*franka.Q_READY, 0.04, 0.04],
+            maxNumIterations=200, physicsClientId=world.client,
+        )
+        return np.array(q[:7])
+
+    def move(target, duration_s):
+        world.arm.submit(franka.ARM_JOINTS, [duration_s], [ik(target)], now_s=world.time_s)
+        world.step(int(PHYSICS_HZ * (duration_s + 0.3)))
+
+    above = np.array(pos) + [0, 0, 0.15]
+    move(above, 2.0)
+    move(np.array(pos), 1.5)
+    assert np.linalg.norm(panda.link_pose(franka.TOOL_FRAME)[:3, 3] - pos) < 0.01
+    world.hand.submit(["panda_finger_joint1"], [1.0], [[0.0]], now_s=world.time_s)
+    world.step(PHYSICS_HZ * 3 // 2)
+    assert world.snapshot().joint_position[7:9] == pytest.approx([0.025, 0.025], abs=2e-3)
+    move(above, 2.0)
+    lifted = pb.getBasePositionAndOrientation(block, physicsClientId=world.client)[0]
+    assert lifted[2] > pos[2] + 0.14, "the block is lifted with the hand"
+    assert np.hypot(lifted[0] - pos[0], lifted[1] - pos[1]) < 0.01, "without slipping sideways"
