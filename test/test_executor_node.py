@@ -126,7 +126,15 @@ class Rig:
 def test_valid_action_reaches_the_pose(launch_node, ros_client):
     rig = Rig(launch_node, ros_client)
     target, quat = [0.45, 0.12, 0.25], down(30)
+    start = rig.ik.forward(rig.q())[0]
+    t0 = time.monotonic()
     final = rig.go(target, quat)
+    # the straight line: every measured tool position during the move lies within 5 mm of it
+    from rvt_ros.control.path import line_deviation_m
+
+    tool = np.array([rig.ik.forward(rig.q(js))[0] for t, js in rig.joints.stamped() if t >= t0])
+    assert len(tool) > 50 and final["plan"] == "line"
+    assert line_deviation_m(tool, start, np.array(target)) < 0.005
     dp, dr = rig.ik.pose_error(rig.q(), target, quat)
     assert dp < 0.005 and dr < 3.0, (dp, dr)
     assert final["remaining_error"]["position_m"] < 0.005 and final["remaining_error"]["rotation_deg"] < 3.0
@@ -168,24 +176,6 @@ def test_invalid_actions_fail_and_nothing_moves(launch_node, ros_client):
     assert rig.ex.alive()
 
 
-@pytest.mark.slow
-def test_close_grips_a_block_and_the_next_action_lifts_it(launch_node, ros_client):
-    rig = Rig(launch_node, ros_client)
-    blocks = rig.block_poses()
-    name = next(n for n, (_, _, b) in blocks.items() if b["kind"] == "block")
-    pos, quat, body = blocks[name]
-    yaw = np.degrees(Rotation.from_quat(quat).as_euler("xyz")[2])
-    grasp = down(yaw)
-    rig.go(pos + [0, 0, 0.12], grasp, gripper_open=True)
-    rig.go(pos + [0, 0, 0.0], grasp, gripper_open=True, ignore_collisions=False)
-    final = rig.go(pos, grasp, gripper_open=False)
-    assert final["grasped"] is True, final
-    assert rig.fingers().sum() == pytest.approx(body["size_m"][0], abs=0.01)
-    rig.go(pos + [0, 0, 0.15], grasp, gripper_open=False)
-    lifted = rig.block_poses()[name][0]
-    assert lifted[2] > pos[2] + 0.1, f"block at {lifted}, started at {pos}"
-
-
 def cloud_msg(points: np.ndarray) -> PointCloud2:
     data = np.zeros(len(points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4")])
     data["x"], data["y"], data["z"] = points.T
@@ -204,6 +194,31 @@ def tall_block(center_xy, size, height):
     z = np.arange(0.0, height + 1e-9, 0.01)
     x, y, zz = np.meshgrid(center_xy[0] + g, center_xy[1] + g, z)
     return np.stack([x.ravel(), y.ravel(), zz.ravel()], 1)
+
+
+@pytest.mark.slow
+def test_close_grips_a_block_and_the_next_action_lifts_it(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client)
+    blocks = rig.block_poses()
+    name = next(n for n, (_, _, b) in blocks.items() if b["kind"] == "block")
+    pos, quat, body = blocks[name]
+    yaw = np.degrees(Rotation.from_quat(quat).as_euler("xyz")[2])
+    grasp = down(yaw)
+    rig.go(pos + [0, 0, 0.12], grasp, gripper_open=True)
+    # the sensed scene: the block itself and the table; neither may block a top-down grasp
+    size = body["size_m"][0]
+    cube = tall_block(pos[:2], size, size)
+    tx, ty = np.meshgrid(np.arange(0.2, 0.85, 0.01), np.arange(-0.35, 0.35, 0.01))
+    wait_for(lambda: rig.pub_points.get_subscription_count() > 0, 30, what="executor subscribed to /rvt/points")
+    rig.pub_points.publish(cloud_msg(np.vstack([cube, np.stack([tx.ravel(), ty.ravel(), np.zeros(tx.size)], 1)])))
+    time.sleep(1.0)
+    rig.go(pos + [0, 0, 0.0], grasp, gripper_open=True, ignore_collisions=False)
+    final = rig.go(pos, grasp, gripper_open=False)
+    assert final["grasped"] is True, final
+    assert rig.fingers().sum() == pytest.approx(body["size_m"][0], abs=0.01)
+    rig.go(pos + [0, 0, 0.15], grasp, gripper_open=False)
+    lifted = rig.block_poses()[name][0]
+    assert lifted[2] > pos[2] + 0.1, f"block at {lifted}, started at {pos}"
 
 
 @pytest.mark.slow
@@ -250,3 +265,15 @@ def test_stop_halts_and_holds(launch_node, ros_client):
     assert np.abs(rig.q() - q_stop).max() < 2e-3  # holds
     goal = rig.ik.solve([0.6, -0.25, 0.1], down(), franka.Q_READY)
     assert np.abs(q_stop - goal).max() > 0.05  # it did not just finish the move
+
+
+@pytest.mark.slow
+def test_dry_run_publishes_the_path_and_does_not_move(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client, dry_run=True)
+    q_before = rig.q()
+    final = rig.go([0.5, 0.1, 0.2], down())
+    assert "dry run" in final["reason"] and final["dry_run"] is True
+    wait_for(lambda: rig.path.last() is not None, 30, what="the planned path")
+    assert len(rig.path.last().points) > 10
+    time.sleep(1.0)
+    assert rig.arm.all() == [] and np.abs(rig.q() - q_before).max() < 1e-3
