@@ -90,3 +90,87 @@ def test_stack_blocks_success_predicate(client):
     assert not t.success(s, stack(["block0", "block1"])), "only 2 of 3"
     assert not t.success(s, stack(["block0", "block1", "block4"])), "a distractor does not count"
     assert not t.success(s, stack(["block0", "block1", "block2"], offset=(0.2, 0))), "not on the platform"
+
+
+class KeyframeRunner:
+    """A minimal test-only executor: Cartesian straight lines through pybullet IK (in a kinematic
+    copy of the Panda), sent as one multi-point trajectory to the world's arm controller."""
+
+    def __init__(self, world):
+        from rvt_ros.sim.panda import Panda
+
+        self.world = world
+        self.ik_client = pb.connect(pb.DIRECT)
+        self.ik_panda = Panda(self.ik_client, physics=False)
+
+    def close(self):
+        pb.disconnect(self.ik_client)
+
+    def ik(self, position, quaternion, seed):
+        from rvt_ros.control import franka
+
+        p = self.ik_panda
+        tool = p.link_index[franka.TOOL_FRAME]
+        q = np.asarray(seed, dtype=float)
+        for _ in range(20):
+            p.set_joint_positions(q, 0.04)
+            q = np.array(pb.calculateInverseKinematics(
+                p.body, tool, list(position), list(quaternion),
+                lowerLimits=[*franka.Q_MIN, 0, 0], upperLimits=[*franka.Q_MAX, 0.04, 0.04],
+                jointRanges=[*(franka.Q_MAX - franka.Q_MIN), 0.04, 0.04], restPoses=[*seed, 0.04, 0.04],
+                maxNumIterations=100, residualThreshold=1e-6, physicsClientId=self.ik_client,
+            )[:7])
+            q = np.clip(q, franka.Q_MIN + 1e-4, franka.Q_MAX - 1e-4)
+            p.set_joint_positions(q, 0.04)
+            if np.linalg.norm(p.link_pose(franka.TOOL_FRAME)[:3, 3] - position) < 5e-4:
+                break
+        return q
+
+    def run(self, keyframe):
+        from scipy.spatial.transform import Rotation, Slerp
+
+        from rvt_ros.control import franka
+        from rvt_ros.sim.world import PHYSICS_HZ
+
+        w = self.world
+        q = w.snapshot().joint_position[:7]
+        start = w.scene.panda.link_pose(franka.TOOL_FRAME)
+        n = max(2, int(np.ceil(np.linalg.norm(keyframe.position - start[:3, 3]) / 0.02)))
+        slerp = Slerp([0, 1], Rotation.from_matrix([start[:3, :3], Rotation.from_quat(keyframe.quaternion).as_matrix()]))
+        times, points, t = [], [], 0.0
+        for s in np.linspace(0, 1, n + 1)[1:]:
+            q_next = self.ik(start[:3, 3] + s * (keyframe.position - start[:3, 3]), slerp(s).as_quat(), q)
+            t += max(0.05, float(np.max(np.abs(q_next - q) / (0.5 * franka.DQ_MAX))))
+            times.append(t)
+            points.append(q_next)
+            q = q_next
+        w.arm.submit(franka.ARM_JOINTS, times, points, now_s=w.time_s)
+        w.step(int(PHYSICS_HZ * (t + 0.3)))
+        finger = franka.FINGER_MAX_M if keyframe.gripper_open else 0.0
+        w.hand.submit(["panda_finger_joint1"], [0.9], [[finger]], now_s=w.time_s)
+        w.step(PHYSICS_HZ)
+        return np.linalg.norm(w.scene.panda.link_pose(franka.TOOL_FRAME)[:3, 3] - keyframe.position)
+
+
+@pytest.mark.parametrize("variation", [0, 1])  # stack 2 / stack 3 red blocks
+def test_stack_blocks_expert_solves_the_task(variation):
+    from rvt_ros.sim.world import World
+
+    world = World("stack_blocks", variation, seed=4)
+    runner = KeyframeRunner(world)
+    try:
+        t = tasks.get_task("stack_blocks")
+        keyframes = t.expert(world.scene.task, world.scene.object_state())
+        assert len(keyframes) == 6 * (2 + variation)
+        for kf in keyframes:
+            assert np.isclose(np.linalg.norm(kf.quaternion), 1.0)
+            assert set(kf.to_dict()) == {"position", "quaternion", "gripper_open", "ignore_collisions"}
+        assert not world.scene.success()
+        for kf in keyframes:
+            err = runner.run(kf)
+            assert err < 0.01 or kf.name.startswith(("grasp", "place")), f"{kf.name}: tool {err:.3f} m off"
+        world.step(120)
+        assert world.scene.success(), "the expert's keyframes stack the blocks"
+    finally:
+        runner.close()
+        world.close()

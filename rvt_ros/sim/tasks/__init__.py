@@ -5,6 +5,7 @@
     task = tasks.get_task("stack_blocks")
     scene = tasks.build_task(client, "stack_blocks", variation=0, seed=3)   # -> TaskScene
     task.success(scene, tasks.read_state(client, scene, fingers_m))
+    keyframes = task.expert(scene, tasks.read_state(client, scene))   # list[Keyframe]
 
 A new task is a module here with a Task subclass decorated by @register (and imported below).
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from rvt_ros.sim.tasks.base import Body, ObjectState, Task, TaskScene
+from rvt_ros.sim.tasks.base import Body, Keyframe, ObjectState, Task, TaskScene
 
 _REGISTRY: dict[str, Task] = {}
 
@@ -70,6 +71,6 @@ from rvt_ros.sim.tasks.stack_blocks import StackBlocks  # noqa: E402
 register(StackBlocks)
 
 __all__ = [
-    "Body", "ObjectState", "Task", "TaskScene", "register", "task_names", "get_task", "scene_rng",
+    "Body", "Keyframe", "ObjectState", "Task", "TaskScene", "register", "task_names", "get_task", "scene_rng",
     "build_task", "read_state",
 ]

@@ -71,11 +71,31 @@ class TaskScene:
         raise KeyError(name)
 
 
-class Task(ABC):
-    """One task of the suite. Subclasses set `name` and implement the four methods.
+@dataclass
+class Keyframe:
+    """One scripted-expert action, with the field names of the policy's KeyframeAction:
+    move the tool frame (panda_grasptarget) to `position` (3,) m / `quaternion` (4,) x,y,z,w in
+    panda_link0, then set the gripper (`gripper_open`). `ignore_collisions`: the motion may touch
+    the scene (RVT's flag: approaching and placing). `name` says what it is, for logs."""
 
-    Later tasks add a scripted expert (keyframes from the true state); the registry does not
-    change for it.
+    position: np.ndarray
+    quaternion: np.ndarray
+    gripper_open: bool
+    ignore_collisions: bool = False
+    name: str = ""
+
+    def to_dict(self) -> dict:
+        return {
+            "position": [float(v) for v in self.position],
+            "quaternion": [float(v) for v in self.quaternion],
+            "gripper_open": bool(self.gripper_open),
+            "ignore_collisions": bool(self.ignore_collisions),
+        }
+
+
+class Task(ABC):
+    """One task of the suite. Subclasses set `name` and implement the four abstract methods, and
+    `expert` where a scripted demonstration exists.
     """
 
     name: ClassVar[str]
@@ -96,6 +116,11 @@ class Task(ABC):
     @abstractmethod
     def success(self, scene: TaskScene, state: ObjectState) -> bool:
         """True when the goal of `scene` holds in `state`."""
+
+    def expert(self, scene: TaskScene, state: ObjectState) -> list[Keyframe]:
+        """Scripted demonstration from the true `state`: keyframes that solve the task when
+        executed in order. Tasks without one raise NotImplementedError."""
+        raise NotImplementedError(f"task {self.name} has no scripted expert")
 
     def check_variation(self, variation: int) -> None:
         if not 0 <= variation < self.num_variations():

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rvt_ros.sim.tasks.base import Body, ObjectState, Task, TaskScene
+from rvt_ros.sim.tasks.base import Body, Keyframe, ObjectState, Task, TaskScene
+from rvt_ros.sim.tasks.grasps import canonical_yaw, top_down_quaternion, yaw_of
 from rvt_ros.sim.tasks.props import COLOR_NAMES, COLORS, box, sample_positions
 
 BLOCK_SIZE_M = 0.05
@@ -18,6 +19,10 @@ PLATFORM_HEIGHT_M = 0.005
 NUM_TARGET_BLOCKS = 4
 NUM_DISTRACTORS = 2
 COUNTS = (2, 3, 4)
+#: Expert heights, m: approach above a block, carry height above the table, release above a layer.
+APPROACH_M = 0.10
+CARRY_Z_M = 0.30
+RELEASE_ABOVE_M = 0.01
 #: A block counts as on a layer if its centre is this close to the layer's height and over the platform.
 LAYER_TOLERANCE_M = 0.01
 
@@ -81,3 +86,29 @@ class StackBlocks(Task):
             if k >= 0 and abs(layer - k) * BLOCK_SIZE_M <= LAYER_TOLERANCE_M:
                 layers.add(k)
         return all(k in layers for k in range(scene.info["count"]))
+
+    def expert(self, scene: TaskScene, state: ObjectState) -> list[Keyframe]:
+        """For each of the `count` target blocks nearest the platform: approach, grasp (close),
+        lift, carry over the platform, place on the next layer (open), retreat. 6 keyframes each."""
+        platform_pos, platform_quat = state.poses["platform"]
+        place_yaw = canonical_yaw(yaw_of(platform_quat))
+        targets = sorted(
+            scene.info["targets"], key=lambda n: float(np.linalg.norm(state.poses[n][0][:2] - platform_pos[:2]))
+        )[: scene.info["count"]]
+        keyframes = []
+        px, py = float(platform_pos[0]), float(platform_pos[1])
+        for layer, name in enumerate(targets):
+            pos, quat = state.poses[name]
+            grasp = top_down_quaternion(canonical_yaw(yaw_of(quat)))
+            place = top_down_quaternion(place_yaw)
+            x, y, z = (float(v) for v in pos)
+            layer_z = PLATFORM_HEIGHT_M + (layer + 0.5) * BLOCK_SIZE_M
+            keyframes += [
+                Keyframe(np.array([x, y, z + APPROACH_M]), grasp, True, False, f"approach {name}"),
+                Keyframe(np.array([x, y, z]), grasp, False, True, f"grasp {name}"),
+                Keyframe(np.array([x, y, CARRY_Z_M]), grasp, False, False, f"lift {name}"),
+                Keyframe(np.array([px, py, CARRY_Z_M]), place, False, False, f"carry {name} over the platform"),
+                Keyframe(np.array([px, py, layer_z + RELEASE_ABOVE_M]), place, True, True, f"place {name} on layer {layer}"),
+                Keyframe(np.array([px, py, CARRY_Z_M]), place, True, False, "retreat"),
+            ]
+        return keyframes
