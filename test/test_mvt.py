@@ -165,3 +165,20 @@ def test_config_yaml_round_trip(tmp_path):
         MVTConfig(decoder="v2")
     with pytest.raises(ValueError, match="preset"):
         MVTConfig.preset("huge")
+
+
+def test_official_style_computation_gives_the_same_outputs():
+    """bench.py times the official-style computation (einsum attention, conv at full resolution) of the
+    same weights; it must compute the same function as ours."""
+    from rvt_ros.policy.bench import use_reference_computation
+
+    c = tiny("conv")
+    m = MVT(c).eval()
+    x = inputs(c, B=2)
+    mask = torch.tensor([[True] * 3 + [False] * 3, [True] * 6])
+    with torch.no_grad():
+        ours = m(*x, mask)
+        use_reference_computation(m)
+        official = m(*x, mask)
+    for a, b in zip((ours.heatmaps, ours.rotation, ours.gripper), (official.heatmaps, official.rotation, official.gripper)):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)

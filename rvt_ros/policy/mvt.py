@@ -97,8 +97,9 @@ class MVTConfig:
 
     @classmethod
     def cpu(cls) -> "MVTConfig":
-        """Trains fast on 2 CPU cores (~1.2 M parameters): 110 px views (10 x 10 tokens per view, 6 mm voxels
-        in the 0.65 m sim cube), 16-channel image features, attention width 128 in 2 heads of 64 (the CPU
+        """Trains fast on 2 CPU cores: 1.2 M parameters, ~16-18 training samples/s in bf16 at batch 8 with
+        rendering (`rvt-ros bench model`, shared 2-core machine), 110 px views (10 x 10 tokens per view,
+        5.9 mm voxels in the 0.65 m sim cube), 16-channel image features, attention width 128 in 2 heads of 64 (the CPU
         flash kernel is much faster at head width 64 than 32), 2 + 2 layers, light decoder, MiniLM-sized
         language tokens. No attention dropout: with dropout, SDPA falls back from the CPU flash kernel to
         the math path and samples a full attention-sized random mask, which halves training speed."""

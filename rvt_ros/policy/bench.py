@@ -1,0 +1,226 @@
+"""`rvt-ros bench model`: MVT presets on this machine.
+
+Rows:
+- forward: parameters, batch-1 forward latency (median) and peak memory, for the cpu and paper presets in
+  fp32 and bf16 autocast; for the paper preset also the "official-style" computation of the same model
+  and weights (explicit einsum/softmax attention, conv(bilinear upsample(x)) at full resolution), measured
+  in the same run, and the ratio.
+- train: cpu-preset training throughput (samples/s), with and without rendering the point clouds.
+- decode: heatmaps_to_point latency at 110 and 220 px.
+Each measurement runs in a fresh process (clean peak-memory numbers). Prints tables and writes
+<out>/model.json. The machine may be shared: numbers are noisy, read them with that caveat.
+"""
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import statistics
+import time
+from pathlib import Path
+
+from rvt_ros.report import print_table, write_json
+
+
+def _memory_mb(field: str) -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _reference_attention(self, x, key_mask=None):
+    """Attention as the official code computes it: einsum, explicit softmax, dropout on the matrix."""
+    import torch
+    import torch.nn.functional as F
+
+    B, N, _ = x.shape
+    q, k, v = self.qkv(self.norm(x)).view(B, N, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+    sim = torch.einsum("bhid,bhjd->bhij", q, k) * self.head_dim**-0.5
+    if key_mask is not None:
+        sim = sim.masked_fill(~key_mask[:, None, None, :], float("-inf"))
+    attention = F.dropout(sim.softmax(dim=-1), self.dropout, self.training)
+    y = torch.einsum("bhij,bhjd->bhid", attention, v)
+    return self.out(y.transpose(1, 2).reshape(B, N, self.heads * self.head_dim))
+
+
+def use_reference_computation(model) -> None:
+    """Switch a model (in place) to the official-style computation; same weights, same numbers."""
+    import types
+
+    from rvt_ros.policy.mvt import Attention, UpsampleConv
+
+    for module in model.modules():
+        if isinstance(module, Attention):
+            module.forward = types.MethodType(_reference_attention, module)
+        if isinstance(module, UpsampleConv):
+            module.forward = module.reference
+
+
+def _forward_job(preset: str, precision: str, reference: bool, repeats: int, threads: int) -> dict:
+    import torch
+
+    from rvt_ros.policy.mvt import MVT, MVTConfig
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    c = MVTConfig.preset(preset)
+    model = MVT(c).eval()
+    if reference:
+        use_reference_computation(model)
+    views = torch.rand(1, c.num_views, c.in_channels, c.image_size, c.image_size)
+    proprio, lang = torch.rand(1, c.proprio_dim), torch.randn(1, c.lang_len, c.lang_dim)
+    rss_before = _memory_mb("VmRSS")
+    times = []
+    with torch.no_grad():
+        for i in range(repeats + 1):  # the first is warm-up
+            t = time.perf_counter()
+            model(views, proprio, lang, precision=precision)
+            if i:
+                times.append(time.perf_counter() - t)
+    peak = _memory_mb("VmHWM")
+    return {
+        "preset": preset, "precision": precision, "code": "official-style" if reference else "ours",
+        "params_M": model.num_parameters() / 1e6, "forward_ms": 1000 * statistics.median(times),
+        "peak_rss_MB": peak, "forward_extra_MB": peak - rss_before, "repeats": repeats,
+    }
+
+
+def _train_job(batch: int, points_per_cloud: int, steps: int, threads: int, precision: str) -> dict:
+    import torch
+
+    from rvt_ros.perception.render import OrthoRenderer
+    from rvt_ros.perception.workspace import Workspace
+    from rvt_ros.policy.losses import gaussian_heatmap_targets, rvt_losses
+    from rvt_ros.policy.mvt import MVT, MVTConfig
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    c = MVTConfig.cpu()
+    ws = Workspace(center=c.workspace_center, size=c.workspace_size_m)
+    renderer = OrthoRenderer(ws, image_size=c.image_size, splat_radius_px=1)
+    model = MVT(c).train()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    lower = torch.as_tensor(ws.lower, dtype=torch.float32)
+
+    def sample_batch():
+        clouds = [lower + torch.rand(points_per_cloud, 3) * ws.size for _ in range(batch)]
+        colors = [torch.rand(points_per_cloud, 3) for _ in range(batch)]
+        return renderer.render_batch(clouds, colors)
+
+    targets = lower + torch.rand(batch, 3) * ws.size
+    uv, _ = renderer.project(targets[:, None, :])  # (B, V, 1, 2)
+    target = {
+        "heatmaps": gaussian_heatmap_targets(uv[:, :, 0], c.image_size),
+        "rotation_bins": torch.randint(0, 72, (batch, 3)),
+        "gripper_open": torch.randint(0, 2, (batch,)),
+        "ignore_collisions": torch.randint(0, 2, (batch,)),
+    }
+    proprio, lang = torch.rand(batch, c.proprio_dim), torch.randn(batch, c.lang_len, c.lang_dim)
+    mask = torch.zeros(batch, c.lang_len, dtype=torch.bool)
+    mask[:, :8] = True
+    fixed_views = sample_batch()
+
+    def step(views):
+        losses = rvt_losses(model(views, proprio, lang, mask, precision=precision), target)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        optimizer.step()
+
+    step(fixed_views)  # warm-up
+    t = time.perf_counter()
+    for _ in range(steps):
+        step(fixed_views)
+    model_only = batch * steps / (time.perf_counter() - t)
+    t = time.perf_counter()
+    render_time = 0.0
+    for _ in range(steps):
+        t_render = time.perf_counter()
+        views = sample_batch()
+        render_time += time.perf_counter() - t_render
+        step(views)
+    with_render = batch * steps / (time.perf_counter() - t)
+    return {
+        "preset": "cpu", "precision": precision, "batch": batch, "points_per_cloud": points_per_cloud,
+        "samples_per_s_model": model_only, "samples_per_s_with_render": with_render,
+        "render_ms_per_sample": 1000 * render_time / (steps * batch), "peak_rss_MB": _memory_mb("VmHWM"),
+    }
+
+
+def _decode_job(threads: int, repeats: int) -> list[dict]:
+    import torch
+
+    from rvt_ros.perception.render import OrthoRenderer
+    from rvt_ros.perception.workspace import Workspace
+    from rvt_ros.policy.decode import heatmaps_to_point
+
+    torch.set_num_threads(threads)
+    rows = []
+    ws = Workspace.sim_table()
+    for size in (110, 220):
+        r = OrthoRenderer(ws, image_size=size)
+        uv, _ = r.project(torch.tensor([[0.5, 0.05, 0.1]]))
+        coords = torch.arange(size, dtype=torch.float32)
+        d2 = (coords[None, :, None] - uv[:, 0, 1, None, None]) ** 2 + (coords[None, None, :] - uv[:, 0, 0, None, None]) ** 2
+        cases = {"peaked (trained)": -d2 / 4.5, "random": torch.randn(5, size, size), "flat (all ties)": torch.zeros(5, size, size)}
+        for name, logits in cases.items():
+            heatmaps_to_point(logits, r)
+            times = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                heatmaps_to_point(logits, r)
+                times.append(time.perf_counter() - t)
+            # extra memory: softmax (V S^2) + 3 pair tables + bound (S^2 each) + one block (2048 S)
+            extra_mb = (5 * size * size + 4 * size * size + 2048 * size) * 4 / 2**20
+            rows.append({"image_size": size, "heatmaps": name, "decode_ms": 1000 * statistics.median(times), "extra_memory_MB": extra_mb})
+    return rows
+
+
+def _run(pool, fn, *args):
+    return pool.apply(fn, args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="rvt-ros bench model", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default="bench_output", help="folder for model.json")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3, help="timed forward passes per row (after one warm-up)")
+    parser.add_argument("--presets", default="cpu,paper")
+    parser.add_argument("--no-reference", action="store_true", help="skip the official-style paper forward")
+    parser.add_argument("--train-steps", type=int, default=4)
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--points", type=int, default=40000, help="points per training cloud")
+    parser.add_argument("--quick", action="store_true", help="1 repeat, no reference, 2 train steps")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.repeats, args.no_reference, args.train_steps = 1, True, 2
+
+    context = multiprocessing.get_context("spawn")
+    forward_rows, train_rows, decode_rows = [], [], []
+    for preset in [p for p in args.presets.split(",") if p]:
+        for precision in ("fp32", "bf16"):
+            variants = [False] + ([True] if preset == "paper" and not args.no_reference else [])
+            for reference in variants:
+                with context.Pool(1) as pool:
+                    forward_rows.append(_run(pool, _forward_job, preset, precision, reference, args.repeats, args.threads))
+    # ratios of our code to the official-style code, per precision (the official baseline is fp32)
+    official_fp32 = next((r["forward_ms"] for r in forward_rows if r["code"] == "official-style" and r["precision"] == "fp32"), None)
+    for r in forward_rows:
+        if official_fp32 and r["preset"] == "paper":
+            r["vs_official_fp32"] = r["forward_ms"] / official_fp32
+    print_table("MVT batch-1 forward (median ms; peak RSS of a fresh process)", forward_rows)
+
+    if "cpu" in args.presets.split(","):
+        for precision in ("bf16", "fp32"):
+            with context.Pool(1) as pool:
+                train_rows.append(_run(pool, _train_job, args.batch, args.points, args.train_steps, args.threads, precision))
+        print_table("cpu preset training throughput (AdamW step, incl. losses)", train_rows)
+    with context.Pool(1) as pool:
+        decode_rows = _run(pool, _decode_job, args.threads, max(5, args.repeats * 3))
+    print_table("heatmaps_to_point (exact argmax + sub-voxel refinement)", decode_rows)
+
+    path = write_json(
+        Path(args.out) / "model.json", "model", forward_rows,
+        train=train_rows, decode=decode_rows, caveat="shared machine: timings are noisy",
+    )
+    print(f"wrote {path}")
+    return 0
