@@ -167,3 +167,20 @@ def test_gripper_goal_and_grasp_detection():
     assert gripper.grasped(np.array([0.02, 0.02]), np.zeros(2))  # stopped on a 4 cm block
     assert not gripper.grasped(np.array([0.0005, 0.0005]), np.zeros(2))  # closed on nothing
     assert not gripper.grasped(np.array([0.02, 0.02]), np.array([0.01, 0.01]))  # still moving
+
+
+def test_held_object_is_carried_around_obstacles(ik, planner):
+    """Points between closed fingers move with the hand: a low wall that only the held object
+    would hit forces a detour, while the empty hand goes straight over it."""
+    q0 = ik.solve([0.5, -0.2, 0.1], DOWN, franka.Q_READY)
+    T = ik.tool_pose(q0)
+    g = np.arange(-0.02, 0.021, 0.01)
+    lx, ly, lz = np.meshgrid(g, g, np.arange(-0.02, 0.046, 0.01))
+    held = np.stack([lx.ravel(), ly.ravel(), lz.ravel()], 1) @ T[:3, :3].T + T[:3, 3]
+    wx, wy, wz = np.meshgrid(np.arange(0.4, 0.61, 0.01), [0.0, 0.01], np.arange(0.0, 0.091, 0.01))
+    wall = np.stack([wx.ravel(), wy.ravel(), wz.ravel()], 1)
+    goal = [0.5, 0.2, 0.1]
+    empty = planner.plan(q0, goal, DOWN, ignore_collisions=False, cloud=wall, finger_m=0.04)
+    assert empty.tool_path[:, 2].max() < 0.25
+    carrying = planner.plan(q0, goal, DOWN, ignore_collisions=False, cloud=np.vstack([held, wall]), finger_m=0.02)
+    assert carrying.tool_path[:, 2].max() > 0.3

@@ -148,3 +148,12 @@ def test_partial_joint_states_are_merged_by_name():
     ex.joint_state(["panda_finger_joint1", *franka.ARM_JOINTS[4:]][::-1], [*franka.Q_READY[4:][::-1], 0.01], [])
     assert ex.has_state and np.allclose(ex.q(), franka.Q_READY)
     assert ex.fingers()[0][0] == pytest.approx(0.01)
+
+
+def test_stale_joint_states_are_refused():
+    ex = Executor(ExecutorConfig())
+    ex.joint_state(list(franka.ARM_JOINTS), franka.Q_READY, [], stamp_s=10.0)
+    msg = {"id": "s", "stamp": 0, "position": [0.5, 0.1, 0.2], "quaternion": DOWN, "gripper_open": True, "ignore_collisions": True}
+    outs = ex.action(json.dumps(msg), 12.0)
+    assert outs[-1].message["state"] == "failed" and "stale" in outs[-1].message["reason"]
+    assert not any(isinstance(o, ArmGoal) for o in outs)

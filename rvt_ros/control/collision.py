@@ -183,6 +183,13 @@ class ObstacleCloud:
         d, _ = self._tree.query(c, k=1)
         return float(np.min(d - rr))
 
+    def nearest_m(self, points: np.ndarray) -> float:
+        """Smallest distance (m) from any of points (M,3) to the obstacles; +inf with none."""
+        if self._tree is None or len(points) == 0:
+            return float("inf")
+        d, _ = self._tree.query(np.asarray(points, dtype=float), k=1)
+        return float(np.min(d))
+
     def without(self, mask: np.ndarray) -> "ObstacleCloud":
         """A copy without the points where mask (N,) is True (already down-sampled)."""
         out = ObstacleCloud(np.zeros((0, 3)))

@@ -62,7 +62,8 @@ class Status:
 class ExecutorConfig:
     """still_rad_s / hold_s: joints slower than this for hold_s count as settled. settle_timeout_s:
     beyond the trajectory's end, give up waiting (sim time). gripper_timeout_s likewise for the hand.
-    dry_run: plan and publish the path, move nothing."""
+    dry_run: plan and publish the path, move nothing. stale_joint_states_s: refuse to plan from
+    joint states older than this (a dead driver)."""
 
     safety: safety.SafetyConfig = field(default_factory=safety.SafetyConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -72,6 +73,7 @@ class ExecutorConfig:
     settle_timeout_s: float = 5.0
     gripper_timeout_s: float = 3.0
     dry_run: bool = False
+    stale_joint_states_s: float = 1.0
 
 
 @dataclass
@@ -100,6 +102,7 @@ class Executor:
         self._pos: dict[str, float] = {}
         self._vel: dict[str, float] = {}
         self._cloud: np.ndarray | None = None
+        self._js_time: float | None = None
         self.state = "idle"
         self.active: _Active | None = None
         self.last_gripper_open: bool | None = None
@@ -110,6 +113,8 @@ class Executor:
     def joint_state(self, names, positions, velocities=None, stamp_s: float | None = None) -> None:
         """Merge a (possibly partial) joint state by name: names (n,), positions (n,), velocities (n,) or empty."""
         vel = list(velocities) if velocities is not None and len(velocities) == len(names) else None
+        if stamp_s is not None:
+            self._js_time = float(stamp_s)
         for i, name in enumerate(names):
             self._pos[name] = float(positions[i])
             self._vel[name] = float(vel[i]) if vel is not None else 0.0
@@ -196,6 +201,8 @@ class Executor:
             ]
         if not self.has_state:
             return self._fail(now_s, "no /joint_states received yet", aid)
+        if self._js_time is not None and now_s - self._js_time > self.config.stale_joint_states_s:
+            return self._fail(now_s, f"joint states are stale: the last came {now_s - self._js_time:.2f} s ago", aid)
         q0 = self.q()
         p_now, quat_now = self.ik.forward(q0)
         try:

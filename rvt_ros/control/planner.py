@@ -107,11 +107,19 @@ class MotionPlanner:
         P = obs.points
         A, B, R = self.ik.capsules(q0, finger_m)
         drop = collision.points_near_robot(P, A, B, R, cfg.self_filter_margin_m)
-        # Held between the fingers (closed at all): attached to the hand, moves with it.
+        # Held between the fingers (closed at all): attached to the hand, moves with it, and is
+        # checked against the rest along the path (its support, e.g. the table under it, is not).
+        self._attached_local = np.zeros((0, 3))
         if finger_m < franka.FINGER_MAX_M - 0.002:
             T = self.ik.tool_pose(q0)
             local = (P - T[:3, 3]) @ T[:3, :3]
-            drop |= (np.abs(local[:, 0]) < 0.03) & (np.abs(local[:, 1]) < finger_m + 0.01) & (np.abs(local[:, 2]) < 0.04)
+            held = (np.abs(local[:, 0]) < 0.04) & (np.abs(local[:, 1]) < finger_m + 0.01) & (np.abs(local[:, 2]) < 0.05)
+            self._attached_local = local[held]
+            if held.any():
+                from scipy.spatial import cKDTree
+
+                d, _ = cKDTree(P[held]).query(P, k=1)
+                drop |= d < cfg.self_filter_margin_m
         # The final approach corridor: a cylinder along the target's tool axis, from the
         # pre-approach pose to just past the target.
         z = _tool_z(quat)
@@ -128,9 +136,13 @@ class MotionPlanner:
         step = max(1, int(round(self.config.check_every_s / max(self.config.dt_s, 1e-6))))
         idx = list(range(0, len(traj.positions), step)) + [len(traj.positions) - 1]
         best = float("inf")
+        attached = getattr(self, "_attached_local", np.zeros((0, 3)))
         for i in idx:
             A, B, R = self.ik.capsules(traj.positions[i], finger_m)
             best = min(best, obs.clearance_m(A, B, R, self._MOVING))
+            if len(attached):
+                T = self.ik.tool_pose(traj.positions[i])
+                best = min(best, obs.nearest_m(attached @ T[:3, :3].T + T[:3, 3]))
         return best
 
     # ---- the planner ----------------------------------------------------------------------------
@@ -148,6 +160,7 @@ class MotionPlanner:
             traj = self._or_fail(lambda: self.move(q0, position, quat, q_goal), "straight move")
             return self._finish(traj, traj.kind, t_start, 0)
 
+        self._attached_local = np.zeros((0, 3))
         obs = self.obstacles(cloud, q0, finger_m, position, quat)
         candidates = self._candidates(q0, position, quat, q_goal, obs)
         reasons = []

@@ -128,7 +128,7 @@ class ExecutorNode(Node):
     # --- inputs ---------------------------------------------------------------------------------
     def on_joints(self, msg: JointState) -> None:
         ready = self.ex.has_state
-        self.ex.joint_state(list(msg.name), list(msg.position), list(msg.velocity))
+        self.ex.joint_state(list(msg.name), list(msg.position), list(msg.velocity), self.now())
         if not ready and self.ex.has_state and self.ex.active is None:
             self.emit([self.ex.idle_status(self.now(), "ready: joint states received")])
 
