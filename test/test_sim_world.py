@@ -144,3 +144,58 @@ def test_the_arm_picks_and_lifts_a_block(world):
     lifted = pb.getBasePositionAndOrientation(block, physicsClientId=world.client)[0]
     assert lifted[2] > pos[2] + 0.14, "the block is lifted with the hand"
     assert np.hypot(lifted[0] - pos[0], lifted[1] - pos[1]) < 0.01, "without slipping sideways"
+
+
+def _register_slider_task():
+    """A test-only task with one articulated prop (a prismatic slider), to cover /sim/object_joints."""
+    from rvt_ros.sim import tasks
+
+    if "test_slider" in tasks.task_names():
+        return
+
+    class Slider(tasks.Task):
+        name = "test_slider"
+
+        def num_variations(self):
+            return 1
+
+        def descriptions(self, variation):
+            return ["slide the box"]
+
+        def build(self, client, variation, rng):
+            col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.02, 0.02, 0.02], physicsClientId=client)
+            body = pb.createMultiBody(
+                0, -1, -1, basePosition=[0.5, float(rng.uniform(-0.1, 0.1)), 0.02],
+                linkMasses=[0.1], linkCollisionShapeIndices=[col], linkVisualShapeIndices=[-1],
+                linkPositions=[[0, 0, 0]], linkOrientations=[[0, 0, 0, 1]], linkInertialFramePositions=[[0, 0, 0]],
+                linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0],
+                linkJointTypes=[pb.JOINT_PRISMATIC], linkJointAxis=[[1, 0, 0]], physicsClientId=client,
+            )
+            return [tasks.Body("slider", "slider", body, ("slider/slide",), (0,))], {}
+
+        def success(self, scene, state):
+            return state.joints["slider/slide"] > 0.05
+
+    tasks.register(Slider)
+
+
+def test_articulated_prop_joints_are_snapshotted_and_mirrored():
+    _register_slider_task()
+    w = World("test_slider", 0, 1)
+    mirror_client = pb.connect(pb.DIRECT)
+    try:
+        body = w.scene.task.body("slider")
+        pb.resetJointState(body.body_id, 0, 0.08, physicsClientId=w.client)
+        snap = w.snapshot()
+        assert snap.object_joint_names == ("slider/slide",)
+        assert snap.object_joint_position == pytest.approx([0.08])
+        assert w.scene.success() and w.episode()["object_joints"] == ["slider/slide"]
+        mirror = build_scene(mirror_client, "test_slider", 0, 1, physics=False)
+        mirror.apply(snap)
+        assert mirror.snapshot(0).object_joint_position == pytest.approx([0.08])
+    finally:
+        pb.disconnect(mirror_client)
+        w.close()
+        from rvt_ros.sim import tasks
+
+        tasks._REGISTRY.pop("test_slider", None)  # keep the suite as shipped for other tests
