@@ -193,3 +193,32 @@ def test_unknown_camera_and_bad_config():
     a = FrameSetAssembler(["a"])
     with pytest.raises(KeyError, match="unknown camera"):
         a.add_depth("zz", 0.0, np.ones((2, 2), np.float32))
+
+
+def test_camera_with_per_frame_poses_waits_for_its_pose_even_before_it_moves():
+    """camera_node sends a pose with every frame: an image never takes an older pose, even while the
+    pose has not changed yet (the arm may start moving at exactly this frame)."""
+    a = FrameSetAssembler(["wrist"], slop_s=0.01)
+    a.set_intrinsics("wrist", intrinsics(8))
+    for t in (1.0, 1.2):
+        a.add_color("wrist", t, np.zeros((8, 8, 3), np.uint8), t)
+        a.add_depth("wrist", t, np.ones((8, 8), np.float32), t)
+        a.add_pose("wrist", t, np.eye(4))
+        assert a.pop(t) is not None
+    a.add_color("wrist", 1.4, np.zeros((8, 8, 3), np.uint8), 1.4)
+    a.add_depth("wrist", 1.4, np.ones((8, 8), np.float32), 1.4)
+    assert a.pop(1.4) is None  # the pose of 1.4 has not arrived
+    moved = np.eye(4)
+    moved[2, 3] = 0.05
+    a.add_pose("wrist", 1.4, moved)
+    assert a.pop(1.4).frames[0].pose[2, 3] == pytest.approx(0.05)
+
+
+def test_fixed_camera_with_one_latched_pose_uses_it_for_every_frame():
+    a = FrameSetAssembler(["front"], slop_s=0.01)
+    a.set_intrinsics("front", intrinsics(8))
+    a.add_pose("front", 0.0, np.eye(4))
+    for t in (5.0, 6.0, 7.0):
+        a.add_color("front", t, np.zeros((8, 8, 3), np.uint8), t)
+        a.add_depth("front", t, np.ones((8, 8), np.float32), t)
+        assert a.pop(t).stamp == t

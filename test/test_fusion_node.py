@@ -203,3 +203,37 @@ def test_checkpoint_sets_the_renderer_and_a_bad_one_is_a_clear_error(launch_node
     assert s["state"] == "error" and "renderer config" in s["message"]
     time.sleep(1.0)
     assert node.alive() and "cannot start fusing" in node.log()
+
+
+def test_views_tool_writes_png_from_the_live_topic(launch_node, ros_client, ros_env, tmp_path):
+    import subprocess
+    import sys
+
+    import imageio.v3 as iio
+
+    names = ("front",)
+    launch_node("fusion_node", cameras="[front]", image_size=48)
+    cams = FakeCameras(ros_client, names)
+    cams.wait_matched()
+    frames = camera_frames([TABLE, RED], names=names, size=64)
+    cams.calibrate(frames)
+    stop = threading.Event()
+
+    def keep_publishing():  # the views are rendered only while the tool is subscribed
+        while not stop.is_set():
+            cams.publish(frames, now_s(ros_client))
+            time.sleep(0.2)
+
+    publisher = threading.Thread(target=keep_publishing, daemon=True)
+    publisher.start()
+    out = tmp_path / "live.png"
+    try:
+        res = subprocess.run([sys.executable, "-m", "rvt_ros.cli", "views", "--out", str(out), "--timeout", "60"], env=ros_env, capture_output=True, text=True, timeout=120)
+    finally:
+        stop.set()
+        publisher.join()
+    assert res.returncode == 0, res.stderr
+    assert "48 px views" in res.stdout and iio.imread(out).shape[0] > 300
+    # nothing on the topic: a clear error, exit code 1
+    res = subprocess.run([sys.executable, "-m", "rvt_ros.cli", "views", "--topic", "/nothing", "--timeout", "2", "--out", str(out)], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 1 and "no message on /nothing" in res.stderr

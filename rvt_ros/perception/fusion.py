@@ -141,6 +141,8 @@ class _Camera:
     last_rx: float | None = None  # receive time (now) of the newest image
     last_stamp: float | None = None  # stamp of the newest image
     moving: bool = False  # the pose has changed at least once (e.g. the wrist camera)
+    matched_pose_stamps: set = field(default_factory=set)  # pose stamps seen to equal an image stamp
+    per_frame: bool = False  # poses come with every frame (stamp = image stamp), as camera_node sends them
 
 
 class FrameSetAssembler:
@@ -151,9 +153,10 @@ class FrameSetAssembler:
     (by `now`) is stale, and a set older than this is dropped; allow_partial: emit sets of the live
     cameras when some are stale or missing (flagged `FrameSet.missing`), instead of waiting.
 
-    Poses: a camera whose pose has never changed (a fixed camera with a latched pose) uses its newest
-    pose for any image; once a camera's pose changes (a camera on the arm), each image needs a pose
-    stamped within slop_s of it.
+    Poses: an image uses the pose stamped within slop_s of it. A camera whose pose has never changed
+    and that does not send a pose with every frame (a fixed camera with one latched pose) uses its
+    newest pose for any image. A camera whose pose changed at least once (it rides on the arm), or
+    whose poses carry its frames' stamps, waits for the pose of the image's stamp.
     """
 
     def __init__(self, cameras, slop_s: float = 0.01, stale_after_s: float = 1.0, allow_partial: bool = False, buffer_size: int = 8, start_s: float | None = None):
@@ -195,6 +198,9 @@ class FrameSetAssembler:
         cam = self._cam(name)
         cam.depth.append((float(stamp), depth))
         self._seen(now, cam, float(stamp))
+        for t, _ in cam.poses:
+            if abs(t - float(stamp)) <= self.slop_s:
+                self._pose_matched(cam, t)
 
     def set_intrinsics(self, name: str, K: np.ndarray) -> None:
         self._cam(name).K = np.asarray(K, dtype=np.float64).reshape(3, 3)
@@ -205,6 +211,13 @@ class FrameSetAssembler:
         if cam.poses and not np.allclose(cam.poses[-1][1], pose, atol=1e-9):
             cam.moving = True
         cam.poses.append((float(stamp), pose))
+        if any(abs(t - stamp) <= self.slop_s for q in (cam.color, cam.depth) for t, _ in q):
+            self._pose_matched(cam, float(stamp))
+
+    def _pose_matched(self, cam: _Camera, stamp: float) -> None:
+        if not cam.per_frame:
+            cam.matched_pose_stamps.add(stamp)
+            cam.per_frame = len(cam.matched_pose_stamps) >= 2
 
     def note_time(self, now: float) -> None:
         """Start the staleness clock (a camera that never sends becomes 'missing' after stale_after_s)."""
@@ -251,14 +264,13 @@ class FrameSetAssembler:
             color = min(cam.color, key=lambda e: abs(e[0] - t_depth), default=None)
             if color is None or abs(color[0] - t_depth) > self.slop_s:
                 continue
-            if cam.moving:
-                pose = min(cam.poses, key=lambda e: abs(e[0] - t_depth), default=None)
-                if pose is None or abs(pose[0] - t_depth) > self.slop_s:
-                    continue
-            else:
-                pose = cam.poses[-1] if cam.poses else None
-                if pose is None:
-                    continue
+            pose = min(cam.poses, key=lambda e: abs(e[0] - t_depth), default=None)
+            if pose is None:
+                continue
+            if abs(pose[0] - t_depth) > self.slop_s:
+                if cam.moving or cam.per_frame:
+                    continue  # wait for the pose of this image's stamp
+                pose = cam.poses[-1]
             out.append((min(t_depth, color[0]), color[1], depth, pose[1]))
         return out
 

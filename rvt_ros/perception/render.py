@@ -351,11 +351,14 @@ def rgb_mosaic(views) -> np.ndarray:
 
 
 def depth_mosaic(views) -> np.ndarray:
-    """(V, 7, S, S) -> (S, V*S) uint8: near = bright, far = dark, background = 0."""
+    """(V, 7, S, S) -> (S, V*S) uint8 for people: per view, the nearest point 255 and the farthest 55;
+    background 0."""
     v = torch.as_tensor(views).detach().to("cpu", torch.float32)
     d = v[:, 3]
-    empty = d < 0
-    span = float(d[~empty].max()) if bool((~empty).any()) else 1.0
-    img = (255 - (d.clamp(min=0) / max(span, 1e-9)) * 200).clamp(0, 255)
-    img[empty] = 0
-    return img.to(torch.uint8).permute(1, 0, 2).reshape(d.shape[1], -1).contiguous().numpy()
+    out = torch.zeros_like(d)
+    for k in range(d.shape[0]):
+        valid = d[k] >= 0
+        if bool(valid.any()):
+            near, far = float(d[k][valid].min()), float(d[k][valid].max())
+            out[k][valid] = 255 - (d[k][valid] - near) / max(far - near, 1e-9) * 200
+    return out.round().to(torch.uint8).permute(1, 0, 2).reshape(d.shape[1], -1).contiguous().numpy()

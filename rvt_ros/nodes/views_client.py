@@ -1,0 +1,47 @@
+"""rclpy side of `rvt-ros views`: wait for one /rvt/virtual_views image (and its latched config)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+import rclpy
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
+from rvt_ros.rosenv import node_env
+
+
+def receive_views(topic: str = "/rvt/virtual_views", timeout_s: float = 30.0) -> tuple[np.ndarray, float, dict | None]:
+    """-> (image (V*S, S, C) float32 as published, stamp seconds, renderer config dict or None).
+
+    Raises TimeoutError when no image arrives within timeout_s (is fusion_node running, on this
+    ROS_DOMAIN_ID?). The config is whatever /rvt/virtual_views/config held by then."""
+    os.environ.update(node_env(None))  # shipped Fast DDS profile + ament prefix; the domain stays as set
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    node = rclpy.create_node(f"rvt_ros_views_{os.getpid()}", context=context, enable_rosout=False, start_parameter_services=False)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    got: dict = {}
+    node.create_subscription(Image, topic, lambda m: got.setdefault("image", m), RELIABLE_SHALLOW)
+    node.create_subscription(String, f"{topic}/config", lambda m: got.__setitem__("config", m), LATCHED)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while "image" not in got:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no message on {topic} within {timeout_s:.0f} s (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})")
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(10):  # the latched config normally arrived long before; give it a moment anyway
+            if "config" in got:
+                break
+            executor.spin_once(timeout_sec=0.05)
+        msg = got["image"]
+        config = json.loads(got["config"].data) if "config" in got else None
+        return image_to_numpy(msg), stamp_to_sec(msg.header.stamp), config
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
