@@ -214,3 +214,12 @@ def test_reset_rebuilds_from_parameters(launch_node, ros_client):
     assert not res.result().success and "unknown task" in res.result().message
     assert schemas.parse("sim_episode", episode.last().data)["seed"] == 7
     assert sim.alive()
+
+
+def test_bad_parameters_leave_the_node_up_with_the_default_scene(launch_node, ros_client):
+    sim, joints, episode, _ = start_sim(launch_node, ros_client, task="no_such_task", grip_force_n=500.0)
+    ep = schemas.parse("sim_episode", episode.last().data)
+    assert ep["task"] == "stack_blocks"
+    log = sim.log()
+    assert "unknown task 'no_such_task'" in log and "grip_force_n 500.0" in log
+    assert sim.alive()

@@ -199,3 +199,9 @@ def test_articulated_prop_joints_are_snapshotted_and_mirrored():
         from rvt_ros.sim import tasks
 
         tasks._REGISTRY.pop("test_slider", None)  # keep the suite as shipped for other tests
+
+
+def test_gui_without_a_display_is_a_clear_error(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(RuntimeError, match="display"):
+        World(gui=True)

@@ -65,10 +65,20 @@ class SimNode(Node):
         self.success_every = max(1, round(PHYSICS_HZ / self.steps_per_publish / float(p("success_check_hz").value)))
 
         self.lock = threading.Lock()
-        self.world = World(
-            p("task").value, int(p("variation").value), int(p("seed").value), gui=bool(p("gui").value),
-            grip_force_n=float(p("grip_force_n").value),
-        )
+        scene_args = (p("task").value, int(p("variation").value), int(p("seed").value))
+        gui, grip = bool(p("gui").value), float(p("grip_force_n").value)
+        if not 0 < grip <= GRIP_FORCE_N:
+            self.get_logger().error(f"grip_force_n {grip} N not in (0, {GRIP_FORCE_N}]; using {GRIP_FORCE_N}")
+            grip = GRIP_FORCE_N
+        try:
+            self.world = World(*scene_args, gui=gui, grip_force_n=grip)
+        except RuntimeError as e:  # no display for gui:=true: run headless rather than not at all
+            self.get_logger().error(f"{e}; running without the GUI")
+            gui = False
+            self.world = World(*scene_args, gui=False, grip_force_n=grip)
+        except ValueError as e:  # unknown task/variation: stay up with the default scene
+            self.get_logger().error(f"cannot build {scene_args}: {e}; building stack_blocks 0 0 instead")
+            self.world = World("stack_blocks", 0, 0, gui=gui, grip_force_n=grip)
         self.success = self.world.scene.success()
 
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)

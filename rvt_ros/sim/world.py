@@ -13,6 +13,7 @@ pure function of (task, variation, seed).
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,13 +161,20 @@ class World:
         if not 0 < grip_force_n <= franka.GRIP_FORCE_N:
             raise ValueError(f"grip force {grip_force_n} N not in (0, {franka.GRIP_FORCE_N}] N")
         self.grip_force_n = float(grip_force_n)
+        if gui and not os.environ.get("DISPLAY"):
+            # pybullet's GUI would exit the whole process on "cannot connect to X server".
+            raise RuntimeError("the pybullet GUI needs a display, and DISPLAY is not set")
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if gui:
             pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=self.client)
         self.steps = 0
         self.scene: Scene | None = None
         self.start_s = 0.0
-        self.reset(task, variation, seed)
+        try:
+            self.reset(task, variation, seed)
+        except Exception:
+            pb.disconnect(self.client)
+            raise
 
     @property
     def time_s(self) -> float:
