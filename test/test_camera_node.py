@@ -233,3 +233,12 @@ def test_mirror_follows_a_sim_reset(launch_node, ros_client):
     d = np.min([np.hypot(tops[:, 0] - b[0], tops[:, 1] - b[1]) for b in blocks], axis=0)
     assert np.all(d < 0.04), "the mirror shows the new layout"
     assert cam.alive()
+
+
+def test_unknown_camera_names_are_dropped_with_an_error(launch_node, ros_client):
+    sim, cam = start_graph(launch_node, ros_client, cameras=["wrist", "ceiling"], rate_hz=5.0)
+    frames = Frames(ros_client, ["wrist"])
+    wait_for(lambda: len(frames.complete()) >= 1, 90, what="wrist frames")
+    assert "unknown cameras ['ceiling']" in cam.log()
+    assert ros_client.count_publishers("/cameras/ceiling/color/image_raw") == 0
+    assert cam.alive()

@@ -93,8 +93,18 @@ class CameraNode(Node):
 
         names = self.get_parameter("cameras").value
         if isinstance(names, str):
-            names = [n.strip() for n in names.split(",") if n.strip()]
-        self.specs = camera_specs(list(names), self.get_parameter("width").value, self.get_parameter("height").value)
+            names = [n.strip() for n in names.strip("[]").split(",") if n.strip()]
+        names = [str(n) for n in (names or [])]
+        unknown = [n for n in names if n not in CAMERA_NAMES]
+        names = [n for n in names if n in CAMERA_NAMES]
+        if unknown or not names:
+            names = names or list(CAMERA_NAMES)
+            self.get_logger().error(f"unknown cameras {unknown} (known: {list(CAMERA_NAMES)}); serving {names}")
+        width, height = int(self.get_parameter("width").value), int(self.get_parameter("height").value)
+        if width < 1 or height < 1:
+            self.get_logger().error(f"image size {width}x{height} is not positive; using 128x128")
+            width, height = 128, 128
+        self.specs = camera_specs(names, width, height)
         self.mirror = Mirror()
         self.render_lock = threading.Lock()
         self.state_lock = threading.Lock()
