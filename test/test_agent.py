@@ -74,6 +74,9 @@ def test_mismatched_renderer_is_refused(agent, encoder):
     other = OrthoRenderer(agent.renderer.workspace, image_size=64)
     with pytest.raises(CheckpointError):
         Agent(agent.model, other, encoder, agent.proprio)
+    moved = OrthoRenderer(Workspace(center=(0.5, 0.0, 0.3), size=0.65), image_size=110)
+    with pytest.raises(CheckpointError, match="workspace"):
+        Agent(agent.model, moved, encoder, agent.proprio)
 
 
 def test_output_to_action_decodes_heads():

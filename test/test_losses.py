@@ -56,3 +56,25 @@ def test_rvt_losses_values_and_gradients():
         assert t.grad is not None and t.grad.abs().sum() > 0
     w = rvt_losses(out, targets, LossWeights(translation=0, rotation=0, gripper=1, collision=0))
     assert float(w["total"].detach()) == pytest.approx(float(w["gripper"].detach()))
+
+
+def test_make_targets_from_keyframes():
+    import numpy as np
+
+    from rvt_ros.perception.render import OrthoRenderer
+    from rvt_ros.perception.workspace import Workspace
+    from rvt_ros.policy.decode import heatmaps_to_point
+    from rvt_ros.policy.losses import make_targets
+    from rvt_ros.policy.rotation import euler_deg_to_quat
+
+    ws = Workspace.sim_table()
+    r = OrthoRenderer(ws, image_size=40)
+    positions = np.array([[0.5, 0.1, 0.1], [0.6, -0.2, 0.3]])
+    quats = euler_deg_to_quat([[180.0, 0.0, 90.0], [180.0, 10.0, -45.0]])
+    t = make_targets(r, positions, quats, [True, False], [0, 1])
+    assert t["heatmaps"].shape == (2, 5, 40, 40)
+    assert t["rotation_bins"].tolist() == [[0, 36, 54], [0, 38, 27]]
+    assert t["gripper_open"].tolist() == [1, 0] and t["ignore_collisions"].tolist() == [0, 1]
+    # the targets decode back to the positions (log of the target as logits)
+    decoded = heatmaps_to_point(torch.log(t["heatmaps"] + 1e-12), r).numpy()
+    np.testing.assert_allclose(decoded, positions, atol=ws.size / 40)

@@ -68,6 +68,9 @@ class Agent:
         c = model.config
         if renderer.image_size != c.image_size or len(renderer.views) != c.num_views:
             raise CheckpointError(f"renderer {renderer} does not make the {c.num_views} views of {c.image_size} px the model expects")
+        ws = renderer.workspace
+        if any(abs(a - b) > 1e-9 for a, b in zip(ws.center, c.workspace_center)) or abs(ws.size - c.workspace_size_m) > 1e-9:
+            raise CheckpointError(f"renderer workspace {ws} is not the model's (center {c.workspace_center}, size {c.workspace_size_m} m)")
         if text_encoder.token_dim != c.lang_dim or text_encoder.max_tokens != c.lang_len:
             raise CheckpointError(f"text encoder {text_encoder.name} makes {text_encoder.max_tokens} x {text_encoder.token_dim} tokens, the model expects {c.lang_len} x {c.lang_dim}")
         if precision not in ("fp32", "bf16"):

@@ -95,7 +95,8 @@ def dense_scores(logits: torch.Tensor, renderer) -> torch.Tensor:
 
     Uses S**3 memory; for tests on small grids only. Same float summation order as the fast path."""
     _, _, views = _renderer_geometry(renderer)
-    probs = torch.softmax(logits.float().flatten(1), dim=1).view_as(logits.float())
+    logits = logits.detach().float().cpu()
+    probs = torch.softmax(logits.flatten(1), dim=1).view_as(logits)
     a_yz, a_xz, a_xy = _pair_tables(probs, views)
     return (a_yz[None, :, :] + a_xz[:, None, :]) + a_xy[:, :, None]
 
@@ -107,7 +108,8 @@ def argmax_voxel(logits: torch.Tensor, renderer) -> tuple[tuple[int, int, int], 
     _, size, views = _renderer_geometry(renderer)
     if logits.dim() != 3 or logits.shape[0] != len(views) or logits.shape[1:] != (size, size):
         raise ValueError(f"expected logits ({len(views)}, {size}, {size}), got {tuple(logits.shape)}")
-    probs = torch.softmax(logits.detach().float().flatten(1), dim=1).view(logits.shape)
+    # 5 x S^2 values: the search is cheaper on the CPU than launching GPU kernels for it
+    probs = torch.softmax(logits.detach().float().cpu().flatten(1), dim=1).view(logits.shape)
     a_yz, a_xz, a_xy = _pair_tables(probs, views)
     # bound[i, j] >= score[i, j, k] for every k, also in float: rounding is monotone and the sum
     # is done in the same order as the exact score.
@@ -159,7 +161,7 @@ def _parabola_offset(left: float, centre: float, right: float) -> float:
 def refine_voxel(logits: torch.Tensor, voxel: tuple[int, int, int], renderer) -> torch.Tensor:
     """(V, S, S) logits and the argmax voxel -> (3,) continuous grid index along x, y, z."""
     _, size, views = _renderer_geometry(renderer)
-    lg = logits.detach().float()
+    lg = logits.detach().float().cpu()
     offsets = torch.zeros(3, dtype=torch.float64)
     counts = torch.zeros(3, dtype=torch.float64)
     for view_logits, view in zip(lg, views):

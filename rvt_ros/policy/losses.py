@@ -45,6 +45,24 @@ def gaussian_heatmap_targets(
     return torch.where(total > 0, hm / total.clamp(min=1e-12), one_hot)
 
 
+def make_targets(renderer, positions, quaternions, gripper_open, ignore_collisions, sigma_px: float = 1.5) -> dict:
+    """Keyframe actions -> the targets dict of rvt_losses (the one place training builds them).
+
+    positions (B, 3) m, quaternions (B, 4) x y z w (already yaw-canonicalized), gripper_open (B,),
+    ignore_collisions (B,) bool/int; renderer: the OrthoRenderer the views were made with."""
+    from rvt_ros.policy.rotation import quat_to_bins
+
+    positions = torch.as_tensor(positions, dtype=torch.float32)
+    uv, _ = renderer.project(positions[:, None, :])  # (B, V, 1, 2)
+    bins = quat_to_bins(torch.as_tensor(quaternions, dtype=torch.float64).cpu().numpy())
+    return {
+        "heatmaps": gaussian_heatmap_targets(uv[:, :, 0], renderer.image_size, sigma_px),
+        "rotation_bins": torch.as_tensor(bins, dtype=torch.long),
+        "gripper_open": torch.as_tensor(gripper_open).long().view(-1),
+        "ignore_collisions": torch.as_tensor(ignore_collisions).long().view(-1),
+    }
+
+
 def heatmap_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     """(B, V, S, S) logits, (B, V, S, S) target distributions -> scalar: mean over views and batch."""
     log_probs = F.log_softmax(logits.float().flatten(2), dim=-1)
