@@ -86,5 +86,6 @@ def test_virtual_views_xyz_match_true_block_positions(launch_node, ros_client):
             continue
         checked += 1
         errors[name] = float(np.abs(pixel[4:].numpy() - top).max())
+    print("block top errors (m):", errors)
     assert checked >= len(tops) // 2, f"only {checked} of {len(tops)} blocks visible from above"
     assert max(errors.values()) <= TOLERANCE_M, errors

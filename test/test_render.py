@@ -269,3 +269,33 @@ def test_gpu_matches_cpu():
     p = torch.rand(20000, 3, generator=g) * WS.size + torch.tensor(WS.lower, dtype=torch.float32)
     c = torch.rand(20000, 3, generator=g)
     assert torch.allclose(r.render(p.cuda(), c.cuda()).cpu(), r.render(p, c), atol=1e-6)
+
+
+@pytest.mark.parametrize("radius", [1, 2])
+def test_splat_matches_brute_force_reference(radius):
+    """Every pixel: its nearest direct point if any, else the best (disc ring, depth) over the points
+    of the pixels within the splat disc (a Python reference over pixels and points)."""
+    from rvt_ros.perception.render import _splat_offsets
+
+    S, n = 12, 40
+    r = OrthoRenderer(WS, image_size=S, splat_radius_px=radius)
+    g = torch.Generator().manual_seed(5)
+    p = torch.rand(n, 3, generator=g) * WS.size + torch.tensor(WS.lower, dtype=torch.float32)
+    out = r.render(p, torch.rand(n, 3, generator=g))
+    uv, d = r.project(p)
+    pix = pixel_index(uv).clamp(0, S - 1).tolist()
+    for v in range(5):
+        for row in range(S):
+            for col in range(S):
+                candidates = [
+                    ((ring, float(d[v, i])), i)
+                    for dc, dr, ring in _splat_offsets(radius)
+                    for i in range(n)
+                    if pix[v][i] == [col - dc, row - dr]
+                ]
+                if not candidates:
+                    assert out[v, 3, row, col] == BACKGROUND_DEPTH
+                else:
+                    (_, depth), i = min(candidates)
+                    assert float(out[v, 3, row, col]) == pytest.approx(depth, abs=1e-5)
+                    assert torch.equal(out[v, 4:, row, col], p[i])

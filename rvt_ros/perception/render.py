@@ -219,6 +219,22 @@ class OrthoRenderer:
             flat_p, flat_c, batch = flat_p[keep], flat_c[keep], batch[keep]
         return self._render_flat(flat_p, flat_c, batch, B)
 
+    def _fill_holes(self, zbuf: torch.Tensor, ring_shift: int) -> torch.Tensor:
+        """Splat in image space: an empty pixel takes the best (ring, depth) key of its neighbours within
+        the splat disc. Same result as splatting every point into the disc with ring-ranked keys (a
+        neighbour's nearest point is its direct winner), at the cost of a few shifted image minima."""
+        R = self.splat_radius_px
+        S = self.image_size
+        # (F.pad would pass the fill value through a float and wrap int64 max to min)
+        padded = torch.full((zbuf.shape[0], S + 2 * R, S + 2 * R), _INT64_MAX, dtype=torch.int64, device=zbuf.device)
+        padded[:, R : R + S, R : R + S] = zbuf
+        best = torch.full_like(zbuf, _INT64_MAX)
+        for d_col, d_row, ring in self._offsets[1:]:  # a loop over the few disc offsets, never over points
+            # the pixel (r, c) looks at its neighbour (r - d_row, c - d_col): that neighbour splats onto it
+            shifted = padded[:, R - d_row : R - d_row + S, R - d_col : R - d_col + S]
+            torch.minimum(best, shifted | (ring << ring_shift), out=best)  # MAX | ring stays MAX
+        return torch.where(zbuf == _INT64_MAX, best, zbuf)
+
     def _render_flat(self, points: torch.Tensor, colors: torch.Tensor, batch: torch.Tensor | None, B: int) -> torch.Tensor:
         """points (M, 3), colors (M, 3), batch (M,) sample index or None (all sample 0) -> (B, V, 7, S, S)."""
         S, V, size = self.image_size, self.num_views, self.workspace.size
@@ -242,7 +258,7 @@ class OrthoRenderer:
             raise ValueError(f"too many points to render at once ({M})")
         depth_scale = ((1 << depth_bits) - 1) / size
 
-        zbuf = torch.full((n_pixels + 1,), _INT64_MAX, dtype=torch.int64, device=device)  # last slot: off-image splats
+        zbuf = torch.full((n_pixels,), _INT64_MAX, dtype=torch.int64, device=device)
         if M > 0:
             # Each view's (col, row, depth) is one world axis times a scale plus an offset: a column
             # gather + addcmul (far cheaper than a (V, M, 3) batched matmul with K = 3).
@@ -258,17 +274,12 @@ class OrthoRenderer:
             base = torch.arange(V, device=device, dtype=ftype)[None, :] * (S * S)
             if batch is not None:
                 base = base + batch[:, None].to(ftype) * (V * S * S)
-            for d_col, d_row, ring in self._offsets:  # a loop over the few splat offsets, never over points
-                if ring == 0:
-                    flat = torch.addcmul(base, row, torch.tensor(float(S), dtype=ftype, device=device)).add_(col).to(torch.int64)
-                    zbuf.scatter_reduce_(0, flat.view(-1), key.view(-1), reduce="amin", include_self=True)
-                    continue
-                c2, r2 = col + d_col, row + d_row
-                off = (c2 < 0) | (c2 >= S) | (r2 < 0) | (r2 >= S)
-                flat = torch.addcmul(base, r2, torch.tensor(float(S), dtype=ftype, device=device)).add_(c2).to(torch.int64).masked_fill_(off, n_pixels)
-                zbuf.scatter_reduce_(0, flat.view(-1), (key | (ring << (depth_bits + id_bits))).view(-1), reduce="amin", include_self=True)
+            flat = torch.addcmul(base, row, torch.tensor(float(S), dtype=ftype, device=device)).add_(col).to(torch.int64)
+            zbuf.scatter_reduce_(0, flat.view(-1), key.view(-1), reduce="amin", include_self=True)
 
         zbuf = zbuf[:n_pixels]
+        if len(self._offsets) > 1 and M > 0:
+            zbuf = self._fill_holes(zbuf.view(B * V, S, S), depth_bits + id_bits).view(-1)
         empty = zbuf == _INT64_MAX
         point = (zbuf & ((1 << id_bits) - 1)).masked_fill_(empty, M)  # id M = the background row
         depth = ((zbuf >> id_bits) & ((1 << depth_bits) - 1)).to(torch.float32).mul_(1.0 / depth_scale).masked_fill_(empty, BACKGROUND_DEPTH)
