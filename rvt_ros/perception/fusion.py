@@ -88,11 +88,16 @@ def frame_points(frame: CameraFrame, workspace: Workspace) -> tuple[np.ndarray, 
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise ValueError(f"{frame.name}: bad pose {pose.tolist()}")
     points = depth_to_points(depth, K, pose).reshape(-1, 3)
-    lo = np.asarray(workspace.lower, dtype=np.float32)
-    hi = np.asarray(workspace.upper, dtype=np.float32)
-    keep = np.all((points >= lo) & (points <= hi), axis=1)  # NaN (no return) fails both comparisons
-    colors = rgb.reshape(-1, 3)[keep].astype(np.float32) * np.float32(1 / 255)
-    return points[keep], colors
+    lo, hi = workspace.lower, workspace.upper
+    keep = np.ones(len(points), dtype=bool)
+    for axis in range(3):  # per column: ~3x faster than np.all over an (N, 3) mask
+        column = points[:, axis]
+        keep &= column >= np.float32(lo[axis])
+        keep &= column <= np.float32(hi[axis])  # NaN (no return) fails both comparisons
+    index = np.flatnonzero(keep)
+    colors = rgb.reshape(-1, 3).take(index, axis=0).astype(np.float32)
+    colors *= np.float32(1 / 255)
+    return points.take(index, axis=0), colors
 
 
 def fuse(frames: list[CameraFrame], workspace: Workspace, voxel_size_m: float = 0.0) -> Cloud:

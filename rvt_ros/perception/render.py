@@ -4,24 +4,25 @@ Output of `OrthoRenderer.render`: (V, 7, S, S) float32, V = 5 views in `VIEWS` o
 (top, front, back, left, right), channels r, g, b, depth, x, y, z:
 - r, g, b: the winning point's colour in [0, 1];
 - depth: metres from the view's near cube face (the face the view looks through) to the point,
-  in [0, size]: e.g. the top view's depth is z_top_face - z;
+  in [0, size]: e.g. the top view's depth is z_top_face - z (decoded from the z-buffer key, so
+  quantized to size / 2**30 or finer: under a nanometre);
 - x, y, z: the winning point's world (panda_link0) coordinates in metres (RVT's correspondence channels).
 
 Pixel geometry follows `rvt_ros.perception.workspace` exactly: integer (col, row) is a pixel centre,
 pixel k along an axis covers [lo + k*d, lo + (k+1)*d) with d = size / S (mirrored for a flipped axis).
-A point belongs to the pixel whose centre is nearest; the nearest point (smallest depth) wins.
-With splat_radius_px = r > 0, each point also offers itself to the pixels within r pixels (a disc),
-but only to fill holes: a pixel hit directly always keeps its direct winner, and among splats the
-nearest offset ring wins before depth is compared. Pixels nobody reaches hold the BACKGROUND_* values.
+A point belongs to the pixel whose centre is nearest (`pixel_index`: floor(uv + 0.5)); the nearest
+point (smallest depth) wins. With splat_radius_px = r > 0, holes are filled: a pixel no point hits
+directly takes, from the pixels within r pixels (a disc), the winner at the smallest distance ring,
+then the smallest depth. A pixel hit directly always keeps its own winner, so edges do not grow.
+Pixels nobody reaches hold the BACKGROUND_* values.
 
-The z-buffer is one `scatter_reduce(amin)` over packed int64 keys (ring, quantized depth, element id),
-so there are no Python loops over points and the same code runs on CPU and GPU.
+The z-buffer is one `scatter_reduce(amin)` over packed int64 keys (ring | quantized depth | point id),
+the hole fill a few shifted image minima, so there are no Python loops over points and the same
+code runs on CPU and GPU.
 """
 from __future__ import annotations
 
 import math
-from typing import Sequence
-
 import numpy as np
 import torch
 
