@@ -1,0 +1,355 @@
+"""ROS client tools of the `rvt-ros` command (PyPI has no `ros2` CLI): say, topics, echo, param, reset.
+
+Each function takes argv (list of str) and returns an exit code: 0 done, 1 the graph did not answer as
+asked (no subscriber, no such topic/node/service, a rejected value), 2 bad usage. They work on the
+ROS_DOMAIN_ID of the environment, with the shipped Fast DDS profile unless one is set already.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import rclpy
+import yaml
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from rvt_ros.rosenv import node_env
+
+COMMAND_TOPIC = "/rvt/command"
+RESET_SERVICE = "/sim/reset"
+
+
+# ------------------------------------------------------------------------------------------ plumbing
+@contextlib.contextmanager
+def ros_client(tool: str):
+    """(node, executor) of a short-lived rclpy client on its own context; shut down on exit."""
+    os.environ.update(node_env(None))  # Fast DDS profile + ament prefix; the domain stays as set
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    node = rclpy.create_node(
+        f"rvt_ros_{tool}_{os.getpid()}", context=context, enable_rosout=False, start_parameter_services=False
+    )
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def spin_until(executor, predicate, timeout: float | None) -> bool:
+    """Spin `executor` until `predicate()` is true (True) or `timeout` seconds pass (False; None = never)."""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    while not predicate():
+        if deadline is not None and time.monotonic() >= deadline:
+            return False
+        executor.spin_once(timeout_sec=0.05)
+    return True
+
+
+def _domain() -> str:
+    return os.environ.get("ROS_DOMAIN_ID", "0 (unset)")
+
+
+def _err(text: str) -> int:
+    print(f"rvt-ros: {text}", file=sys.stderr)
+    return 1
+
+
+def _call(node, executor, srv_type, name: str, request, timeout: float):
+    """Call a service; returns the response, or None after printing why there is none."""
+    client = node.create_client(srv_type, name)
+    if not spin_until(executor, client.service_is_ready, timeout):
+        _err(f"no service {name} after {timeout:g} s (ROS_DOMAIN_ID={_domain()}); is the node running?")
+        return None
+    future = client.call_async(request)
+    if not spin_until(executor, future.done, timeout):
+        _err(f"{name} did not answer within {timeout:g} s")
+        return None
+    return future.result()
+
+
+def resolve_type(type_name: str):
+    """'sensor_msgs/msg/Image' -> the message class."""
+    package, _, name = type_name.rpartition("/")
+    return getattr(importlib.import_module(package.replace("/", ".")), name)
+
+
+# ---------------------------------------------------------------------------------------------- say
+def say(argv: list[str]) -> int:
+    """Publish a language command (std_msgs/String) once a subscriber has matched."""
+    from std_msgs.msg import String
+
+    from rvt_ros.nodes.common import RELIABLE
+
+    parser = argparse.ArgumentParser(prog="rvt-ros say", description="Publish a language command on /rvt/command.")
+    parser.add_argument("text", nargs="+", help="the command, e.g. \"stack the red block on the green one\"")
+    parser.add_argument("--topic", default=COMMAND_TOPIC, help=f"topic (default {COMMAND_TOPIC})")
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a subscriber (default 10)")
+    args = parser.parse_args(argv)
+    text = " ".join(args.text)
+    with ros_client("say") as (node, executor):
+        pub = node.create_publisher(String, args.topic, RELIABLE)
+        # The publisher's count is of *matched* readers, so the message cannot be sent into the void.
+        if not spin_until(executor, lambda: pub.get_subscription_count() > 0, args.timeout):
+            return _err(
+                f"nobody subscribes to {args.topic} after {args.timeout:g} s (ROS_DOMAIN_ID={_domain()}); "
+                "start policy_node or expert_node first"
+            )
+        pub.publish(String(data=text))
+        if not pub.wait_for_all_acked(Duration(seconds=args.timeout)):
+            return _err(f"{args.topic}: the subscriber did not acknowledge within {args.timeout:g} s")
+        print(f"sent {text!r} on {args.topic} ({pub.get_subscription_count()} subscriber(s))")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- topics
+def topics(argv: list[str]) -> int:
+    """List the topics of the graph with their types."""
+    parser = argparse.ArgumentParser(prog="rvt-ros topics", description="List topics and their types.")
+    parser.add_argument("--wait", type=float, default=2.0, help="seconds of discovery before listing (default 2)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="also show publisher and subscriber counts")
+    args = parser.parse_args(argv)
+    with ros_client("topics") as (node, executor):
+        spin_until(executor, lambda: False, args.wait)  # discovery is asynchronous: let it settle
+        found = sorted(node.get_topic_names_and_types())
+        width = max((len(name) for name, _ in found), default=0)
+        for name, types in found:
+            line = f"{name.ljust(width)}  {', '.join(types)}"
+            if args.verbose:
+                line += f"  ({node.count_publishers(name)} pub, {node.count_subscribers(name)} sub)"
+            print(line)
+    if not found:
+        print(f"no topics on ROS_DOMAIN_ID={_domain()}", file=sys.stderr)
+    return 0
+
+
+# --------------------------------------------------------------------------------------------- echo
+def summarize_array(a: np.ndarray) -> str:
+    """'shape (H, W, C) dtype min .. max mean ..', NaNs counted (NaN means "no return" in depth)."""
+    text = f"shape {tuple(a.shape)} {a.dtype}"
+    if a.size == 0:
+        return text + " (empty)"
+    finite = a[np.isfinite(a)] if a.dtype.kind == "f" else a
+    if finite.size:
+        text += f" min {finite.min():.6g} max {finite.max():.6g} mean {finite.mean():.6g}"
+    if a.dtype.kind == "f":
+        text += f" nan {int(np.isnan(a).sum())}"
+    return text
+
+
+def _format_image(msg, indent: str) -> list[str]:
+    from rvt_ros.nodes.common import image_to_numpy
+
+    lines = [f"{indent}header: stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} frame {msg.header.frame_id!r}"]
+    try:
+        lines.append(f"{indent}image: {msg.width}x{msg.height} {msg.encoding}, {summarize_array(image_to_numpy(msg))}")
+    except ValueError as e:
+        lines.append(f"{indent}image: {msg.width}x{msg.height} {msg.encoding}, {len(msg.data)} bytes ({e})")
+    return lines
+
+
+def format_message(msg, indent: str = "", max_items: int = 16) -> list[str]:
+    """A message as YAML-like lines. Images are summarized (shape, encoding, min/max), long arrays and
+    byte blobs are shortened, so that a camera topic prints a few lines per frame."""
+    if type(msg).__name__ == "Image" and hasattr(msg, "encoding") and hasattr(msg, "step"):
+        return _format_image(msg, indent)
+    lines = []
+    for field in msg.get_fields_and_field_types():
+        value = getattr(msg, field)
+        if hasattr(value, "get_fields_and_field_types"):
+            lines.append(f"{indent}{field}:")
+            lines += format_message(value, indent + "  ", max_items)
+        elif isinstance(value, (bytes, bytearray, memoryview)) or (
+            isinstance(value, np.ndarray) and value.dtype == np.uint8 and value.size > max_items
+        ):
+            lines.append(f"{indent}{field}: <{len(value)} bytes>")
+        elif isinstance(value, (list, tuple, np.ndarray)) or type(value).__name__ == "array":
+            items = list(value)
+            if items and hasattr(items[0], "get_fields_and_field_types"):
+                lines.append(f"{indent}{field}: ({len(items)} items)")
+                for item in items[:max_items]:
+                    sub = format_message(item, indent + "    ", max_items)
+                    lines.append(f"{indent}  - " + sub[0].lstrip() if sub else f"{indent}  - {{}}")
+                    lines += sub[1:]
+                if len(items) > max_items:
+                    lines.append(f"{indent}  ... {len(items) - max_items} more")
+            else:
+                shown = ", ".join(_scalar(v) for v in items[:max_items])
+                more = f", ... ({len(items)} items)" if len(items) > max_items else ""
+                lines.append(f"{indent}{field}: [{shown}{more}]")
+        else:
+            lines.append(f"{indent}{field}: {_scalar(value)}")
+    return lines
+
+
+def _scalar(v) -> str:
+    if isinstance(v, float) or isinstance(v, np.floating):
+        return "nan" if math.isnan(v) else f"{float(v):.6g}"
+    if isinstance(v, str):
+        return v if v and "\n" not in v and len(v) < 2000 else repr(v)
+    return str(v.item() if isinstance(v, np.generic) else v)
+
+
+def _subscriber_qos(node, topic: str) -> QoSProfile:
+    """A QoS that matches every publisher of `topic`: transient-local if they all are (so a latched
+    message arrives), reliable if they all are."""
+    infos = node.get_publishers_info_by_topic(topic)
+    reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+    latched = bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+    return QoSProfile(
+        depth=10,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def echo(argv: list[str]) -> int:
+    """Print the messages of a topic (type resolved from the graph; images summarized)."""
+    parser = argparse.ArgumentParser(prog="rvt-ros echo", description="Print messages of a topic.")
+    parser.add_argument("topic")
+    parser.add_argument("-n", type=int, default=0, help="exit after N messages (default: run until Ctrl-C)")
+    parser.add_argument("--once", action="store_true", help="same as -n 1")
+    parser.add_argument("--type", help="message type, e.g. sensor_msgs/msg/Image (default: from the graph)")
+    parser.add_argument("--timeout", type=float, help="give up (exit 1) after this many seconds without the messages")
+    parser.add_argument("--discovery", type=float, default=10.0, help="seconds to wait for the topic (default 10)")
+    parser.add_argument("--max-items", type=int, default=16, help="array items shown per field (default 16)")
+    args = parser.parse_args(argv)
+    count = 1 if args.once else args.n
+    topic = args.topic if args.topic.startswith("/") else "/" + args.topic
+    with ros_client("echo") as (node, executor):
+        types: list[str] = []
+
+        def discovered() -> bool:
+            types[:] = dict(node.get_topic_names_and_types()).get(topic, [])
+            return bool(types) and node.count_publishers(topic) > 0
+
+        found = spin_until(executor, discovered, args.discovery)
+        type_name = args.type or (types[0] if types else None)
+        if type_name is None:
+            known = ", ".join(sorted(n for n, _ in node.get_topic_names_and_types())) or "none"
+            return _err(f"no topic {topic} after {args.discovery:g} s (ROS_DOMAIN_ID={_domain()}); topics: {known}")
+        try:
+            msg_type = resolve_type(type_name)
+        except (ImportError, AttributeError, ValueError):
+            return _err(f"cannot import message type {type_name!r}")
+        received = [0]
+
+        def on_message(msg) -> None:
+            received[0] += 1
+            print(f"--- {topic} #{received[0]} ({type_name})")
+            print("\n".join(format_message(msg, max_items=args.max_items)), flush=True)
+
+        qos = _subscriber_qos(node, topic) if found else QoSProfile(depth=10)
+        node.create_subscription(msg_type, topic, on_message, qos)
+        try:
+            done = spin_until(executor, lambda: count > 0 and received[0] >= count, args.timeout)
+        except KeyboardInterrupt:
+            return 0
+        if not done and count > 0:
+            return _err(f"{topic}: {received[0]} of {count} message(s) within {args.timeout:g} s")
+    return 0
+
+
+# -------------------------------------------------------------------------------------------- param
+def coerce_parameter(name: str, text: str, current_type: int) -> Parameter:
+    """VALUE text -> a Parameter of the node's current type (YAML scalar or list; an int where the
+    node has a double becomes a float, anything where it has a string stays the text).
+    Raises ValueError with a clear reason when the text does not fit that type."""
+    try:
+        value = yaml.safe_load(text) if text.strip() else ""
+    except yaml.YAMLError:
+        value = text
+    kind = Parameter.Type(current_type)
+    if kind == Parameter.Type.NOT_SET:  # not declared (or undeclared-allowed node): infer from YAML
+        try:
+            kind = Parameter.Type.from_parameter_value(value)
+        except TypeError as e:
+            raise ValueError(f"{name}: cannot make a parameter of {text!r}: {e}") from None
+    elif kind == Parameter.Type.STRING and not isinstance(value, str):
+        value = text
+    elif kind == Parameter.Type.STRING_ARRAY and isinstance(value, list):
+        value = [str(v) for v in value]
+    elif kind == Parameter.Type.DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    elif kind == Parameter.Type.DOUBLE_ARRAY and isinstance(value, list):
+        value = [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
+    try:
+        return Parameter(name, kind, value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} is a {kind.name.lower()} parameter; {text!r} is not one") from None
+
+
+def param(argv: list[str]) -> int:
+    """Get (NODE NAME) or set (NODE NAME VALUE) a parameter through the node's standard services."""
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import GetParameters, SetParameters
+
+    parser = argparse.ArgumentParser(
+        prog="rvt-ros param",
+        description="Get or set a node parameter through its standard parameter services.",
+        epilog="example: rvt-ros param sim_node task stack_blocks",
+    )
+    parser.add_argument("node", help="node name, e.g. sim_node or /ns/sim_node")
+    parser.add_argument("name", help="parameter name")
+    parser.add_argument("value", nargs="?", help="new value, parsed as YAML into the parameter's type (omit to get)")
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the node (default 10)")
+    args = parser.parse_args(argv)
+    fqn = args.node if args.node.startswith("/") else "/" + args.node
+    with ros_client("param") as (node, executor):
+        got = _call(node, executor, GetParameters, f"{fqn}/get_parameters", GetParameters.Request(names=[args.name]), args.timeout)
+        if got is None:
+            return 1
+        current = got.values[0] if got.values else None
+        current_type = current.type if current is not None else ParameterType.PARAMETER_NOT_SET
+        if args.value is None:
+            if current_type == ParameterType.PARAMETER_NOT_SET:
+                return _err(f"{fqn} has no parameter {args.name!r}")
+            print(f"{fqn} {args.name} = {parameter_value_to_python(current)!r} ({Parameter.Type(current_type).name.lower()})")
+            return 0
+        try:
+            new = coerce_parameter(args.name, args.value, current_type)
+        except ValueError as e:
+            return _err(f"{fqn}: {e}")
+        answer = _call(
+            node, executor, SetParameters, f"{fqn}/set_parameters",
+            SetParameters.Request(parameters=[new.to_parameter_msg()]), args.timeout,
+        )  # fmt: skip
+        if answer is None:
+            return 1
+        result = answer.results[0]
+        if not result.successful:
+            return _err(f"{fqn} refused {args.name} = {new.value!r}: {result.reason or 'no reason given'}")
+        print(f"{fqn} {args.name} = {new.value!r} ({new.type_.name.lower()})")
+    return 0
+
+
+# -------------------------------------------------------------------------------------------- reset
+def reset(argv: list[str]) -> int:
+    """Call /sim/reset (std_srvs/Trigger) and print the answer."""
+    from std_srvs.srv import Trigger
+
+    parser = argparse.ArgumentParser(
+        prog="rvt-ros reset",
+        description="Rebuild the sim scene for sim_node's current task, variation and seed (set them with `rvt-ros param`).",
+    )
+    parser.add_argument("--service", default=RESET_SERVICE, help=f"service (default {RESET_SERVICE})")
+    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the answer (default 30)")
+    args = parser.parse_args(argv)
+    with ros_client("reset") as (node, executor):
+        answer = _call(node, executor, Trigger, args.service, Trigger.Request(), args.timeout)
+        if answer is None:
+            return 1
+        print(f"{args.service}: {'ok' if answer.success else 'FAILED'}{': ' + answer.message if answer.message else ''}")
+        return 0 if answer.success else 1
