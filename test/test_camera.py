@@ -75,3 +75,26 @@ def test_mirror_renders_what_the_physics_world_renders(world):
         assert np.array_equal(np.isnan(a.depth), np.isnan(b.depth))
         assert np.nanmax(np.abs(a.depth - b.depth)) < 1e-5
         assert np.mean(a.rgb != b.rgb) < 0.001
+
+
+def test_simple_robot_visual_has_the_same_kinematics_and_nearly_the_same_images():
+    import pybullet as pb
+
+    from rvt_ros.sim.world import build_scene
+
+    clients = [pb.connect(pb.DIRECT) for _ in range(2)]
+    try:
+        scenes = [build_scene(c, "stack_blocks", 0, 0, physics=False, robot_visual=v) for c, v in zip(clients, ("simple", "full"))]
+        q = franka.Q_READY + 0.3
+        for s in scenes:
+            s.panda.set_joint_positions(q, 0.02)
+        for link in (franka.HAND_FRAME, franka.TOOL_FRAME, "panda_leftfinger"):
+            assert np.allclose(scenes[0].panda.link_pose(link), scenes[1].panda.link_pose(link), atol=1e-12)
+        specs = camera_specs()
+        a, b = (render_frames(s, specs, 0.0) for s in scenes)
+        for name in CAMERA_NAMES:
+            da, db = np.nan_to_num(a[name].depth, nan=9.0), np.nan_to_num(b[name].depth, nan=9.0)
+            assert np.mean(np.abs(da - db) > 0.01) < 0.03, name
+    finally:
+        for c in clients:
+            pb.disconnect(c)

@@ -30,6 +30,7 @@ from rvt_ros.control.franka import BASE_FRAME
 from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, numpy_to_image, run, sec_to_stamp
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
 from rvt_ros.sim.mirror import Mirror
+from rvt_ros.sim.panda import ROBOT_VISUALS
 from rvt_ros.sim.world import SceneState
 
 _KEEP_STAMPS = 64  # partial snapshots kept while waiting for their other topics
@@ -90,6 +91,8 @@ class CameraNode(Node):
         self.declare_parameter("width", 128)
         self.declare_parameter("height", 128)
         self.declare_parameter("rate_hz", 5.0)
+        # The Panda's looks in the mirror (rvt_ros.sim.panda.ROBOT_VISUALS); in-process tools use the same default.
+        self.declare_parameter("robot_visual", "simple")
 
         names = self.get_parameter("cameras").value
         if isinstance(names, str):
@@ -105,7 +108,11 @@ class CameraNode(Node):
             self.get_logger().error(f"image size {width}x{height} is not positive; using 128x128")
             width, height = 128, 128
         self.specs = camera_specs(names, width, height)
-        self.mirror = Mirror()
+        visual = str(self.get_parameter("robot_visual").value)
+        if visual not in ROBOT_VISUALS:
+            self.get_logger().error(f"robot_visual {visual!r} not in {ROBOT_VISUALS}; using 'simple'")
+            visual = "simple"
+        self.mirror = Mirror(robot_visual=visual)
         self.render_lock = threading.Lock()
         self.state_lock = threading.Lock()
         self.partial: OrderedDict[int, dict] = OrderedDict()

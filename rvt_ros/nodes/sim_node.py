@@ -71,7 +71,8 @@ class SimNode(Node):
             self.get_logger().error(f"grip_force_n {grip} N not in (0, {GRIP_FORCE_N}]; using {GRIP_FORCE_N}")
             grip = GRIP_FORCE_N
         try:
-            self.world = World(*scene_args, gui=gui, grip_force_n=grip)
+            # The GUI shows the detailed meshes; headless, nothing renders here, so load the light ones.
+            self.world = World(*scene_args, gui=gui, grip_force_n=grip, robot_visual="full" if gui else "simple")
         except RuntimeError as e:  # no display for gui:=true: run headless rather than not at all
             self.get_logger().error(f"{e}; running without the GUI")
             gui = False

@@ -18,7 +18,9 @@ from rvt_ros.sim.world import Scene, SceneState, build_scene
 
 
 class Mirror:
-    def __init__(self):
+    def __init__(self, robot_visual: str = "simple"):
+        """robot_visual: the Panda's looks; the same as the physics world's (default "simple")."""
+        self.robot_visual = robot_visual
         self.client = pb.connect(pb.DIRECT)
         self.scene: Scene | None = None
         self.key: tuple | None = None
@@ -34,7 +36,9 @@ class Mirror:
             raise ValueError(f"seed must be >= 0, got {seed}")
         pb.resetSimulation(physicsClientId=self.client)
         self.scene, self.key = None, None
-        self.scene = build_scene(self.client, task, int(variation), int(seed), physics=False)
+        self.scene = build_scene(
+            self.client, task, int(variation), int(seed), physics=False, robot_visual=self.robot_visual
+        )
         self.key = key
         return True
 

@@ -6,7 +6,12 @@ rvt_ros.control.franka, not the looser ones in pybullet_data's URDF.
 """
 from __future__ import annotations
 
+import hashlib
+import os
+import re
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as pb
@@ -20,6 +25,45 @@ JOINT_NAMES = franka.ARM_JOINTS + franka.FINGER_JOINTS
 ARM_POSITION_GAIN = 0.3
 ARM_VELOCITY_GAIN = 1.0
 FINGER_POSITION_GAIN = 0.2
+
+
+#: Robot looks: "simple" renders the links (not the fingers) with their collision meshes (~100x fewer
+#: triangles: TinyRenderer is ~6x faster and 128 px images look the same); "full" uses the
+#: detailed visual meshes. Kinematics and collisions are identical either way. The physics world
+#: and every mirror must use the same choice so that their images agree.
+ROBOT_VISUALS = ("simple", "full")
+
+
+def render_urdf_path(visual: str = "simple") -> Path:
+    """The Panda URDF for `visual` ("simple" or "full"). "simple" is generated once per machine
+    from pybullet_data's panda.urdf (the links' visual meshes, all but the small finger mesh,
+    replaced by their collision meshes; absolute mesh paths) into a per-user temp folder, written atomically."""
+    if visual not in ROBOT_VISUALS:
+        raise ValueError(f"robot visual {visual!r} not in {ROBOT_VISUALS}")
+    src = franka.urdf_path()
+    if visual == "full":
+        return src
+    text = src.read_text()
+    meshes = src.parent / "meshes"
+    text = re.sub(
+        r"<visual>.*?</visual>",
+        # The fingers' visual mesh is small (624 triangles) and their hull looks wrong: keep it.
+        lambda m: m.group(0) if "finger.obj" in m.group(0) else m.group(0).replace(
+            "package://meshes/visual/", "package://meshes/collision/"
+        ),
+        text,
+        flags=re.S,
+    )
+    text = text.replace("package://meshes/", f"{meshes}/")
+    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+    folder = Path(tempfile.gettempdir()) / f"rvt_ros_{os.getuid()}"
+    path = folder / f"panda_simple_{digest}.urdf"
+    if not path.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / f".{path.name}.{os.getpid()}"
+        tmp.write_text(text)
+        os.replace(tmp, path)  # atomic: concurrent processes never read half a file
+    return path
 
 
 @dataclass
@@ -38,18 +82,22 @@ class Panda:
 
     `physics=True` adds the gear constraint that couples the fingers (the URDF's mimic tag is
     ignored by pybullet; without it grasps slip), motor limits and self-collision. A render-only
-    mirror uses physics=False: it is only ever posed with set_joint_positions().
+    mirror uses physics=False: it is only ever posed with set_joint_positions(). `visual`: see
+    ROBOT_VISUALS.
     """
 
-    def __init__(self, client: int, physics: bool = True, grip_force_n: float = franka.GRIP_FORCE_N):
+    def __init__(
+        self, client: int, physics: bool = True, grip_force_n: float = franka.GRIP_FORCE_N, visual: str = "simple"
+    ):
         self.client = client
+        self.visual = visual
         if not 0 < grip_force_n <= franka.GRIP_FORCE_N:
             raise ValueError(f"grip force {grip_force_n} N not in (0, {franka.GRIP_FORCE_N}] N")
         #: The hand controller's force limit: each finger pushes with at most this, N.
         self.grip_force_n = float(grip_force_n)
         flags = pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS if physics else 0
         self.body = pb.loadURDF(
-            str(franka.urdf_path()), basePosition=[0, 0, 0], useFixedBase=True, flags=flags, physicsClientId=client
+            str(render_urdf_path(visual)), basePosition=[0, 0, 0], useFixedBase=True, flags=flags, physicsClientId=client
         )
         self.joint_index: dict[str, int] = {}
         self.link_index: dict[str, int] = {franka.BASE_FRAME: -1}

@@ -136,15 +136,22 @@ def build_table(client: int) -> int:
 
 
 def build_scene(
-    client: int, task: str, variation: int, seed: int, physics: bool = True, grip_force_n: float = franka.GRIP_FORCE_N
+    client: int,
+    task: str,
+    variation: int,
+    seed: int,
+    physics: bool = True,
+    grip_force_n: float = franka.GRIP_FORCE_N,
+    robot_visual: str = "simple",
 ) -> Scene:
     """Build table + Panda (at Q_READY, fingers open) + the task's props for (task, variation, seed)
     into an empty pybullet client. physics=False builds a render-only mirror (no gravity setup, no
-    finger gear constraint); the bodies, ids and initial poses are identical either way."""
+    finger gear constraint); the bodies, ids and initial poses are identical either way.
+    robot_visual: the Panda's looks (rvt_ros.sim.panda.ROBOT_VISUALS); mirrors must match."""
     if physics:
         configure_physics(client)
     table = build_table(client)
-    panda = Panda(client, physics=physics, grip_force_n=grip_force_n)
+    panda = Panda(client, physics=physics, grip_force_n=grip_force_n, visual=robot_visual)
     scene = tasks.build_task(client, task, variation, seed)
     return Scene(client, table, panda, scene)
 
@@ -157,7 +164,9 @@ class World:
     def __init__(
         self, task: str = "stack_blocks", variation: int = 0, seed: int = 0, gui: bool = False,
         grip_force_n: float = franka.GRIP_FORCE_N,
+        robot_visual: str = "simple",
     ):
+        self.robot_visual = robot_visual
         if not 0 < grip_force_n <= franka.GRIP_FORCE_N:
             raise ValueError(f"grip force {grip_force_n} N not in (0, {franka.GRIP_FORCE_N}] N")
         self.grip_force_n = float(grip_force_n)
@@ -188,7 +197,9 @@ class World:
         if seed < 0:
             raise ValueError(f"seed must be >= 0, got {seed}")
         pb.resetSimulation(physicsClientId=self.client)
-        self.scene = build_scene(self.client, task, variation, seed, grip_force_n=self.grip_force_n)
+        self.scene = build_scene(
+            self.client, task, variation, seed, grip_force_n=self.grip_force_n, robot_visual=self.robot_visual
+        )
         self.arm = JointTrajectoryController(ARM, franka.Q_READY)
         self.hand = JointTrajectoryController(HAND, np.full(2, franka.FINGER_MAX_M))
         self.start_s = self.time_s
