@@ -6,6 +6,8 @@ Rows:
   and weights (explicit einsum/softmax attention, conv(bilinear upsample(x)) at full resolution), measured
   in the same run, and the ratio.
 - train: cpu-preset training throughput (samples/s), with and without rendering the point clouds.
+- agent: Agent.act latency of the cpu preset (rendering, cached text, forward, decoding; the part of
+  policy_node's decision latency that is the policy's -- capture and fusion are not in it).
 - decode: heatmaps_to_point latency at 110 and 220 px.
 Each measurement runs in a fresh process (clean peak-memory numbers). Prints tables and writes
 <out>/model.json. The machine may be shared: numbers are noisy, read them with that caveat.
@@ -146,6 +148,30 @@ def _train_job(batch: int, points_per_cloud: int, steps: int, threads: int, prec
     }
 
 
+def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
+    """Agent.act with the cpu preset: render + (cached) text + forward + decode, batch 1."""
+    import numpy as np
+    import torch
+
+    from rvt_ros.policy.agent import Agent
+    from rvt_ros.policy.proprio import make_proprio
+
+    torch.set_num_threads(threads)
+    agent = Agent.untrained("cpu", precision=precision)
+    ws = agent.renderer.workspace
+    rng = np.random.default_rng(0)
+    cloud = (ws.lower + rng.uniform(0, ws.size, (points, 3))).astype(np.float32)
+    colors = rng.uniform(0, 1, (points, 3)).astype(np.float32)
+    proprio = make_proprio(True, [0.04, 0.04], 0, agent.max_steps)
+    agent.act(cloud, colors, "open the top drawer", proprio)  # warm-up, fills the text cache
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        agent.act(cloud, colors, "open the top drawer", proprio)
+        times.append(time.perf_counter() - t)
+    return {"preset": "cpu", "precision": precision, "points": points, "act_ms": 1000 * statistics.median(times), "repeats": repeats}
+
+
 def _decode_job(threads: int, repeats: int) -> list[dict]:
     import torch
 
@@ -214,13 +240,19 @@ def main(argv: list[str] | None = None) -> int:
             with context.Pool(1) as pool:
                 train_rows.append(_run(pool, _train_job, args.batch, args.points, args.train_steps, args.threads, precision))
         print_table("cpu preset training throughput (AdamW step, incl. losses)", train_rows)
+    agent_rows = []
+    if "cpu" in args.presets.split(","):
+        for precision in ("fp32", "bf16"):
+            with context.Pool(1) as pool:
+                agent_rows.append(_run(pool, _agent_job, args.threads, max(3, args.repeats * 2), args.points, precision))
+        print_table("Agent.act, cpu preset (render + cached text + forward + decode; no capture/fusion)", agent_rows)
     with context.Pool(1) as pool:
         decode_rows = _run(pool, _decode_job, args.threads, max(5, args.repeats * 3))
     print_table("heatmaps_to_point (exact argmax + sub-voxel refinement)", decode_rows)
 
     path = write_json(
         Path(args.out) / "model.json", "model", forward_rows,
-        train=train_rows, decode=decode_rows, caveat="shared machine: timings are noisy",
+        train=train_rows, agent=agent_rows, decode=decode_rows, caveat="shared machine: timings are noisy",
     )
     print(f"wrote {path}")
     return 0
