@@ -5,9 +5,10 @@ rendered by the sim's own cameras (TinyRenderer, pybullet DIRECT), and render th
 at 220x220. Also renders a worst case: 65,536 random points all inside the cube.
 
 Timings are medians over --repeats runs after warm-up, wall clock, on the torch threads given.
-Memory: peak RSS above the warmed-up baseline while the work repeats (a sampler thread reads
-/proc/self/statm; torch releases the GIL in its ops) and tracemalloc's peak of Python/numpy
-allocations. Targets: render <= 10 ms, fusion + render <= 20 ms (median).
+Memory (untimed): one fuse + render in a fresh process (a warm process reuses freed blocks, so its
+RSS never moves): peak RSS above the RSS just before, sampled by a thread from /proc/self/statm
+(torch releases the GIL in its ops), and tracemalloc's peak of Python/numpy allocations.
+Targets: render <= 10 ms, fusion + render <= 20 ms (median).
 
     rvt-ros bench render [--out DIR] [--repeats 30] [--threads 1,2] [--device cpu]
 """
@@ -80,6 +81,38 @@ class _PeakRSS:
         self.extra_mb = (self.peak - self.base) / 2**20
 
 
+def _memory_child(frames, image_size, splat, threads, device, queue):
+    torch.set_num_threads(threads)
+    ws = Workspace.sim_table()
+    dev = torch.device(device)
+    OrthoRenderer(ws, image_size=8).render(torch.zeros(4, 3, device=dev), torch.zeros(4, 3, device=dev))  # load kernels
+    r = OrthoRenderer(ws, image_size=image_size, splat_radius_px=splat)
+    with _PeakRSS() as mem:
+        tracemalloc.start()
+        c = fuse(frames, ws)
+        views = r.render(torch.from_numpy(c.points).to(dev), torch.from_numpy(c.colors).to(dev))
+        _sync(dev)
+        _, py_peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    del views
+    queue.put((mem.extra_mb, py_peak / 2**20))
+
+
+def _memory_in_fresh_process(frames, image_size, splat, threads, device) -> tuple[float, float]:
+    """(peak RSS above the start, MB; tracemalloc peak, MB) of one fuse + render in a fresh process:
+    in a warm process freed blocks are reused and the RSS never moves."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_memory_child, args=(frames, image_size, splat, threads, device, queue))
+    proc.start()
+    try:
+        return queue.get(timeout=120)
+    finally:
+        proc.join(10)
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -140,11 +173,8 @@ def run(repeats: int = 30, threads_list=(1, 2), device: str = "cpu", image_size:
                 c = fuse(frames, ws)
                 return r.render(torch.from_numpy(c.points).to(dev), torch.from_numpy(c.colors).to(dev))
 
-            with _PeakRSS() as mem:
-                tracemalloc.start()
-                total_t = _time(total, repeats, dev)
-                _, py_peak = tracemalloc.get_traced_memory()
-                tracemalloc.stop()
+            total_t = _time(total, repeats, dev)
+            extra_mb, py_peak_mb = _memory_in_fresh_process(frames, image_size, splat, threads, device)
             worst_t = _time(lambda: r.render(random_points, random_colors), repeats, dev)
             if splat == 0:
                 fuse_t = _time(lambda: fuse(frames, ws), repeats, dev)
@@ -152,7 +182,7 @@ def run(repeats: int = 30, threads_list=(1, 2), device: str = "cpu", image_size:
             rows.append(_row(f"render 5x{image_size}{tag}", threads, dev, render_t, TARGET_RENDER_MS, points=len(cloud)))
             rows.append(
                 _row(f"fuse + render{tag}", threads, dev, total_t, TARGET_TOTAL_MS, points=len(cloud),
-                     peak_extra_rss_mb=round(mem.extra_mb, 1), tracemalloc_peak_mb=round(py_peak / 2**20, 1))
+                     peak_extra_rss_mb=round(extra_mb, 1), tracemalloc_peak_mb=round(py_peak_mb, 1))
             )
             rows.append(_row(f"render 5x{image_size}{tag}, {pixels} random pts in cube", threads, dev, worst_t, TARGET_RENDER_MS, points=pixels))
     torch.set_num_threads(saved_threads)
@@ -163,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rvt-ros bench render", description="fusion + RVT virtual-view rendering benchmark")
     ap.add_argument("--out", default="bench_output", help="directory for render.json (default bench_output)")
     ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
+    ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts (default 1,2)")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--image-size", type=int, default=220)
     args = ap.parse_args(argv)
