@@ -4,7 +4,6 @@ from __future__ import annotations
 import threading
 
 import numpy as np
-import pytest
 from conftest import wait_for
 from geometry_msgs.msg import PoseArray, PoseStamped
 from scipy.spatial.transform import Rotation

@@ -133,14 +133,10 @@ def test_trajectory_moves_arm_and_hand(launch_node, ros_client):
     assert sim.alive()
 
 
-@pytest.mark.parametrize(
-    "case",
-    ["unknown_joint", "nan", "times_not_increasing", "beyond_limits", "too_fast", "missing_joint"],
-)
-def test_malformed_trajectory_is_rejected_and_arm_holds(launch_node, ros_client, case):
-    sim, joints, _, events = start_sim(launch_node, ros_client)
-    arm = ros_client.create_publisher(JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
-    wait_subscribed(arm)
+MALFORMED = ["unknown_joint", "nan", "times_not_increasing", "beyond_limits", "too_fast", "missing_joint"]
+
+
+def malformed(case: str) -> JointTrajectory:
     names = list(franka.ARM_JOINTS)
     q = franka.Q_READY.copy()
     far = q + 0.4
@@ -162,15 +158,26 @@ def test_malformed_trajectory_is_rejected_and_arm_holds(launch_node, ros_client,
     elif case == "missing_joint":
         names = names[:6]
         pts = [(1.0, far[:6])]
+    return trajectory(names, pts)
+
+
+def test_malformed_trajectories_are_rejected_and_the_arm_holds(launch_node, ros_client):
+    sim, joints, _, events = start_sim(launch_node, ros_client)
+    arm = ros_client.create_publisher(JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
+    wait_subscribed(arm)
     before = arm_q(joints.last())
-    arm.publish(trajectory(names, pts))
-    wait_for(lambda: any("rejected" in m.data for m in events.all()), 30, what="a rejection event")
+    for k, case in enumerate(MALFORMED):
+        arm.publish(malformed(case))
+        wait_for(lambda: sum("rejected" in m.data for m in events.all()) > k, 30, what=f"the rejection of {case}")
     assert not any("accepted" in m.data for m in events.all())
     t0 = stamp_to_sec(joints.last().header.stamp)
     wait_for(lambda: stamp_to_sec(joints.last().header.stamp) > t0 + 1.0, 30, what="1 s of sim time")
-    moved = max(np.abs(arm_q(m) - before).max() for m in joints.all()[-100:])
-    assert moved < 1e-3, f"the arm moved {moved} rad after a rejected trajectory"
-    assert "rejected trajectory" in sim.log()
+    moved = max(np.abs(arm_q(m) - before).max() for m in joints.all())
+    assert moved < 1e-3, f"the arm moved {moved} rad after rejected trajectories"
+    log = sim.log()
+    assert log.count("rejected trajectory") == len(MALFORMED)
+    for reason in ("unknown joint names", "NaN", "times not increasing", "beyond its limits", "speed limit", "missing"):
+        assert reason in log, reason
     assert sim.alive()
 
 
