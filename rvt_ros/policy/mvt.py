@@ -48,6 +48,8 @@ class MVTConfig:
     image_channels: int = 64  # width of the 1x1 input conv and of the patch conv
     patch_size: int = 11  # S / patch_size tokens per side
     proprio_channels: int = 64  # proprio features concatenated to every patch token
+    patch_norm_groups: int = 4  # GroupNorm groups after the patch conv
+    position_init_std: float = 0.02  # initial scale of the learned positional embeddings
     # transformer
     attention_dim: int = 512
     attention_heads: int = 8
@@ -203,11 +205,11 @@ class ViewInputs(nn.Module):
 class ConvBlock(nn.Module):
     """Conv2d (+ optional GroupNorm) + LeakyReLU."""
 
-    def __init__(self, in_channels, out_channels, kernel, stride=1, padding=None, group_norm=False, slope=0.02):
+    def __init__(self, in_channels, out_channels, kernel, slope, stride=1, padding=None, norm_groups=0):
         super().__init__()
         padding = kernel // 2 if padding is None else padding
         self.conv = nn.Conv2d(in_channels, out_channels, kernel, stride=stride, padding=padding)
-        self.norm = nn.GroupNorm(4, out_channels) if group_norm else nn.Identity()
+        self.norm = nn.GroupNorm(norm_groups, out_channels) if norm_groups else nn.Identity()
         self.slope = slope
 
     def forward(self, x):
@@ -327,9 +329,9 @@ class ConvDecoder(nn.Module):
         super().__init__()
         c, t = config, config.tokens_per_side
         self.slope = c.leaky_relu_slope
-        self.tokens_conv = ConvBlock(c.token_dim, c.decoder_channels, c.decoder_kernel, slope=self.slope)
+        self.tokens_conv = ConvBlock(c.token_dim, c.decoder_channels, c.decoder_kernel, self.slope)
         self.upsample_conv = UpsampleConv(c.decoder_channels, c.decoder_channels, c.decoder_kernel, t, c.patch_size)
-        self.features = ConvBlock(c.decoder_channels + input_channels, c.decoder_channels, c.final_kernel, slope=self.slope)
+        self.features = ConvBlock(c.decoder_channels + input_channels, c.decoder_channels, c.final_kernel, self.slope)
         self.heatmap = nn.Conv2d(c.decoder_channels, 1, c.final_kernel, padding=c.final_kernel // 2)
 
     def forward(self, tokens, inputs):  # (N, token_dim, t, t), (N, 10, S, S)
@@ -373,12 +375,12 @@ class MVT(nn.Module):
         slope = c.leaky_relu_slope
         # image encoder
         self.inputs = ViewInputs(c)
-        self.input_conv = ConvBlock(input_channels, c.image_channels, 1, slope=slope)
-        self.patchify = ConvBlock(c.image_channels, c.image_channels, c.patch_size, stride=c.patch_size, padding=0, group_norm=True, slope=slope)
+        self.input_conv = ConvBlock(input_channels, c.image_channels, 1, slope)
+        self.patchify = ConvBlock(c.image_channels, c.image_channels, c.patch_size, slope, stride=c.patch_size, padding=0, norm_groups=c.patch_norm_groups)
         self.proprio = nn.Linear(c.proprio_dim, c.proprio_channels)
         self.language = nn.Linear(c.lang_dim, c.token_dim)
-        self.image_position = nn.Parameter(torch.randn(1, V * t * t, c.token_dim) * 0.02)
-        self.language_position = nn.Parameter(torch.randn(1, c.lang_len, c.token_dim) * 0.02)
+        self.image_position = nn.Parameter(torch.randn(1, V * t * t, c.token_dim) * c.position_init_std)
+        self.language_position = nn.Parameter(torch.randn(1, c.lang_len, c.token_dim) * c.position_init_std)
         # transformer
         self.to_attention = nn.Linear(c.token_dim, c.attention_dim)
         self.view_layers = nn.ModuleList(TransformerLayer(c) for _ in range(c.view_layers))
@@ -409,6 +411,8 @@ class MVT(nn.Module):
         lang_mask (B, L) bool, True = real token (None: all real); precision "fp32" or "bf16" (autocast).
         Returns float32 MVTOutput."""
         c = self.config
+        if views.dim() != 5:
+            raise ValueError(f"views must be (B, {c.num_views}, {c.in_channels}, {c.image_size}, {c.image_size}), got {tuple(views.shape)}")
         B, V, C, S, _ = views.shape
         if (V, C, S) != (c.num_views, c.in_channels, c.image_size) or views.shape[-1] != S:
             raise ValueError(f"views must be (B, {c.num_views}, {c.in_channels}, {c.image_size}, {c.image_size}), got {tuple(views.shape)}")
