@@ -184,7 +184,7 @@ def test_checkpoint_sets_the_renderer_and_a_bad_one_is_a_clear_error(launch_node
     good = tmp_path / "ckpt"
     good.mkdir()
     renderer = OrthoRenderer(Workspace((0.5, 0.0, 0.3), 0.6), image_size=40, splat_radius_px=1)
-    (good / "config.json").write_text(json.dumps({"renderer": renderer.to_config(), "cameras": ["front"]}))
+    (good / "config.json").write_text(json.dumps({"renderer": renderer.to_config(), "cameras": [{"name": "front", "width": 128}]}))
     node = launch_node("fusion_node", checkpoint=str(good))
     config_rec = Recorder(ros_client, String, "/rvt/virtual_views/config", LATCHED)
     cfg = wait_for(lambda: config_rec.last(), 30, what="/rvt/virtual_views/config").data

@@ -59,8 +59,12 @@ def renderer_from_checkpoint(path: str) -> tuple[OrthoRenderer, list[str] | None
         raise ValueError(f"checkpoint {path!r}: config.json has no 'renderer' key")
     renderer = OrthoRenderer.from_config(config["renderer"])
     cameras = config.get("cameras")
-    if cameras is not None and (not isinstance(cameras, list) or not all(isinstance(c, str) for c in cameras) or not cameras):
-        raise ValueError(f"checkpoint {path!r}: 'cameras' must be a non-empty list of names, got {cameras!r}")
+    if cameras is not None:
+        # names, or dicts with a "name" (rvt_ros.policy.checkpoint records either)
+        names = [c.get("name") if isinstance(c, dict) else c for c in cameras] if isinstance(cameras, list) else None
+        if not names or not all(isinstance(n, str) and n for n in names):
+            raise ValueError(f"checkpoint {path!r}: 'cameras' must be a non-empty list of names (or dicts with a name), got {cameras!r}")
+        cameras = names
     return renderer, cameras
 
 
