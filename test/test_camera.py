@@ -39,6 +39,8 @@ def test_in_process_render_back_projects_the_table_exactly(world):
     world.step(PHYSICS_HZ // 4)
     specs = camera_specs(width=96, height=80)  # non-square too
     frames = render_frames(world.scene, specs, world.time_s)
+    same = world.frames(specs)  # the in-process tools' shortcut
+    assert np.array_equal(np.nan_to_num(same["front"].depth), np.nan_to_num(frames["front"].depth))
     for spec in specs:
         f = frames[spec.name]
         assert f.rgb.shape == (80, 96, 3) and f.rgb.dtype == np.uint8 and f.depth.dtype == np.float32

@@ -188,11 +188,13 @@ class SimNode(Node):
             with self.lock:
                 self.world.reset(task, variation, seed)
                 self.success = self.world.scene.success()
+                # Sent before the physics thread can publish any state of the new scene, so
+                # subscribers (the camera mirror) learn of the new scene first.
+                self.pub_episode.publish(json_msg("sim_episode", self.world.episode(self.success)))
         except ValueError as e:
             self.get_logger().error(f"reset refused: {e}")
             response.success, response.message = False, str(e)
             return response
-        self.publish_episode()
         d = self.world.scene.task.description
         self.get_logger().info(f"reset: {task} variation {variation} seed {seed}: '{d}'")
         response.success, response.message = True, f"{task} {variation} {seed}: {d}"

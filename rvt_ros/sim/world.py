@@ -222,6 +222,12 @@ class World:
     def episode(self, success: bool | None = None) -> dict:
         return self.scene.episode(self.time_s, self.start_s, success)
 
+    def frames(self, specs) -> dict:
+        """Render camera specs (rvt_ros.sim.camera.CameraSpec) right here, now: {name: Frame}."""
+        from rvt_ros.sim.camera import render_frames
+
+        return render_frames(self.scene, specs, self.time_s)
+
     def close(self) -> None:
         if pb.isConnected(self.client):
             pb.disconnect(self.client)
