@@ -184,3 +184,17 @@ def test_held_object_is_carried_around_obstacles(ik, planner):
     assert empty.tool_path[:, 2].max() < 0.25
     carrying = planner.plan(q0, goal, DOWN, ignore_collisions=False, cloud=np.vstack([held, wall]), finger_m=0.02)
     assert carrying.tool_path[:, 2].max() > 0.3
+
+
+def test_bench_control_writes_its_table(tmp_path):
+    import json
+
+    from rvt_ros.control import bench
+
+    assert bench.main(["--out", str(tmp_path), "--poses", "20", "--grasps", "10", "--plans", "3", "--actions", "2", "--no-ros"]) == 0
+    data = json.loads((tmp_path / "control.json").read_text())
+    solvers = {r["solver"] for r in data["ik"]}
+    assert "PandaIK (pinocchio DLS)" in solvers and any("pybullet" in s for s in solvers)
+    assert all(0.0 <= r["success"] <= 1.0 for r in data["ik"])
+    assert {r["plan"] for r in data["planning"]} == {"straight", "collision-checked"}
+    assert data["latency"][0]["n"] >= 1

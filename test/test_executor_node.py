@@ -112,6 +112,7 @@ class Rig:
         return final
 
     def block_poses(self):
+        wait_for(lambda: self.episode.last() is not None, 30, what="/sim/episode")
         ep = schemas.parse("sim_episode", self.episode.last().data)
         wait_for(lambda: self.poses.last() is not None, 30, what="object poses")
         out = {}

@@ -55,8 +55,13 @@ def cartesian_line(
         p = p0 + s[k] * (p1 - p0)
         try:
             q_next = ik.solve_local(p, rots[k], q)
-        except IKError as e:
-            raise PathError(f"straight line: point {k}/{n} has no IK solution ({e.reason})") from None
+        except IKError:
+            # A clamped descent can stall at a joint limit; seeded restarts find the neighbour,
+            # and the continuity check below still rejects a branch switch.
+            try:
+                q_next = ik.solve(p, rots[k], q)
+            except IKError as e:
+                raise PathError(f"straight line: point {k}/{n} has no IK solution ({e.reason})") from None
         if np.max(np.abs(q_next - q)) > max_joint_step_rad:
             raise PathError(f"straight line: joint jump of {np.max(np.abs(q_next - q)):.2f} rad at point {k}/{n}")
         waypoints.append(q_next)

@@ -93,6 +93,18 @@ class MotionPlanner:
             q_goal = self.ik.solve(position, quat, q0)
         return joint_move(q0, q_goal, cfg.limits, dt_s=cfg.dt_s)
 
+    def move_to(self, q0: np.ndarray, position, quat, q_goal: np.ndarray) -> JointTrajectory:
+        """Like move(), but ending exactly at q_goal (a config of that pose): a line that ends in
+        another config of the same pose is followed by a short joint move (self-motion)."""
+        cfg = self.config
+        traj = self.move(q0, position, quat, q_goal)
+        gap = float(np.max(np.abs(traj.positions[-1] - q_goal)))
+        if gap > 0.2:  # a long self-motion would swing the tool: one joint move instead
+            return joint_move(q0, q_goal, cfg.limits, dt_s=cfg.dt_s)
+        if gap > 1e-4:
+            traj = traj.then(joint_move(traj.positions[-1], q_goal, cfg.limits, dt_s=cfg.dt_s))
+        return traj
+
     def line(self, q0: np.ndarray, position, quat) -> JointTrajectory:
         """Straight tool line only (approach, retreat); raises PathError."""
         wp = cartesian_line(self.ik, q0, position, quat)
@@ -184,26 +196,30 @@ class MotionPlanner:
         top = max(cfg.safe_height_m, float(obs.points[:, 2].max()) + cfg.detour_clearance_m if len(obs) else 0.0)
         p_now, q_now_quat = self.ik.forward(q0)
 
-        def approach_from(q_start) -> JointTrajectory:
-            # the last stretch is a straight line along the tool axis
-            q_pre = self.ik.solve(pre, quat, q_goal)
-            t1 = self.move(q_start, pre, quat, q_pre)
-            return t1.then(self.line(t1.positions[-1], position, quat))
+        def backwards(q_from, to_position) -> tuple[np.ndarray, JointTrajectory]:
+            # Lines into the goal are solved backwards from the goal's joints, so that the motion
+            # ends exactly at q_goal; the returned config is where the line must start.
+            wp = cartesian_line(self.ik, q_from, to_position, quat)[::-1]
+            return wp[0], time_parameterize(wp, cfg.limits, cfg.dt_s)
 
         def direct() -> JointTrajectory:
-            return approach_from(q0)
+            q_pre, t_in = backwards(q_goal, pre)
+            return self.move_to(q0, pre, quat, q_pre).then(t_in)
 
         def detour() -> JointTrajectory:
             up = np.array([p_now[0], p_now[1], max(top, p_now[2])])
             t_up = self.line(q0, up, q_now_quat) if up[2] > p_now[2] + 1e-3 else None
             q_up = q0 if t_up is None else t_up.positions[-1]
             over = np.array([pre[0], pre[1], max(top, pre[2])])
-            q_over = self.ik.solve(over, quat, q_goal)
-            t_over = self.move(q_up, over, quat, q_over)
-            t = t_over if t_up is None else t_up.then(t_over)
+            q_pre, t_in = backwards(q_goal, pre)
             if over[2] > pre[2] + 1e-3:
-                t = t.then(self.line(t.positions[-1], pre, quat))
-            return t.then(self.line(t.positions[-1], position, quat))
+                q_over, t_down = backwards(q_pre, over)
+                t_in = t_down.then(t_in)
+            else:
+                q_over = q_pre
+            t_over = self.move_to(q_up, over, quat, q_over)
+            t = t_over if t_up is None else t_up.then(t_over)
+            return t.then(t_in)
 
         return [("direct", direct), ("detour", detour)]
 

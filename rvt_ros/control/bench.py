@@ -1,0 +1,279 @@
+"""`rvt-ros bench control`: IK, path planning and executor latency.
+
+- IK: PandaIK against pybullet's calculateInverseKinematics on the same targets: random reachable
+  poses (FK of random in-limit, self-collision-free configurations) and top-down tabletop grasps,
+  all seeded from the ready pose. Success = tool within 1 mm and 1 degree of the target with every
+  joint inside the real Franka limits. pybullet runs plain (100 iterations, residual 1e-5) and in
+  its null-space mode with the real limits, ranges and the ready pose as rest pose.
+  Targets: PandaIK >= 99.5% on the random poses, 100% on the grasps, median solve <= 1 ms.
+- Planning: MotionPlanner.plan wall time for straight moves and for collision-checked moves
+  against a synthetic tabletop cloud (table plus blocks).
+- Executor latency: sim_node + executor_node as real processes; wall time from publishing an
+  /rvt/action to receiving its first arm trajectory message (--no-ros skips it), and the
+  library's own action() -> first ArmGoal time.
+
+    rvt-ros bench control [--out DIR] [--poses 1000] [--grasps 500] [--plans 30] [--actions 8] [--no-ros]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from rvt_ros import report
+from rvt_ros.control import franka
+from rvt_ros.control.ik import IKError, PandaIK
+
+POS_TOL_M, ROT_TOL_DEG = 1e-3, 1.0
+
+
+def random_reachable(ik: PandaIK, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
+        if not ik.self_colliding(q):
+            out.append(ik.forward(q))
+    return out
+
+
+def top_down_grasps(n: int, seed: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        p = np.array([rng.uniform(0.3, 0.75), rng.uniform(-0.3, 0.3), rng.uniform(0.005, 0.25)])
+        out.append((p, Rotation.from_euler("xyz", [180.0, 0.0, rng.uniform(-180, 180)], degrees=True).as_quat()))
+    return out
+
+
+def _ok(ik: PandaIK, q, pos, quat) -> bool:
+    if q is None or not franka.within_limits(q):
+        return False
+    dp, dr = ik.pose_error(q, pos, quat)
+    return dp < POS_TOL_M and dr < ROT_TOL_DEG
+
+
+def bench_pandaik(ik: PandaIK, targets) -> dict:
+    times, ok = [], 0
+    for pos, quat in targets:
+        t = time.perf_counter()
+        try:
+            q = ik.solve(pos, quat, franka.Q_READY)
+        except IKError:
+            q = None
+        times.append(time.perf_counter() - t)
+        ok += _ok(ik, q, pos, quat)
+    return {"success": ok / len(targets), "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95))}
+
+
+def bench_pybullet(ik: PandaIK, targets, null_space: bool = False) -> dict:
+    """null_space: pass the real limits, ranges and rest pose (pybullet's null-space IK mode)."""
+    import pybullet as pb
+
+    cid = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(franka.urdf_path()), useFixedBase=True, physicsClientId=cid)
+        infos = [pb.getJointInfo(body, j, physicsClientId=cid) for j in range(pb.getNumJoints(body, physicsClientId=cid))]
+        names = [i[1].decode() for i in infos]
+        tool = next(i[0] for i in infos if i[12].decode() == franka.TOOL_FRAME)
+        movable = [i[0] for i in infos if i[2] != pb.JOINT_FIXED]  # IK returns one value per movable joint
+        arm_idx = [movable.index(names.index(n)) for n in franka.ARM_JOINTS]
+        lower = [franka.Q_MIN[franka.ARM_JOINTS.index(names[j])] if names[j] in franka.ARM_JOINTS else 0.0 for j in movable]
+        upper = [franka.Q_MAX[franka.ARM_JOINTS.index(names[j])] if names[j] in franka.ARM_JOINTS else 0.04 for j in movable]
+        ranges = [u - l for l, u in zip(lower, upper)]
+        rest = [franka.Q_READY[franka.ARM_JOINTS.index(names[j])] if names[j] in franka.ARM_JOINTS else 0.04 for j in movable]
+        times, ok = [], 0
+        for pos, quat in targets:
+            for j, n in enumerate(franka.ARM_JOINTS):
+                pb.resetJointState(body, names.index(n), franka.Q_READY[j], physicsClientId=cid)
+            t = time.perf_counter()
+            extra = dict(lowerLimits=lower, upperLimits=upper, jointRanges=ranges, restPoses=rest) if null_space else {}
+            sol = pb.calculateInverseKinematics(
+                body, tool, pos.tolist(), quat.tolist(), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid, **extra
+            )
+            times.append(time.perf_counter() - t)
+            q = np.array([sol[i] for i in arm_idx])
+            ok += _ok(ik, q, pos, quat)
+    finally:
+        pb.disconnect(cid)
+    return {"success": ok / len(targets), "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95))}
+
+
+def tabletop_cloud(rng) -> np.ndarray:
+    tx, ty = np.meshgrid(np.arange(0.2, 0.85, 0.01), np.arange(-0.35, 0.35, 0.01))
+    parts = [np.stack([tx.ravel(), ty.ravel(), np.zeros(tx.size)], 1)]
+    for _ in range(4):
+        c = np.array([rng.uniform(0.35, 0.7), rng.uniform(-0.25, 0.25)])
+        h = rng.uniform(0.05, 0.2)
+        g = np.arange(-0.025, 0.026, 0.01)
+        x, y, z = np.meshgrid(c[0] + g, c[1] + g, np.arange(0.0, h + 1e-9, 0.01))
+        parts.append(np.stack([x.ravel(), y.ravel(), z.ravel()], 1))
+    return np.vstack(parts)
+
+
+def bench_planning(ik: PandaIK, n: int) -> list[dict]:
+    from rvt_ros.control.planner import MotionPlanner, PlanError
+
+    planner = MotionPlanner(ik)
+    rng = np.random.default_rng(3)
+    targets = top_down_grasps(n, seed=4)
+    planner.plan(franka.Q_READY, *targets[0])  # warm-up (imports)
+    rows = []
+    for mode in ("straight", "collision-checked"):
+        times, kinds, failed = [], {}, 0
+        for pos, quat in targets:
+            cloud = tabletop_cloud(rng) if mode != "straight" else None
+            t = time.perf_counter()
+            try:
+                plan = planner.plan(franka.Q_READY, pos, quat, ignore_collisions=mode == "straight", cloud=cloud)
+                kinds[plan.kind] = kinds.get(plan.kind, 0) + 1
+            except PlanError:
+                failed += 1
+            times.append(time.perf_counter() - t)
+        rows.append({
+            "plan": mode, "n": n, "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95)),
+            "failed": failed, "kinds": ", ".join(f"{k}: {v}" for k, v in sorted(kinds.items())),
+        })
+    return rows
+
+
+def bench_library_latency(n: int) -> dict:
+    import json
+
+    from rvt_ros.control.executor import ArmGoal, Executor
+
+    ex = Executor()
+    ex.joint_state(list(franka.ARM_JOINTS), franka.Q_READY, [])
+    times = []
+    for k, (pos, quat) in enumerate(top_down_grasps(n + 1, seed=5)):
+        msg = {"id": f"b{k}", "stamp": 0, "position": pos.tolist(), "quaternion": quat.tolist(), "gripper_open": True, "ignore_collisions": True}
+        t = time.perf_counter()
+        outs = ex.action(json.dumps(msg), 0.0)
+        dt = time.perf_counter() - t
+        ex.active = None  # not executed: each action starts from the ready pose
+        if k and any(isinstance(o, ArmGoal) for o in outs):
+            times.append(dt)
+    return {"path": "Executor.action -> ArmGoal (library)", "n": len(times), "median_ms": 1e3 * statistics.median(times), "max_ms": 1e3 * max(times)}
+
+
+def bench_ros_latency(n: int) -> dict:
+    """sim_node + executor_node processes; action publish -> first arm trajectory message (wall)."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+    import threading
+
+    from rvt_ros.rosenv import claim_domain_id, node_env
+
+    domain, lock = claim_domain_id()
+    env = node_env(domain)
+    logs = Path(tempfile.mkdtemp(prefix="bench_control_"))
+    procs = []
+    for name, params in (("sim_node", []), ("executor_node", ["-p", "use_sim_time:=true"])):
+        log = open(logs / f"{name}.log", "w")
+        procs.append(subprocess.Popen([sys.executable, "-m", f"rvt_ros.nodes.{name}", "--ros-args", *params], env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
+    saved = dict(os.environ)
+    os.environ.update(env)
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory
+
+    from rvt_ros.nodes.common import RELIABLE
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("bench_control", context=ctx)
+    spinner = SingleThreadedExecutor(context=ctx)
+    spinner.add_node(node)
+    th = threading.Thread(target=spinner.spin, daemon=True)
+    th.start()
+    first_traj: list[float] = []
+    statuses: list[dict] = []
+    node.create_subscription(JointTrajectory, "/panda_arm_controller/joint_trajectory", lambda m: first_traj.append(time.perf_counter()), RELIABLE)
+    qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(String, "/executor/status", lambda m: statuses.append(json.loads(m.data)), qos)
+    pub = node.create_publisher(String, "/rvt/action", RELIABLE)
+
+    def wait(pred, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return True
+            time.sleep(0.005)
+        return False
+
+    lat = []
+    try:
+        if not wait(lambda: any("ready" in s["reason"] for s in statuses) and pub.get_subscription_count() > 0, 120):
+            raise RuntimeError(f"sim/executor did not come up; logs in {logs}")
+        down = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat().tolist()
+        goals = [[0.45, -0.15, 0.2], [0.5, 0.15, 0.25]]
+        for k in range(n):
+            aid = f"lat{k}"
+            before = len(first_traj)
+            msg = {"id": aid, "stamp": 0, "position": goals[k % 2], "quaternion": down, "gripper_open": True, "ignore_collisions": True}
+            t0 = time.perf_counter()
+            pub.publish(String(data=json.dumps(msg)))
+            if wait(lambda: len(first_traj) > before, 30):
+                lat.append(first_traj[before] - t0)
+            wait(lambda: any(s["id"] == aid and s["state"] in ("succeeded", "failed") for s in statuses), 60)
+    finally:
+        spinner.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        for p in procs:
+            os.killpg(p.pid, signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+        os.environ.clear()
+        os.environ.update(saved)
+        lock.close()
+    if not lat:
+        return {"path": "/rvt/action -> arm JointTrajectory (ROS)", "n": 0, "median_ms": float("nan"), "max_ms": float("nan")}
+    return {"path": "/rvt/action -> arm JointTrajectory (ROS)", "n": len(lat), "median_ms": 1e3 * statistics.median(lat), "max_ms": 1e3 * max(lat)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rvt-ros bench control", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="bench_results", help="folder for control.json")
+    ap.add_argument("--poses", type=int, default=1000)
+    ap.add_argument("--grasps", type=int, default=500)
+    ap.add_argument("--plans", type=int, default=30)
+    ap.add_argument("--actions", type=int, default=8)
+    ap.add_argument("--no-ros", action="store_true", help="skip the sim_node + executor_node latency run")
+    args = ap.parse_args(argv)
+
+    ik = PandaIK()
+    sets = {"random reachable": random_reachable(ik, args.poses), "top-down grasps": top_down_grasps(args.grasps)}
+    ik_rows = []
+    for name, targets in sets.items():
+        solvers = (
+            ("PandaIK (pinocchio DLS)", bench_pandaik),
+            ("pybullet calculateInverseKinematics", bench_pybullet),
+            ("pybullet calculateInverseKinematics, null-space limits", lambda ik, t: bench_pybullet(ik, t, null_space=True)),
+        )
+        for solver, fn in solvers:
+            r = fn(ik, targets)
+            ik_rows.append({"targets": name, "n": len(targets), "solver": solver, **r})
+    report.print_table("IK: success (1 mm, 1 deg, real limits) and solve time, seeded from Q_READY", ik_rows)
+    plan_rows = bench_planning(ik, args.plans)
+    report.print_table("Path planning (wall)", plan_rows)
+    lat_rows = [bench_library_latency(args.actions * 3)]
+    if not args.no_ros:
+        lat_rows.append(bench_ros_latency(args.actions))
+    report.print_table("Executor latency: action received -> first trajectory point", lat_rows)
+    path = report.write_json(Path(args.out) / "control.json", "control", ik_rows + plan_rows + lat_rows, ik=ik_rows, planning=plan_rows, latency=lat_rows)
+    print(f"wrote {path}")
+    return 0
