@@ -118,11 +118,27 @@ def say(argv: list[str]) -> int:
 def topics(argv: list[str]) -> int:
     """List the topics of the graph with their types."""
     parser = argparse.ArgumentParser(prog="rvt-ros topics", description="List topics and their types.")
-    parser.add_argument("--wait", type=float, default=2.0, help="seconds of discovery before listing (default 2)")
+    # Fast DDS participants re-announce every 3 s, so one missed announcement costs up to 3 s.
+    parser.add_argument("--wait", type=float, default=3.0, help="seconds of discovery before listing (default 3)")
     parser.add_argument("-v", "--verbose", action="store_true", help="also show publisher and subscriber counts")
     args = parser.parse_args(argv)
     with ros_client("topics") as (node, executor):
-        spin_until(executor, lambda: False, args.wait)  # discovery is asynchronous: let it settle
+        # Discovery is asynchronous: wait `--wait` s, and on until nothing new has appeared for 0.5 s
+        # (at most twice as long), so that a slow participant on a loaded machine is still listed.
+        start = last_change = time.monotonic()
+        seen: set = set()
+
+        def settled() -> bool:
+            nonlocal last_change
+            now = time.monotonic()
+            names = {name for name, _ in node.get_topic_names_and_types()}
+            if names != seen:
+                seen.clear()
+                seen.update(names)
+                last_change = now
+            return now - start >= args.wait and (now - last_change >= 0.5 or now - start >= 2 * args.wait)
+
+        spin_until(executor, settled, None)
         found = sorted(node.get_topic_names_and_types())
         width = max((len(name) for name, _ in found), default=0)
         for name, types in found:
@@ -166,13 +182,13 @@ def format_message(msg, indent: str = "", max_items: int = 16) -> list[str]:
     if type(msg).__name__ == "Image" and hasattr(msg, "encoding") and hasattr(msg, "step"):
         return _format_image(msg, indent)
     lines = []
-    for field in msg.get_fields_and_field_types():
+    for field, field_type in msg.get_fields_and_field_types().items():
         value = getattr(msg, field)
         if hasattr(value, "get_fields_and_field_types"):
             lines.append(f"{indent}{field}:")
             lines += format_message(value, indent + "  ", max_items)
         elif isinstance(value, (bytes, bytearray, memoryview)) or (
-            isinstance(value, np.ndarray) and value.dtype == np.uint8 and value.size > max_items
+            field_type.startswith(("sequence<uint8", "sequence<octet", "uint8[", "octet[")) and len(value) > max_items
         ):
             lines.append(f"{indent}{field}: <{len(value)} bytes>")
         elif isinstance(value, (list, tuple, np.ndarray)) or type(value).__name__ == "array":
@@ -256,6 +272,9 @@ def echo(argv: list[str]) -> int:
         try:
             done = spin_until(executor, lambda: count > 0 and received[0] >= count, args.timeout)
         except KeyboardInterrupt:
+            return 0
+        except BrokenPipeError:  # `rvt-ros echo ... | head`: the reader has gone, which is fine
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 0
         if not done and count > 0:
             return _err(f"{topic}: {received[0]} of {count} message(s) within {args.timeout:g} s")
