@@ -230,10 +230,12 @@ class OrthoRenderer:
         padded = torch.full((zbuf.shape[0], S + 2 * R, S + 2 * R), _INT64_MAX, dtype=torch.int64, device=zbuf.device)
         padded[:, R : R + S, R : R + S] = zbuf
         best = torch.full_like(zbuf, _INT64_MAX)
+        candidate = torch.empty_like(zbuf)
         for d_col, d_row, ring in self._offsets[1:]:  # a loop over the few disc offsets, never over points
             # the pixel (r, c) looks at its neighbour (r - d_row, c - d_col): that neighbour splats onto it
             shifted = padded[:, R - d_row : R - d_row + S, R - d_col : R - d_col + S]
-            torch.minimum(best, shifted | (ring << ring_shift), out=best)  # MAX | ring stays MAX
+            torch.bitwise_or(shifted, ring << ring_shift, out=candidate)  # MAX | ring stays MAX
+            torch.minimum(best, candidate, out=best)
         return torch.where(zbuf == _INT64_MAX, best, zbuf)
 
     def _render_flat(self, points: torch.Tensor, colors: torch.Tensor, batch: torch.Tensor | None, B: int) -> torch.Tensor:
