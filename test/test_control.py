@@ -180,10 +180,19 @@ def test_held_object_is_carried_around_obstacles(ik, planner):
     wx, wy, wz = np.meshgrid(np.arange(0.4, 0.61, 0.01), [0.0, 0.01], np.arange(0.0, 0.091, 0.01))
     wall = np.stack([wx.ravel(), wy.ravel(), wz.ravel()], 1)
     goal = [0.5, 0.2, 0.1]
+    local = (held - T[:3, 3]) @ T[:3, :3]
+    from rvt_ros.control.collision import ObstacleCloud
+
+    wall_obs = ObstacleCloud(wall)
+
+    def held_clearance(traj):
+        return min(wall_obs.nearest_m(local @ Tq[:3, :3].T + Tq[:3, 3]) for Tq in (ik.tool_pose(q) for q in traj.positions))
+
     empty = planner.plan(q0, goal, DOWN, ignore_collisions=False, cloud=wall, finger_m=0.04)
-    assert empty.tool_path[:, 2].max() < 0.25
+    assert held_clearance(empty.trajectory) < 0.01  # the empty hand's path would drag the object through
     carrying = planner.plan(q0, goal, DOWN, ignore_collisions=False, cloud=np.vstack([held, wall]), finger_m=0.02)
-    assert carrying.tool_path[:, 2].max() > 0.3
+    assert held_clearance(carrying.trajectory) >= 0.01
+    assert carrying.kind != empty.kind
 
 
 def test_bench_control_writes_its_table(tmp_path):

@@ -109,6 +109,15 @@ class Executor:
         self.last_grasped: bool | None = None
         self._last_id = ""
 
+    def warm_up(self) -> None:
+        """Plan one short line and one joint move (imports toppra, fills caches): the first real
+        action is then as fast as the rest."""
+        from rvt_ros.control.trajectory import joint_move
+
+        p, quat = self.ik.forward(franka.Q_READY)
+        self.planner.plan(franka.Q_READY, p + np.array([0.02, 0.0, -0.02]), quat)
+        joint_move(franka.Q_READY, franka.Q_READY + 0.01)
+
     # ---- inputs -------------------------------------------------------------------------------
     def joint_state(self, names, positions, velocities=None, stamp_s: float | None = None) -> None:
         """Merge a (possibly partial) joint state by name: names (n,), positions (n,), velocities (n,) or empty."""

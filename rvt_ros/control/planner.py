@@ -189,7 +189,8 @@ class MotionPlanner:
         raise PlanError("no collision-free path: " + "; ".join(reasons))
 
     def _candidates(self, q0, position, quat, q_goal, obs):
-        """(name, builder) in order of preference: direct approach, then a detour via a safe height."""
+        """(name, builder) in order of preference: direct approach; back out along the tool axis,
+        then direct; back out, up to a safe height, over, down and in along the tool axis."""
         cfg = self.config
         z = _tool_z(quat)
         pre = position - cfg.approach_m * z
@@ -202,13 +203,32 @@ class MotionPlanner:
             wp = cartesian_line(self.ik, q_from, to_position, quat)[::-1]
             return wp[0], time_parameterize(wp, cfg.limits, cfg.dt_s)
 
-        def direct() -> JointTrajectory:
+        def retreat() -> JointTrajectory | None:
+            # back out along the current tool axis (out of a grasp, a drawer, a peg)
+            back = p_now - cfg.approach_m * _tool_z(q_now_quat)
+            return self.line(q0, back, q_now_quat)
+
+        def direct(q_start=None, t_first=None) -> JointTrajectory:
+            q_start = q0 if q_start is None else q_start
             q_pre, t_in = backwards(q_goal, pre)
-            return self.move_to(q0, pre, quat, q_pre).then(t_in)
+            t = self.move_to(q_start, pre, quat, q_pre).then(t_in)
+            return t if t_first is None else t_first.then(t)
+
+        def retreat_direct() -> JointTrajectory:
+            t_back = retreat()
+            return direct(t_back.positions[-1], t_back)
 
         def detour() -> JointTrajectory:
-            up = np.array([p_now[0], p_now[1], max(top, p_now[2])])
-            t_up = self.line(q0, up, q_now_quat) if up[2] > p_now[2] + 1e-3 else None
+            try:
+                t_back = retreat()
+            except (PathError, TrajectoryError):
+                t_back = None
+            q_s = q0 if t_back is None else t_back.positions[-1]
+            p_s, quat_s = self.ik.forward(q_s)
+            up = np.array([p_s[0], p_s[1], max(top, p_s[2])])
+            t_up = self.line(q_s, up, quat_s) if up[2] > p_s[2] + 1e-3 else None
+            if t_back is not None:
+                t_up = t_back if t_up is None else t_back.then(t_up)
             q_up = q0 if t_up is None else t_up.positions[-1]
             over = np.array([pre[0], pre[1], max(top, pre[2])])
             q_pre, t_in = backwards(q_goal, pre)
@@ -221,7 +241,7 @@ class MotionPlanner:
             t = t_over if t_up is None else t_up.then(t_over)
             return t.then(t_in)
 
-        return [("direct", direct), ("detour", detour)]
+        return [("direct", direct), ("retreat, direct", retreat_direct), ("detour", detour)]
 
     def _or_fail(self, build, what):
         try:

@@ -108,6 +108,7 @@ class ExecutorNode(Node):
         )
         self.send_acc = bool(g("send_accelerations"))
         self.ex = Executor(cfg)
+        self.ex.warm_up()
         self.lock = threading.Lock()
         cb = ReentrantCallbackGroup()
         self.pub_arm = self.create_publisher(JointTrajectory, arm_topic, RELIABLE)
