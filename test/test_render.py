@@ -104,7 +104,7 @@ def test_orientation_matches_view_conventions():
 def test_pixel_centres_and_edges():
     """Integer pixel coordinates are pixel centres; the cube's corners are the outer pixel edges."""
     r = OrthoRenderer(WS, image_size=10)
-    uv, depth = r.project(torch.tensor([WS.lower, WS.upper], dtype=torch.float32))
+    uv, depth = r.project(torch.tensor(np.array([WS.lower, WS.upper]), dtype=torch.float32))
     assert torch.unique(uv.round(decimals=4)).tolist() == [-0.5, 9.5]
     assert torch.unique(depth.round(decimals=5)).tolist() == pytest.approx([0.0, WS.size])
     # a point at the centre of the pixel (3, 7) of the top view: x = upper - 7.5 d, y = upper - 3.5 d
