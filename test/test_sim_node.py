@@ -230,3 +230,16 @@ def test_bad_parameters_leave_the_node_up_with_the_default_scene(launch_node, ro
     log = sim.log()
     assert "unknown task 'no_such_task'" in log and "grip_force_n 500.0" in log
     assert sim.alive()
+
+
+@pytest.mark.parametrize("name", ["sim_node", "camera_node"])
+def test_node_exits_cleanly_on_sigterm(launch_node, ros_client, name):
+    import os
+    import signal
+
+    node = launch_node(name, use_sim_time=(name == "camera_node"))
+    wait_for(lambda: "sim ready" in node.log() or "cameras [" in node.log(), STARTUP_S, what=f"{name} up")
+    os.kill(node.proc.pid, signal.SIGTERM)
+    node.proc.wait(timeout=20)
+    assert node.proc.returncode in (0, -signal.SIGTERM, 130), node.log()
+    assert "Traceback" not in node.log()
