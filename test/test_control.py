@@ -207,3 +207,22 @@ def test_bench_control_writes_its_table(tmp_path):
     assert all(0.0 <= r["success"] <= 1.0 for r in data["ik"])
     assert {r["plan"] for r in data["planning"]} == {"straight", "collision-checked"}
     assert data["latency"][0]["n"] >= 1
+
+
+def test_the_arm_where_the_cloud_saw_it_is_not_an_obstacle(ik, planner):
+    """A cloud sensed before the arm moved shows the arm at its old joints: those points go too."""
+    q_old = franka.Q_READY
+    q_now = ik.solve([0.5, 0.25, 0.15], DOWN, franka.Q_READY)
+    A, B, R = ik.capsules(q_old)
+    rng = np.random.default_rng(0)
+    pts = []
+    for a, b, r in zip(A, B, R):  # points on the capsules' surfaces
+        t = rng.uniform(0, 1, (200, 1))
+        d = rng.normal(size=(200, 3))
+        pts.append(a + t * (b - a) + r * d / np.linalg.norm(d, axis=1, keepdims=True))
+    arm_points = np.vstack(pts)
+    arm_points = arm_points[arm_points[:, 2] > 0.02]
+    target = ([0.6, -0.2, 0.1], DOWN)
+    stale = planner.obstacles(arm_points, q_now, 0.04, *target)
+    assert len(stale) > 100  # without the old joints the old arm is an obstacle
+    assert len(planner.obstacles(arm_points, q_now, 0.04, *target, cloud_q=q_old)) == 0

@@ -103,6 +103,7 @@ class Executor:
         self._vel: dict[str, float] = {}
         self._cloud: np.ndarray | None = None
         self._js_time: float | None = None
+        self._cloud_q: np.ndarray | None = None
         self.state = "idle"
         self.active: _Active | None = None
         self.last_gripper_open: bool | None = None
@@ -129,7 +130,9 @@ class Executor:
             self._vel[name] = float(vel[i]) if vel is not None else 0.0
 
     def points(self, xyz: np.ndarray | None) -> None:
+        """xyz (N,3) m in panda_link0, the latest sensed cloud; the joints now are kept with it."""
         self._cloud = None if xyz is None else np.asarray(xyz, dtype=float).reshape(-1, 3)
+        self._cloud_q = self.q() if self.has_state else None
 
     @property
     def has_state(self) -> bool:
@@ -226,7 +229,8 @@ class Executor:
         finger_now = float(np.mean(self.fingers()[0]))
         try:
             plan = self.planner.plan(
-                q0, a.position, quat, ignore_collisions=bool(msg["ignore_collisions"]), cloud=self._cloud, finger_m=finger_now
+                q0, a.position, quat, ignore_collisions=bool(msg["ignore_collisions"]), cloud=self._cloud, finger_m=finger_now,
+                cloud_q=self._cloud_q
             )
             safety.check_trajectory(plan.trajectory.positions, plan.trajectory.velocities)
         except (PlanError, safety.SafetyError) as e:

@@ -110,8 +110,11 @@ class MotionPlanner:
         wp = cartesian_line(self.ik, q0, position, quat)
         return time_parameterize(wp, self.config.limits, self.config.dt_s)
 
-    def obstacles(self, cloud, q0: np.ndarray, finger_m: float, position, quat) -> collision.ObstacleCloud:
-        """The sensed cloud minus the robot's own points, attached points and the approach corridor."""
+    def obstacles(self, cloud, q0: np.ndarray, finger_m: float, position, quat, cloud_q=None) -> collision.ObstacleCloud:
+        """The sensed cloud minus the robot's own points, attached points and the approach corridor.
+
+        cloud_q (7,): the joints when the cloud was sensed, if the arm may have moved since: the
+        arm's points there are removed too (no phantom obstacle where the arm was)."""
         cfg = self.config
         obs = collision.ObstacleCloud(np.zeros((0, 3)) if cloud is None else cloud, cfg.voxel_m)
         if len(obs) == 0:
@@ -119,6 +122,8 @@ class MotionPlanner:
         P = obs.points
         A, B, R = self.ik.capsules(q0, finger_m)
         drop = collision.points_near_robot(P, A, B, R, cfg.self_filter_margin_m)
+        if cloud_q is not None and np.max(np.abs(np.asarray(cloud_q) - q0)) > 1e-3:
+            drop |= collision.points_near_robot(P, *self.ik.capsules(cloud_q, finger_m), cfg.self_filter_margin_m)
         # Held between the fingers (closed at all): attached to the hand, moves with it, and is
         # checked against the rest along the path (its support, e.g. the table under it, is not).
         self._attached_local = np.zeros((0, 3))
@@ -158,8 +163,11 @@ class MotionPlanner:
         return best
 
     # ---- the planner ----------------------------------------------------------------------------
-    def plan(self, q0, position, quat, ignore_collisions: bool = True, cloud=None, finger_m: float = franka.FINGER_MAX_M) -> Plan:
-        """Joints now (7,) rad, target tool pose ((3,) m, (4,) xyzw) -> Plan. Raises PlanError."""
+    def plan(self, q0, position, quat, ignore_collisions: bool = True, cloud=None, finger_m: float = franka.FINGER_MAX_M, cloud_q=None) -> Plan:
+        """Joints now (7,) rad, target tool pose ((3,) m, (4,) xyzw) -> Plan. Raises PlanError.
+
+        cloud (N,3) m: sensed points (used when ignore_collisions is False); cloud_q: the joints
+        when it was sensed (see obstacles)."""
         t_start = time.perf_counter()
         q0 = np.asarray(q0, dtype=float)
         position = np.asarray(position, dtype=float)
@@ -173,7 +181,7 @@ class MotionPlanner:
             return self._finish(traj, traj.kind, t_start, 0)
 
         self._attached_local = np.zeros((0, 3))
-        obs = self.obstacles(cloud, q0, finger_m, position, quat)
+        obs = self.obstacles(cloud, q0, finger_m, position, quat, cloud_q)
         candidates = self._candidates(q0, position, quat, q_goal, obs)
         reasons = []
         for name, build in candidates:

@@ -134,6 +134,9 @@ class ExecutorNode(Node):
             self.emit([self.ex.idle_status(self.now(), "ready: joint states received")])
 
     def on_points(self, msg: PointCloud2) -> None:
+        if msg.header.frame_id not in ("", BASE_FRAME):
+            self.get_logger().error(f"ignored /rvt/points in frame {msg.header.frame_id!r}: expected {BASE_FRAME}")
+            return
         try:
             self.ex.points(cloud_xyz(msg))
         except ValueError as e:
