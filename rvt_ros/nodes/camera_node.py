@@ -9,6 +9,10 @@ answers its stamp in `message` (seconds, as text).
 Per camera <name>: /cameras/<name>/color/image_raw (rgb8), /cameras/<name>/depth/image_raw
 (32FC1 m, NaN = no return), /cameras/<name>/camera_info and /cameras/<name>/pose (PoseStamped,
 panda_link0 <- <name>_optical_frame), the last two latched.
+
+Parameters: cameras (list of names, or "a,b" text; default all of front, left_shoulder,
+right_shoulder, wrist), width and height (int, 128), rate_hz (float, 5; 0 = only on capture),
+robot_visual ("simple" | "full", simple: see rvt_ros.sim.panda.ROBOT_VISUALS), use_sim_time.
 """
 from __future__ import annotations
 

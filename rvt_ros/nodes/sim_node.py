@@ -6,6 +6,11 @@ Every `steps_per_publish` steps it publishes /clock, /joint_states, /sim/object_
 panda_arm_controller and panda_hand_controller; /sim/reset rebuilds the scene from the task,
 variation and seed parameters; /sim/episode (latched JSON) says what is built.
 Rejected trajectories are logged and reported on /sim/controller_events (std_msgs/String).
+
+Parameters: task (str, stack_blocks), variation (int, 0), seed (int, 0) - read again by
+/sim/reset; gui (bool, false); steps_per_publish (int, 2: state at 120 Hz of sim time);
+real_time_factor (float in (0, 1], 1.0); success_check_hz (float, 10); grip_force_n (float,
+70 = franka.GRIP_FORCE_N, the hand controller's force limit per finger).
 """
 from __future__ import annotations
 
