@@ -9,6 +9,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -85,27 +86,41 @@ def sec_to_stamp(t: float) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def _interrupt(*_):
+    raise KeyboardInterrupt
+
+
 def run(node_factory, args=None, threads: int = 2) -> None:
     """Create the node and spin it until SIGINT/SIGTERM, then destroy it and shut down cleanly.
 
     `node_factory` is called after rclpy.init. A node may define `close()` for its own cleanup.
+    We own the signals (rclpy's handler would invalidate the context under running callbacks) and
+    spin in short slices, so a signal is acted on within 0.1 s even when the graph is idle.
     """
-    rclpy.init(args=args if args is not None else sys.argv)
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)  # the launcher's stop takes the same clean path
     node = None
-    # SIGTERM (the launcher's stop) takes the same clean path as Ctrl-C.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    executor = MultiThreadedExecutor(num_threads=threads)
     try:
         node = node_factory()
-        executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        executor.shutdown(timeout_sec=5.0)
+        # rclpy 7.1's Executor.shutdown does not wait for in-flight callbacks; let the thread pool
+        # finish them (dropping queued ones) before the node's entities are destroyed under them.
+        pool = getattr(executor, "_executor", None)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()
