@@ -63,8 +63,9 @@ def test_scene_layout(client):
     colors = [b.attrs["color"] for b in s.bodies if b.kind == "block"]
     assert colors[:4] == ["red"] * 4 and "red" not in colors[4:]
     xy = np.array([state.poses[b.name][0][:2] for b in s.bodies])
-    gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(len(xy))
-    assert gaps.min() >= 0.1 - 1e-9, "props do not overlap"
+    radius = np.array([np.hypot(*b.attrs["size_m"][:2]) / 2 for b in s.bodies])
+    gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - radius[:, None] - radius[None] + np.eye(len(xy))
+    assert gaps.min() >= 0.03 - 1e-9, "props never overlap, and leave room for the fingers"
     for b in s.bodies:
         z = state.poses[b.name][0][2]
         assert z == pytest.approx(b.attrs["size_m"][2] / 2), "props stand on the table top (z = 0)"

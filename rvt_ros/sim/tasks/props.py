@@ -64,16 +64,19 @@ def box(
 
 
 def sample_positions(
-    rng: np.random.Generator, n: int, min_gap_m: float, area_x=AREA_X, area_y=AREA_Y, tries: int = 1000
+    rng: np.random.Generator, radii_m, clearance_m: float, area_x=AREA_X, area_y=AREA_Y, tries: int = 2000
 ) -> np.ndarray:
-    """n table positions (n, 2) m in the area, at least min_gap_m apart (rejection sampling)."""
+    """Table positions (n, 2) m for props with footprint radii (n,) m, in the area, with at least
+    clearance_m between footprints (room for the fingers). Rejection sampling, in order."""
+    radii = [float(r) for r in radii_m]
     points: list[np.ndarray] = []
     for _ in range(tries):
-        if len(points) == n:
+        if len(points) == len(radii):
             break
+        k = len(points)
         p = np.array([rng.uniform(*area_x), rng.uniform(*area_y)])
-        if all(np.linalg.norm(p - q) >= min_gap_m for q in points):
+        if all(np.linalg.norm(p - q) >= radii[k] + radii[i] + clearance_m for i, q in enumerate(points)):
             points.append(p)
-    if len(points) < n:
-        raise RuntimeError(f"could not place {n} props {min_gap_m} m apart in {area_x} x {area_y}")
+    if len(points) < len(radii):
+        raise RuntimeError(f"could not place {len(radii)} props in {area_x} x {area_y}")
     return np.array(points)

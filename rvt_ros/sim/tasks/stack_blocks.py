@@ -19,6 +19,8 @@ PLATFORM_HEIGHT_M = 0.005
 NUM_TARGET_BLOCKS = 4
 NUM_DISTRACTORS = 2
 COUNTS = (2, 3, 4)
+#: Free space between prop footprints, m: the open fingers need it beside a block.
+FINGER_CLEARANCE_M = 0.03
 #: Expert heights, m: approach above a block, carry height above the table, release above a layer.
 APPROACH_M = 0.10
 CARRY_Z_M = 0.30
@@ -51,7 +53,9 @@ class StackBlocks(Task):
         others = [c for c in COLOR_NAMES if c != color]
         distractor_colors = [others[i] for i in rng.choice(len(others), NUM_DISTRACTORS, replace=False)]
         count = 1 + NUM_TARGET_BLOCKS + NUM_DISTRACTORS
-        xy = sample_positions(rng, count, min_gap_m=0.1)
+        # Footprint radii: half diagonals of the platform and of the blocks; 3 cm between them for the fingers.
+        radii = [PLATFORM_SIZE_M / np.sqrt(2)] + [BLOCK_SIZE_M / np.sqrt(2)] * (count - 1)
+        xy = sample_positions(rng, radii, clearance_m=FINGER_CLEARANCE_M)
         yaws = rng.uniform(-np.pi / 4, np.pi / 4, size=count)
         bodies = []
         half = PLATFORM_SIZE_M / 2
