@@ -82,7 +82,7 @@ def _forward_job(preset: str, precision: str, reference: bool, repeats: int, thr
     peak = _memory_mb("VmHWM")
     return {
         "preset": preset, "precision": precision, "code": "official-style" if reference else "ours",
-        "params_M": model.num_parameters() / 1e6, "forward_ms": 1000 * statistics.median(times),
+        "params_M": model.num_parameters() / 1e6, "forward_ms": 1000 * statistics.median(times), "forward_min_ms": 1000 * min(times),
         "peak_rss_MB": peak, "forward_extra_MB": peak - rss_before, "repeats": repeats,
     }
 
@@ -129,21 +129,25 @@ def _train_job(batch: int, points_per_cloud: int, steps: int, threads: int, prec
         optimizer.step()
 
     step(fixed_views)  # warm-up
-    t = time.perf_counter()
+    model_times, render_times, iteration_times = [], [], []
     for _ in range(steps):
+        t = time.perf_counter()
         step(fixed_views)
-    model_only = batch * steps / (time.perf_counter() - t)
-    t = time.perf_counter()
-    render_time = 0.0
-    for _ in range(steps):
-        t_render = time.perf_counter()
+        model_times.append(time.perf_counter() - t)
+    for _ in range(steps):  # the real loop: render a fresh batch of clouds, then step
+        t = time.perf_counter()
         views = sample_batch()
-        render_time += time.perf_counter() - t_render
+        render_times.append(time.perf_counter() - t)
         step(views)
-    with_render = batch * steps / (time.perf_counter() - t)
+        iteration_times.append(time.perf_counter() - t)
+    model_only = batch * steps / sum(model_times)
+    with_render = batch * steps / sum(iteration_times)
+    best_with_render = batch / min(iteration_times)  # least disturbed step on a shared machine
+    render_time = sum(render_times)
     return {
         "preset": "cpu", "precision": precision, "batch": batch, "points_per_cloud": points_per_cloud,
         "samples_per_s_model": model_only, "samples_per_s_with_render": with_render,
+        "best_step_samples_per_s_with_render": best_with_render,
         "render_ms_per_sample": 1000 * render_time / (steps * batch), "peak_rss_MB": _memory_mb("VmHWM"),
     }
 
@@ -169,7 +173,7 @@ def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
         t = time.perf_counter()
         agent.act(cloud, colors, "open the top drawer", proprio)
         times.append(time.perf_counter() - t)
-    return {"preset": "cpu", "precision": precision, "points": points, "act_ms": 1000 * statistics.median(times), "repeats": repeats}
+    return {"preset": "cpu", "precision": precision, "points": points, "act_ms": 1000 * statistics.median(times), "act_min_ms": 1000 * min(times), "repeats": repeats}
 
 
 def _decode_job(threads: int, repeats: int) -> list[dict]:
@@ -197,12 +201,16 @@ def _decode_job(threads: int, repeats: int) -> list[dict]:
                 times.append(time.perf_counter() - t)
             # extra memory: softmax (V S^2) + 3 pair tables + bound (S^2 each) + one block (2048 S)
             extra_mb = (5 * size * size + 4 * size * size + 2048 * size) * 4 / 2**20
-            rows.append({"image_size": size, "heatmaps": name, "decode_ms": 1000 * statistics.median(times), "extra_memory_MB": extra_mb})
+            rows.append({"image_size": size, "heatmaps": name, "decode_ms": 1000 * statistics.median(times), "decode_min_ms": 1000 * min(times), "extra_memory_MB": extra_mb})
     return rows
 
 
-def _run(pool, fn, *args):
-    return pool.apply(fn, args)
+def _in_fresh_process(fn, *args):
+    """Run fn(*args) in a new (spawned) Python process and return its result."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as executor:
+        return executor.submit(fn, *args).result()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -220,34 +228,29 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.repeats, args.no_reference, args.train_steps = 1, True, 2
 
-    context = multiprocessing.get_context("spawn")
     forward_rows, train_rows, decode_rows = [], [], []
     for preset in [p for p in args.presets.split(",") if p]:
         for precision in ("fp32", "bf16"):
             variants = [False] + ([True] if preset == "paper" and not args.no_reference else [])
             for reference in variants:
-                with context.Pool(1) as pool:
-                    forward_rows.append(_run(pool, _forward_job, preset, precision, reference, args.repeats, args.threads))
+                forward_rows.append(_in_fresh_process(_forward_job, preset, precision, reference, args.repeats, args.threads))
     # ratios of our code to the official-style code, per precision (the official baseline is fp32)
     official_fp32 = next((r["forward_ms"] for r in forward_rows if r["code"] == "official-style" and r["precision"] == "fp32"), None)
     for r in forward_rows:
         if official_fp32 and r["preset"] == "paper":
             r["vs_official_fp32"] = r["forward_ms"] / official_fp32
-    print_table("MVT batch-1 forward (median ms; peak RSS of a fresh process)", forward_rows)
+    print_table("MVT batch-1 forward (median and min ms; peak RSS of a fresh process)", forward_rows)
 
     if "cpu" in args.presets.split(","):
         for precision in ("bf16", "fp32"):
-            with context.Pool(1) as pool:
-                train_rows.append(_run(pool, _train_job, args.batch, args.points, args.train_steps, args.threads, precision))
+            train_rows.append(_in_fresh_process(_train_job, args.batch, args.points, args.train_steps, args.threads, precision))
         print_table("cpu preset training throughput (AdamW step, incl. losses)", train_rows)
     agent_rows = []
     if "cpu" in args.presets.split(","):
         for precision in ("fp32", "bf16"):
-            with context.Pool(1) as pool:
-                agent_rows.append(_run(pool, _agent_job, args.threads, max(3, args.repeats * 2), args.points, precision))
+            agent_rows.append(_in_fresh_process(_agent_job, args.threads, max(3, args.repeats * 2), args.points, precision))
         print_table("Agent.act, cpu preset (render + cached text + forward + decode; no capture/fusion)", agent_rows)
-    with context.Pool(1) as pool:
-        decode_rows = _run(pool, _decode_job, args.threads, max(5, args.repeats * 3))
+    decode_rows = _in_fresh_process(_decode_job, args.threads, max(5, args.repeats * 3))
     print_table("heatmaps_to_point (exact argmax + sub-voxel refinement)", decode_rows)
 
     path = write_json(
