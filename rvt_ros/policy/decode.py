@@ -133,8 +133,9 @@ def argmax_voxel(logits: torch.Tensor, renderer) -> tuple[tuple[int, int, int], 
         # flat heatmaps (e.g. an untrained model) prune little: score whole x-slabs without gathers
         slab_bound = bound.amax(dim=1)  # (S,) over i
         for start in range(0, size, _BLOCK_SLAB):
-            if slab_bound[start : start + _BLOCK_SLAB].max() < best:
-                continue
+            slab_best = slab_bound[start : start + _BLOCK_SLAB].max()
+            if slab_best < best or (slab_best == best and best_flat < start * size * size):
+                continue  # cannot win, or can only tie with an earlier point (exact ties keep the first)
             slab = (a_yz[None, :, :] + a_xz[start : start + _BLOCK_SLAB, None, :]) + a_xy[start : start + _BLOCK_SLAB, :, None]
             value = slab.max()
             if value > best:  # a slab later in flat order only wins when strictly better
