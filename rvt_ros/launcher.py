@@ -253,16 +253,18 @@ def _is_unlocked(path: Path) -> bool:
         os.close(fd)  # closing drops our lock
 
 
-def remove_stale_fastdds_files(bases) -> list[str]:
+def remove_stale_fastdds_files(bases, require_lock_file: bool = False) -> list[str]:
     """Remove the files of those Fast DDS objects (names as from fastdds_shm_owners) that no live
     process holds any more. An object another process has taken over since is kept. Returns the
-    removed file names."""
+    removed file names.
+
+    Even a clean shutdown can leave a port without its `_el` (seen with Fast DDS 2.14 when two
+    participants close together); with no lock file nobody listens there, so such an object counts as
+    stale, unless `require_lock_file` (for objects we cannot attribute to our own children)."""
     removed = []
     for base in bases:
         el = SHM_DIR / f"{base}_el"
-        # Even a clean shutdown can leave a port without its `_el` (seen with Fast DDS 2.14 when two
-        # participants close together): with no lock file, nobody listens on that port any more.
-        if el.exists() and not _is_unlocked(el):
+        if (el.exists() and not _is_unlocked(el)) or (require_lock_file and not el.exists()):
             continue
         for f in fastdds_shm_files(base):
             try:
@@ -389,16 +391,23 @@ class Launcher:
         self._exit_codes: dict[str, list[int]] = {n.name: [] for n in self.profile.nodes}
         self._respawn_at: dict[str, float] = {}
         self._shm_owned: set[str] = set()
+        self._shm_before: set[str] = set()
         self._lock = threading.RLock()
         self._stopping = threading.Event()
+        self._hurry = threading.Event()
+        self._started = threading.Event()
         self._finished = threading.Event()
+        self._start_error: BaseException | None = None
         self._monitor: threading.Thread | None = None
         self._out_lock = threading.Lock()
         self.removed_shm_files: list[str] = []
 
     # ------------------------------------------------------------------ public API
     def start(self) -> "Launcher":
-        """Start every node (in profile order) and the monitor that respawns them. Returns self."""
+        """Start every node (in profile order) and the monitor that respawns them. Returns self.
+
+        One monitor thread spawns, watches and stops all children: the kernel's parent-death signal
+        (our safety net when the launcher itself is SIGKILLed) is tied to the thread that forked."""
         if self._monitor is not None:
             raise RuntimeError("launcher already started")
         self._pick_domain()
@@ -407,6 +416,7 @@ class Launcher:
             self.log_dir = root / f"{time.strftime('%Y%m%d-%H%M%S')}-{self.profile.name}-{os.getpid()}"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = node_env(self.domain_id, self._base_env)
+        self._shm_before = set(fastdds_shm_owners())
         self._say(
             f"profile {self.profile.name}{' (' + self.profile.path + ')' if self.profile.path else ''}"
             f"{': ' + self.profile.description if self.profile.description else ''}"
@@ -415,45 +425,24 @@ class Launcher:
             f"ROS_DOMAIN_ID={self.domain_id} ({'claimed a free one' if self.domain_claimed else 'from the environment'}),"
             f" logs in {self.log_dir}"
         )
-        with self._lock:
-            for spec in self.profile.nodes:
-                self._spawn(spec)
-        self._monitor = threading.Thread(target=self._watch, name="launcher-monitor", daemon=True)
+        self._monitor = threading.Thread(target=self._run, name="launcher-monitor", daemon=True)
         self._monitor.start()
+        self._started.wait()
+        if self._start_error is not None:
+            self._finished.wait()
+            raise self._start_error
         return self
 
     def stop(self) -> None:
         """Stop every node: SIGINT, then SIGTERM and SIGKILL after `stop_timeout` each; then remove
-        the shared-memory files our children left. Safe to call twice."""
+        the shared-memory files our children left. Returns when all is down. Safe to call twice."""
         self._stopping.set()
         if self._monitor is not None and self._monitor is not threading.current_thread():
-            self._monitor.join(timeout=5)
-        with self._lock:
-            children = list(self._children.values())
-            self._scan_shm()
-            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-                running = [c for c in children if c.alive()]
-                if not running:
-                    break
-                if sig != signal.SIGINT:
-                    self._say(f"{', '.join(c.spec.name for c in running)} still running: sending {sig.name}")
-                for c in running:
-                    c.signal(sig)
-                deadline = time.monotonic() + self.stop_timeout
-                while time.monotonic() < deadline and any(c.alive() for c in running):
-                    time.sleep(0.05)
-            for c in children:
-                if not c.closed:  # not yet reaped by the monitor
-                    self._exit_codes[c.spec.name].append(c.close())
-            self._children.clear()
-            removed = remove_stale_fastdds_files(sorted(self._shm_owned))
-            self.removed_shm_files += removed
-            if removed:
-                self._say(f"removed {len(removed)} stale Fast DDS shared-memory files from {SHM_DIR}")
-            if self._domain_lock is not None:
-                self._domain_lock.close()
-                self._domain_lock = None
-        self._finished.set()
+            self._finished.wait()
+
+    def hurry(self) -> None:
+        """Skip the remaining grace periods of a stop (a second Ctrl-C)."""
+        self._hurry.set()
 
     def __enter__(self) -> "Launcher":
         return self.start()
@@ -549,16 +538,38 @@ class Launcher:
             if pid in pids:
                 self._shm_owned.add(base)
 
+    def _clean_shm(self) -> list[str]:
+        """Remove the stale files of our children's objects, and stale objects that appeared while we
+        ran (a child killed before a scan saw its files). Sub-millisecond; called when a child dies."""
+        removed = remove_stale_fastdds_files(sorted(self._shm_owned))
+        appeared = sorted(set(fastdds_shm_owners()) - self._shm_before - self._shm_owned)
+        removed += remove_stale_fastdds_files(appeared, require_lock_file=True)
+        self.removed_shm_files += removed
+        return removed
+
+    def _run(self) -> None:
+        """The monitor thread: spawn, watch (respawn), and finally stop everything."""
+        try:
+            with self._lock:
+                for spec in self.profile.nodes:
+                    self._spawn(spec)
+        except BaseException as e:  # e.g. cannot write the log dir: stop what did start
+            self._start_error = e
+        self._started.set()
+        try:
+            if self._start_error is None:
+                self._watch()
+        finally:
+            self._shutdown()
+            self._finished.set()
+
     def _watch(self) -> None:
-        last_scan = 0.0
+        """Until stop(): reap dead children, respawn those the profile says, track their shared memory.
+        Returns early when a required node exits or every node is down for good."""
         while not self._stopping.is_set():
             now = time.monotonic()
             with self._lock:
-                if self._stopping.is_set():
-                    break
-                if now - last_scan > 0.5:
-                    self._scan_shm()
-                    last_scan = now
+                self._scan_shm()  # ~0.5 ms; every 0.1 s so that even a short-lived child is seen
                 for name, child in list(self._children.items()):
                     if child.alive() or name in self._respawn_at:
                         continue
@@ -566,28 +577,52 @@ class Launcher:
                     self._exit_codes[name].append(code)
                     how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
                     spec = child.spec
-                    self.removed_shm_files += remove_stale_fastdds_files(sorted(self._shm_owned))
+                    self._clean_shm()
                     if spec.respawn:
                         self._say(f"{name} (pid {child.pid}) {how}; respawning in {spec.respawn_delay:g} s")
                         self._respawn_at[name] = now + spec.respawn_delay
-                    else:
-                        self._say(f"{name} (pid {child.pid}) {how}")
-                        if spec.required:
-                            self._say(f"{name} is required: stopping the launch")
-                            threading.Thread(target=self.stop, daemon=True).start()
-                            return
-                        self._respawn_at[name] = float("inf")  # down for good
+                        continue
+                    self._say(f"{name} (pid {child.pid}) {how}")
+                    self._respawn_at[name] = float("inf")  # down for good
+                    if spec.required:
+                        self._say(f"{name} is required: stopping the launch")
+                        return
                 for name, at in list(self._respawn_at.items()):
                     if at <= now:
                         del self._respawn_at[name]
                         self._restarts[name] += 1
                         self._spawn(self.profile.node(name))
-                down_for_good = [n for n, t in self._respawn_at.items() if t == float("inf")]
-                if len(down_for_good) == len(self.profile.nodes):
+                if sum(t == float("inf") for t in self._respawn_at.values()) == len(self.profile.nodes):
                     self._say("every node has exited")
-                    threading.Thread(target=self.stop, daemon=True).start()
                     return
             self._stopping.wait(0.1)
+
+    def _shutdown(self) -> None:
+        with self._lock:
+            children = list(self._children.values())
+            self._scan_shm()
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+                running = [c for c in children if c.alive()]
+                if not running:
+                    break
+                if sig != signal.SIGINT:
+                    self._say(f"{', '.join(c.spec.name for c in running)} still running: sending {sig.name}")
+                for c in running:
+                    c.signal(sig)
+                deadline = time.monotonic() + self.stop_timeout
+                while any(c.alive() for c in running) and time.monotonic() < deadline:
+                    if self._hurry.is_set() and sig != signal.SIGKILL:
+                        break
+                    time.sleep(0.05)
+            for c in children:
+                if not c.closed:  # not yet reaped by the monitor
+                    self._exit_codes[c.spec.name].append(c.close())
+            removed = self._clean_shm()
+            if removed:
+                self._say(f"removed {len(removed)} stale Fast DDS shared-memory files from {SHM_DIR}")
+            if self._domain_lock is not None:
+                self._domain_lock.close()
+                self._domain_lock = None
 
 
 # ------------------------------------------------------------------------------------------------ CLI
@@ -627,8 +662,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     stop = threading.Event()
+
+    def on_signal(*_):
+        if stop.is_set():  # a second Ctrl-C: no more grace periods
+            launcher.hurry()
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     launcher.start()
     if args.quiet:
         for name in launcher.nodes:

@@ -233,3 +233,21 @@ def test_cli_list_and_print(tmp_path):
     lines = out.stdout.splitlines()
     assert len(lines) == 2 and "-m rvt_ros.nodes.sim_node" in lines[0] and "__node:=camera_node" in lines[1]
     assert yaml.safe_load((tmp_path / "sim_node.params.yaml").read_text())["/**"]["ros__parameters"]["seed"] == 7
+
+
+def test_children_die_with_a_killed_launcher(ros_env, tmp_path):
+    """Even a SIGKILLed launcher (no chance to clean up) leaves no node behind: the kernel's
+    parent-death signal stops them."""
+    profile = tmp_path / "one_camera.yaml"
+    profile.write_text("nodes:\n  - name: camera_node\n    parameters: {cameras: [front]}\n    respawn: true\n")
+    launch = LaunchProcess([str(profile), "--log-dir", str(tmp_path)], ros_env)
+    bases = set()
+    try:
+        cam = wait_for(lambda: launch.pids("started", "camera_node"), 60, what="camera_node start line")[0]
+        bases = set(wait_for(lambda: [b for b, p in fastdds_shm_owners().items() if p == cam], 60, what="camera_node up"))
+        os.kill(launch.proc.pid, signal.SIGKILL)
+        launch.proc.wait(timeout=10)
+        wait_for(lambda: not group_members({cam}), 30, what="camera_node to stop after the launcher died")
+    finally:
+        launch.kill()
+        launcher_mod.remove_stale_fastdds_files(bases)  # the launcher could not, this once
