@@ -53,6 +53,42 @@ def bench_render(repeats: int) -> list[dict]:
     return rows
 
 
+def bench_coverage() -> list[dict]:
+    """How well the default rig sees Workspace.sim_table(): per camera, the fraction of pixels whose
+    point lies in the cube and of the cube's table area (40x40 grid) it sees unoccluded; and the union."""
+    from rvt_ros.perception import depth_to_points
+    from rvt_ros.perception.workspace import Workspace
+    from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
+    from rvt_ros.sim.world import World
+
+    ws = Workspace.sim_table()
+    w = World()
+    gx, gy = np.meshgrid(np.linspace(ws.lower[0], ws.upper[0], 40), np.linspace(ws.lower[1], ws.upper[1], 40))
+    grid = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
+    union = np.zeros(len(grid), bool)
+    rows = []
+    for name in CAMERA_NAMES:
+        f = render_frames(w.scene, camera_specs([name]), 0.0)[name]
+        in_cube = ws.contains(depth_to_points(f.depth, f.K, f.pose).reshape(-1, 3)).mean()
+        inv = np.linalg.inv(f.pose)
+        pc = grid @ inv[:3, :3].T + inv[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = pc[:, :2] / pc[:, 2:] * [f.K[0, 0], f.K[1, 1]] + [f.K[0, 2], f.K[1, 2]]
+        c, r = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        h, wd = f.depth.shape
+        ok = (pc[:, 2] > 0) & (c >= 0) & (c < wd) & (r >= 0) & (r < h)
+        seen = np.zeros(len(grid), bool)
+        seen[ok] = np.abs(f.depth[r[ok], c[ok]] - pc[ok, 2]) < 0.01
+        if name != "wrist":
+            union |= seen
+        rows.append({"what": f"{name}: pixels in the workspace cube", "value": float(in_cube), "unit": "fraction",
+                     "note": f"sees {seen.mean():.2f} of the cube's table area"})
+    rows.append({"what": "fixed cameras together", "value": float(union.mean()), "unit": "fraction",
+                 "note": "of the cube's table area seen (props hide the rest)"})
+    w.close()
+    return rows
+
+
 def bench_nodes(seconds: float) -> list[dict]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -142,7 +178,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=5.0, help="measuring time per part, s")
     ap.add_argument("--no-nodes", action="store_true", help="skip the node-process part")
     a = ap.parse_args(argv)
-    rows = bench_physics(a.seconds) + bench_render(10)
+    rows = bench_physics(a.seconds) + bench_render(10) + bench_coverage()
     if not a.no_nodes:
         rows += bench_nodes(a.seconds)
     print_table("sim and cameras", rows)

@@ -89,12 +89,14 @@ def _nested(T: np.ndarray) -> tuple:
 #: The default rig (128x128 as in the paper): a front camera across the table, two over the
 #: robot's shoulders, and one on the hand looking past the fingertips.
 DEFAULT_CAMERAS: dict[str, CameraSpec] = {
-    "front": CameraSpec("front", fov_deg=50.0, fixed_pose=_nested(look_at((1.35, 0.0, 0.62), (0.45, 0.0, 0.05)))),
+    # Placed so that about half of each image falls inside Workspace.sim_table() and together
+    # they see 98% of its table area (the rest is under props): `python -m rvt_ros.sim.bench`.
+    "front": CameraSpec("front", fov_deg=45.0, fixed_pose=_nested(look_at((1.25, 0.0, 0.75), (0.55, 0.0, 0.15)))),
     "left_shoulder": CameraSpec(
-        "left_shoulder", fov_deg=55.0, fixed_pose=_nested(look_at((-0.05, 0.45, 0.75), (0.5, 0.0, 0.05)))
+        "left_shoulder", fov_deg=45.0, fixed_pose=_nested(look_at((0.1, 0.5, 0.8), (0.55, 0.0, 0.15)))
     ),
     "right_shoulder": CameraSpec(
-        "right_shoulder", fov_deg=55.0, fixed_pose=_nested(look_at((-0.05, -0.45, 0.75), (0.5, 0.0, 0.05)))
+        "right_shoulder", fov_deg=45.0, fixed_pose=_nested(look_at((0.1, -0.5, 0.8), (0.55, 0.0, 0.15)))
     ),
     # In panda_hand: z points to the fingertips (panda_grasptarget at z = 0.105), the fingers open
     # along y. The camera sits beside the hand body (+x) and looks past the fingertips.
