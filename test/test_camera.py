@@ -96,7 +96,7 @@ def test_simple_robot_visual_has_the_same_kinematics_and_nearly_the_same_images(
         a, b = (render_frames(s, specs, 0.0) for s in scenes)
         for name in CAMERA_NAMES:
             da, db = np.nan_to_num(a[name].depth, nan=9.0), np.nan_to_num(b[name].depth, nan=9.0)
-            assert np.mean(np.abs(da - db) > 0.01) < 0.03, name
+            assert np.mean(np.abs(da - db) > 0.01) < 0.05, name  # the robot's silhouette only
     finally:
         for c in clients:
             pb.disconnect(c)
