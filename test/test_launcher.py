@@ -251,3 +251,20 @@ def test_children_die_with_a_killed_launcher(ros_env, tmp_path):
     finally:
         launch.kill()
         launcher_mod.remove_stale_fastdds_files(bases)  # the launcher could not, this once
+
+
+def test_a_required_node_that_exits_stops_the_launch(ros_env, tmp_path):
+    profile = {
+        "nodes": [
+            {"name": "sim_node"},
+            {"name": "camera_node", "parameters": {"cameras": ["front"]}, "required": True},
+        ]
+    }
+    with Launcher(profile, log_dir=tmp_path, output="log") as launch:
+        sim, cam = launch.pid("sim_node"), launch.pid("camera_node")
+        wait_for(lambda: "cameras ['front']" in launch.log("camera_node"), 60, what="camera_node up")
+        os.kill(cam, signal.SIGTERM)  # a clean exit, but for good: respawn is off
+        assert launch.wait(timeout=60), "the launch did not stop after its required node exited"
+        assert launch.exit_codes("camera_node") == [0]
+        assert not launch.alive("sim_node") and launch.exit_codes("sim_node") == [0]  # SIGINT-ed cleanly
+    assert group_members({sim, cam}) == []
