@@ -27,6 +27,21 @@ print(rvt_ros.__file__)
 """
 
 
+def copy_source_tree(dest: Path) -> None:
+    """Copy what a clone would have (plus work not yet committed), never build outputs or .gitignored data."""
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=REPO, capture_output=True
+    )
+    if listed.returncode != 0:  # not a git checkout (e.g. an unpacked release)
+        shutil.copytree(REPO, dest, ignore=IGNORE)
+        return
+    for rel in filter(None, listed.stdout.decode().split("\0")):
+        src = REPO / rel
+        if src.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+
+
 def in_workspace(ws: Path, command: str, env: dict, **kw):
     """Run `command` in bash after sourcing the workspace's install/local_setup.bash."""
     return subprocess.run(
@@ -42,7 +57,7 @@ def colcon_ws(tmp_path_factory):
     """A fresh workspace with the repository in src/, built by colcon from the venv. -> (ws, env)"""
     root = tmp_path_factory.mktemp("colcon")
     ws = root / "ws"
-    shutil.copytree(REPO, ws / "src" / "rvt_ros", ignore=IGNORE)
+    copy_source_tree(ws / "src" / "rvt_ros")
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"  # colcon and python of the venv
     env["COLCON_HOME"] = str(root / "colcon_home")  # no user defaults
