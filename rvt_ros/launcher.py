@@ -24,8 +24,10 @@ Library use (tests, `make demo`)::
 Each node runs in its own process group, with rvt_ros.rosenv.node_env() (Fast DDS profile, ament
 prefix, the launch's ROS_DOMAIN_ID). Its stdout/stderr go to `<log_dir>/<name>.log` and, with
 output="screen", to our stdout prefixed with `[name]`. Stopping sends SIGINT, then SIGTERM, then
-SIGKILL, each after a timeout, and then removes the Fast DDS shared-memory files in /dev/shm that our
-children held and nobody holds any more (Fast DDS leaves them behind after a SIGKILL).
+SIGKILL, each after a timeout (a second Ctrl-C skips the waits), and then removes the Fast DDS
+shared-memory files in /dev/shm that our children held and nobody holds any more (Fast DDS leaves
+them behind after a SIGKILL); the same happens whenever a child dies. Should the launcher itself be
+SIGKILLed, the children get SIGTERM from the kernel (PR_SET_PDEATHSIG), so none is left running.
 """
 from __future__ import annotations
 
@@ -278,12 +280,17 @@ def remove_stale_fastdds_files(bases, require_lock_file: bool = False) -> list[s
 
 
 # ------------------------------------------------------------------------------------ child processes
+try:  # resolved here, in the parent: the child between fork and exec should do as little as possible
+    _prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
+except (OSError, AttributeError):
+    _prctl = None
+_PR_SET_PDEATHSIG = 1
+
+
 def _die_with_parent() -> None:
-    """In the child before exec: get SIGTERM if the launcher dies without stopping us (e.g. SIGKILL)."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
+    """In the child before exec: get SIGTERM if the launcher dies without stopping us (e.g. SIGKILL).
+    The setting survives exec, including the ROS wheels' re-exec of Python."""
+    _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 class _Child:
@@ -302,7 +309,7 @@ class _Child:
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             start_new_session=True,  # its own process group: a Ctrl-C in our terminal reaches only us
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+            preexec_fn=_die_with_parent if _prctl is not None else None,
         )
         self._pump = threading.Thread(target=self._forward, args=(echo,), name=f"pump-{spec.name}", daemon=True)
         self._pump.start()
