@@ -268,3 +268,25 @@ def test_a_required_node_that_exits_stops_the_launch(ros_env, tmp_path):
         assert launch.exit_codes("camera_node") == [0]
         assert not launch.alive("sim_node") and launch.exit_codes("sim_node") == [0]  # SIGINT-ed cleanly
     assert group_members({sim, cam}) == []
+
+
+def test_claims_a_free_domain_and_gives_children_the_node_env(tmp_path):
+    from rvt_ros.rosenv import fastdds_profile
+
+    env = {k: v for k, v in os.environ.items() if k not in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    profile = {"nodes": [{"name": "cam", "executable": "camera_node", "parameters": {"cameras": ["front"]}}]}
+    with Launcher(profile, env=env, log_dir=tmp_path, output="log") as launch:
+        assert launch.domain_claimed and 0 <= launch.domain_id <= 232
+        lock = Path(f"/tmp/rvt_ros_domains/{launch.domain_id}.lock")
+        assert lock.exists()
+        environ = Path(f"/proc/{launch.pid('cam')}/environ")
+
+        def exec_env():  # between fork and exec the child still shows our own environment
+            items = dict(i.split("=", 1) for i in environ.read_text().split("\0") if "=" in i)
+            return items if "ROS_DOMAIN_ID" in items else None
+
+        child_env = wait_for(exec_env, 20, what="the child's exec")
+        assert child_env["ROS_DOMAIN_ID"] == str(launch.domain_id)
+        assert child_env["FASTRTPS_DEFAULT_PROFILES_FILE"] == fastdds_profile()
+        assert sys.prefix in child_env["AMENT_PREFIX_PATH"].split(os.pathsep)
+        assert "-r __node:=cam" in launch.log("cam").splitlines()[0]
