@@ -80,7 +80,16 @@ def test_valid_action_runs_to_success(executor):
     assert final["remaining_error"]["rotation_deg"] < 3.0
     assert final["settled_stamp"] >= final["timings"]["execution_s"]
     assert any(isinstance(o, PathMarker) for o in loop.outs)
-    assert final["gripper_open"] is True and final["grasped"] is False
+    assert final["gripper_open"] is True and final["grasped"] is False and final["reached"] is True
+
+
+def test_a_trajectory_the_controller_ignores_fails(executor):
+    loop = Loop(executor)
+    loop.handle = lambda outs: loop.outs.extend(outs)  # a controller that drops every goal
+    loop.act(id="lost", position=[0.5, 0.15, 0.15])
+    loop.run(20.0)
+    final = loop.statuses()[-1]
+    assert final["state"] == "failed" and "did not move" in final["reason"]
 
 
 @pytest.mark.parametrize(

@@ -223,9 +223,13 @@ def bench_ros_latency(n: int) -> dict:
             msg = {"id": aid, "stamp": 0, "position": goals[k % 2], "quaternion": down, "gripper_open": True, "ignore_collisions": True}
             t0 = time.perf_counter()
             pub.publish(String(data=json.dumps(msg)))
-            if wait(lambda: len(first_traj) > before, 30):
-                lat.append(first_traj[before] - t0)
+            if wait(lambda: len(first_traj) > before or any(s["id"] == aid and s["state"] == "failed" for s in statuses), 30):
+                if len(first_traj) > before:
+                    lat.append(first_traj[before] - t0)
             wait(lambda: any(s["id"] == aid and s["state"] in ("succeeded", "failed") for s in statuses), 60)
+            final = [s for s in statuses if s["id"] == aid]
+            if final and final[-1]["state"] == "failed":
+                print(f"bench: action {aid} failed: {final[-1]['reason']}")
     finally:
         spinner.shutdown()
         node.destroy_node()

@@ -63,7 +63,9 @@ class ExecutorConfig:
     """still_rad_s / hold_s: joints slower than this for hold_s count as settled. settle_timeout_s:
     beyond the trajectory's end, give up waiting (sim time). gripper_timeout_s likewise for the hand.
     dry_run: plan and publish the path, move nothing. stale_joint_states_s: refuse to plan from
-    joint states older than this (a dead driver)."""
+    joint states older than this (a dead driver). moved_rad: a joint change that proves the
+    controller took the trajectory. reached_m / reached_deg: the remaining error that counts as
+    "reached" in the status (contact moves may succeed without reaching)."""
 
     safety: safety.SafetyConfig = field(default_factory=safety.SafetyConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -74,6 +76,9 @@ class ExecutorConfig:
     gripper_timeout_s: float = 3.0
     dry_run: bool = False
     stale_joint_states_s: float = 1.0
+    moved_rad: float = 2e-3
+    reached_m: float = 0.005
+    reached_deg: float = 3.0
 
 
 @dataclass
@@ -89,6 +94,8 @@ class _Active:
     still_since: float | None = None
     hand_start_s: float = 0.0
     hand_end_s: float = 0.0
+    q_start: np.ndarray | None = None
+    moved: bool = False
     timings: dict = field(default_factory=dict)
 
 
@@ -245,6 +252,7 @@ class Executor:
             return out
         tr = plan.trajectory
         a.start_s = float(now_s)
+        a.q_start = q0
         if len(tr.times_s) > 1:
             # The first sample is the current state: the controller starts from its own set point.
             out.append(ArmGoal(tr.times_s[1:], tr.positions[1:], tr.velocities[1:], tr.accelerations[1:]))
@@ -263,6 +271,8 @@ class Executor:
             return []
         cfg = self.config
         if a.phase == "arm":
+            if not a.moved and a.q_start is not None and np.max(np.abs(self.q() - a.q_start)) > cfg.moved_rad:
+                a.moved = True
             end = a.start_s + a.plan.trajectory.duration_s
             if now_s < end:
                 return []
@@ -277,6 +287,9 @@ class Executor:
             if not settled:
                 err = self._remaining_error()
                 return self._fail_keep(now_s, f"arm did not settle within {cfg.settle_timeout_s} s of the trajectory end", err)
+            planned = float(np.max(np.abs(a.plan.q_goal - a.q_start))) if a.q_start is not None else 0.0
+            if not a.moved and planned > 5 * cfg.moved_rad:
+                return self._fail_keep(now_s, "the arm did not move: the controller rejected or ignored the trajectory", self._remaining_error())
             a.timings["execution_s"] = now_s - a.start_s
             finger_p, _ = self.fingers()
             times, pos = gripper.command(a.gripper_open, float(np.mean(finger_p)), cfg.gripper)
@@ -300,7 +313,9 @@ class Executor:
         p, v = self.fingers()
         self.last_grasped = (not a.gripper_open) and gripper.grasped(p, np.zeros(2), cfg.gripper)
         a.timings["execution_s"] = now_s - a.start_s
-        out = [self._status("succeeded", now_s, "", remaining_error=self._remaining_error(), settled_stamp=float(now_s))]
+        err = self._remaining_error()
+        reached = err is not None and err["position_m"] <= cfg.reached_m and err["rotation_deg"] <= cfg.reached_deg
+        out = [self._status("succeeded", now_s, "", remaining_error=err, settled_stamp=float(now_s), reached=reached)]
         self.active = None
         return out
 
