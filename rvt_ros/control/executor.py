@@ -23,7 +23,7 @@ from rvt_ros import schemas
 from rvt_ros.control import franka, gripper, safety
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.control.planner import MotionPlanner, Plan, PlanError, PlannerConfig
-from rvt_ros.control.trajectory import JointTrajectory, TrajectoryError, stopping
+from rvt_ros.control.trajectory import TrajectoryError, stopping
 
 
 @dataclass
