@@ -166,3 +166,15 @@ def test_stale_joint_states_are_refused():
     outs = ex.action(json.dumps(msg), 12.0)
     assert outs[-1].message["state"] == "failed" and "stale" in outs[-1].message["reason"]
     assert not any(isinstance(o, ArmGoal) for o in outs)
+
+
+def test_an_action_while_busy_is_refused_and_the_first_completes(executor):
+    loop = Loop(executor)
+    loop.act(id="first", position=[0.5, 0.15, 0.15])
+    loop.run(0.3)
+    loop.act(id="second", position=[0.4, -0.1, 0.3])
+    busy = [s for s in loop.statuses() if s["id"] == "second"]
+    assert busy[-1]["state"] == "failed" and "busy" in busy[-1]["reason"]
+    assert sum(isinstance(o, ArmGoal) for o in loop.outs) == 1
+    loop.run(20.0)
+    assert loop.statuses()[-1]["id"] == "first" and loop.statuses()[-1]["state"] == "succeeded"

@@ -68,6 +68,7 @@ class Rig:
         self.joints = Recorder(ros_client, JointState, "/joint_states")
         self.status = Recorder(ros_client, String, "/executor/status", STATUS_QOS)
         self.arm = Recorder(ros_client, JointTrajectory, ARM_TOPIC)
+        self.hand = Recorder(ros_client, JointTrajectory, "/panda_hand_controller/joint_trajectory")
         self.path = Recorder(ros_client, Marker, "/executor/planned_path")
         self.episode = Recorder(ros_client, String, "/sim/episode", STATUS_QOS)
         self.poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
@@ -171,7 +172,7 @@ def test_invalid_actions_fail_and_nothing_moves(launch_node, ros_client):
         assert final["state"] == "failed" and reason in final["reason"], final
     t_end = rig.joints.last().header.stamp.sec + 1.0
     wait_for(lambda: rig.joints.last().header.stamp.sec >= t_end, 30, what="a second of sim time")
-    assert rig.arm.all() == []  # no trajectory was ever sent
+    assert rig.arm.all() == [] and rig.hand.all() == []  # no trajectory was ever sent
     moved = max(np.abs(rig.q(js) - q_before).max() for js in rig.joints.all()[-50:])
     assert moved < 1e-3
     assert rig.ex.alive()
