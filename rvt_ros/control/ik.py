@@ -31,7 +31,17 @@ def _se3(position, quaternion_xyzw) -> pin.SE3:
     n = np.linalg.norm(qt)
     if n < 1e-6:
         raise IKError("target quaternion has zero length")
-    return pin.SE3(Rotation.from_quat(qt / n).as_matrix(), p)
+    return pin.SE3(quat_matrix(qt / n), p)
+
+
+def quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (4,) x y z w -> rotation matrix (3,3); scipy's, without its per-call cost."""
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 class PandaIK:
@@ -160,17 +170,18 @@ class PandaIK:
             raise IKError("target pose is unreachable within the Franka joint limits")
         return min(solutions, key=lambda s: float(np.sum((s - seed) ** 2)))
 
-    def solve_local(self, position, quaternion_xyzw, q_seed) -> np.ndarray:
+    def solve_local(self, position, quaternion_xyzw, q_seed, check_self_collision: bool = True) -> np.ndarray:
         """One descent from q_seed, no restarts (dense paths: stays on the seed's branch).
 
-        Same inputs and errors as `solve`; the self-collision filter applies too.
+        Same inputs and errors as `solve`; the self-collision filter applies unless the caller
+        checks itself (check_self_collision False).
         """
         target = _se3(position, quaternion_xyzw)
         seed = np.clip(np.asarray(q_seed, dtype=float).reshape(7), self.q_min, self.q_max)
         q, ok = self._descend(target, seed.copy())
         if not ok:
             raise IKError("target pose is unreachable from the seed within the Franka joint limits")
-        if not self._acceptable(q):
+        if check_self_collision and not self._acceptable(q):
             raise IKError("target pose is reachable only in self-colliding configurations")
         return q
 

@@ -32,12 +32,15 @@ def cartesian_line(
     step_m: float = 0.005,
     step_deg: float = 2.0,
     max_joint_step_rad: float = 0.1,
+    collision_every: int = 4,
 ) -> np.ndarray:
     """Joint waypoints (M,7) rad moving the tool in a straight line from FK(q_start) to the target.
 
     Steps are at most step_m of translation and step_deg of rotation. Raises PathError if a point
     is unreachable, or consecutive solutions differ by more than max_joint_step_rad (a branch
-    switch or a singularity: the joints would not follow the line between the points).
+    switch or a singularity: the joints would not follow the line between the points), or the
+    arm collides with itself (checked every collision_every points and at the end: neighbours are
+    at most a few cm apart, well inside the capsules' slack).
     """
     q0 = np.asarray(q_start, dtype=float)
     p0, quat0 = ik.forward(q0)
@@ -54,7 +57,7 @@ def cartesian_line(
     for k in range(1, n + 1):
         p = p0 + s[k] * (p1 - p0)
         try:
-            q_next = ik.solve_local(p, rots[k], q)
+            q_next = ik.solve_local(p, rots[k], q, check_self_collision=False)
         except IKError:
             # A clamped descent can stall at a joint limit; seeded restarts find the neighbour,
             # and the continuity check below still rejects a branch switch.
@@ -64,6 +67,8 @@ def cartesian_line(
                 raise PathError(f"straight line: point {k}/{n} has no IK solution ({e.reason})") from None
         if np.max(np.abs(q_next - q)) > max_joint_step_rad:
             raise PathError(f"straight line: joint jump of {np.max(np.abs(q_next - q)):.2f} rad at point {k}/{n}")
+        if (k % collision_every == 0 or k == n) and ik.self_collision and ik.self_colliding(q_next):
+            raise PathError(f"straight line: point {k}/{n} is self-colliding")
         waypoints.append(q_next)
         q = q_next
     return np.array(waypoints)
