@@ -129,3 +129,47 @@ def test_sigkill_then_repair_keeps_flushed_messages(launch_node, ros_client, tmp
     assert cli(["bag", "info", str(bag)]) == 0
     text = capsys.readouterr().out
     assert f"{counts['/joint_states']:7d}  sensor_msgs/msg/JointState" in text and "seed 0" in text
+
+
+@pytest.mark.timeout(180)
+def test_play_a_bag_into_a_recorder_with_clock(ros_env, launch_node, ros_client, tmp_path):
+    """`rvt-ros play` publishes every message (latched ones latched) and /clock; a recorder gets them all."""
+    import subprocess
+    import sys
+
+    import numpy as np
+    from rosgraph_msgs.msg import Clock
+
+    from rvt_ros.data import messages as M
+    from rvt_ros.data.bag import BagWriter
+    from rvt_ros.nodes.common import RELIABLE
+
+    src = tmp_path / "src"
+    rng = np.random.default_rng(0)
+    names = [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1", "panda_finger_joint2"]
+    with BagWriter(src) as bag:
+        M.add_standard_topics(bag, ["front"])
+        M.write_json(bag, "/sim/episode", {"task": "stack_blocks", "variation": 0, "seed": 9, "description": "d", "bodies": [],
+                                           "success": False, "start_stamp": 5.0, "stamp": 5.0}, 5_000_000_000)
+        for i in range(40):  # 2 s: joint states at 20 Hz, a frame every 4th
+            t = 5_000_000_000 + i * 50_000_000
+            bag.write_msg("/joint_states", t, M.joint_state(t, names, rng.normal(size=9)))
+            if i % 4 == 0:
+                bag.write_msg("/cameras/front/color/image_raw", t, M.image(t, rng.integers(0, 255, (16, 16, 3)), "rgb8", "front_optical_frame"))
+                bag.write_msg("/cameras/front/depth/image_raw", t, M.image(t, rng.random((16, 16)), "32FC1", "front_optical_frame"))
+                bag.write_msg("/cameras/front/camera_info", t, M.camera_info(t, np.eye(3) * 10, 16, 16, "front_optical_frame"))
+    clocks = []
+    ros_client.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9), RELIABLE)
+    rec = launch_node("recorder_node", out_dir=str(tmp_path / "rec"))
+    play = subprocess.run([sys.executable, "-m", "rvt_ros.nodes.player", str(src), "--wait-subscribers", "30", "--linger", "1.5"],
+                          env=ros_env, capture_output=True, text=True, timeout=120)
+    assert play.returncode == 0, play.stderr
+    assert "published 71 messages" in play.stdout, play.stdout
+    time.sleep(1.0)
+    assert rec.stop() == 0
+    (bag,) = [p for p in (tmp_path / "rec").iterdir() if p.is_dir()]
+    assert bag.name == "stack_blocks_v0_s9_t5.000"
+    counts, _, episodes = read_counts(bag)
+    assert counts == {"/sim/episode": 1, "/joint_states": 40, "/cameras/front/color/image_raw": 10,
+                      "/cameras/front/depth/image_raw": 10, "/cameras/front/camera_info": 10}
+    assert clocks and 5.0 <= min(clocks) and max(clocks) == pytest.approx(5.0 + 39 * 0.05, abs=0.02)
