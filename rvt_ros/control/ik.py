@@ -86,8 +86,10 @@ class PandaIK:
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """q (7,) rad -> tool position (3,) m and quaternion (4,) x y z w, in panda_link0."""
-        T = self.tool_pose(q)
-        return T[:3, 3].copy(), Rotation.from_matrix(T[:3, :3]).as_quat()
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        M = self.data.oMf[self.tool_id]
+        quat = pin.Quaternion(M.rotation).coeffs()  # x, y, z, w
+        return M.translation.copy(), np.array(quat)
 
     def tool_pose(self, q: np.ndarray) -> np.ndarray:
         """q (7,) rad -> 4x4 pose of panda_grasptarget in panda_link0."""

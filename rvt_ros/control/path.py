@@ -76,7 +76,7 @@ def cartesian_line(
 
 def tool_positions(ik: PandaIK, joint_path: np.ndarray) -> np.ndarray:
     """(N,7) rad -> (N,3) m: the tool point along a joint path (for the planned-path marker)."""
-    return np.array([ik.forward(q)[0] for q in joint_path])
+    return np.array([ik.tool_pose(q)[:3, 3] for q in joint_path])
 
 
 def line_deviation_m(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
