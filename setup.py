@@ -12,6 +12,7 @@ NODES = [
     "fusion_node",
     "policy_node",
     "executor_node",
+    "recorder_node",
 ]
 
 setup(

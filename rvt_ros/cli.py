@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("rvt_ros.learning.generate:main", "record expert demonstrations in one process"),
     "train": ("rvt_ros.learning.train:main", "train RVT from bags"),
     "eval": ("rvt_ros.learning.evaluate:main", "closed-loop success per task"),
+    "bench sim": ("rvt_ros.sim.bench:main", "benchmark physics, cameras and the sim node graph"),
     "bench render": ("rvt_ros.perception.bench:main", "benchmark fusion + rendering"),
     "bench control": ("rvt_ros.control.bench:main", "benchmark IK, planning and executor latency"),
     "bench model": ("rvt_ros.policy.bench:main", "benchmark the MVT presets and decision latency"),

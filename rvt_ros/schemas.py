@@ -17,17 +17,28 @@ class SchemaError(ValueError):
 
 
 def schema_dir() -> Path:
-    """msg_schemas/ of the source tree, or share/rvt_ros/msg_schemas of an installed prefix."""
-    here = Path(__file__).resolve().parent
-    for candidate in (here.parent / "msg_schemas", here / "msg_schemas"):
-        if candidate.is_dir():
-            return candidate
+    """msg_schemas/ of the source tree, else share/rvt_ros/msg_schemas of the prefix this package is
+    installed in (pip into a venv, or colcon into install/rvt_ros), else of the ament index."""
     import sys
 
-    installed = Path(sys.prefix) / "share" / "rvt_ros" / "msg_schemas"
-    if installed.is_dir():
-        return installed
-    raise FileNotFoundError("msg_schemas/ not found next to the rvt_ros package or in share/rvt_ros")
+    here = Path(__file__).resolve().parent
+    candidates = [here.parent / "msg_schemas"]
+    # <prefix>/lib/pythonX.Y/site-packages/rvt_ros -> <prefix>/share/rvt_ros/msg_schemas
+    if len(here.parents) > 3:
+        candidates.append(here.parents[2].parent / "share" / "rvt_ros" / "msg_schemas")
+    candidates.append(Path(sys.prefix) / "share" / "rvt_ros" / "msg_schemas")
+    for candidate in candidates:
+        if candidate.is_dir():
+            return candidate
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        installed = Path(get_package_share_directory("rvt_ros")) / "msg_schemas"
+        if installed.is_dir():
+            return installed
+    except (ImportError, LookupError, ValueError):
+        pass
+    raise FileNotFoundError(f"msg_schemas/ not found in any of {[str(c) for c in candidates]} nor the ament index")
 
 
 @lru_cache(maxsize=None)

@@ -36,6 +36,11 @@ class NodeProcess:
         return self.proc.poll() is None
 
     def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT (then SIGKILL), then remove the Fast DDS /dev/shm files the node held, which
+        Fast DDS 2.14 can leave behind even after a clean exit. Returns the exit code."""
+        from rvt_ros.launcher import fastdds_shm_owners, remove_stale_fastdds_files
+
+        held = [base for base, pid in fastdds_shm_owners().items() if pid == self.proc.pid]
         if self.alive():
             os.killpg(self.proc.pid, signal.SIGINT)
             try:
@@ -43,6 +48,7 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait()
+        remove_stale_fastdds_files(held)
         self._log.close()
         return self.proc.returncode
 

@@ -126,11 +126,6 @@ def test_camera_node_from_install_answers_the_installed_tool(colcon_ws, ros_env,
     assert code == 0, (tmp_path / "camera_node.log").read_text()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="rvt_ros.schemas.schema_dir() looks in sys.prefix/share, not the colcon prefix, so sim_node "
-    "cannot publish /sim/episode when installed by colcon (reported to the lead; remove this marker with the fix)",
-)
 def test_sim_node_from_install_publishes_clock(colcon_ws, ros_env, ros_client, tmp_path):
     from rosgraph_msgs.msg import Clock
 

@@ -23,8 +23,6 @@ import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.clock import Clock as RosClock
-from rclpy.clock import ClockType
 from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -147,9 +145,6 @@ class CameraNode(Node):
                 self.create_publisher(PoseStamped, f"{base}/pose", LATCHED),
             )
         self.create_service(Trigger, "/cameras/capture", self.on_capture, callback_group=render_group)
-        # Wakes the executor's wait: Python runs a SIGTERM handler only when the main thread returns
-        # from rclpy's wait, and without a sim nothing else arrives (the render timer is on sim time).
-        self.create_timer(0.2, lambda: None, clock=RosClock(clock_type=ClockType.STEADY_TIME))
         rate = float(self.get_parameter("rate_hz").value)
         if rate > 0:
             self.create_timer(1.0 / rate, self.on_timer, callback_group=render_group)

@@ -20,8 +20,6 @@ import time
 import numpy as np
 import rclpy
 from geometry_msgs.msg import Pose, PoseArray
-from rclpy.clock import Clock as RosClock
-from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -102,9 +100,6 @@ class SimNode(Node):
             JointTrajectory, "/panda_hand_controller/joint_trajectory", lambda m: self.on_trajectory("hand", m), RELIABLE
         )
         self.create_service(Trigger, "/sim/reset", self.on_reset)
-        # Wakes the executor's wait a few times a second: Python runs a SIGTERM handler only when
-        # the main thread returns from rclpy's wait, and nothing else may arrive here for hours.
-        self.create_timer(0.2, lambda: None, clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.publish_episode()
 
         self.running = True
