@@ -34,7 +34,7 @@ class Loop:
         q, dq = self.arm.sample(self.t)
         f, df = self.hand.sample(self.t)
         if self.finger_stop_m is not None and f[0] <= self.finger_stop_m:
-            f, df = np.full(2, self.finger_stop_m), np.zeros(2)
+            f, df = np.full(2, self.finger_stop_m), np.zeros(2)  # the object keeps them apart
         self.ex.joint_state(list(franka.ARM_JOINTS), q, dq)
         self.ex.joint_state(list(franka.FINGER_JOINTS), f, df)  # a separate, partial message
 
@@ -120,6 +120,11 @@ def test_close_on_an_object_reports_grasped(executor):
     assert final["state"] == "succeeded" and final["grasped"] is True and final["gripper_open"] is False
     hand = [o for o in loop.outs if isinstance(o, HandGoal)]
     assert len(hand) == 1 and np.allclose(hand[0].positions, 0.0)
+    # Opening again: the hand controller's set point is at "closed" (the block stopped the
+    # fingers, not the controller), so the goal must be timed from there or it is rejected.
+    loop.act(id="open", position=[0.45, 0.0, 0.25], gripper_open=True)
+    loop.run(20.0)
+    assert loop.statuses()[-1]["state"] == "succeeded" and loop.ex.fingers()[0][0] == pytest.approx(0.04, abs=1e-3)
 
 
 def test_stop_halts_with_a_stop_trajectory(executor):
@@ -178,3 +183,19 @@ def test_an_action_while_busy_is_refused_and_the_first_completes(executor):
     assert sum(isinstance(o, ArmGoal) for o in loop.outs) == 1
     loop.run(20.0)
     assert loop.statuses()[-1]["id"] == "first" and loop.statuses()[-1]["state"] == "succeeded"
+
+
+def test_next_goal_is_accepted_when_contact_held_the_arm_off_its_set_point():
+    ex = Executor(ExecutorConfig())
+    loop = Loop(ex)
+    loop.act(id="press", position=[0.5, 0.1, 0.2])
+    loop.run(20.0)
+    assert loop.statuses()[-1]["state"] == "succeeded"
+    # contact: the arm rests 0.06 rad short of where its controller holds it
+    held = loop.arm.sample(loop.t)[0] - np.array([0.06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    ex.joint_state(list(franka.ARM_JOINTS), held, np.zeros(7))
+    outs = ex.action(json.dumps({"id": "next", "stamp": 0, "position": [0.45, -0.1, 0.25], "quaternion": DOWN,
+                                 "gripper_open": True, "ignore_collisions": True}), loop.t)
+    goal = next(o for o in outs if isinstance(o, ArmGoal))
+    loop.arm.submit(goal.joint_names, goal.times_s, goal.positions, goal.velocities, now_s=loop.t)  # raises if too fast
+    assert outs[-1].message["timings"]["lead_in_s"] > 0.0

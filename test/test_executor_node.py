@@ -221,6 +221,10 @@ def test_close_grips_a_block_and_the_next_action_lifts_it(launch_node, ros_clien
     rig.go(pos + [0, 0, 0.15], grasp, gripper_open=False)
     lifted = rig.block_poses()[name][0]
     assert lifted[2] > pos[2] + 0.1, f"block at {lifted}, started at {pos}"
+    # release: the hand controller's set point is at "closed" while the block holds the fingers
+    # apart; the open goal must still be accepted
+    final = rig.go(pos + [0, 0, 0.15], grasp, gripper_open=True)
+    assert final["grasped"] is False and np.all(rig.fingers() > 0.035), rig.fingers()
 
 
 @pytest.mark.slow

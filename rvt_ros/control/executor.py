@@ -111,6 +111,10 @@ class Executor:
         self._cloud: np.ndarray | None = None
         self._js_time: float | None = None
         self._cloud_q: np.ndarray | None = None
+        #: The last commanded arm set point (end of the last goal) and finger target: where the
+        #: controllers are, which can differ from the measured state after contact.
+        self._arm_target: np.ndarray | None = None
+        self._hand_target_m: float | None = None
         self.state = "idle"
         self.active: _Active | None = None
         self.last_gripper_open: bool | None = None
@@ -132,9 +136,14 @@ class Executor:
         vel = list(velocities) if velocities is not None and len(velocities) == len(names) else None
         if stamp_s is not None:
             self._js_time = float(stamp_s)
+        before = self.q() if self.has_state else None
         for i, name in enumerate(names):
             self._pos[name] = float(positions[i])
             self._vel[name] = float(vel[i]) if vel is not None else 0.0
+        if before is not None and np.max(np.abs(self.q() - before)) > 0.1:
+            # a jump no controller makes: the robot was reset or re-homed, set points with it
+            self._arm_target = None
+            self._hand_target_m = None
 
     def points(self, xyz: np.ndarray | None) -> None:
         """xyz (N,3) m in panda_link0, the latest sensed cloud; the joints now are kept with it."""
@@ -255,7 +264,15 @@ class Executor:
         a.q_start = q0
         if len(tr.times_s) > 1:
             # The first sample is the current state: the controller starts from its own set point.
-            out.append(ArmGoal(tr.times_s[1:], tr.positions[1:], tr.velocities[1:], tr.accelerations[1:]))
+            # If contact held the arm away from that set point, give the first segment time.
+            lead = 0.0
+            if self._arm_target is not None:
+                gap = np.abs(tr.positions[1] - self._arm_target)
+                lead = max(0.0, float(np.max(gap / (0.5 * franka.DQ_MAX))) - float(tr.times_s[1]))
+            a.start_s += lead
+            a.timings["lead_in_s"] = lead
+            out.append(ArmGoal(tr.times_s[1:] + lead, tr.positions[1:], tr.velocities[1:], tr.accelerations[1:]))
+            self._arm_target = tr.positions[-1].copy()
         a.timings["latency_s"] = time.perf_counter() - wall0
         out.append(self._status("executing", now_s))
         return out
@@ -292,7 +309,8 @@ class Executor:
                 return self._fail_keep(now_s, "the arm did not move: the controller rejected or ignored the trajectory", self._remaining_error())
             a.timings["execution_s"] = now_s - a.start_s
             finger_p, _ = self.fingers()
-            times, pos = gripper.command(a.gripper_open, float(np.mean(finger_p)), cfg.gripper)
+            times, pos = gripper.command(a.gripper_open, float(np.mean(finger_p)), cfg.gripper, self._hand_target_m)
+            self._hand_target_m = float(pos[-1, 0])
             a.phase = "gripper"
             a.hand_start_s = now_s
             a.hand_end_s = now_s + float(times[-1])
@@ -344,11 +362,14 @@ class Executor:
                 st = stopping(q, dq, ddq)
                 pos = np.clip(st.positions, franka.Q_MIN, franka.Q_MAX)
                 out.append(ArmGoal(st.times_s + lookahead_s, pos, st.velocities, st.accelerations))
+                self._arm_target = pos[-1].copy()
             except TrajectoryError:
                 out.append(ArmGoal(np.array([0.2]), q[None], np.zeros((1, 7)), np.zeros((1, 7))))
+                self._arm_target = q.copy()
         elif a is not None and a.phase == "gripper":
             p, _ = self.fingers()
             out.append(HandGoal(np.array([0.05]), np.full((1, 2), float(np.mean(p)))))
+            self._hand_target_m = float(np.mean(p))
         aid = a.id if a is not None else self._last_id
         out.append(self._status("stopped", now_s, "stop requested", action_id=aid, remaining_error=self._remaining_error()))
         self.active = None

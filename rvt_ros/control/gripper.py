@@ -24,11 +24,18 @@ class GripperConfig:
     still_mps: float = 0.002
 
 
-def command(open_: bool, finger_now_m: float, cfg: GripperConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Hand goal -> times_s (1,) and positions (1, 2) m for panda_finger_joint1/2."""
+def command(open_: bool, finger_now_m: float, cfg: GripperConfig | None = None, last_target_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Hand goal -> times_s (1,) and positions (1, 2) m for panda_finger_joint1/2.
+
+    The travel is timed from the measured opening and from the last commanded target, whichever is
+    further: after a grasp the fingers rest on the object while the controller's set point is at
+    "closed", and the controller times (and speed-checks) the goal from its set point.
+    """
     cfg = cfg or GripperConfig()
     target = franka.FINGER_MAX_M if open_ else franka.FINGER_MIN_M
     travel = abs(target - float(finger_now_m))
+    if last_target_m is not None:
+        travel = max(travel, abs(target - float(last_target_m)))
     t = max(0.05, travel / (franka.FINGER_SPEED_MPS * cfg.speed_scale))
     return np.array([t]), np.full((1, 2), target)
 
