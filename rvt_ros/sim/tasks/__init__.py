@@ -67,8 +67,11 @@ def read_state(client: int, scene: TaskScene, fingers_m=(0.0, 0.0)) -> ObjectSta
 
 # The suite. Import order is registry order.
 from rvt_ros.sim.tasks.stack_blocks import StackBlocks  # noqa: E402
+from rvt_ros.sim.tasks.open_drawer import OpenDrawer  # noqa: E402
+from rvt_ros.sim.tasks.slide_block_to_target import SlideBlockToTarget  # noqa: E402
 
-register(StackBlocks)
+for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget):
+    register(_cls)
 
 __all__ = [
     "Body", "Keyframe", "ObjectState", "Task", "TaskScene", "register", "task_names", "get_task", "scene_rng",

@@ -1,0 +1,93 @@
+"""The task suite beyond stack_blocks: registry, pure layouts inside the workspace, success
+predicates that start false, expert keyframes within the design's rules, and every expert run
+through the real executor logic (control.Executor) and physics (sim.World)."""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from rvt_ros.learning.experts import MAX_STEPS, run_episode
+from rvt_ros.perception.workspace import Workspace
+from rvt_ros.policy.rotation import canonicalize_yaw, geodesic_deg, quat_to_euler_deg
+from rvt_ros.sim import tasks
+
+NEW_TASKS = [n for n in tasks.task_names() if n != "stack_blocks"]
+
+
+@pytest.fixture
+def client():
+    c = pb.connect(pb.DIRECT)
+    yield c
+    pb.disconnect(c)
+
+
+def test_suite_size_and_language():
+    names = tasks.task_names()
+    assert len(names) >= 3
+    assert sum(tasks.get_task(n).num_variations() for n in names) >= 60
+    for n in NEW_TASKS:
+        t = tasks.get_task(n)
+        assert t.num_variations() >= 3, f"{n}: several meaningful variations"
+        goals = [t.descriptions(v) for v in range(t.num_variations())]
+        assert len({g[0] for g in goals}) == len(goals), f"{n}: every variation has its own goal"
+        assert all(len(set(g)) >= 3 for g in goals), f"{n}: several phrasings"
+
+
+@pytest.mark.parametrize("name", NEW_TASKS)
+def test_layout_is_pure_varied_in_reach_and_not_yet_solved(name, client):
+    t = tasks.get_task(name)
+    ws = Workspace.sim_table()
+    a = tasks.build_task(client, name, 1 % t.num_variations(), 7)
+    sa = tasks.read_state(client, a)
+    other = pb.connect(pb.DIRECT)
+    try:
+        b = tasks.build_task(other, name, 1 % t.num_variations(), 7)
+        sb = tasks.read_state(other, b)
+        c = tasks.build_task(other, name, 1 % t.num_variations(), 8)
+        sc = tasks.read_state(other, c)
+    finally:
+        pb.disconnect(other)
+    assert a.info == b.info and [x.name for x in a.bodies] == [x.name for x in b.bodies]
+    for n in sa.poses:
+        assert np.array_equal(sa.poses[n][0], sb.poses[n][0]), "same (task, variation, seed), same scene"
+        assert ws.contains(np.asarray(sa.poses[n][0])[None], 0.0)[0], f"{n} outside the workspace cube"
+    assert max(np.abs(sa.poses[n][0] - sc.poses[n][0]).max() for n in sa.poses) > 0.01, "another seed, another layout"
+    assert sa.joints == sb.joints
+    for v in range(t.num_variations()):
+        s = tasks.build_task(client, name, v, 3)
+        assert not t.success(s, tasks.read_state(client, s)), f"variation {v} is solved before anyone acts"
+
+
+@pytest.mark.parametrize("name", NEW_TASKS)
+def test_expert_keyframes_follow_the_rules(name, client):
+    t = tasks.get_task(name)
+    for v in range(t.num_variations()):
+        s = tasks.build_task(client, name, v, v)
+        kfs = t.expert(s, tasks.read_state(client, s))
+        assert 1 <= len(kfs) <= MAX_STEPS
+        for kf in kfs:
+            assert np.isclose(np.linalg.norm(kf.quaternion), 1.0)
+            euler = quat_to_euler_deg(kf.quaternion)
+            assert abs(euler[1]) <= 60 + 1e-6, f"{name} {kf.name}: pitch {euler[1]:.1f} deg"
+            assert geodesic_deg(canonicalize_yaw(kf.quaternion), kf.quaternion) < 1e-3, f"{name} {kf.name}: yaw not canonical"
+            assert Workspace.sim_table().contains(np.asarray(kf.position)[None], 0.0)[0], f"{kf.name} outside the workspace"
+
+
+@pytest.mark.parametrize("name", NEW_TASKS)
+def test_expert_solves_the_task_through_the_executor(name):
+    t = tasks.get_task(name)
+    for seed in (0, 1):
+        r = run_episode(name, seed % t.num_variations(), seed)
+        assert r.failed_actions == 0, r.failures
+        assert r.success, f"{name} seed {seed}: the expert did not solve it"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.ci) if n == "open_drawer" else n for n in NEW_TASKS])
+def test_expert_success_rate_over_seeds(name):
+    """The bigger sweep: 10 more seeds per task, >= 9 solved (the full 50-seed table comes from
+    `rvt-ros bench experts`)."""
+    t = tasks.get_task(name)
+    ok = sum(run_episode(name, s % t.num_variations(), s).success for s in range(2, 12))
+    assert ok >= 9, f"{name}: {ok}/10"
