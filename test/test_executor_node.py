@@ -283,3 +283,33 @@ def test_dry_run_publishes_the_path_and_does_not_move(launch_node, ros_client):
     assert len(rig.path.last().points) > 10
     time.sleep(1.0)
     assert rig.arm.all() == [] and np.abs(rig.q() - q_before).max() < 1e-3
+
+
+@pytest.mark.slow
+def test_pick_and_lift_with_the_sensed_cloud(launch_node, ros_client):
+    """The whole sensing path: camera_node + fusion_node feed /rvt/points (the arm included, as
+    cameras see it); every move is collision-checked against it and none is falsely blocked."""
+    rig = Rig(launch_node, ros_client)
+    launch_node("camera_node", use_sim_time=True)
+    launch_node("fusion_node", use_sim_time=True)
+    clouds = Recorder(ros_client, PointCloud2, "/rvt/points")
+    wait_for(lambda: len(clouds.all()) >= 2, STARTUP_S, what="fused clouds on /rvt/points")
+    blocks = rig.block_poses()
+    name = next(n for n, (_, _, b) in blocks.items() if b["kind"] == "block")
+    pos, quat, body = blocks[name]
+    grasp = down(np.degrees(Rotation.from_quat(quat).as_euler("xyz")[2]))
+
+    def fresh_cloud():  # a cloud sensed after the arm settled
+        n = len(clouds.all())
+        wait_for(lambda: len(clouds.all()) >= n + 2, 60, what="a fresh cloud")
+
+    final = rig.go(pos + [0, 0, 0.12], grasp, ignore_collisions=False)
+    assert final["obstacle_points"] > 500, final  # it did check against the sensed scene
+    fresh_cloud()
+    rig.go(pos, grasp, ignore_collisions=False)
+    final = rig.go(pos, grasp, gripper_open=False)
+    assert final["grasped"] is True, final
+    fresh_cloud()
+    rig.go(pos + [0, 0, 0.15], grasp, gripper_open=False, ignore_collisions=False)
+    lifted = rig.block_poses()[name][0]
+    assert lifted[2] > pos[2] + 0.1, f"block at {lifted}, started at {pos}"

@@ -185,6 +185,7 @@ class Executor:
             msg["timings"] = {k: float(v) for k, v in a.timings.items()}
             if a.plan is not None:
                 msg["plan"] = a.plan.kind
+                msg["obstacle_points"] = int(a.plan.obstacle_points)
         msg.update(extra)
         return Status(schemas.validate("executor_status", msg))
 
