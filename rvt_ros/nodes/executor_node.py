@@ -8,6 +8,15 @@ serves /executor/stop (Trigger: jerk-limited stop, then hold).
 
 `backend` picks topic defaults: "sim" and "ros2_control" both speak the joint_trajectory_controller
 topic interface (the sim emulates it), so a real Panda only needs the controller topic parameters.
+
+Parameters: backend ("sim" | "ros2_control"); arm_topic, hand_topic (default: the backend's);
+action_topic (/rvt/action), joint_states_topic (/joint_states), points_topic (/rvt/points);
+dry_run (false: plan and publish the path, never move); speed_scale, accel_scale, jerk_scale
+(fractions of the Franka limits: 0.5, 0.3, 0.05); workspace_center, workspace_size (the sim table
+cube) and workspace_margin_m (0.05); max_translation_m (0.6) and max_rotation_deg (180): per-keyframe
+jump caps; approach_m (0.08, along the tool axis); safe_height_m (0.35, detours); send_accelerations
+(false: positions + velocities, cubic interpolation); tick_hz (100, done detection); use_sim_time.
+The first joint state publishes an idle status with reason "ready: joint states received".
 """
 from __future__ import annotations
 
