@@ -69,8 +69,10 @@ def read_state(client: int, scene: TaskScene, fingers_m=(0.0, 0.0)) -> ObjectSta
 from rvt_ros.sim.tasks.stack_blocks import StackBlocks  # noqa: E402
 from rvt_ros.sim.tasks.open_drawer import OpenDrawer  # noqa: E402
 from rvt_ros.sim.tasks.slide_block_to_target import SlideBlockToTarget  # noqa: E402
+from rvt_ros.sim.tasks.push_buttons import PushButtons  # noqa: E402
+from rvt_ros.sim.tasks.place_in_tray import PlaceInTray  # noqa: E402
 
-for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget):
+for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray):
     register(_cls)
 
 __all__ = [
