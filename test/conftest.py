@@ -104,6 +104,7 @@ def ros_client(ros_env):
     thread.start()
     yield node
     executor.shutdown()
+    thread.join(timeout=5.0)  # Executor.shutdown does not wait for the spin thread to leave its wait
     node.destroy_node()
     rclpy.shutdown(context=context)
 
