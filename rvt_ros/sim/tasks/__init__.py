@@ -71,8 +71,9 @@ from rvt_ros.sim.tasks.open_drawer import OpenDrawer  # noqa: E402
 from rvt_ros.sim.tasks.slide_block_to_target import SlideBlockToTarget  # noqa: E402
 from rvt_ros.sim.tasks.push_buttons import PushButtons  # noqa: E402
 from rvt_ros.sim.tasks.place_in_tray import PlaceInTray  # noqa: E402
+from rvt_ros.sim.tasks.put_item_in_drawer import PutItemInDrawer  # noqa: E402
 
-for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray):
+for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray, PutItemInDrawer):
     register(_cls)
 
 __all__ = [

@@ -104,3 +104,14 @@ def pull_direction(state: ObjectState, name: str = "cabinet") -> np.ndarray:
 def facing_yaw(x: float, y: float) -> float:
     """The yaw that turns the cabinet's front (-x) toward the robot base at the origin."""
     return float(np.arctan2(y, x))
+
+
+def clear_of_cabinet(xy, cabinet_xy, yaw_rad: float, radius_m: float, margin_m: float = 0.03) -> bool:
+    """True when a footprint (centre xy, radius) stays out of the cabinet and of the space its
+    drawers and handles sweep when fully open, with a margin, m."""
+    d = np.asarray(xy, dtype=float) - np.asarray(cabinet_xy, dtype=float)
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    lx, ly = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+    r = radius_m + margin_m
+    x_lo = -CABINET_DEPTH_M / 2 - TRAVEL_M - HANDLE_OUT_M - r
+    return not (x_lo <= lx <= CABINET_DEPTH_M / 2 + r and abs(ly) <= CABINET_WIDTH_M / 2 + r)

@@ -1,10 +1,10 @@
 """open_drawer: "open the <left|middle|right> drawer" of a three-drawer cabinet.
 
-Variations (3): which drawer. Layout per seed: the cabinet at x in [0.60, 0.66] m, y in
+Variations (3): which drawer. Layout per seed: the cabinet at x in [0.64, 0.70] m, y in
 [-0.06, 0.06] m, facing the robot base with a yaw offset in [-15, 15] deg; two distractor blocks
-(5 cm, random colours) beside the robot, y in +-[0.22, 0.28] m, x in [0.30, 0.42] m, yaw in
-[-45, 45] deg. Success: the named drawer is out by >= SUCCESS_OPENING_M, the others stay closed
-(< CLOSED_M).
+(5 cm, random colours) beside the robot, y in +-[0.18, 0.30] m, x in [0.25, 0.45] m, yaw in
+[-45, 45] deg, clear of the space the open drawers sweep.
+Success: the named drawer is out by >= SUCCESS_OPENING_M, the others stay closed (< CLOSED_M).
 """
 from __future__ import annotations
 
@@ -20,10 +20,12 @@ CLOSED_M = 0.03
 #: Expert: how far it pulls, and the heights of approach/retreat above the handle, m.
 PULL_M = 0.14
 APPROACH_M = 0.10
-CABINET_X = (0.60, 0.66)
+CABINET_X = (0.64, 0.70)
 CABINET_Y = (-0.06, 0.06)
 CABINET_YAW_DEG = 15.0
 BLOCK_M = 0.05
+SIDE_X = (0.25, 0.45)
+SIDE_Y_ABS = (0.18, 0.30)
 
 
 def place_cabinet(client: int, rng: np.random.Generator) -> tuple[Body, float]:
@@ -32,13 +34,23 @@ def place_cabinet(client: int, rng: np.random.Generator) -> tuple[Body, float]:
     return cab.build_cabinet(client, (x, y), yaw), yaw
 
 
-def side_blocks(client: int, rng: np.random.Generator, colors, sides, x_range=(0.30, 0.42), y_abs=(0.22, 0.28),
-                size_m: float = BLOCK_M, name: str = "block") -> list[Body]:
-    """Blocks beside the robot, one per side in `sides` (+1 left, -1 right), clear of the cabinet."""
+def side_blocks(client: int, rng: np.random.Generator, cabinet: Body, colors, sides, size_m: float = BLOCK_M,
+                name: str = "block") -> list[Body]:
+    """Blocks beside the robot, one per side in `sides` (+1 left, -1 right), at x in SIDE_X, |y|
+    in SIDE_Y_ABS, yaw in [-45, 45] deg, clear of the cabinet and of its open drawers."""
+    import pybullet as pb
+
+    cab_xy, cab_q = pb.getBasePositionAndOrientation(cabinet.body_id, physicsClientId=client)
+    cab_yaw = pb.getEulerFromQuaternion(cab_q)[2]
     bodies = []
     h = size_m / 2
     for k, (c, side) in enumerate(zip(colors, sides)):
-        xy = [rng.uniform(*x_range), side * rng.uniform(*y_abs)]
+        for _ in range(1000):
+            xy = np.array([rng.uniform(*SIDE_X), side * rng.uniform(*SIDE_Y_ABS)])
+            if cab.clear_of_cabinet(xy, cab_xy[:2], cab_yaw, h * np.sqrt(2)):
+                break
+        else:
+            raise RuntimeError("no room beside the cabinet")
         b = box(client, [h, h, h], [*xy, h], rng.uniform(-np.pi / 4, np.pi / 4), rgb=COLORS[c], mass_kg=0.1)
         bodies.append(Body(f"{name}{k}", "block", b, attrs={"color": c, "size_m": [size_m] * 3}))
     return bodies
@@ -80,7 +92,7 @@ class OpenDrawer(Task):
     def build(self, client: int, variation: int, rng: np.random.Generator) -> tuple[list[Body], dict]:
         cabinet, _ = place_cabinet(client, rng)
         colors = [COLOR_NAMES[i] for i in rng.choice(len(COLOR_NAMES), 2, replace=False)]
-        bodies = [cabinet] + side_blocks(client, rng, colors, (1, -1), name="distractor")
+        bodies = [cabinet] + side_blocks(client, rng, cabinet, colors, (1, -1), name="distractor")
         return bodies, {"drawer": cab.DRAWERS[variation], "distractors": [b.name for b in bodies[1:]]}
 
     def success(self, scene: TaskScene, state: ObjectState) -> bool:
