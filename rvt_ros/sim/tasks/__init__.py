@@ -72,8 +72,9 @@ from rvt_ros.sim.tasks.slide_block_to_target import SlideBlockToTarget  # noqa: 
 from rvt_ros.sim.tasks.push_buttons import PushButtons  # noqa: E402
 from rvt_ros.sim.tasks.place_in_tray import PlaceInTray  # noqa: E402
 from rvt_ros.sim.tasks.put_item_in_drawer import PutItemInDrawer  # noqa: E402
+from rvt_ros.sim.tasks.turn_tap import TurnTap  # noqa: E402
 
-for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray, PutItemInDrawer):
+for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray, PutItemInDrawer, TurnTap):
     register(_cls)
 
 __all__ = [
