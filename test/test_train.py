@@ -1,0 +1,180 @@
+"""`rvt-ros train` on small real bags (the stack_blocks expert through the executor and physics, as
+test_dataset records them): overfitting a repeated batch, checkpoints that an Agent loads and acts
+with, determinism with --seed, --resume, the task-uniform sampler, configs and offline metrics."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rvt_ros.learning import train as T
+from rvt_ros.learning.metrics import sample_errors, summarize
+from rvt_ros.policy.mvt import MVTOutput
+from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_to_bins
+
+from test_dataset import record_expert_bag
+
+
+@pytest.fixture(scope="session")
+def bags(tmp_path_factory):
+    """Two 4-keyframe stack_blocks episodes (front + wrist cameras, 64 px)."""
+    root = tmp_path_factory.mktemp("train_bags")
+    for seed in (3, 4):
+        record_expert_bag(root / f"stack_blocks_s{seed}", seed=seed, max_keyframes=4)
+    return root
+
+
+@pytest.fixture(scope="session")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("train_cache")
+
+
+def _run(bags, cache, out, *extra):
+    argv = ["--data", str(bags), "--out", str(out), "--cache-dir", str(cache), "--config", "cpu", "--batch-size", "4",
+            "--threads", "2", "--log-every", "1", *map(str, extra)]
+    assert T.main(argv) == 0
+
+
+def _train_losses(out: Path) -> list[tuple[int, float]]:
+    rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    return [(r["step"], r["total"]) for r in rows if r["kind"] == "train"]
+
+
+def test_overfits_a_repeated_batch(bags, cache):
+    torch.set_num_threads(2)
+    config = T.TrainConfig(batch_size=4, lr=1e-2, warmup_steps=0, steps=1000, seed=1)  # LAMB steps are relative to ||w||
+    ds, tasks, _ = T.load_data([bags], config, cache)
+    trainer = T.Trainer(config, T.SampleSet(ds, tasks))
+    batch = trainer.make_batch(trainer.train, np.arange(4), step=0)
+    assert batch.views.shape == (4, 5, 7, 110, 110) and batch.lang.shape == (4, 77, 384)
+    losses = [trainer.train_step(batch)["total"] for _ in range(30)]
+    assert trainer.step == 30
+    assert np.mean(losses[-3:]) < 0.6 * np.mean(losses[:3]), losses
+
+
+def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
+    from rvt_ros.data.dataset import BagDataset, DatasetConfig
+    from rvt_ros.policy.agent import Agent
+
+    out = tmp_path / "run"
+    _run(bags, cache, out, "--steps", 4, "--eval-every", 2, "--checkpoint-every", 2)
+    assert [s for s, _ in _train_losses(out)] == [1, 2, 3, 4]
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_0000002", "step_0000004"]
+    assert (out / "loss_curve.png").stat().st_size > 1000
+    assert any((out / "tensorboard").iterdir())
+    evals = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if '"eval"' in line]
+    assert {(r["split"], r["step"]) for r in evals} == {("heldout", 2), ("train", 2), ("heldout", 4), ("train", 4)}
+    for r in evals:
+        assert r["samples"] == 4 and r["translation_error_mm"] >= 0 and 0 <= r["gripper_accuracy"] <= 1
+        assert 0 <= r["rotation_error_deg"] <= 180 and 0 <= r["collision_accuracy"] <= 1
+    config = json.loads((out / "checkpoint" / "config.json").read_text())
+    meta = config["training"]
+    assert meta["step"] == 4 and meta["samples_seen"] == 16 and meta["batch_size"] == 4
+    assert meta["data"]["tasks"] == {"stack_blocks": 4} and len(meta["data"]["heldout_bags"]) == 1
+    assert meta["metrics"]["heldout"]["samples"] == 4
+    assert config["cameras"] == ["front", "wrist"] and config["renderer"]["splat_radius_px"] == 1
+
+    agent = Agent.from_checkpoint(out / "checkpoint")
+    sample = BagDataset([bags], DatasetConfig(cameras=("front", "wrist")), cache_dir=cache)[0]
+    action = agent.act(sample.points, sample.colors, sample.command, sample.proprio)
+    assert action.position.shape == (3,) and np.all(np.isfinite(action.position))
+    assert agent.renderer.workspace.contains(action.position[None], margin_m=1e-6)[0]
+    # the intermediate checkpoint is a complete checkpoint too
+    assert Agent.from_checkpoint(out / "checkpoints" / "step_0000002").checkpoint.metadata["step"] == 2
+
+
+def test_seed_determinism_and_resume(bags, cache, tmp_path):
+    common = ("--steps", 4, "--seed", 7, "--eval-every", 100, "--checkpoint-every", 100, "--warmup-steps", 1, "--lr", 1e-3)
+    straight, split, other = tmp_path / "straight", tmp_path / "split", tmp_path / "other"
+    _run(bags, cache, straight, *common)
+    _run(bags, cache, split, *common, "--stop-at", 2)
+    assert [s for s, _ in _train_losses(split)] == [1, 2]
+    state = json.loads((split / "state" / "state.json").read_text())
+    assert state["step"] == 2 and not (split / "checkpoints").exists()  # stop-at saves the state, not an intermediate
+    # a second run into the same folder without --resume is refused
+    with pytest.raises(AssertionError):
+        _run(bags, cache, split, *common)
+    assert T.main(["--data", str(bags), "--out", str(split), "--cache-dir", str(cache), "--resume", "--threads", "2"]) == 0
+    a, b = _train_losses(straight), _train_losses(split)
+    assert [s for s, _ in b] == [1, 2, 3, 4]
+    assert a == b  # same seed + data: identical losses, and resuming continues exactly
+    wa = json.loads((straight / "checkpoint" / "config.json").read_text())["training"]
+    assert wa["step"] == 4
+    from safetensors.torch import load_file
+
+    pa, pb = load_file(str(straight / "checkpoint" / "model.safetensors")), load_file(str(split / "checkpoint" / "model.safetensors"))
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+    _run(bags, cache, other, *("--steps", 2, "--seed", 8, "--eval-every", 100, "--checkpoint-every", 100))
+    assert _train_losses(other)[0][1] != a[0][1]  # another seed: other data order, augmentation and init
+
+
+def test_resume_without_state_is_an_error(tmp_path, bags):
+    assert T.main(["--data", str(bags), "--out", str(tmp_path / "nothing"), "--resume"]) == 2
+
+
+def test_sampler_is_uniform_over_tasks_and_shards_the_global_batch():
+    tasks = ["drawer"] * 90 + ["stack"] * 10 + ["button"] * 20
+    s = T.TaskBalancedSampler(tasks, seed=0)
+    idx = np.concatenate([s.batch(k, 24) for k in range(200)])
+    counts = {t: np.mean([tasks[i] == t for i in idx]) for t in set(tasks)}
+    for t, frac in counts.items():
+        assert abs(frac - 1 / 3) < 0.03, counts
+    assert len(set(idx[[tasks[i] == "stack" for i in idx]])) == 10  # every sample of a task is drawn
+    np.testing.assert_array_equal(s.batch(5, 24), s.batch(5, 24))  # a function of (seed, step)
+    assert not np.array_equal(s.batch(5, 24), s.batch(6, 24))
+    g = s.batch(3, 8)
+    np.testing.assert_array_equal(np.concatenate([s.shard(g, r, 4) for r in range(4)]), g)
+    with pytest.raises(ValueError):
+        s.shard(g, 0, 3)
+
+
+def test_heldout_split_keeps_whole_episodes():
+    train, held = T.split_heldout(list(range(20)), 0.1, seed=0)
+    assert len(held) == 2 and not set(train) & set(held) and sorted(train + held) == list(range(20))
+    assert T.split_heldout([0], 0.1, 0) == ([0], [])
+    assert T.split_heldout([0, 1, 2], 0.0, 0) == ([0, 1, 2], [])
+
+
+def test_config_presets_yaml_and_lr_scaling(tmp_path):
+    paper = T.TrainConfig.load("paper")
+    assert (paper.batch_size, paper.steps, paper.warmup_steps) == (24, 100_000, 2000)
+    assert paper.learning_rate == pytest.approx(2.4e-4)
+    cpu = T.TrainConfig.load("cpu")
+    assert cpu.learning_rate == pytest.approx(2.4e-4 * cpu.batch_size / 24)
+    f = tmp_path / "run.yaml"
+    f.write_text("preset: cpu\nbatch_size: 12\nmodel: {attention_dim: 64, attention_heads: 1}\naugmentation: {yaw_deg: 30}\n")
+    c = T.TrainConfig.load(str(f))
+    assert c.batch_size == 12 and c.learning_rate == pytest.approx(1.2e-4) and c.augmentation_config.yaw_deg == 30
+    assert c.model == {"attention_dim": 64, "attention_heads": 1}
+    assert T.TrainConfig.from_dict(c.to_dict()) == c
+    f.write_text("preset: cpu\nbatchsize: 12\n")
+    with pytest.raises(ValueError, match="batchsize"):
+        T.TrainConfig.load(str(f))
+    with pytest.raises(ValueError):
+        T.TrainConfig.load("nonexistent.yaml")
+
+
+def test_offline_metrics_of_a_perfect_and_a_flipped_prediction():
+    from rvt_ros.perception.render import OrthoRenderer
+    from rvt_ros.perception.workspace import Workspace
+    from rvt_ros.policy.losses import gaussian_heatmap_targets
+
+    r = OrthoRenderer(Workspace.sim_table(), image_size=110)
+    positions = np.array([[0.5, 0.05, 0.1], [0.6, -0.1, 0.2]])
+    quats = euler_deg_to_quat([[180, 0, 20], [180, 10, -45]])
+    uv, _ = r.project(torch.as_tensor(positions, dtype=torch.float32)[:, None, :])
+    heatmaps = torch.log(gaussian_heatmap_targets(uv[:, :, 0], 110) + 1e-9)
+    rotation = torch.full((2, 3, 72), -10.0)
+    rotation.scatter_(2, torch.as_tensor(quat_to_bins(quats))[:, :, None], 10.0)
+    out = MVTOutput(heatmaps, rotation, torch.tensor([[0.0, 1.0], [1.0, 0.0]]), torch.tensor([[1.0, 0.0], [1.0, 0.0]]))
+    e = sample_errors(out, r, positions, quats, [True, False], [False, True])
+    assert np.all(e["translation_error_mm"] < 2.0)  # sub-voxel decode of an exact target
+    assert np.all(e["rotation_error_deg"] < 4.4)  # at most the bins' quantization
+    s = summarize(e)
+    assert s["gripper_accuracy"] == 1.0 and s["collision_accuracy"] == 0.5 and s["rotation_bins_accuracy"] == 1.0
+    # the same grasp turned 180 degrees about the tool axis is no error
+    e2 = sample_errors(out, r, positions, flip_about_tool_z(quats), [True, False], [False, True])
+    np.testing.assert_allclose(e2["rotation_error_deg"], e["rotation_error_deg"], atol=1e-6)
