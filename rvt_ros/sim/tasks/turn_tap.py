@@ -4,7 +4,8 @@ The tap is one static multibody: a low base plate with two posts (left = its +y,
 each topped by a lever bar on a revolute joint about z ("tap/<side>", rad, 0 = the bar along
 the base's x, anticlockwise positive seen from above); a weak joint motor acts as friction so a
 turned lever stays. Variations (4): tap side x direction. Layout per seed: the base at x in
-[0.48, 0.58] m, y in [-0.10, 0.10] m, yaw in [-45, 45] deg; one distractor block (5 cm) in the
+[0.48, 0.58] m, y in [-0.10, 0.10] m, yaw in [-29, 29] deg (so a 60 deg turn either way keeps the wrist
+in its canonical yaw range); one distractor block (5 cm) in the
 prop area, 6 cm clear of the tap.
 Success: the named lever turned by >= SUCCESS_DEG in the commanded direction, the other by
 less than IDLE_DEG either way.
@@ -24,8 +25,10 @@ TAP_SPACING_M = 0.16
 BASE_M = (0.10, 0.26, 0.02)
 POST_M = (0.012, 0.012, 0.08)
 LEVER_M = (0.09, 0.016, 0.03)
-TURN_DEG = 90.0
-SUCCESS_DEG = 60.0
+TURN_DEG = 60.0
+SUCCESS_DEG = 45.0
+#: Base (and so resting lever) yaw range, deg: with TURN_DEG, the wrist stays in its canonical yaw range.
+BASE_YAW_DEG = 29.0
 IDLE_DEG = 20.0
 TAP_FRICTION_NM = 0.3
 #: Expert: the grasp point this far above the lever's centre; approach height above its top.
@@ -58,11 +61,11 @@ def lever_centre(state: ObjectState, side: str) -> np.ndarray:
 
 
 def grasp_yaws(lever_yaw: float, turn_rad: float) -> tuple[float, float]:
-    """Start and end tool yaws for turning a lever (symmetric under 180 deg) by turn_rad, chosen
-    so that both lie in [-90, 90) deg, the canonical range of a parallel gripper's yaw."""
-    half = np.pi / 2
-    lo = -half if turn_rad > 0 else -half - turn_rad
-    a = (lever_yaw - lo) % np.pi + lo
+    """Start and end tool yaws for turning a lever (symmetric under 180 deg) by turn_rad: the
+    start is the lever's yaw in [-90, 90) deg, the canonical range of a parallel gripper's yaw.
+    The end is canonical too as long as |lever yaw| + |turn| < 90 deg, which the layout keeps
+    (BASE_YAW_DEG + TURN_DEG < 90): a flipped end pose would turn the lever the other way."""
+    a = (lever_yaw + np.pi / 2) % np.pi - np.pi / 2
     return float(a), float(a + turn_rad)
 
 
@@ -98,7 +101,7 @@ class TurnTap(Task):
                 continue
             if np.linalg.norm(xy - tap_xy) > tap_r + 0.05 / np.sqrt(2) + 0.06:
                 break
-        body, joints = build_tap(client, tap_xy, rng.uniform(-np.pi / 4, np.pi / 4))
+        body, joints = build_tap(client, tap_xy, np.radians(rng.uniform(-BASE_YAW_DEG, BASE_YAW_DEG)))
         c = COLOR_NAMES[rng.integers(len(COLOR_NAMES))]
         block = box(client, [0.025] * 3, [*xy, 0.025], rng.uniform(-np.pi / 4, np.pi / 4), rgb=COLORS[c], mass_kg=0.1)
         return [
