@@ -1,0 +1,264 @@
+"""The ROS side of rvt_ros.learning.episode.EpisodeLoop, shared by policy_node and expert_node.
+
+Subscribes /rvt/command (std_msgs/String), /sim/episode (latched), /joint_states, /executor/status
+(via ObservationWaiter); publishes /rvt/action (schema keyframe_action) and /rvt/status (latched,
+schema policy_status) at each transition; serves /rvt/stop (std_srvs/Trigger).
+
+A subclass supplies the decider and calls `observation(stamp_s, build)` when a frame set (or views)
+stamped stamp_s arrives; build() -> Observation runs only if the loop wants that stamp, and may raise
+ObservationRejected(reason) to wait for the next one. Timeouts are on the node's clock (sim time).
+
+Parameters (shared): views_timeout_s (10: no usable frame set after settling -> failed),
+executor_timeout_s (120: no final executor status -> failed), capture_service ("/cameras/capture"; "none": do not ask).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from rvt_ros import schemas
+from rvt_ros.control import franka
+from rvt_ros.learning.episode import EpisodeLoop, Observation
+from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg
+from rvt_ros.nodes.observation import ObservationWaiter
+from rvt_ros.policy.text import TextEncoderError, validate_command
+
+
+class ObservationRejected(ValueError):
+    """This frame set cannot be decided on (malformed, or its state is unknown); wait for the next."""
+
+
+class EpisodeNode(Node):
+    source = "policy"
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.declare_parameter("views_timeout_s", 10.0)
+        self.declare_parameter("executor_timeout_s", 120.0)
+        self.declare_parameter("capture_service", "/cameras/capture")
+        p = lambda k: self.get_parameter(k).value  # noqa: E731
+        self.views_timeout_s = float(p("views_timeout_s"))
+        self.executor_timeout_s = float(p("executor_timeout_s"))
+
+        self.lock = threading.RLock()
+        self.loop: EpisodeLoop | None = None
+        self.error: str | None = None  # set by a subclass that cannot act at all
+        self.episode: dict | None = None
+        self.loop_episode_key = None
+        self.loop_start_s = 0.0
+        self.fingers_m = [franka.FINGER_MAX_M] * 2
+        self.phase_since = 0.0  # node clock when the current wait began
+        self.last_status: dict = {}
+        self.last_latency_s: float | None = None
+        self.obs_group = MutuallyExclusiveCallbackGroup()  # decisions, one at a time
+        cb = ReentrantCallbackGroup()
+        self.pub_action = self.create_publisher(String, "/rvt/action", RELIABLE)
+        self.pub_status = self.create_publisher(String, "/rvt/status", LATCHED)
+        self.waiter = ObservationWaiter(self, cb, capture_service=str(p("capture_service")))
+        self.create_subscription(String, "/rvt/command", self.on_command, RELIABLE, callback_group=cb)
+        self.create_subscription(String, "/sim/episode", self.on_episode, LATCHED, callback_group=cb)
+        self.create_subscription(JointState, "/joint_states", self.on_joints, RELIABLE, callback_group=cb)
+        self.create_service(Trigger, "/rvt/stop", self.on_stop, callback_group=cb)
+        self.executor_stop = self.create_client(Trigger, "/executor/stop", callback_group=cb)
+        self.create_timer(0.1, self.on_timer, callback_group=cb)
+
+    # ---- to be provided by subclasses --------------------------------------------------------------
+    def make_decider(self):
+        raise NotImplementedError
+
+    @property
+    def max_steps(self) -> int:
+        raise NotImplementedError
+
+    def checkpoint_name(self) -> str:
+        return ""
+
+    def published(self, action: dict, obs: Observation) -> None:
+        """Hook after /rvt/action went out (policy_node: target pose, heatmaps)."""
+
+    # ---- helpers -----------------------------------------------------------------------------------
+    def now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def publish_status(self, state: str | None = None, reason: str | None = None) -> None:
+        loop = self.loop
+        if state is None:
+            state = loop.state if loop is not None else ("error" if self.error else "idle")
+        if reason is None:
+            reason = loop.reason if loop is not None else (self.error or "")
+        last = loop.records[-1] if loop is not None and loop.records else None
+        msg = {
+            "state": state,
+            "reason": reason,
+            "stamp": self.now_s(),
+            "step": loop.step if loop is not None else 0,
+            "max_steps": int(loop.max_steps if loop is not None else max(1, self.max_steps)),
+            "command": loop.command if loop is not None else "",
+            "source": self.source,
+            "action_id": last.action["id"] if last else "",
+            "observation_stamp": last.observation_stamp if last else None,
+            "settled_stamp": loop.observation_after if loop is not None else None,
+            "decision_latency_s": self.last_latency_s,
+            "checkpoint": self.checkpoint_name(),
+        }
+        self.last_status = msg
+        self.pub_status.publish(json_msg("policy_status", msg))
+        if state in ("failed", "error") or (reason and state == "idle"):
+            self.get_logger().warning(f"{state}: {reason}")
+        elif state in ("succeeded", "stopped"):
+            self.get_logger().info(f"{state}: {reason}")
+
+    def _episode_key(self, ep: dict | None):
+        return None if ep is None else (ep["task"], ep["variation"], ep["seed"], ep.get("start_stamp"))
+
+    def _fresh_success(self, ep: dict | None) -> bool:
+        """Success of this loop's episode, reported after the command (not a scene solved before)."""
+        return bool(ep and ep["success"] and self._episode_key(ep) == self.loop_episode_key
+                    and ep["stamp"] >= self.loop_start_s - 1e-6)
+
+    # ---- inputs ------------------------------------------------------------------------------------
+    def on_joints(self, msg: JointState) -> None:
+        names = list(msg.name)
+        try:
+            self.fingers_m = [float(msg.position[names.index(j)]) for j in franka.FINGER_JOINTS]
+        except (ValueError, IndexError):
+            pass  # a partial message without the fingers
+
+    def on_episode(self, msg: String) -> None:
+        try:
+            ep = schemas.parse("sim_episode", msg.data)
+        except schemas.SchemaError as e:
+            self.get_logger().error(f"ignoring /sim/episode: {e}")
+            return
+        with self.lock:
+            self.episode = ep
+            loop = self.loop
+            if loop is None or not loop.running:
+                return
+            now = self.now_s()
+            if self.loop_episode_key is None:  # the first episode seen since the command
+                self.loop_episode_key = self._episode_key(ep)
+            if self._episode_key(ep) != self.loop_episode_key:
+                loop.stop("the sim episode changed (reset)", now)
+                self.waiter.cancel()
+                self.publish_status()
+            elif self._fresh_success(ep):
+                loop.succeeded(now, "task succeeded (/sim/episode)")
+                self.waiter.cancel()
+                self.publish_status()
+
+    def on_command(self, msg: String) -> None:
+        with self.lock:
+            if self.error is not None:
+                self.publish_status("error", f"command refused: {self.error}")
+                return
+            try:
+                text = validate_command(msg.data)
+            except TextEncoderError as e:
+                self.publish_status(self.loop.state if self.loop and self.loop.running else "idle", f"rejected command: {e}")
+                return
+            if self.loop is not None and self.loop.running:
+                self.publish_status(self.loop.state, f"rejected command {text!r}: busy with {self.loop.command!r} (call /rvt/stop first)")
+                return
+            if self.waiter.executor_busy:
+                self.publish_status("idle", f"rejected command {text!r}: the executor is busy with action {self.waiter.status['id']!r}")
+                return
+            now = self.now_s()
+            settled = self.waiter.settled_stamp
+            start = max(now, settled) if settled is not None else now
+            try:
+                decider = self.make_decider()
+            except ValueError as e:
+                self.publish_status("idle", f"rejected command {text!r}: {e}")
+                return
+            self.loop = EpisodeLoop(decider, text, self.max_steps, start_s=start)
+            self.loop_episode_key = self._episode_key(self.episode)
+            self.loop_start_s = start
+            self.last_latency_s = None
+            self.get_logger().info(f"command {text!r}: up to {self.max_steps} keyframes")
+            self._wait_for_views(now)
+
+    def _wait_for_views(self, now: float) -> None:
+        self.phase_since = now
+        self.publish_status()
+        self.waiter.arm(self.loop.observation_after)
+
+    def observation(self, stamp_s: float, build) -> bool:
+        """A frame set stamped stamp_s is here; decide on it if the loop waits for one. True if used."""
+        with self.lock:
+            loop = self.loop
+            if loop is None or not loop.accepts(stamp_s) or not self.waiter.armed:
+                return False
+            if not self.waiter.offer(stamp_s):
+                return False
+            armed_wall = self.waiter.armed_wall
+            try:
+                obs = build()
+            except ObservationRejected as e:
+                self.publish_status("waiting_for_views", f"rejected views at {stamp_s:.3f}: {e}")
+                self.waiter.arm(loop.observation_after, request_capture=False)
+                return False
+            now = self.now_s()
+            self.publish_status("deciding", "")
+            action = loop.decide(obs, now)
+            if action is None:
+                self.publish_status()
+                return False
+            self.waiter.expect(action["id"], self.on_executed)
+            self.pub_action.publish(json_msg("keyframe_action", action))
+            self.last_latency_s = time.perf_counter() - armed_wall if armed_wall is not None else None
+            self.phase_since = self.now_s()
+            self.published(action, obs)
+            self.publish_status()
+            return True
+
+    def on_executed(self, status: dict) -> None:
+        with self.lock:
+            loop = self.loop
+            if loop is None or loop.state != "executing":
+                return
+            now = self.now_s()
+            ep = self.episode
+            success = self._fresh_success(ep)
+            loop.executed(status, now, success)
+            if loop.running:
+                self._wait_for_views(now)
+            else:
+                self.publish_status()
+
+    def on_stop(self, request, response):
+        with self.lock:
+            loop = self.loop
+            if loop is None or not loop.running:
+                response.success, response.message = True, "nothing to stop"
+                return response
+            executing = loop.state == "executing"
+            loop.stop("stop requested (/rvt/stop)", self.now_s())
+            self.waiter.cancel()
+            self.publish_status()
+        if executing and self.executor_stop.service_is_ready():
+            self.executor_stop.call_async(Trigger.Request())
+        response.success, response.message = True, f"stopped at step {loop.step}"
+        return response
+
+    def on_timer(self) -> None:
+        with self.lock:
+            loop = self.loop
+            if loop is None or not loop.running:
+                return
+            now = self.now_s()
+            waited = now - self.phase_since
+            if loop.state == "waiting_for_views" and waited > self.views_timeout_s:
+                loop.fail(f"no usable frame set stamped after {loop.observation_after:.3f} within {self.views_timeout_s} s", now)
+                self.waiter.cancel()
+                self.publish_status()
+            elif loop.state == "executing" and waited > self.executor_timeout_s:
+                loop.fail(f"the executor reported no result within {self.executor_timeout_s} s", now)
+                self.waiter.cancel()
+                self.publish_status()

@@ -1,0 +1,174 @@
+"""policy_node: the RVT policy server. One keyframe per step, with the episode loop shared with
+in-process evaluation (rvt_ros.learning.episode.EpisodeLoop via rvt_ros.nodes.episode_node).
+
+On a /rvt/command (std_msgs/String): wait for /rvt/virtual_views stamped after the executor's
+settled_stamp (asking /cameras/capture for a fresh frame set), act, publish /rvt/action (schema
+keyframe_action), /rvt/target_pose (PoseStamped, panda_link0) and /rvt/heatmaps (Image 32FC1: the
+5 per-view translation probability maps, each scaled to max 1, stacked vertically like the views),
+wait for the executor, repeat. Ends at the checkpoint's max_steps, on /rvt/stop (Trigger), on
+success on /sim/episode, on an executor failure or a timeout. /rvt/status (latched, schema
+policy_status) at each transition.
+
+Subscribes /rvt/command, /rvt/virtual_views (32FC7) + /rvt/virtual_views/config (latched; views
+whose renderer config differs from the checkpoint's are refused with the differences),
+/joint_states (finger positions for proprio), /executor/status, /sim/episode.
+
+Parameters: checkpoint (directory; required unless allow_untrained), allow_untrained (false; true:
+a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (1),
+plus episode_node's views_timeout_s, executor_timeout_s, capture_service. A missing or bad
+checkpoint leaves the node up in state "error", refusing every command.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.learning.episode import AgentDecider, Observation
+from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.nodes.episode_node import EpisodeNode, ObservationRejected
+from rvt_ros.perception.render import config_differences, unstack_views
+
+
+def load_agent(checkpoint: str, allow_untrained: bool, precision: str):
+    """-> (Agent, name). Raises ValueError/RuntimeError with a reason a person can act on."""
+    from rvt_ros.policy.agent import Agent
+
+    if checkpoint:
+        return Agent.from_checkpoint(checkpoint, precision=precision), checkpoint
+    if allow_untrained:
+        return Agent.untrained("cpu", precision=precision), "untrained"
+    raise ValueError("no checkpoint: set checkpoint:=DIR (or allow_untrained:=true for interface tests)")
+
+
+def heatmap_mosaic(heatmaps: torch.Tensor) -> np.ndarray:
+    """(V, S, S) logits -> (V*S, S) float32: per-view softmax probabilities scaled to max 1."""
+    V, S, _ = heatmaps.shape
+    p = torch.softmax(heatmaps.float().reshape(V, -1), -1)
+    p = p / p.max(-1, keepdim=True).values.clamp_min(1e-12)
+    return p.reshape(V * S, S).cpu().numpy()
+
+
+def pose_msg(position, quaternion, stamp_s: float) -> PoseStamped:
+    m = PoseStamped()
+    m.header.stamp = sec_to_stamp(stamp_s)
+    m.header.frame_id = BASE_FRAME
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in position)
+    m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = (float(v) for v in quaternion)
+    return m
+
+
+class PolicyNode(EpisodeNode):
+    source = "policy"
+
+    def __init__(self):
+        super().__init__("policy_node")
+        self.declare_parameter("checkpoint", "")
+        self.declare_parameter("allow_untrained", False)
+        self.declare_parameter("precision", "fp32")
+        self.declare_parameter("torch_threads", 1)
+        p = lambda k: self.get_parameter(k).value  # noqa: E731
+        if int(p("torch_threads")) > 0:
+            torch.set_num_threads(int(p("torch_threads")))
+        self.agent = None
+        self.ckpt_name = str(p("checkpoint")) or ("untrained" if p("allow_untrained") else "")
+        self.views_config: dict | None = None
+        self.views_config_problem: str | None = "no /rvt/virtual_views/config received yet"
+        try:
+            self.agent, self.ckpt_name = load_agent(str(p("checkpoint")), bool(p("allow_untrained")), str(p("precision")))
+            self.expected_config = self.agent.renderer.to_config()
+            c = self.agent.model.config
+            self.view_shape = (c.num_views * c.image_size, c.image_size, c.in_channels)
+        except Exception as e:  # noqa: BLE001 - any load failure: stay up, never act
+            self.error = f"cannot load the policy: {type(e).__name__}: {e}"
+            self.get_logger().error(self.error)
+        self.pub_target = self.create_publisher(PoseStamped, "/rvt/target_pose", RELIABLE_SHALLOW)
+        self.pub_heatmaps = self.create_publisher(Image, "/rvt/heatmaps", RELIABLE_SHALLOW)
+        self.create_subscription(String, "/rvt/virtual_views/config", self.on_views_config, LATCHED, callback_group=self.obs_group)
+        self.create_subscription(Image, "/rvt/virtual_views", self.on_views, RELIABLE_SHALLOW, callback_group=self.obs_group)
+        if self.agent is not None:
+            self.agent.text_encoder.encode("warm up")  # the first command then costs no model load
+            self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}")
+        self.publish_status()
+
+    @property
+    def max_steps(self) -> int:
+        return int(self.agent.max_steps) if self.agent is not None else 25
+
+    def checkpoint_name(self) -> str:
+        return self.ckpt_name
+
+    def make_decider(self):
+        return AgentDecider(self.agent)
+
+    # ---- views -------------------------------------------------------------------------------------
+    def on_views_config(self, msg: String) -> None:
+        if self.agent is None:
+            return
+        try:
+            config = json.loads(msg.data)
+            if not isinstance(config, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as e:
+            self.views_config, self.views_config_problem = None, f"/rvt/virtual_views/config is not a JSON object: {e}"
+        else:
+            diffs = config_differences(self.expected_config, config)
+            self.views_config = config
+            self.views_config_problem = (
+                f"the views' renderer config differs from the checkpoint's: {'; '.join(diffs)}" if diffs else None
+            )
+        if self.views_config_problem:
+            self.get_logger().error(f"refusing /rvt/virtual_views: {self.views_config_problem}")
+            self.publish_status(reason=f"views refused: {self.views_config_problem}")
+
+    def on_views(self, msg: Image) -> None:
+        stamp = stamp_to_sec(msg.header.stamp)
+        with self.lock:
+            loop = self.loop
+            if loop is None or not loop.accepts(stamp) or self.agent is None:
+                return
+            if self.views_config_problem is not None:
+                loop.fail(f"views refused: {self.views_config_problem}", self.now_s())
+                self.waiter.cancel()
+                self.publish_status()
+                return
+        self.observation(stamp, lambda: self._build(msg, stamp))
+
+    def _build(self, msg: Image, stamp: float) -> Observation:
+        if msg.encoding != f"32FC{self.view_shape[2]}":
+            raise ObservationRejected(f"encoding {msg.encoding!r}, need 32FC{self.view_shape[2]}")
+        try:
+            image = image_to_numpy(msg)
+        except ValueError as e:
+            raise ObservationRejected(str(e)) from None
+        if image.shape != self.view_shape:
+            raise ObservationRejected(f"views image is {image.shape}, the checkpoint needs {self.view_shape}")
+        if not np.all(np.isfinite(image)):
+            raise ObservationRejected("views contain NaN or infinite values")
+        views = unstack_views(image, num_views=self.view_shape[0] // self.view_shape[1])
+        return Observation(stamp=stamp, fingers_m=np.asarray(self.fingers_m, dtype=float), views=views)
+
+    def published(self, action: dict, obs: Observation) -> None:
+        self.pub_target.publish(pose_msg(action["position"], action["quaternion"], action["stamp"]))
+        out = self.agent.last_output
+        if out is not None:
+            self.pub_heatmaps.publish(numpy_to_image(heatmap_mosaic(out.heatmaps[0]), "32FC1", sec_to_stamp(obs.stamp), BASE_FRAME))
+        lat = self.last_latency_s
+        rec = self.loop.records[-1]
+        self.get_logger().info(
+            f"step {action['step']}: action {action['id']} from views at {obs.stamp:.3f}; decide {rec.decision_latency_s * 1e3:.0f} ms"
+            + (f", settled -> published {lat * 1e3:.0f} ms" if lat is not None else "")
+        )
+
+
+def main(args=None):
+    run(PolicyNode, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,240 @@
+"""policy_node as a real process with an untrained cpu-preset model. The test plays fusion_node and
+executor_node: it publishes views (+ their latched config) and executor statuses, so the
+observation rule (views stamped after settled_stamp) is checked exactly."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from conftest import wait_for
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from rvt_ros import schemas
+from rvt_ros.nodes.common import LATCHED, RELIABLE, image_to_numpy, json_msg, numpy_to_image, sec_to_stamp
+from rvt_ros.perception.render import OrthoRenderer, stack_views
+from rvt_ros.perception.workspace import Workspace
+
+STARTUP_S = 120.0  # loading torch + the text encoder on a shared machine
+STATUS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CPU_SIZE = 110  # MVTConfig.cpu().image_size: the untrained agent's renderer
+
+
+class Rec:
+    def __init__(self, node, typ, topic, qos=RELIABLE, parse=None):
+        self.msgs, self.lock, self.parse = [], threading.Lock(), parse
+        self.sub = node.create_subscription(typ, topic, self._cb, qos)
+
+    def _cb(self, m):
+        with self.lock:
+            self.msgs.append(self.parse(m) if self.parse else m)
+
+    def all(self):
+        with self.lock:
+            return list(self.msgs)
+
+    def last(self):
+        with self.lock:
+            return self.msgs[-1] if self.msgs else None
+
+
+class FakeGraph:
+    """The test's side: views publisher, latched config, latched executor status, recorders."""
+
+    def __init__(self, node, renderer: OrthoRenderer):
+        self.node = node
+        self.renderer = renderer
+        self.pub_views = node.create_publisher(Image, "/rvt/virtual_views", RELIABLE)
+        self.pub_config = node.create_publisher(String, "/rvt/virtual_views/config", LATCHED)
+        self.pub_exec = node.create_publisher(String, "/executor/status", LATCHED)
+        self.pub_cmd = node.create_publisher(String, "/rvt/command", RELIABLE)
+        self.status = Rec(node, String, "/rvt/status", STATUS_QOS, lambda m: schemas.parse("policy_status", m.data))
+        self.actions = Rec(node, String, "/rvt/action", RELIABLE, lambda m: schemas.parse("keyframe_action", m.data))
+        self.targets = Rec(node, PoseStamped, "/rvt/target_pose")
+        self.heatmaps = Rec(node, Image, "/rvt/heatmaps")
+        self.stop = node.create_client(Trigger, "/rvt/stop")
+        rng = np.random.default_rng(0)
+        ws = renderer.workspace
+        pts = ws.lower + rng.random((3000, 3)) * (ws.upper - ws.lower) * np.array([1, 1, 0.3])
+        self.views = stack_views(renderer.render(pts.astype(np.float32), rng.random((3000, 3)).astype(np.float32)))
+
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def publish_config(self, config=None):
+        self.pub_config.publish(String(data=json.dumps(config or self.renderer.to_config())))
+
+    def send_views(self, stamp_s: float, image=None, encoding="32FC7"):
+        self.pub_views.publish(numpy_to_image(self.views if image is None else image, encoding, sec_to_stamp(stamp_s), "panda_link0"))
+
+    def executor(self, action_id: str, state: str, settled: float | None):
+        self.pub_exec.publish(json_msg("executor_status", {
+            "id": action_id, "state": state, "reason": "" if state == "succeeded" else "test", "stamp": self.now(),
+            "settled_stamp": settled,
+        }))
+
+    def command(self, text: str):
+        self.pub_cmd.publish(String(data=text))
+
+    def wait_state(self, state: str, since: int = 0, timeout: float = 30.0, what: str = "") -> dict:
+        return wait_for(lambda: next((s for s in self.status.all()[since:] if s["state"] == state), None), timeout,
+                        what=what or f"/rvt/status {state}; got {[(s['state'], s['reason']) for s in self.status.all()[since:]]}")
+
+    def wait_connected(self):
+        wait_for(lambda: self.pub_cmd.get_subscription_count() > 0 and self.pub_views.get_subscription_count() > 0
+                 and self.pub_exec.get_subscription_count() > 0, 30, what="policy_node subscriptions")
+
+
+@pytest.fixture
+def graph(launch_node, ros_client):
+    def start(**params):
+        node = launch_node("policy_node", **{"allow_untrained": True, "capture_service": "none", **params})
+        g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE))
+        g.proc = node
+        return g
+    return start
+
+
+def test_command_views_action_loop_and_stop(graph):
+    g = graph()
+    g.publish_config()
+    g.executor("", "idle", None)
+    g.wait_state("idle", timeout=STARTUP_S, what="policy_node ready (idle)")
+    g.wait_connected()
+    n = len(g.status.all())
+    g.command("stack 2 red blocks")
+    wait = g.wait_state("waiting_for_views", n)
+    assert wait["command"] == "stack 2 red blocks" and wait["step"] == 0
+    t0 = wait["settled_stamp"]
+    g.send_views(t0 - 1.0)  # from before the command: never decided on
+    time.sleep(1.0)
+    assert g.actions.all() == []
+    g.send_views(t0 + 0.05)
+    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action")
+    schemas.validate("keyframe_action", a)
+    assert a["observation_stamp"] == pytest.approx(t0 + 0.05, abs=1e-6)
+    assert a["step"] == 0 and a["source"] == "policy" and a["command"] == "stack 2 red blocks"
+    assert np.isclose(np.linalg.norm(a["quaternion"]), 1.0, atol=1e-6)
+    tgt = wait_for(lambda: g.targets.last(), 10, what="/rvt/target_pose")
+    assert tgt.header.frame_id == "panda_link0" and tgt.pose.position.x == pytest.approx(a["position"][0])
+    hm = wait_for(lambda: g.heatmaps.last(), 10, what="/rvt/heatmaps")
+    assert hm.encoding == "32FC1" and (hm.height, hm.width) == (5 * CPU_SIZE, CPU_SIZE)
+    assert np.allclose(image_to_numpy(hm).reshape(5, -1).max(1), 1.0)
+    g.wait_state("executing", n)
+    states = [s["state"] for s in g.status.all()[n:]]
+    assert states.index("waiting_for_views") < states.index("deciding") < states.index("executing")
+
+    # the executor settles at T: the next views must be stamped after T
+    n = len(g.status.all())
+    settled = g.now()
+    g.executor(a["id"], "succeeded", settled)
+    w = g.wait_state("waiting_for_views", n)
+    assert w["step"] == 1 and w["settled_stamp"] == pytest.approx(settled, abs=1e-6)
+    g.send_views(settled - 0.01)
+    time.sleep(1.0)
+    assert len(g.actions.all()) == 1
+    g.send_views(settled + 0.01)
+    wait_for(lambda: len(g.actions.all()) == 2, 60, what="the second action")
+    a2 = g.actions.last()
+    assert a2["step"] == 1 and a2["observation_stamp"] > settled and a2["id"] != a["id"]
+    assert g.wait_state("executing", n)["decision_latency_s"] is not None
+
+    n = len(g.status.all())
+    assert g.stop.wait_for_service(10)
+    res = g.stop.call(Trigger.Request())
+    assert res.success
+    s = g.wait_state("stopped", n)
+    assert "stop" in s["reason"] and s["step"] == 1
+    g.executor(a2["id"], "succeeded", g.now())
+    g.send_views(g.now() + 0.1)
+    time.sleep(1.0)
+    assert len(g.actions.all()) == 2  # stopped: no more actions
+    assert g.proc.alive()
+
+
+def test_executor_failure_ends_the_loop_and_a_new_command_starts_over(graph):
+    g = graph()
+    g.publish_config()
+    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_connected()
+    g.command("open the drawer")
+    t0 = g.wait_state("waiting_for_views")["settled_stamp"]
+    g.send_views(t0 + 0.01)
+    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action")
+    n = len(g.status.all())
+    g.executor(a["id"], "failed", None)
+    f = g.wait_state("failed", n)
+    assert f["reason"].startswith("executor failed")
+    n = len(g.status.all())
+    g.command("open the drawer again")
+    assert g.wait_state("waiting_for_views", n)["command"] == "open the drawer again"
+
+
+def test_malformed_commands_and_views_are_rejected_and_the_node_stays_up(graph):
+    g = graph()
+    g.publish_config()
+    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_connected()
+    for bad, why in (("   ", "empty"), ("x" * 5000, "too long"), ("stack\x1b[31mblocks", "non-printable")):
+        n = len(g.status.all())
+        g.command(bad)
+        s = wait_for(lambda: next((s for s in g.status.all()[n:] if "rejected command" in s["reason"]), None), 20,
+                     what=f"rejection of a {why} command")
+        assert why in s["reason"] and s["state"] == "idle"
+    assert g.proc.alive()
+    n = len(g.status.all())
+    g.command("stack 2 red blocks")
+    t0 = g.wait_state("waiting_for_views", n)["settled_stamp"]
+    g.send_views(t0 + 0.01, image=g.views[:, :, :3].copy(), encoding="32FC3")  # wrong channel count
+    s = wait_for(lambda: next((s for s in g.status.all()[n:] if "rejected views" in s["reason"]), None), 20, what="views rejection")
+    assert "32FC7" in s["reason"] and s["state"] == "waiting_for_views"
+    g.send_views(t0 + 0.02, image=g.views[: 4 * CPU_SIZE])  # four views, not five
+    wait_for(lambda: sum("rejected views" in s["reason"] for s in g.status.all()[n:]) >= 2, 20, what="second views rejection")
+    assert g.actions.all() == [] and g.proc.alive()
+    g.send_views(t0 + 0.03)  # good views still work after the bad ones
+    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action after rejected views")
+    assert a["observation_stamp"] == pytest.approx(t0 + 0.03, abs=1e-6)
+
+
+def test_views_with_another_renderer_config_are_refused(graph):
+    g = graph()
+    other = OrthoRenderer(Workspace.sim_table(), image_size=220).to_config()
+    g.publish_config(other)
+    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_connected()
+    n = len(g.status.all())
+    g.command("stack 2 red blocks")
+    t0 = g.wait_state("waiting_for_views", n)["settled_stamp"]
+    g.send_views(t0 + 0.01)
+    f = g.wait_state("failed", n)
+    assert "views refused" in f["reason"] and "image_size: expected 110, got 220" in f["reason"]
+    assert g.actions.all() == [] and g.proc.alive()
+
+
+def test_missing_checkpoint_is_an_error_status_and_never_acts(launch_node, ros_client, tmp_path):
+    node = launch_node("policy_node", checkpoint=str(tmp_path / "nope"), capture_service="none")
+    g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE))
+    s = g.wait_state("error", timeout=STARTUP_S)
+    assert "nope" in s["reason"] and s["checkpoint"].endswith("nope")
+    g.wait_connected()
+    n = len(g.status.all())
+    g.command("stack 2 red blocks")
+    r = g.wait_state("error", n)
+    assert "command refused" in r["reason"]
+    g.send_views(g.now() + 0.1)
+    time.sleep(1.0)
+    assert g.actions.all() == [] and node.alive()
+
+
+def test_no_checkpoint_and_no_allow_untrained_is_an_error(launch_node, ros_client):
+    node = launch_node("policy_node", capture_service="none")
+    g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE))
+    s = g.wait_state("error", timeout=STARTUP_S)
+    assert "allow_untrained" in s["reason"]
+    assert node.alive()
