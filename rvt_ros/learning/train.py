@@ -486,7 +486,12 @@ class Trainer:
             grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip_norm))
         self.optimizer.step()
         self.step += 1
-        row = {k: float(v.detach()) for k, v in losses.items()}
+        names = list(losses)
+        values = torch.stack([losses[k].detach().float() for k in names])
+        if self.dist.enabled:  # log the global batch's losses, not this rank's shard
+            torch.distributed.all_reduce(values)
+            values /= self.dist.world_size
+        row = dict(zip(names, values.cpu().tolist()))
         row["lr"] = lr
         if grad_norm is not None:
             row["grad_norm"] = grad_norm
