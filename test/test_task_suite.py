@@ -24,7 +24,7 @@ def client():
 
 def test_suite_size_and_language():
     names = tasks.task_names()
-    assert len(names) >= 3
+    assert len(names) >= 8
     assert sum(tasks.get_task(n).num_variations() for n in names) >= 60
     for n in NEW_TASKS:
         t = tasks.get_task(n)

@@ -73,8 +73,9 @@ from rvt_ros.sim.tasks.push_buttons import PushButtons  # noqa: E402
 from rvt_ros.sim.tasks.place_in_tray import PlaceInTray  # noqa: E402
 from rvt_ros.sim.tasks.put_item_in_drawer import PutItemInDrawer  # noqa: E402
 from rvt_ros.sim.tasks.turn_tap import TurnTap  # noqa: E402
+from rvt_ros.sim.tasks.insert_peg import InsertPeg  # noqa: E402
 
-for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray, PutItemInDrawer, TurnTap):
+for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray, PutItemInDrawer, TurnTap, InsertPeg):
     register(_cls)
 
 __all__ = [
