@@ -15,7 +15,8 @@ them. Timestamps are the bag's log time in ns (the receiver's clock: sim time un
 Compression (`COMPRESSION`): "storage" (default) is MCAP chunk compression with zstd: readable by any
 MCAP tool, and a killed recording keeps its compressed chunks. "message" is rosbag2's per-message
 zstd, "file" compresses the whole .mcap when the bag closes, "none" stores raw. `rvt-ros bench
-record` measures them; sim RGB-D images shrink ~3-10x, so compression pays.
+record` measures them: rendered sim RGB-D shrinks 6.5x (4 cameras at 128x128) and 34x (640x480), at
+200-700 MB/s of writing, so compression pays (real camera noise compresses less).
 
 Crash safety: every chunk (about 1 MiB of messages, or `flush_interval_s` of them, whichever comes
 first) is written and flushed to the file, so a recorder killed with SIGKILL loses at most the open

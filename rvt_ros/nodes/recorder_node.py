@@ -25,6 +25,7 @@ import threading
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
@@ -98,8 +99,11 @@ class RecorderNode(Node):
         self.writer = threading.Thread(target=self.write_loop, name="bag_writer", daemon=True)
         self.writer.start()
         self.discover()
-        self.create_timer(max(0.05, float(p("discovery_period_s"))), self.discover, callback_group=timer_group)
-        self.create_timer(1.0, self.publish_status, callback_group=timer_group)
+        # Discovery and status run on the steady clock: under use_sim_time a timer made before the
+        # first /clock would wait for a sim that may start later (or never, on a real robot).
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(max(0.05, float(p("discovery_period_s"))), self.discover, callback_group=timer_group, clock=steady)
+        self.create_timer(1.0, self.publish_status, callback_group=timer_group, clock=steady)
         self.get_logger().info(f"recording {self.patterns} into {self.config.out_dir}/ ({compression} compression)")
 
     # --- discovery ------------------------------------------------------------------------------
