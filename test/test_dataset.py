@@ -143,6 +143,7 @@ def test_samples_pair_actions_to_their_observation_stamp(expert_bag, tmp_path):
     assert len(cached) == 1
     again = BagDataset([bag], cfg, cache_dir=tmp_path / "cache")
     np.testing.assert_array_equal(again[2].points, ds[2].points)
+    assert again.episodes[0]["seed"] == 3 == ds.episodes[0]["seed"] and again.bag_of(2) == 0
     # any camera subset works: one camera gives fewer points at the same stamps
     one = load_samples(bag, DatasetConfig(cameras=("front",)))
     assert [s.observation_stamp for s in one] == [s.observation_stamp for s in (ds[i] for i in range(len(ds)))]

@@ -50,7 +50,7 @@ COMMAND_TOPIC = "/rvt/command"
 EPISODE_TOPIC = "/sim/episode"
 JOINTS_TOPIC = "/joint_states"
 HAND_TOPIC = "/panda_hand_controller/joint_trajectory"
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 class MissingTopicError(BagError):
@@ -382,6 +382,11 @@ def _targets(ep: Episode, config: DatasetConfig) -> list[dict]:
 
 def load_samples(bag, config: DatasetConfig = DatasetConfig(), report=None) -> list[Sample]:
     """Every keyframe sample of one bag (no cache). report(text) is told about dropped samples."""
+    return load_episode_samples(bag, config, report)[1]
+
+
+def load_episode_samples(bag, config: DatasetConfig = DatasetConfig(), report=None) -> tuple[dict | None, list[Sample]]:
+    """(the bag's first /sim/episode as a dict or None, its samples)."""
     ep = read_episode(bag, config)
     targets = _targets(ep, config)
     frames = load_frames(ep, [t["obs"] for t in targets], config.slop_s)
@@ -399,7 +404,7 @@ def load_samples(bag, config: DatasetConfig = DatasetConfig(), report=None) -> l
         out.append(Sample(cloud.points, cloud.colors, _command_at(ep, t["obs"], t["action"]), proprio,
                           np.asarray(t["position"], dtype=np.float32), np.asarray(t["quaternion"], dtype=np.float32),
                           bool(t["gripper_open"]), bool(t["ignore_collisions"]), float(t["obs"]), int(t["step"]), str(bag), t["source"]))
-    return out
+    return ep.episode, out
 
 
 # ------------------------------------------------------------------------------------ cache
@@ -410,7 +415,7 @@ def cache_key(bag, config: DatasetConfig) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
-def save_samples(path, samples: list[Sample]) -> None:
+def save_samples(path, samples: list[Sample], episode: dict | None = None) -> None:
     n = [len(s.points) for s in samples]
     arrays = {
         "offsets": np.cumsum([0] + n).astype(np.int64),
@@ -423,7 +428,7 @@ def save_samples(path, samples: list[Sample]) -> None:
         "observation_stamp": np.array([s.observation_stamp for s in samples], dtype=np.float64),
         "step": np.array([s.step for s in samples], dtype=np.int64),
         "meta": np.array(json.dumps({"commands": [s.command for s in samples], "bag": samples[0].bag if samples else "",
-                                     "sources": [s.source for s in samples]})),
+                                     "sources": [s.source for s in samples], "episode": episode})),
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -432,14 +437,20 @@ def save_samples(path, samples: list[Sample]) -> None:
     tmp.replace(path)
 
 
-def read_cached(path) -> list[Sample]:
+def read_cached(path, with_episode: bool = False):
+    """The samples of a save_samples() file; with_episode: (episode dict or None, samples)."""
     with np.load(path) as z:
         meta = json.loads(str(z["meta"]))
-        off = z["offsets"]
-        pts, col = z["points"], z["colors"].astype(np.float32) / np.float32(255)
-        return [Sample(pts[off[i]:off[i + 1]], col[off[i]:off[i + 1]], meta["commands"][i], z["proprio"][i], z["position"][i],
-                       z["quaternion"][i], bool(z["flags"][i, 0]), bool(z["flags"][i, 1]), float(z["observation_stamp"][i]),
-                       int(z["step"][i]), meta["bag"], meta["sources"][i]) for i in range(len(off) - 1)]
+        samples = _cached_samples(z, meta)
+    return (meta.get("episode"), samples) if with_episode else samples
+
+
+def _cached_samples(z, meta) -> list[Sample]:
+    off = z["offsets"]
+    pts, col = z["points"], z["colors"].astype(np.float32) / np.float32(255)
+    return [Sample(pts[off[i]:off[i + 1]], col[off[i]:off[i + 1]], meta["commands"][i], z["proprio"][i], z["position"][i],
+                   z["quaternion"][i], bool(z["flags"][i, 0]), bool(z["flags"][i, 1]), float(z["observation_stamp"][i]),
+                   int(z["step"][i]), meta["bag"], meta["sources"][i]) for i in range(len(off) - 1)]
 
 
 class BagDataset:
@@ -449,6 +460,9 @@ class BagDataset:
     topic); a bag that cannot be read (corrupt, truncated, killed) is reported via `log` and listed in
     `skipped`. With cache_dir, samples are built once into npz files and loaded on demand (an LRU of
     `keep_bags` bags in memory); without, all are held in memory.
+
+    bags[b]: the bag folders kept; episodes[b]: their /sim/episode dicts (None without); index[i] =
+    (b, k): sample i is the k-th of bags[b]; bag_of(i) = b.
     """
 
     def __init__(self, paths, config: DatasetConfig = DatasetConfig(), cache_dir=None, log=print, keep_bags: int = 8):
@@ -458,6 +472,7 @@ class BagDataset:
         self.keep_bags = keep_bags
         self.skipped: list[tuple[str, str]] = []
         self.bags: list[Path] = []
+        self.episodes: list[dict | None] = []
         self._index: list[tuple[int, int]] = []
         self._memory: OrderedDict[int, list[Sample]] = OrderedDict()
         self._files: list[Path | None] = []
@@ -476,11 +491,11 @@ class BagDataset:
                 return
         try:
             if cached is not None and cached.exists():
-                samples = read_cached(cached)
+                episode, samples = read_cached(cached, with_episode=True)
             else:
-                samples = load_samples(bag, self.config, report=self.log)
+                episode, samples = load_episode_samples(bag, self.config, report=self.log)
                 if cached is not None:
-                    save_samples(cached, samples)
+                    save_samples(cached, samples, episode)
         except MissingTopicError:
             raise
         except Exception as e:  # noqa: BLE001 - a bad bag must never end a training run
@@ -491,6 +506,7 @@ class BagDataset:
             return
         b = len(self.bags)
         self.bags.append(bag)
+        self.episodes.append(episode)
         self._files.append(cached)
         self._index += [(b, k) for k in range(len(samples))]
         self._remember(b, samples)
@@ -508,6 +524,13 @@ class BagDataset:
 
     def __len__(self) -> int:
         return len(self._index)
+
+    @property
+    def index(self) -> list[tuple[int, int]]:
+        return list(self._index)
+
+    def bag_of(self, i: int) -> int:
+        return self._index[i][0]
 
     def __getitem__(self, i: int) -> Sample:
         b, k = self._index[i]
