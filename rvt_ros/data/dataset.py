@@ -257,9 +257,22 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
                    hand, cams, topics)
 
 
+_KEYS: dict[int, tuple[list, list]] = {}
+
+
+def _keys(entries: list) -> list:
+    """The stamps of a sorted [(stamp, x)] list, computed once per list (lists are final after reading)."""
+    hit = _KEYS.get(id(entries))
+    if hit is None or hit[0] is not entries or len(hit[1]) != len(entries):
+        if len(_KEYS) > 4096:
+            _KEYS.clear()
+        hit = _KEYS[id(entries)] = (entries, [e[0] for e in entries])
+    return hit[1]
+
+
 def _nearest(entries: list, stamp: float, slop: float):
     """entries [(stamp, x)] sorted -> the entry nearest to stamp within slop, or None."""
-    keys = [e[0] for e in entries]
+    keys = _keys(entries)
     i = bisect.bisect_left(keys, stamp)
     best = None
     for j in (i - 1, i):
