@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("rvt_ros.learning.train:main", "train RVT from bags"),
     "eval": ("rvt_ros.learning.evaluate:main", "closed-loop success per task"),
     "bench sim": ("rvt_ros.sim.bench:main", "benchmark physics, cameras and the sim node graph"),
+    "bench record": ("rvt_ros.data.bench:main", "benchmark recorder message loss and compression"),
     "bench render": ("rvt_ros.perception.bench:main", "benchmark fusion + rendering"),
     "bench control": ("rvt_ros.control.bench:main", "benchmark IK, planning and executor latency"),
     "bench model": ("rvt_ros.policy.bench:main", "benchmark the MVT presets and decision latency"),
