@@ -62,14 +62,8 @@ def record_expert_bag(path: Path, seed: int = 3, cameras=CAMERAS, max_keyframes:
                     world.arm.submit(list(o.joint_names), o.times_s, o.positions, o.velocities, o.accelerations, now_s=world.time_s)
                     M.write_trajectory(bag, M.ARM_TOPIC, o.joint_names, o.times_s, o.positions, ns(), o.velocities, o.accelerations)
                 elif isinstance(o, HandGoal):
-                    # The executor times the fingers from their measured width; after a grasp the hand
-                    # controller's set point is at "closed", further away: time it from there
-                    # (reported to the lead: the live executor_node + sim_node hit the same rejection).
-                    set_point = world.hand.sample(world.time_s)[0]
-                    travel = float(np.max(np.abs(o.positions[-1] - set_point)))
-                    times = np.maximum(o.times_s, travel / (0.9 * franka.FINGER_SPEED_MPS))
-                    world.hand.submit(list(o.joint_names), times, o.positions, now_s=world.time_s)
-                    M.write_trajectory(bag, M.HAND_TOPIC, o.joint_names, times, o.positions, ns())
+                    world.hand.submit(list(o.joint_names), o.times_s, o.positions, now_s=world.time_s)
+                    M.write_trajectory(bag, M.HAND_TOPIC, o.joint_names, o.times_s, o.positions, ns())
                 elif isinstance(o, Status):
                     M.write_json(bag, "/executor/status", o.message, ns())
                     done["statuses"].append(o.message)
