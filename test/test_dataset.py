@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rvt_ros.control import franka
 
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter
