@@ -6,7 +6,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 import torch
 from geometry_msgs.msg import PoseStamped
 from scipy.spatial.transform import Rotation
