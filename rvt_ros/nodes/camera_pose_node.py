@@ -1,0 +1,150 @@
+"""camera_pose_node: /cameras/<name>/pose for real cameras, from a calibration.
+
+Fixed cameras (parent panda_link0): the static extrinsic, published once, latched.
+Wrist cameras (parent panda_hand): for every image of the camera (its header stamp, from
+`stamp_topic`), the arm's joints at that stamp (interpolated in /joint_states), FK of panda_hand
+(Pinocchio, rvt_ros.control.ik.PandaIK) times the hand-eye transform, published with the image's
+stamp, so fusion pairs the image with the pose of the moment it was taken. An image newer than the
+newest joint state waits for the next joint state (20 images at most); one the history cannot
+cover (older than history_s, or in a gap) gets no pose and a warning.
+
+Publishes PoseStamped panda_link0 <- <name>_optical_frame on `pose_topic` (LATCHED, as camera_node).
+The maths is in rvt_ros.perception.calibration (no ROS).
+
+Parameters:
+- calibration_file: a calibration YAML (format: rvt_ros.perception.calibration); or, for one
+  camera without a file: camera (name), parent ("panda_link0" | "panda_hand"), translation [x, y, z]
+  (m), rotation_xyzw [x, y, z, w];
+- cameras: the names to serve (default: all in the file);
+- pose_topic ("/cameras/{name}/pose"), stamp_topic ("/cameras/{name}/depth/image_raw": fusion
+  pairs poses with the depth image's stamp; subscribed best effort, so any driver QoS matches);
+- joint_states_topic ("/joint_states"), joint_names (panda_joint1..7; set for prefixed drivers);
+- max_gap_s (0.1: joint samples further apart are not interpolated), history_s (2.0: joint states kept),
+  use_sim_time.
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, JointState
+
+from rvt_ros.control import franka
+from rvt_ros.nodes.common import LATCHED, RELIABLE, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, matrix_pose, pose_matrix, wrist_camera_pose
+
+_BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def pose_msg(T: np.ndarray, stamp_s: float) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = sec_to_stamp(stamp_s)
+    msg.header.frame_id = franka.BASE_FRAME
+    t, q = matrix_pose(T)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, t)
+    msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = map(float, q)
+    return msg
+
+
+class CameraPoseNode(Node):
+    def __init__(self):
+        super().__init__("camera_pose_node")
+        for name, default in (
+            ("calibration_file", ""), ("cameras", [""]), ("camera", ""), ("parent", franka.BASE_FRAME),
+            ("translation", [0.0, 0.0, 0.0]), ("rotation_xyzw", [0.0, 0.0, 0.0, 1.0]),
+            ("pose_topic", "/cameras/{name}/pose"), ("stamp_topic", "/cameras/{name}/depth/image_raw"),
+            ("joint_states_topic", "/joint_states"), ("joint_names", list(franka.ARM_JOINTS)),
+            ("max_gap_s", 0.1), ("history_s", 2.0),
+        ):
+            self.declare_parameter(name, default)
+        p = lambda k: self.get_parameter(k).value  # noqa: E731
+        self.lock = threading.Lock()
+        self.cams: dict[str, CameraExtrinsic] = {}
+        try:
+            self.cams = self._calibration(p)
+        except ValueError as e:
+            self.get_logger().error(f"no camera poses: {e}")
+            return
+        self.joint_names = [str(j) for j in p("joint_names")]
+        self.history = JointHistory(keep_s=float(p("history_s")), max_gap_s=float(p("max_gap_s")))
+        self.pending: dict[str, list[float]] = {}
+        self.pubs = {n: self.create_publisher(PoseStamped, str(p("pose_topic")).format(name=n), LATCHED) for n in self.cams}
+        self.ik = None
+        now = self.get_clock().now().nanoseconds * 1e-9
+        for name, cam in self.cams.items():
+            if cam.fixed:
+                self.pubs[name].publish(pose_msg(cam.matrix, now))
+            else:
+                if self.ik is None:
+                    from rvt_ros.control.ik import PandaIK
+
+                    self.ik = PandaIK()
+                self.pending[name] = []
+                topic = str(p("stamp_topic")).format(name=name)
+                self.create_subscription(Image, topic, lambda m, n=name: self.on_image(n, m), _BEST_EFFORT)
+        if self.pending:
+            self.create_subscription(JointState, str(p("joint_states_topic")), self.on_joints, RELIABLE)
+        fixed = [n for n, c in self.cams.items() if c.fixed]
+        self.get_logger().info(f"fixed cameras {fixed} (latched); wrist cameras {list(self.pending)} (FK at each image stamp)")
+
+    def _calibration(self, p) -> dict[str, CameraExtrinsic]:
+        if p("calibration_file"):
+            cams = load_calibration(p("calibration_file"))
+        elif p("camera"):
+            t, q = list(p("translation")), list(p("rotation_xyzw"))
+            if len(t) != 3 or len(q) != 4 or not np.isclose(np.linalg.norm(q), 1.0, atol=1e-3):
+                raise ValueError(f"translation {t} needs 3 numbers and rotation_xyzw {q} a unit quaternion")
+            cams = {p("camera"): CameraExtrinsic(p("camera"), p("parent"), pose_matrix(t, q))}
+        else:
+            raise ValueError("set calibration_file:=PATH, or camera:=NAME with parent, translation, rotation_xyzw")
+        wanted = [str(n) for n in p("cameras") if str(n)]
+        missing = [n for n in wanted if n not in cams]
+        if missing:
+            raise ValueError(f"cameras {missing} are not in the calibration (it has {sorted(cams)})")
+        return {n: cams[n] for n in (wanted or cams)}
+
+    def on_joints(self, msg: JointState) -> None:
+        names = list(msg.name)
+        try:
+            q = np.array([msg.position[names.index(j)] for j in self.joint_names], dtype=float)
+        except (ValueError, IndexError):
+            return  # a partial message (e.g. the gripper's) without the arm joints
+        stamp = stamp_to_sec(msg.header.stamp)
+        with self.lock:
+            self.history.add(stamp, q)
+            for name in self.pending:
+                self._resolve(name)
+
+    def on_image(self, name: str, msg: Image) -> None:
+        with self.lock:
+            self.pending[name].append(stamp_to_sec(msg.header.stamp))
+            self._resolve(name)
+
+    def _resolve(self, name: str) -> None:
+        """Publish the pose of every pending image whose stamp the joint history covers."""
+        keep = []
+        newest = self.history.newest_s
+        for stamp in self.pending[name]:
+            q = self.history.at(stamp)
+            if q is not None:
+                base_T_hand = self.ik.link_poses(q)[franka.HAND_FRAME]
+                self.pubs[name].publish(pose_msg(wrist_camera_pose(base_T_hand, self.cams[name].matrix), stamp))
+            elif newest is None or stamp > newest:
+                keep.append(stamp)  # the arm's state at that moment has not arrived yet
+            else:
+                self.get_logger().warning(
+                    f"{name}: no joint states around the image at {stamp:.3f} (history {self.history.stamps[0]:.3f}.."
+                    f"{newest:.3f}, gaps over {self.history.max_gap_s} s are not interpolated); no pose for it",
+                    throttle_duration_sec=5.0)
+        self.pending[name] = keep[-20:]
+
+
+def main(args=None):
+    run(CameraPoseNode, args)
+
+
+if __name__ == "__main__":
+    main()
