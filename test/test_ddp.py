@@ -36,6 +36,8 @@ def _losses(out: Path) -> list[float]:
     return [r["total"] for r in map(json.loads, (out / "log.jsonl").read_text().splitlines()) if r["kind"] == "train"]
 
 
+@pytest.mark.slow
+@pytest.mark.ci
 @pytest.mark.timeout(600)
 def test_two_gloo_processes_keep_identical_replicas(bags, tmp_path):
     common = ["--data", str(bags), "--cache-dir", str(tmp_path / "cache"), "--steps", "3", "--batch-size", "4", "--seed", "2",

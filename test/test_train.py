@@ -46,7 +46,7 @@ def _train_losses(out: Path) -> list[tuple[int, float]]:
 def test_overfits_a_repeated_batch(bags, cache):
     torch.set_num_threads(2)
     config = T.TrainConfig(batch_size=4, lr=1e-2, warmup_steps=0, steps=1000, seed=1)  # LAMB steps are relative to ||w||
-    ds, tasks, _ = T.load_data([bags], config, cache)
+    ds, tasks, _, _ = T.load_data([bags], config, cache)
     trainer = T.Trainer(config, T.SampleSet(ds, tasks))
     batch = trainer.make_batch(trainer.train, np.arange(4), step=0)
     assert batch.views.shape == (4, 5, 7, 110, 110) and batch.lang.shape == (4, 77, 384)
@@ -86,6 +86,9 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     assert Agent.from_checkpoint(out / "checkpoints" / "step_0000002").checkpoint.metadata["step"] == 2
 
 
+@pytest.mark.slow
+@pytest.mark.ci
+@pytest.mark.timeout(600)
 def test_seed_determinism_and_resume(bags, cache, tmp_path):
     common = ("--steps", 4, "--seed", 7, "--eval-every", 100, "--checkpoint-every", 100, "--warmup-steps", 1, "--lr", 1e-3)
     straight, split, other = tmp_path / "straight", tmp_path / "split", tmp_path / "other"
@@ -178,3 +181,13 @@ def test_offline_metrics_of_a_perfect_and_a_flipped_prediction():
     # the same grasp turned 180 degrees about the tool axis is no error
     e2 = sample_errors(out, r, positions, flip_about_tool_z(quats), [True, False], [False, True])
     np.testing.assert_allclose(e2["rotation_error_deg"], e["rotation_error_deg"], atol=1e-6)
+
+
+def test_bench_train_runs_the_trainer_step_and_writes_json(tmp_path):
+    from rvt_ros.learning import bench_train
+
+    assert bench_train.main(["--steps", "1", "--batch-size", "2", "--points", "2000", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "train.json").read_text())
+    row = report["rows"][0]
+    assert report["benchmark"] == "train" and row["preset"] == "cpu" and row["batch"] == 2
+    assert row["samples_per_s"] > 0 and row["data_ms_per_sample"] > 0 and row["model_ms_per_sample"] > 0

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import shutil
 import sys
@@ -249,15 +248,19 @@ class SampleSet:
 
 
 def load_data(paths, config: TrainConfig, cache_dir, log=print):
-    """Bags under paths -> (BagDataset, per-sample task names, per-bag metadata)."""
+    """Bags under paths -> (BagDataset, per-sample task names, per-bag metadata, per-sample bag number)."""
     from rvt_ros.data.dataset import BagDataset, DatasetConfig
 
     ds_config = DatasetConfig(cameras=tuple(config.cameras) if config.cameras else None, workspace_center=config.workspace_center,
                               workspace_size_m=config.workspace_size_m, max_steps=config.max_steps)
-    ds = BagDataset(paths, ds_config, cache_dir=cache_dir, log=log)
+    # keep every bag's samples in memory once loaded: random task-uniform batches would otherwise
+    # re-read a bag's npz for nearly every sample
+    ds = BagDataset(paths, ds_config, cache_dir=cache_dir, log=log, keep_bags=1 << 30)
     metas = [bag_metadata(b) for b in ds.bags]
-    tasks = [metas[b]["task"] or ds[i].command for i, (b, _) in enumerate(ds._index)]
-    return ds, tasks, metas
+    bag_number = {str(b): k for k, b in enumerate(ds.bags)}
+    bag_of = [bag_number[ds[i].bag] for i in range(len(ds))]
+    tasks = [metas[b]["task"] or ds[i].command for i, b in enumerate(bag_of)]
+    return ds, tasks, metas, bag_of
 
 
 # ----------------------------------------------------------------------------------------------
@@ -745,10 +748,10 @@ def main(argv: list[str] | None = None) -> int:
         # rank 0 builds the npz cache first; the others then read it
         dist.init(device)
         torch.distributed.barrier()
-    ds, tasks, metas = load_data(args.data, config, cache_dir, log=log)
+    ds, tasks, metas, bag_of = load_data(args.data, config, cache_dir, log=log)
     held_ds = held_tasks = None
     if args.heldout:
-        held_ds, held_tasks, _ = load_data(args.heldout, config, cache_dir, log=log)
+        held_ds, held_tasks, _, _ = load_data(args.heldout, config, cache_dir, log=log)
     if dist.enabled and dist.main:
         dist.init(device)
         torch.distributed.barrier()
@@ -756,7 +759,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rvt-ros train: no training samples in {args.data}", file=sys.stderr)
         dist.close()
         return 2
-    bag_of = [b for b, _ in ds._index]
     if held_ds is not None:
         train = SampleSet(ds, tasks)
         heldout = SampleSet(held_ds, held_tasks)

@@ -1,0 +1,118 @@
+"""`rvt-ros bench train`: training throughput (samples/s) of `rvt-ros train`'s own step, cpu preset by default.
+
+One timed iteration is exactly what the trainer does per step: draw the global batch (task-uniform),
+SE(3)-augment every cloud and action, render the 5 views (OrthoRenderer.render_batch), build the targets,
+forward + the paper's losses + backward + LAMB. Rows split the time into data (sampling, augmentation,
+rendering, targets) and model (forward, backward, optimizer).
+
+Data: --data bags (real fused clouds) or, by default, synthetic clouds of --points points spread over
+the lower half of the workspace cube (the shape of a fused tabletop cloud; about what 4 cameras of
+128x128 leave inside the cube). Prints a table and writes <out>/train.json. On a shared machine the
+numbers are noisy: read them with that caveat (the least disturbed step is reported beside the mean).
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rvt_ros.report import print_table, write_json
+
+
+def synthetic_samples(n: int, points: int, seed: int = 0, workspace=None) -> list:
+    """n Samples with random tabletop-like clouds (points (points, 3) in the lower half of the cube)."""
+    from rvt_ros.data.dataset import Sample
+    from rvt_ros.perception.workspace import Workspace
+    from rvt_ros.policy.proprio import make_proprio
+    from rvt_ros.policy.rotation import euler_deg_to_quat
+
+    ws = workspace or Workspace.sim_table()
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        p = ws.lower + rng.uniform(0, 1, (points, 3)) * np.array([ws.size, ws.size, ws.size / 2])
+        target = ws.lower + rng.uniform(0.2, 0.8, 3) * ws.size
+        out.append(Sample(p.astype(np.float32), rng.uniform(0, 1, (points, 3)).astype(np.float32), "stack the red block on the blue block",
+                          make_proprio(bool(k % 2), [0.04, 0.04], k % 5, 25), target.astype(np.float32),
+                          euler_deg_to_quat([180.0, 0.0, rng.uniform(-90, 90)]).astype(np.float32), bool(k % 2), False, float(k), k % 5))
+    return out
+
+
+def run(config, samples, tasks, steps: int, device: str = "cpu") -> dict:
+    import torch
+
+    from rvt_ros.learning.train import SampleSet, Trainer
+
+    trainer = Trainer(config, SampleSet(samples, tasks), device=device)
+    sync = torch.cuda.synchronize if trainer.device.type == "cuda" else (lambda: None)
+    for _ in range(2):  # warm-up (allocator, kernels, text cache)
+        trainer.train_step(trainer.batch_for_step(trainer.step))
+    data_t, model_t, total_t = [], [], []
+    for _ in range(steps):
+        sync()
+        t0 = time.perf_counter()
+        batch = trainer.batch_for_step(trainer.step)
+        sync()
+        t1 = time.perf_counter()
+        trainer.train_step(batch)
+        sync()
+        t2 = time.perf_counter()
+        data_t.append(t1 - t0)
+        model_t.append(t2 - t1)
+        total_t.append(t2 - t0)
+    B = config.batch_size
+    points = float(np.mean([len(samples[int(i)].points) for i in range(min(len(samples), 16))]))
+    return {
+        "preset": config.preset, "precision": config.precision, "batch": B, "device": str(trainer.device),
+        "threads": torch.get_num_threads(), "points_per_cloud": round(points), "params_M": round(trainer.model.num_parameters() / 1e6, 3),
+        "samples_per_s": B * steps / sum(total_t), "best_step_samples_per_s": B / min(total_t),
+        "data_ms_per_sample": 1000 * sum(data_t) / (B * steps), "model_ms_per_sample": 1000 * sum(model_t) / (B * steps),
+        "step_ms_median": 1000 * statistics.median(total_t), "steps": steps,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="rvt-ros bench train", description=__doc__.split("\n")[0])
+    parser.add_argument("--config", default="cpu", help="cpu | paper | FILE.yaml (as rvt-ros train)")
+    parser.add_argument("--data", nargs="+", help="bags to draw samples from (default: synthetic clouds)")
+    parser.add_argument("--points", type=int, default=30000, help="points per synthetic cloud")
+    parser.add_argument("--steps", type=int, default=8, help="timed steps per row (after 2 warm-up steps)")
+    parser.add_argument("--batch-size", type=int, help="default: the config's")
+    parser.add_argument("--precisions", default=None, help="comma-separated, e.g. bf16,fp32 (default: the config's)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--out", default="bench_output", help="folder for train.json")
+    args = parser.parse_args(argv)
+
+    import dataclasses
+
+    import torch
+
+    from rvt_ros.learning.train import TrainConfig, load_data
+
+    torch.set_num_threads(args.threads)
+    config = TrainConfig.load(args.config)
+    if args.batch_size:
+        config = dataclasses.replace(config, batch_size=args.batch_size)
+    if args.data:
+        ds, tasks, _, _ = load_data(args.data, config, Path(args.out) / "cache")
+        samples, source = ds, f"bags {args.data}"
+    else:
+        samples = synthetic_samples(32, args.points)
+        tasks, source = ["synthetic"] * len(samples), f"synthetic clouds of {args.points} points"
+    rows = []
+    for precision in (args.precisions or config.precision).split(","):
+        c = dataclasses.replace(config, precision=precision)
+        rows.append(run(c, samples, tasks, args.steps, args.device))
+    print_table(f"rvt-ros train step throughput ({source}; augmentation + rendering + LAMB step included)", rows)
+    path = write_json(Path(args.out) / "train.json", "train", rows, data=source, target_samples_per_s=15,
+                      caveat="shared machine: timings are noisy; best_step is the least disturbed step")
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
