@@ -91,3 +91,31 @@ def test_expert_success_rate_over_seeds(name):
     t = tasks.get_task(name)
     ok = sum(run_episode(name, s % t.num_variations(), s).success for s in range(2, 12))
     assert ok >= 9, f"{name}: {ok}/10"
+
+
+def test_articulated_props_publish_their_joints():
+    """Drawers, buttons and taps are joints of their props: the World's snapshot (/sim/object_joints)
+    carries them, they start at 0, and a render mirror takes their positions from a snapshot."""
+    from rvt_ros.sim.world import World, build_scene
+
+    expected = {
+        "open_drawer": {"cabinet/drawer_left", "cabinet/drawer_middle", "cabinet/drawer_right"},
+        "push_buttons": {"button0/plunger", "button1/plunger", "button2/plunger"},
+        "turn_tap": {"tap/left", "tap/right"},
+    }
+    for name, joints in expected.items():
+        w = World(name, 0, 5)
+        mirror_client = pb.connect(pb.DIRECT)
+        try:
+            w.step(24)
+            snap = w.snapshot()
+            assert set(snap.object_joint_names) == joints
+            assert np.allclose(snap.object_joint_position, 0.0, atol=1e-3), "every joint starts closed / at rest"
+            b = w.scene.task.bodies[0]
+            pb.resetJointState(b.body_id, b.joint_indices[0], 0.05, 0.0, physicsClientId=w.client)
+            mirror = build_scene(mirror_client, name, 0, 5, physics=False)
+            mirror.apply(w.snapshot())
+            assert mirror.object_state().joints[b.joints[0]] == pytest.approx(0.05)
+        finally:
+            pb.disconnect(mirror_client)
+            w.close()
