@@ -238,3 +238,33 @@ def test_no_checkpoint_and_no_allow_untrained_is_an_error(launch_node, ros_clien
     s = g.wait_state("error", timeout=STARTUP_S)
     assert "allow_untrained" in s["reason"]
     assert node.alive()
+
+
+@pytest.mark.slow
+def test_untrained_policy_in_the_full_graph(ros_domain, ros_client, tmp_path):
+    """The policy_untrained profile: sim + camera + fusion + executor + policy, real processes."""
+    from rvt_ros.launcher import Launcher
+
+    g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE))
+    execs = Rec(ros_client, String, "/executor/status", STATUS_QOS, lambda m: schemas.parse("executor_status", m.data))
+    overrides = ["camera_node.cameras:=[front, wrist]", "fusion_node.cameras:=[front, wrist]", "camera_node.width:=64", "camera_node.height:=64"]
+    with Launcher("policy_untrained", overrides=overrides, domain_id=ros_domain, log_dir=tmp_path, output="log"):
+        g.wait_state("idle", timeout=STARTUP_S, what="policy_node ready")
+        wait_for(lambda: g.pub_cmd.get_subscription_count() > 0, 30, what="policy_node subscribed")
+        n = len(g.status.all())
+        g.command("stack 2 red blocks")
+        start = g.wait_state("waiting_for_views", n, timeout=60)["settled_stamp"]
+        a = wait_for(lambda: g.actions.last(), 120, what="/rvt/action from live views")
+        schemas.validate("keyframe_action", a)
+        assert a["observation_stamp"] > start and a["step"] == 0
+        # the executor takes it (succeeds or refuses the random pose); the loop follows its result
+        done = wait_for(lambda: next((e for e in execs.all() if e["id"] == a["id"] and e["state"] in ("succeeded", "failed")), None),
+                        120, what="the executor's result")
+        if done["state"] == "succeeded":
+            a2 = wait_for(lambda: next((x for x in g.actions.all() if x["step"] == 1), None), 120, what="the second action")
+            assert a2["observation_stamp"] > done["settled_stamp"]
+            assert g.stop.call(Trigger.Request()).success
+            g.wait_state("stopped", n, timeout=30)
+        else:
+            f = g.wait_state("failed", n, timeout=30)
+            assert f["reason"].startswith("executor failed")

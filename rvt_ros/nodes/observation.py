@@ -99,9 +99,9 @@ class ObservationWaiter:
             if stamp_s > self.after_s:
                 self.after_s = None
                 return True
-            retry = time.perf_counter() - self._last_capture > 0.05
-        if retry:  # a frame set from before settling (the capture raced the executor): ask again
-            self._request_capture()
+        # A frame set from before settling (the capture raced the clock): ask again. Each stale set
+        # asks once, so this ends with the first fresh one.
+        self._request_capture()
         return False
 
     @property

@@ -92,9 +92,16 @@ class PolicyNode(EpisodeNode):
         self.create_subscription(String, "/rvt/virtual_views/config", self.on_views_config, LATCHED, callback_group=self.obs_group)
         self.create_subscription(Image, "/rvt/virtual_views", self.on_views, RELIABLE_SHALLOW, callback_group=self.obs_group)
         if self.agent is not None:
-            self.agent.text_encoder.encode("warm up")  # the first command then costs no model load
+            self._warm_up()
             self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}")
         self.publish_status()
+
+    def _warm_up(self) -> None:
+        """One forward on empty views: the first real decision then pays no lazy initialization."""
+        c = self.agent.model.config
+        views = torch.zeros(c.num_views, c.in_channels, c.image_size, c.image_size)
+        self.agent.act_views(views, "warm up", np.array([1.0, 0.04, 0.04, 1.0], dtype=np.float32))
+        self.agent.last_output = None
 
     @property
     def max_steps(self) -> int:
@@ -167,7 +174,10 @@ class PolicyNode(EpisodeNode):
 
 
 def main(args=None):
-    run(PolicyNode, args)
+    # One executor thread: a decision then never shares the GIL with 240 Hz /clock + /joint_states
+    # callbacks (measured: that contention made inference several times slower); messages wait in
+    # their queues for the ~0.1 s a decision takes.
+    run(PolicyNode, args, threads=1)
 
 
 if __name__ == "__main__":

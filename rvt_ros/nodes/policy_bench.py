@@ -1,0 +1,111 @@
+"""policy_node decision latency in a live graph: settled (or command) -> /rvt/action published.
+
+    python -m rvt_ros.nodes.policy_bench [--samples 6] [--profile policy_untrained] [--json out.json]
+    decision_latency(samples=6) -> list[dict]   (for `rvt-ros bench model`)
+
+Starts the profile (sim_node + camera_node + fusion_node + executor_node + policy_node, untrained
+cpu preset by default) with the Launcher, sends commands, and reads `decision_latency_s` from
+/rvt/status at each action: the wall time from the moment the policy began waiting (the
+executor's settled status, or the command for step 0) to the action published. It includes the
+capture request, rendering the cameras, fusion, the virtual views, transport, inference and
+decoding. The untrained model's random actions often fail in the executor; the loop then ends
+and the next command starts a new one, so every sample is a real wait-decide-publish cycle.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import threading
+import time
+
+STATUS_DEPTH = 200
+
+
+def decision_latency(samples: int = 6, profile: str = "policy_untrained", overrides=(), timeout_s: float = 300.0,
+                     command: str = "stack 2 red blocks") -> list[dict]:
+    """-> one row per action: {"step", "kind" ("after settled" | "after command"), "latency_ms",
+    "decide_ms" (None: not reported), "executor"}."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from rvt_ros import schemas
+    from rvt_ros.launcher import Launcher
+    from rvt_ros.nodes.common import RELIABLE
+
+    launch = Launcher(profile, overrides=overrides, output="log")
+    launch.start()
+    rows: list[dict] = []
+    try:
+        os.environ.update(launch.env)
+        context = rclpy.Context()
+        rclpy.init(args=[], context=context)
+        node = rclpy.create_node(f"rvt_policy_bench_{os.getpid()}", context=context, start_parameter_services=False)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        statuses, lock = [], threading.Lock()
+        qos = QoSProfile(depth=STATUS_DEPTH, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+        def on_status(m):
+            with lock:
+                statuses.append(schemas.parse("policy_status", m.data))
+
+        node.create_subscription(String, "/rvt/status", on_status, qos)
+        pub = node.create_publisher(String, "/rvt/command", RELIABLE)
+        deadline = time.monotonic() + timeout_s
+        seen_actions: set[str] = set()
+
+        def spin_until(pred):
+            while not pred():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"policy_bench: timed out (logs in {launch.log_dir})")
+                executor.spin_once(timeout_sec=0.05)
+
+        spin_until(lambda: any(s["state"] == "idle" for s in statuses) and pub.get_subscription_count() > 0)
+        while len(rows) < samples:
+            n = len(statuses)
+            pub.publish(String(data=command))
+            spin_until(lambda: any(s["state"] in ("succeeded", "failed", "stopped") for s in statuses[n:]))
+            with lock:
+                run = statuses[n:]
+            for s in run:
+                if s["state"] == "executing" and s["action_id"] not in seen_actions and s["decision_latency_s"] is not None:
+                    seen_actions.add(s["action_id"])
+                    rows.append({"step": s["step"], "kind": "after settled" if s["step"] > 0 else "after command",
+                                 "latency_ms": round(s["decision_latency_s"] * 1e3, 1)})
+            end = next(s for s in run if s["state"] in ("succeeded", "failed", "stopped"))
+            if rows:
+                rows[-1]["episode_end"] = f"{end['state']}: {end['reason'][:60]}"
+            time.sleep(1.0)  # let the arm come to rest before the next command
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    finally:
+        launch.stop()
+    for r in rows:
+        r.setdefault("episode_end", "")
+    return rows[:samples]
+
+
+def main(argv=None) -> int:
+    from rvt_ros.report import print_table, write_json
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--samples", type=int, default=6)
+    ap.add_argument("--profile", default="policy_untrained")
+    ap.add_argument("--json", default="")
+    ap.add_argument("overrides", nargs="*", help="NODE.PARAM:=VALUE")
+    a = ap.parse_args(argv)
+    rows = decision_latency(a.samples, a.profile, a.overrides)
+    lat = [r["latency_ms"] for r in rows]
+    print_table("policy_node decision latency (settled/command -> /rvt/action), wall ms", rows)
+    print(f"median {statistics.median(lat):.0f} ms, min {min(lat):.0f} ms, max {max(lat):.0f} ms over {len(lat)} actions")
+    if a.json:
+        write_json(a.json, "policy_decision_latency", rows, median_ms=statistics.median(lat))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
