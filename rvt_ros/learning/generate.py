@@ -1,0 +1,710 @@
+"""`rvt-ros generate`: scripted expert demonstrations as rosbag2 MCAP bags, in one process.
+
+    rvt-ros generate --task stack_blocks --episodes 100 --out bags/train [--variations 0 1] \
+        [--seeds 0 | --seeds 0:200] [--cameras front wrist] [--size 128] [--capture-every K] [--workers W]
+    rvt-ros generate --task all --episodes 100 --seeds 0 --out bags/train     # 100 per registered task
+    rvt-ros generate --task all --episodes 25 --seeds 100000 --out bags/heldout   # a disjoint seed range
+
+Each attempt is one episode of the shared episode logic (rvt_ros.learning.episode.EpisodeRunner
+with ExpertDecider) over the in-process SimEnv (the sim World, its cameras, fusion and the real
+keyframe Executor), stepping physics as fast as it goes. Attempt (task, variation, seed):
+    seeds: consecutive from --seeds START (at most STOP, exclusive, with START:STOP), per task;
+    variation = variations[seed % len(variations)] (default: all of the task's variations).
+An attempt that succeeds becomes one bag folder `<out>/<task>_v<variation>_s<seed>_t<start_stamp>`
+(the live recorder's naming, rvt_ros.data.recording.episode_name). A failed attempt (an executor
+failure, the expert out of keyframes, max_steps, a scene that cannot be built) is counted, its reason
+reported, and nothing is written. Attempts go on with the next seed until --episodes bags exist for
+the task (bags already in --out for a (task, seed) count: a rerun continues), or --max-attempts.
+
+A bag holds what a live recording of the expert_demo graph holds (recorder_node's default topics,
+the same types, QoS and frames): /sim/episode (latched, at the start and again when it succeeded),
+/rvt/command, /rvt/action (one per keyframe, observation_stamp = the frame set it was decided
+from), /executor/status, both controller trajectories, /joint_states + /sim/object_poses +
+/sim/object_joints at every control step (120 Hz, one stamp each, as sim_node), and per camera
+color, depth, camera_info and pose, captured at every keyframe decision and every --capture-every
+control steps (0 = decisions only). So rvt_ros.data.dataset.BagDataset reads generated and
+recorded bags the same way. Compression: MCAP chunk zstd (rvt_ros.data.bag.COMPRESSION).
+
+Outputs besides the bags: a progress bar (tqdm), failure reasons as they happen, and a summary
+(JSON at --report, default <out>/generate_<time>.json): attempts, successes, failures by reason,
+demonstrations per second, MB per demonstration.
+
+Parallel: --workers W runs W processes, each with its own SimEnv; the bags kept are the same as a
+single process would keep (per task, the first --episodes successful seeds in seed order).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import struct
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+#: Keyframes at most per episode (the policy's max_steps).
+MAX_STEPS = 25
+#: Key of the generator's settings in a bag's metadata.yaml custom_data.
+GENERATOR_KEY = "rvt_ros.generate"
+_BAG_NAME = re.compile(r"^(?P<task>.+)_v(?P<variation>\d+)_s(?P<seed>\d+)_t(?P<start>[\d.]+)(_\d+)?$")
+
+
+# ----------------------------------------------------------------------------------------------
+# Fast state messages
+
+
+class StateSerializer:
+    """/joint_states, /sim/object_poses and /sim/object_joints of one SceneState as CDR bytes,
+    byte-identical to rvt_ros.data.messages.write_state's (a test checks), ~30x faster: the layout
+    of these messages only depends on the names and the number of poses, so one template per layout
+    is serialized with rosbags and only the stamp and the numbers are patched in."""
+
+    def __init__(self):
+        self._templates: dict[tuple, tuple] = {}
+
+    @staticmethod
+    def _sentinel(n: int, k: int) -> np.ndarray:
+        # values no real state has, distinct per array and element, so their bytes are found once
+        return 1.0e6 + 1000.0 * k + np.arange(n, dtype=np.float64) + 0.123456789
+
+    def _template(self, kind: str, names: tuple, n: int):
+        key = (kind, names, n)
+        hit = self._templates.get(key)
+        if hit is not None:
+            return hit
+        from rvt_ros.data import messages as M
+        from rvt_ros.data.bag import header, msg, typestore
+
+        stamp_ns = 1_234_567_890_123
+        if kind == "pose_array":
+            values = [self._sentinel(7 * n, 1)]
+            poses = [M.pose(r[:3], r[3:]) for r in values[0].reshape(-1, 7)]
+            m = msg("geometry_msgs/msg/PoseArray", header=header(stamp_ns, M.BASE_FRAME), poses=poses)
+            msgtype = "geometry_msgs/msg/PoseArray"
+        else:
+            values = [self._sentinel(n, k) for k in (1, 2, 3)]
+            m = M.joint_state(stamp_ns, names, *values)
+            msgtype = "sensor_msgs/msg/JointState"
+        raw = bytes(typestore().serialize_cdr(m, msgtype))
+        if raw[:2] != b"\x00\x01" or struct.unpack_from("<iI", raw, 4) != (stamp_ns // 10**9, stamp_ns % 10**9):
+            raise RuntimeError(f"unexpected CDR layout of {msgtype}")
+        offsets = []
+        for v in values:
+            b = v.astype("<f8").tobytes()
+            at = raw.find(b)
+            if n and (at < 0 or raw.find(b, at + 1) >= 0):
+                raise RuntimeError(f"cannot locate the values in the CDR template of {msgtype}")
+            offsets.append(at)
+        hit = self._templates[key] = (raw, offsets)
+        return hit
+
+    def _fill(self, kind: str, names: tuple, t_ns: int, arrays) -> bytes:
+        n = len(arrays[0]) // (7 if kind == "pose_array" else 1)
+        raw, offsets = self._template(kind, tuple(names), n)
+        buf = bytearray(raw)
+        struct.pack_into("<iI", buf, 4, t_ns // 10**9, t_ns % 10**9)
+        for off, a in zip(offsets, arrays):
+            if len(a):
+                buf[off:off + 8 * len(a)] = np.ascontiguousarray(a, dtype="<f8").tobytes()
+        return bytes(buf)
+
+    def serialize(self, snap, t_ns: int | None = None) -> list[tuple[str, bytes]]:
+        """SceneState -> [(topic, cdr)] for the three state topics, stamped t_ns (default: its time)."""
+        t_ns = int(round(snap.time_s * 1e9)) if t_ns is None else int(t_ns)
+        n = len(snap.joint_names)
+        effort = snap.joint_effort if snap.joint_effort is not None and len(snap.joint_effort) == n else np.zeros(n)
+        m = len(snap.object_joint_names)
+        return [
+            ("/joint_states", self._fill("joint_state", snap.joint_names, t_ns, [
+                np.asarray(snap.joint_position, float).reshape(-1), np.asarray(snap.joint_velocity, float).reshape(-1),
+                np.asarray(effort, float).reshape(-1)])),
+            ("/sim/object_poses", self._fill("pose_array", (), t_ns, [np.asarray(snap.object_poses, float).reshape(-1)])),
+            ("/sim/object_joints", self._fill("joint_state", tuple(snap.object_joint_names), t_ns, [
+                np.asarray(snap.object_joint_position, float).reshape(-1), np.asarray(snap.object_joint_velocity, float).reshape(-1),
+                np.zeros(m)])),
+        ]
+
+
+# ----------------------------------------------------------------------------------------------
+# One episode's messages
+
+
+class EpisodeBag:
+    """SimEnvHooks that turn one episode into the messages a live recording has, kept in memory as
+    serialized (CDR) messages until the episode is known to have succeeded; write() makes the bag.
+
+        rec = EpisodeBag(env, cameras)
+        env.hooks = rec.hooks()
+        env.reset(task, variation, seed)        # the first state message writes /sim/episode + /rvt/command
+        ... EpisodeRunner(env, ExpertDecider()).run() ...
+        rec.finish(); rec.write(path)           # or drop `rec` (a failure: nothing is written)
+    """
+
+    def __init__(self, env, cameras, command: str | None = None, states: StateSerializer | None = None):
+        self.env = env
+        self.cameras = list(cameras)
+        self.command = command
+        self.states = states or StateSerializer()
+        self.messages: list[tuple[str, int, bytes]] = []
+        self.episode: dict | None = None
+        self.bytes = 0
+        self.frame_sets = 0
+
+    def hooks(self):
+        from rvt_ros.learning.sim_env import SimEnvHooks
+
+        return SimEnvHooks(state=self.on_state, frames=self.on_frames, arm_goal=self.on_arm_goal, hand_goal=self.on_hand_goal,
+                           status=self.on_status, action=self.on_action)
+
+    # -------------------------------------------------------------------- plumbing
+    def _now_ns(self) -> int:
+        return int(round(self.env.time_s * 1e9))
+
+    def _add(self, topic: str, t_ns: int, raw) -> None:
+        raw = bytes(raw)
+        self.messages.append((topic, int(t_ns), raw))
+        self.bytes += len(raw)
+
+    def _msg(self, topic: str, t_ns: int, message) -> None:
+        from rvt_ros.data.bag import typestore
+
+        self._add(topic, t_ns, typestore().serialize_cdr(message, message.__msgtype__))
+
+    def _json(self, topic: str, t_ns: int, message: dict, schema: str | None = None) -> None:
+        from rvt_ros import schemas
+        from rvt_ros.data import messages as M
+
+        self._msg(topic, t_ns, M.string(schemas.dumps(schema, message) if schema else json.dumps(message)))
+
+    # -------------------------------------------------------------------- hooks
+    def on_state(self, snap) -> None:
+        t_ns = int(round(snap.time_s * 1e9))
+        if self.episode is None:
+            # the first state of a fresh scene: the episode starts (sim_node latches /sim/episode
+            # on a reset, before its first state group), then the command is given
+            self.episode = self.env.episode()
+            self._json("/sim/episode", t_ns, self.episode, schema="sim_episode")
+            from rvt_ros.data import messages as M
+
+            self._msg("/rvt/command", t_ns, M.string(self.command or self.episode["description"]))
+        for topic, raw in self.states.serialize(snap, t_ns):
+            self._add(topic, t_ns, raw)
+
+    def on_frames(self, frames: dict) -> None:
+        from rvt_ros.data import messages as M
+
+        self.frame_sets += 1
+        for name, f in frames.items():
+            stamp = int(round(f.stamp_s * 1e9))
+            frame_id = f"{name}_optical_frame"
+            base = f"/cameras/{name}"
+            h, w = f.depth.shape
+            self._msg(f"{base}/color/image_raw", stamp, M.image(stamp, f.rgb, "rgb8", frame_id))
+            self._msg(f"{base}/depth/image_raw", stamp, M.image(stamp, f.depth, "32FC1", frame_id))
+            self._msg(f"{base}/camera_info", stamp, M.camera_info(stamp, f.K, w, h, frame_id))
+            self._msg(f"{base}/pose", stamp, M.pose_stamped(stamp, f.pose))
+
+    def on_arm_goal(self, goal, now_s: float) -> None:
+        from rvt_ros.data import messages as M
+
+        t_ns = int(round(now_s * 1e9))
+        self._msg(M.ARM_TOPIC, t_ns, M.joint_trajectory(t_ns, goal.joint_names, goal.times_s, goal.positions, goal.velocities,
+                                                        goal.accelerations))
+
+    def on_hand_goal(self, goal, now_s: float) -> None:
+        from rvt_ros.data import messages as M
+
+        t_ns = int(round(now_s * 1e9))
+        self._msg(M.HAND_TOPIC, t_ns, M.joint_trajectory(t_ns, goal.joint_names, goal.times_s, goal.positions))
+
+    def on_status(self, status: dict) -> None:
+        self._json("/executor/status", self._now_ns(), status)
+
+    def on_action(self, action: dict) -> None:
+        self._json("/rvt/action", self._now_ns(), action, schema="keyframe_action")
+
+    # -------------------------------------------------------------------- the end
+    def finish(self) -> None:
+        """The episode ended: /sim/episode again with its success now (sim_node re-latches it when
+        success changes)."""
+        t_ns = self._now_ns()
+        ep = self.env.episode()
+        if self.episode is not None and ep.get("success") != self.episode.get("success"):
+            self._json("/sim/episode", t_ns, ep, schema="sim_episode")
+        self.final_episode = ep
+
+    def write(self, path, compression: str = "storage", custom_data: dict | None = None) -> Path:
+        """Write the bag folder `path` (must not exist); returns it. Writes go to `<path>.partial`
+        first and are renamed when the bag is complete, so a killed run leaves no half bag."""
+        from rvt_ros.data import messages as M
+        from rvt_ros.data.bag import EPISODE_KEY, BagWriter
+
+        path = Path(path)
+        if path.exists():
+            raise FileExistsError(f"{path} exists")
+        tmp = path.parent / f".{path.name}.partial"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        custom = {EPISODE_KEY: json.dumps(self.episode), **(custom_data or {})}
+        bag = BagWriter(tmp, compression, custom_data=custom, flush_interval_s=1e9)
+        try:
+            M.add_standard_topics(bag, self.cameras)
+            for topic, t_ns, raw in self.messages:
+                bag.write(topic, t_ns, raw)
+            bag.close()
+            # the .mcap inside keeps the bag's final name (as rosbag2 names it after the folder)
+            mcap = tmp / f"{tmp.name}.mcap"
+            if mcap.exists():
+                mcap.rename(tmp / f"{path.name}.mcap")
+                meta = tmp / "metadata.yaml"
+                meta.write_text(meta.read_text().replace(f"{tmp.name}.mcap", f"{path.name}.mcap"))
+            tmp.rename(path)
+        except BaseException:
+            bag.abort()
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return path
+
+
+# ----------------------------------------------------------------------------------------------
+# Attempts
+
+
+@dataclass
+class GenerateConfig:
+    """tasks: names; episodes: successful demonstrations wanted per task; out: the bag folder root.
+    variations: None = all of each task's; seed_start / seed_stop (exclusive, None = open): the
+    seed range per task; max_attempts: per task (None: 2 * episodes + 10); cameras, size (px):
+    the camera set and resolution; capture_every: also capture a frame set every K control steps
+    while executing (0: only at decisions); compression: rvt_ros.data.bag.COMPRESSION; workers:
+    processes; action_timeout_s: sim time an action may take (SimEnvConfig)."""
+
+    tasks: list
+    episodes: int
+    out: str
+    variations: list | None = None
+    seed_start: int = 0
+    seed_stop: int | None = None
+    max_attempts: int | None = None
+    cameras: tuple = ("front", "left_shoulder", "right_shoulder", "wrist")
+    size: int = 128
+    capture_every: int = 0
+    compression: str = "storage"
+    workers: int = 1
+    action_timeout_s: float = 30.0
+
+    def attempts_limit(self) -> int:
+        return int(self.max_attempts) if self.max_attempts is not None else 2 * int(self.episodes) + 10
+
+    def variations_of(self, task: str) -> list[int]:
+        from rvt_ros.sim import tasks
+
+        n = tasks.get_task(task).num_variations()
+        return list(range(n)) if not self.variations else [int(v) for v in self.variations]
+
+    def variation_for(self, task: str, seed: int) -> int:
+        vs = self.variations_of(task)
+        return vs[seed % len(vs)]
+
+    def env_config(self):
+        from rvt_ros.learning.sim_env import SimEnvConfig
+
+        return SimEnvConfig(cameras=tuple(self.cameras), width=int(self.size), height=int(self.size),
+                            frame_every_steps=int(self.capture_every), action_timeout_s=float(self.action_timeout_s))
+
+
+@dataclass
+class Attempt:
+    """One episode: ok; reason (why it failed / ended); bag (the folder written, or None);
+    keyframes; sim_s (sim time), wall_s; bag_mb (the folder's size); frame_sets captured."""
+
+    task: str
+    variation: int
+    seed: int
+    ok: bool
+    reason: str = ""
+    bag: str | None = None
+    keyframes: int = 0
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+    bag_mb: float = 0.0
+    frame_sets: int = 0
+    failures: list = field(default_factory=list)
+
+
+def folder_mb(path) -> float:
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file()) / 1e6
+
+
+def failure_kind(reason: str) -> str:
+    """A short category of a failure reason (numbers and ids blanked), for the summary's counts."""
+    text = re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
+    text = re.sub(r"\s+", " ", text).strip()
+    return text[:90] or "unknown"
+
+
+def existing_bags(out, task: str) -> dict[int, Path]:
+    """{seed: bag folder} of the complete bags of `task` directly in `out` (by the bag naming)."""
+    found = {}
+    out = Path(out)
+    if not out.is_dir():
+        return found
+    for d in out.iterdir():
+        m = _BAG_NAME.match(d.name)
+        if m and m["task"] == task and d.is_dir() and (d / "metadata.yaml").exists():
+            found.setdefault(int(m["seed"]), d)
+    return found
+
+
+def make_env(config: GenerateConfig):
+    from rvt_ros.learning.sim_env import SimEnv
+
+    env = SimEnv(config.tasks[0], config.variation_for(config.tasks[0], config.seed_start), config.seed_start, config.env_config())
+    env.executor.warm_up()
+    return env
+
+
+def run_attempt(env, config: GenerateConfig, task: str, seed: int, states: StateSerializer | None = None,
+                write: bool = True) -> Attempt:
+    """One expert episode of (task, variation_for(seed), seed) in `env` (a SimEnv, reset here);
+    on success its bag is written into config.out (with write)."""
+    from rvt_ros.data.recording import episode_name
+    from rvt_ros.learning.episode import EpisodeRunner, ExpertDecider
+
+    wall0 = time.perf_counter()
+    variation = config.variation_for(task, seed)
+    att = Attempt(task, variation, seed, False)
+    rec = EpisodeBag(env, config.cameras, states=states)
+    env.hooks = rec.hooks()
+    try:
+        try:
+            env.reset(task, variation, seed)
+        except ValueError as e:  # an impossible scene (seed, variation)
+            att.reason = f"scene: {e}"
+            return att
+        t0 = env.time_s
+        result = EpisodeRunner(env, ExpertDecider(), max_steps=MAX_STEPS).run()
+        att.keyframes = len(result.steps)
+        att.sim_s = env.time_s - t0
+        att.frame_sets = rec.frame_sets
+        att.failures = [f"step {s.step} {s.action.get('name', '')}: {s.result.get('state')}: {s.result.get('reason', '')}"
+                        for s in result.steps if s.result is not None and s.result.get("state") != "succeeded"]
+        if env.rejected:
+            att.failures += [f"controller rejected: {r}" for r in env.rejected]
+        if not result.success:
+            att.reason = result.reason or result.outcome
+            return att
+        rec.finish()
+        att.ok = True
+        att.reason = result.reason
+        if write:
+            settings = {k: v for k, v in asdict(config).items() if k not in ("tasks", "out", "workers")}
+            path = rec.write(Path(config.out) / episode_name(rec.episode), config.compression,
+                             {GENERATOR_KEY: json.dumps(settings)})
+            att.bag = str(path)
+            att.bag_mb = folder_mb(path)
+        return att
+    except Exception as e:  # noqa: BLE001 - one broken attempt is a counted failure, never the end of the run
+        att.ok, att.reason = False, f"error: {type(e).__name__}: {e}"
+        return att
+    finally:
+        from rvt_ros.learning.sim_env import SimEnvHooks
+
+        env.hooks = SimEnvHooks()
+        att.wall_s = time.perf_counter() - wall0
+
+
+# ----------------------------------------------------------------------------------------------
+# Worker processes
+
+_WORKER: dict = {}
+
+
+def _worker_init(config_dict: dict) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    config = GenerateConfig(**config_dict)
+    _WORKER.update(config=config, env=make_env(config), states=StateSerializer())
+
+
+def _worker_attempt(task: str, seed: int) -> Attempt:
+    return run_attempt(_WORKER["env"], _WORKER["config"], task, seed, _WORKER["states"])
+
+
+# ----------------------------------------------------------------------------------------------
+# A run
+
+
+@dataclass
+class TaskProgress:
+    task: str
+    wanted: int
+    next_seed: int
+    attempts: int = 0
+    in_flight: int = 0
+    kept: dict = field(default_factory=dict)  # seed -> Attempt (or the existing bag's path) kept
+    existing: int = 0
+
+    def needs(self) -> int:
+        return self.wanted - len(self.kept)
+
+
+def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
+    """Run the attempts of `config` (see the module docstring) -> the summary dict (also the JSON report)."""
+    from rvt_ros.sim import tasks as task_registry
+
+    for t in config.tasks:
+        task_registry.get_task(t)
+        for v in config.variations_of(t):
+            task_registry.get_task(t).check_variation(v)
+    if config.seed_start < 0 or (config.seed_stop is not None and config.seed_stop <= config.seed_start):
+        raise ValueError(f"bad seed range {config.seed_start}:{config.seed_stop}")
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    limit = config.attempts_limit()
+    states = {}
+    for t in config.tasks:
+        st = TaskProgress(t, int(config.episodes), int(config.seed_start))
+        have = existing_bags(out, t)
+        for seed in sorted(have):
+            if seed >= config.seed_start and (config.seed_stop is None or seed < config.seed_stop) and len(st.kept) < st.wanted:
+                st.kept[seed] = str(have[seed])
+        st.existing = len(st.kept)
+        states[t] = st
+    attempts: list[Attempt] = []
+    wall0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(s.wanted for s in states.values()), initial=sum(len(s.kept) for s in states.values()),
+                   desc="demonstrations", unit="demo", dynamic_ncols=True, file=sys.stderr)
+    say = (bar.write if bar is not None else log)
+
+    def next_job(st: TaskProgress):
+        """The next (task, seed) to try for st, or None (enough in flight or kept, or out of seeds/attempts)."""
+        while st.needs() - st.in_flight > 0 and st.attempts < limit:
+            seed = st.next_seed
+            if config.seed_stop is not None and seed >= config.seed_stop:
+                return None
+            st.next_seed += 1
+            if seed in st.kept:
+                continue
+            st.attempts += 1
+            st.in_flight += 1
+            return (st.task, seed)
+        return None
+
+    def record(att: Attempt) -> None:
+        st = states[att.task]
+        st.in_flight -= 1
+        attempts.append(att)
+        if att.ok:
+            st.kept[att.seed] = att
+            # in parallel a later seed can finish first: keep the first `wanted` successful seeds
+            while len(st.kept) > st.wanted:
+                drop = max(st.kept)
+                extra = st.kept.pop(drop)
+                if isinstance(extra, Attempt) and extra.bag:
+                    shutil.rmtree(extra.bag, ignore_errors=True)
+                    extra.bag = None
+                    extra.reason = "surplus (a parallel worker finished an earlier seed)"
+            if bar is not None and att.seed in st.kept:
+                bar.update(1)
+        else:
+            say(f"{att.task} seed {att.seed} (variation {att.variation}): FAILED: {att.reason}"
+                + (f" [{'; '.join(att.failures[:3])}]" if att.failures else ""))
+        if bar is not None:
+            n_fail = sum(not a.ok for a in attempts)
+            bar.set_postfix(failed=n_fail, task=att.task)
+
+    jobs = [(t, st) for t, st in states.items()]
+    if config.workers <= 1:
+        env = make_env(config)
+        serializer = StateSerializer()
+        try:
+            for t, st in jobs:
+                while True:
+                    job = next_job(st)
+                    if job is None:
+                        break
+                    record(run_attempt(env, config, job[0], job[1], serializer))
+        finally:
+            env.close()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        cfg = asdict(config)
+        with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                                 initargs=(cfg,)) as pool:
+            pending = set()
+
+            def fill():
+                for t, st in jobs:
+                    while len(pending) < config.workers:
+                        job = next_job(st)
+                        if job is None:
+                            break
+                        pending.add(pool.submit(_worker_attempt, *job))
+                    if len(pending) >= config.workers:
+                        return
+
+            fill()
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    pending.discard(f)
+                    record(f.result())
+                fill()
+    wall = time.perf_counter() - wall0
+    if bar is not None:
+        bar.close()
+    return summarize(config, states, attempts, wall)
+
+
+def summarize(config: GenerateConfig, states: dict, attempts: list[Attempt], wall_s: float) -> dict:
+    ok = [a for a in attempts if a.ok and a.bag]
+    failed = [a for a in attempts if not a.ok]
+    kinds: dict[str, int] = {}
+    for a in failed:
+        k = failure_kind(a.reason)
+        kinds[k] = kinds.get(k, 0) + 1
+    rows = []
+    for t, st in states.items():
+        mine = [a for a in attempts if a.task == t]
+        good = [a for a in mine if a.ok and a.bag]
+        seeds = [a.seed for a in mine]
+        rows.append({
+            "task": t,
+            "wanted": st.wanted,
+            "bags": len(st.kept),
+            "existing": st.existing,
+            "written": len(good),
+            "attempts": len(mine),
+            "failed": sum(not a.ok for a in mine),
+            "seeds": [min(seeds), max(seeds)] if seeds else [],
+            "mean_keyframes": float(np.mean([a.keyframes for a in good])) if good else None,
+            "mean_sim_s": float(np.mean([a.sim_s for a in good])) if good else None,
+            "mb_per_demo": float(np.mean([a.bag_mb for a in good])) if good else None,
+            "wall_s_per_attempt": float(np.mean([a.wall_s for a in mine])) if mine else None,
+        })
+    total_mb = float(sum(a.bag_mb for a in ok))
+    return {
+        "command": "rvt-ros generate",
+        "config": asdict(config),
+        "tasks": rows,
+        "attempts": len(attempts),
+        "written": len(ok),
+        "failed": len(failed),
+        "failures_by_reason": dict(sorted(kinds.items(), key=lambda kv: -kv[1])),
+        "failed_attempts": [{"task": a.task, "variation": a.variation, "seed": a.seed, "reason": a.reason, "failures": a.failures}
+                            for a in failed],
+        "complete": all(st.needs() <= 0 for st in states.values()),
+        "wall_s": wall_s,
+        "demos_per_s": len(ok) / wall_s if wall_s > 0 else None,
+        "s_per_demo": wall_s / len(ok) if ok else None,
+        "mb_per_demo": total_mb / len(ok) if ok else None,
+        "total_mb": total_mb,
+        "bags": sorted(a.bag for a in ok),
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+
+
+def parse_seeds(text: str) -> tuple[int, int | None]:
+    """'START' or 'START:STOP' (STOP exclusive) -> (start, stop or None)."""
+    parts = str(text).split(":")
+    try:
+        if len(parts) == 1:
+            return int(parts[0]), None
+        if len(parts) == 2:
+            return int(parts[0]), (int(parts[1]) if parts[1] else None)
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"--seeds must be START or START:STOP, got {text!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from rvt_ros.data.bag import COMPRESSION
+    from rvt_ros.sim.camera import CAMERA_NAMES
+
+    p = argparse.ArgumentParser(prog="rvt-ros generate", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", nargs="+", required=True, help="task name(s), or 'all' (every registered task)")
+    p.add_argument("--episodes", type=int, required=True, help="successful demonstrations per task")
+    p.add_argument("--out", required=True, help="folder of bag folders (created)")
+    p.add_argument("--variations", type=int, nargs="+", help="variations to use (default: all; variation = list[seed %% len])")
+    p.add_argument("--seeds", type=parse_seeds, default=(0, None), metavar="START[:STOP]",
+                   help="seed range per task (default 0, open); keep training and evaluation ranges disjoint")
+    p.add_argument("--max-attempts", type=int, help="attempts per task at most (default 2 * episodes + 10)")
+    p.add_argument("--cameras", nargs="+", default=list(CAMERA_NAMES), help=f"camera subset of {' '.join(CAMERA_NAMES)}")
+    p.add_argument("--size", type=int, default=128, help="camera width = height, px (default 128, as in the paper)")
+    p.add_argument("--capture-every", type=int, default=0, metavar="K",
+                   help="also capture a frame set every K control steps (120 Hz) while executing; 0 = at decisions only")
+    p.add_argument("--compression", default="storage", choices=sorted(COMPRESSION))
+    p.add_argument("--workers", type=int, default=1, help="processes, each with its own simulator (default 1)")
+    p.add_argument("--report", help="summary JSON path (default <out>/generate_<time>.json)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rvt_ros.sim import tasks as task_registry
+    from rvt_ros.sim.camera import CAMERA_NAMES
+
+    p = build_parser()
+    a = p.parse_args(argv)
+    names = list(task_registry.task_names()) if a.task == ["all"] else list(a.task)
+    try:
+        for n in names:
+            task_registry.get_task(n)
+            for v in a.variations or ():
+                task_registry.get_task(n).check_variation(v)
+    except ValueError as e:
+        p.error(str(e))
+    bad = [c for c in a.cameras if c not in CAMERA_NAMES]
+    if bad:
+        p.error(f"unknown camera(s) {bad}; choose from {list(CAMERA_NAMES)}")
+    if a.episodes < 1 or a.size < 8 or a.capture_every < 0 or a.workers < 1:
+        p.error("--episodes and --workers must be >= 1, --size >= 8, --capture-every >= 0")
+    start, stop = a.seeds
+    if start < 0 or (stop is not None and stop <= start):
+        p.error(f"bad --seeds range {start}:{stop}")
+    config = GenerateConfig(tasks=names, episodes=a.episodes, out=a.out, variations=a.variations, seed_start=start, seed_stop=stop,
+                            max_attempts=a.max_attempts, cameras=tuple(a.cameras), size=a.size, capture_every=a.capture_every,
+                            compression=a.compression, workers=a.workers)
+    summary = generate(config, log=lambda m: print(m, flush=True), progress=not a.no_progress)
+    from rvt_ros.report import print_table
+
+    print_table(f"rvt-ros generate into {a.out}", [{k: v for k, v in r.items() if k != "seeds"} | {"seeds": "..".join(map(str, r["seeds"]))}
+                                                   for r in summary["tasks"]])
+    fmt = lambda v, f: (f % v) if v is not None else "-"  # noqa: E731
+    print(f"{summary['written']} bags written, {summary['failed']} of {summary['attempts']} attempts failed; "
+          f"{fmt(summary['s_per_demo'], '%.2f')} s per demonstration ({fmt(summary['demos_per_s'], '%.3f')} /s), "
+          f"{fmt(summary['mb_per_demo'], '%.2f')} MB per demonstration, {summary['wall_s']:.1f} s in all")
+    for reason, n in summary["failures_by_reason"].items():
+        print(f"  {n} x {reason}")
+    report = Path(a.report) if a.report else Path(a.out) / f"generate_{time.strftime('%Y%m%dT%H%M%S')}_{os.getpid()}.json"
+    report.parent.mkdir(parents=True, exist_ok=True)
+    summary["command"] = " ".join(["rvt-ros generate", *(argv if argv is not None else sys.argv[1:])])
+    report.write_text(json.dumps(summary, indent=2, default=str))
+    print(f"summary: {report}")
+    if not summary["complete"]:
+        print("rvt-ros generate: not every task got its demonstrations (see the failures above; more --max-attempts or seeds?)",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
