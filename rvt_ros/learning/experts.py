@@ -114,8 +114,9 @@ def run_episode(task: str, variation: int, seed: int, replay_seed: int | None = 
 
 
 def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, log=print, cameras=None,
-          size: int | None = None) -> list[dict]:
-    """Rows {task, variations, episodes, expert_success, replay_success, ...} over `seeds` seeds each."""
+          size: int | None = None, baseline_every: int = 1) -> list[dict]:
+    """Rows {task, variations, episodes, expert_success, replay_success, ...} over `seeds` seeds each;
+    the baseline runs on every `baseline_every`-th of them (replay_episodes says how many)."""
     from rvt_ros.sim import tasks
 
     env = make_env(task_names[0], 0, first_seed, cameras, size)
@@ -123,7 +124,7 @@ def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, lo
     rows = []
     for name in task_names:
         n_var = tasks.get_task(name).num_variations()
-        ok = ok_base = failed = 0
+        ok = ok_base = n_base = failed = 0
         keyframes, wall = [], 0.0
         failures = []
         for s in range(first_seed, first_seed + seeds):
@@ -135,11 +136,12 @@ def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, lo
             if not r.success:
                 failures.append({"seed": r.seed, "variation": r.variation, "reason": r.reason, "failures": r.failures})
             msg = f"{name} seed {s} var {r.variation}: expert {'ok' if r.success else 'FAIL'}"
-            if baseline:
+            if baseline and (s - first_seed) % max(1, baseline_every) == 0:
                 # Another seed of the same variation: its layout differs, its goal does not.
                 other = s + n_var * (1 + (s * 7919) % 5)
                 b = run_episode(name, s % n_var, s, replay_seed=other, env=env)
                 ok_base += b.success
+                n_base += 1
                 msg += f", replay {'ok' if b.success else 'fail'}"
             log(f"{msg} ({r.keyframes} keyframes, {r.failed_actions} failed actions, {r.wall_s:.1f} s)"
                 + ("" if r.success else f" {r.reason} {r.failures}"))
@@ -148,7 +150,8 @@ def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, lo
             "variations": n_var,
             "episodes": seeds,
             "expert_success": ok / seeds,
-            "replay_success": (ok_base / seeds) if baseline else None,
+            "replay_success": (ok_base / n_base) if n_base else None,
+            "replay_episodes": n_base,
             "mean_keyframes": float(np.mean(keyframes)),
             "failed_actions": failed,
             "wall_s_per_episode": wall / seeds,
@@ -167,6 +170,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=50, help="episodes per task (variation = seed %% variations)")
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--no-baseline", action="store_true", help="skip the replay baseline")
+    p.add_argument("--baseline-every", type=int, default=1, help="run the baseline on every N-th seed only")
     p.add_argument("--cameras", nargs="*", default=None, help="camera subset (default: SimEnvConfig's)")
     p.add_argument("--size", type=int, default=None, help="camera width = height, px (default: SimEnvConfig's)")
     p.add_argument("--out", default="experts.json", help="JSON output path")
@@ -175,7 +179,7 @@ def main(argv=None) -> int:
     for n in names:
         tasks.get_task(n)  # unknown names fail before any work
     rows = table(names, a.seeds, a.first_seed, baseline=not a.no_baseline, log=lambda m: print(m, flush=True),
-                 cameras=a.cameras, size=a.size)
+                 cameras=a.cameras, size=a.size, baseline_every=a.baseline_every)
     shown = [{k: v for k, v in r.items() if k != "failed_seeds"} for r in rows]
     print_table(f"Scripted experts through the executor ({a.seeds} seeds per task)", shown)
     write_json(a.out, "experts", rows, command=" ".join(["rvt-ros bench experts", *(argv if argv is not None else sys.argv[1:])]))
