@@ -86,6 +86,8 @@ class SlideBlockToTarget(Task):
             t = np.clip(np.dot(p - block_xy, seg) / np.dot(seg, seg), -0.5, 1.0)
             if (np.linalg.norm(p - (block_xy + t * seg)) > 0.14 and np.linalg.norm(p - other) > 0.12):
                 break
+        else:
+            raise RuntimeError("slide_block_to_target: no room for the distractor block")
         c = away[rng.integers(len(away))]
         bodies.append(Body("distractor", "block", box(client, [h, h, h], [*p, h], rng.uniform(-np.pi / 4, np.pi / 4),
                                                       rgb=COLORS[c], mass_kg=0.1),

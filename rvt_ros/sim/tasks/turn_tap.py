@@ -101,6 +101,8 @@ class TurnTap(Task):
                 continue
             if np.linalg.norm(xy - tap_xy) > tap_r + 0.05 / np.sqrt(2) + 0.06:
                 break
+        else:
+            raise RuntimeError("turn_tap: no room for the distractor")
         body, joints = build_tap(client, tap_xy, np.radians(rng.uniform(-BASE_YAW_DEG, BASE_YAW_DEG)))
         c = COLOR_NAMES[rng.integers(len(COLOR_NAMES))]
         block = box(client, [0.025] * 3, [*xy, 0.025], rng.uniform(-np.pi / 4, np.pi / 4), rgb=COLORS[c], mass_kg=0.1)
