@@ -1,25 +1,70 @@
-"""`rvt-ros demo` (what `make demo` runs) launches the graph and writes a real contact sheet."""
+"""`rvt-ros demo` (what `make demo` runs): the sim_demo graph as real processes, one language
+command, pictures and a summary. No trained checkpoint ships yet, so these run --allow-untrained:
+the episode is expected to fail, and the test checks that the failure is reported with its reason
+and that every picture is still written."""
 import json
 import subprocess
 import sys
 
 import numpy as np
+import pytest
 from PIL import Image
 
 
-def test_demo_writes_contact_sheet_of_one_frame_set(ros_env, tmp_path):
-    out = tmp_path / "demo"
-    result = subprocess.run(
-        [sys.executable, "-m", "rvt_ros.cli", "demo", "--out", str(out), "--seed", "3"],
-        env=ros_env, capture_output=True, text=True, timeout=240,
+def run_demo(ros_env, out, *extra, timeout=900):
+    return subprocess.run(
+        [sys.executable, "-m", "rvt_ros.cli", "demo", "--out", str(out), *extra],
+        env=ros_env, capture_output=True, text=True, timeout=timeout,
     )
-    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_demo_without_a_checkpoint_refuses_unless_allowed(ros_env, tmp_path):
+    result = run_demo(ros_env, tmp_path / "demo", "--checkpoint", str(tmp_path / "nothing"), timeout=120)
+    assert result.returncode == 2
+    assert "no config.json" in result.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_demo_untrained_writes_pictures_summary_and_the_reason(ros_env, tmp_path):
+    out = tmp_path / "demo"
+    result = run_demo(ros_env, out, "--allow-untrained", "--seed", "3")
+    log = result.stdout + result.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["episode"]["task"] == "stack_blocks" and summary["episode"]["seed"] == 3
-    assert set(summary["cameras"]) == {"front", "left_shoulder", "right_shoulder", "wrist"}
-    for cam in summary["cameras"].values():
-        assert cam["shape"] == [128, 128, 3]
-        assert cam["valid_depth_fraction"] > 0.5  # the table fills most of every view
+    assert "UNTRAINED" in result.stdout, log
+    assert summary["untrained"] and summary["checkpoint"] == "untrained"
+    assert summary["task"] == "push_buttons" and summary["seed"] == 3 and summary["command"] == "push the red button"
+    # the exit code follows the episode; a failure names its reason
+    assert result.returncode == (0 if summary["success"] else 1), log
+    if not summary["success"]:
+        assert summary["reason"] and summary["reason"] in result.stdout
+        assert summary["state"] in ("failed", "stopped")
+    # at least one decision, with its latency, views, heatmaps and the projected keyframe
+    assert summary["actions"] >= 1 and len(summary["decision_latency_s"]) == summary["actions"]
+    assert all(v is None or v > 0 for v in summary["decision_latency_s"])
+    first = summary["step_details"][0]
+    assert first["views"] and first["heatmaps"] and len(first["keyframe_px"]) == 5
+    png = np.asarray(Image.open(first["png"]))
+    assert png.shape[0] > 300 and png.shape[1] > 1000 and png[..., :3].std() > 20
+    gif = Image.open(out / "episode.gif")
+    assert gif.n_frames >= 2 and gif.size == (256, 256)
     sheet = np.asarray(Image.open(out / "frame_set.png"))
-    assert sheet.shape[0] > 400 and sheet.shape[1] > 1000
-    assert sheet[..., :3].std() > 20  # a picture, not a blank page
+    assert sheet.shape[1] > 1000 and sheet[..., :3].std() > 20
+    assert summary["node_deaths"] == {} and all(v == 0 for v in summary["restarts"].values())
+
+
+@pytest.mark.slow
+def test_killing_the_policy_mid_episode_holds_the_arm_and_reports_why(ros_env, tmp_path):
+    out = tmp_path / "demo"
+    result = run_demo(ros_env, out, "--allow-untrained", "--kill", "policy_node", "--kill-when", "running")
+    log = result.stdout + result.stderr
+    assert result.returncode == 1, log
+    summary = json.loads((out / "summary.json").read_text())
+    assert "policy_node" in summary["node_deaths"] and summary["node_deaths"]["policy_node"][-1] == -9, summary
+    # the launcher respawned it, and the new policy came up ready
+    assert summary["restarts"]["policy_node"] == 1
+    assert "respawned it and it is ready for a new command" in summary["reason"], log
+    # the executor held still: no action after the death, the arm at rest
+    assert summary["actions_after_node_death"] == 0
+    assert summary["arm_speed_after_node_death_rad_s"] is not None and summary["arm_speed_after_node_death_rad_s"] < 1e-3
+    assert "died" in result.stdout and summary["reason"] in result.stdout

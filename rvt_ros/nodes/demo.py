@@ -1,58 +1,213 @@
-"""`make demo` / `rvt-ros demo`: launch the simulated graph, capture one frame set from every camera
-and write a contact sheet of the RGB and depth images (plus summary.json) under --out.
+"""`make demo` / `rvt-ros demo`: the whole ROS stack on one language command, with pictures.
 
-The ROS side is a plain client: it waits for the cameras, calls /cameras/capture and keeps the
-images whose stamp is the one the capture answered, so the sheet shows one consistent frame set.
+Launches the `sim_demo` profile (sim_node, camera_node, fusion_node, policy_node, executor_node as
+separate processes), waits until the policy is ready, sends the task's language command on
+/rvt/command, waits for the episode's end on /rvt/status (succeeded | failed | stopped | error),
+stops the graph and writes under --out:
+- episode.gif: the front camera over the episode (sim time, 5 Hz);
+- step_NN.png per keyframe: the 5 virtual views the policy decided from, its translation heatmaps
+  (/rvt/heatmaps) over them, and the predicted keyframe (/rvt/action position) projected into each
+  view (a cross);
+- frame_set.png: one frame set from every camera (RGB and depth), as the cameras deliver it;
+- summary.json: success, reason, steps, the decision latency per step (wall s from the arm settling
+  to the action, /rvt/status decision_latency_s), the actions, node restarts and the files.
+Exit code 0 when the task succeeded; otherwise 1 with the reason printed (the episode failed, a
+node died, the graph did not come up), 2 for a usage error.
+
+Defaults: task push_buttons, variation 0 ("push the red button"), seed 0; --task/--variation/--seed
+pick another scene, --command sends another text than the scene's description. The checkpoint is
+--checkpoint DIR, else the shipped one (checkpoints/sim_demo, else the first checkpoints/*/ with a
+config.json, looked up in the working directory and beside the package). Without one the demo
+refuses to run unless --allow-untrained: then it runs a random cpu-preset model and says so; that
+model will not succeed, so the exit code is 1 with reason "...".
+
+--kill NODE (fault injection, for checking the safety behaviour): SIGKILL that node of the graph
+right after the first action (--kill-when action) or as soon as the episode runs (running); the
+profile respawns it; the demo reports the death as the episode's end (the respawned policy does not
+resume a half-done command: it cannot know what the arm did meanwhile), with whether the arm held
+still and whether any action came after the death.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import signal
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from rvt_ros.launcher import Launcher
+from rvt_ros.launcher import Launcher, NodeSpec, Profile
 from rvt_ros.rosenv import node_env
 
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
+DEFAULT_TASK, DEFAULT_VARIATION = "push_buttons", 0
+PROFILE = "sim_demo"
+FINAL = ("succeeded", "failed", "stopped", "error")
+_VIEW_NAMES = ("top", "front", "back", "left", "right")
 
 
-class FrameSetClient:
-    """Collects color + depth images per camera, keyed by stamp (ns)."""
+def find_checkpoint() -> Path | None:
+    """The shipped checkpoint: checkpoints/sim_demo, else the first checkpoints/*/config.json,
+    in the working directory, then beside the package (a source checkout)."""
+    roots = [Path.cwd() / "checkpoints", Path(__file__).resolve().parents[2] / "checkpoints"]
+    for root in roots:
+        if (root / "sim_demo" / "config.json").is_file():
+            return root / "sim_demo"
+        if root.is_dir():
+            found = sorted(p.parent for p in root.glob("*/config.json"))
+            if found:
+                return found[0]
+    return None
 
-    def __init__(self, node, cameras):
-        from sensor_msgs.msg import Image
 
-        from rvt_ros.nodes.common import RELIABLE_SHALLOW
+def _stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
-        self.frames: dict[int, dict] = {}
+
+class DemoClient:
+    """The demo's rclpy node (own context, spun in a thread): everything it needs from the graph."""
+
+    def __init__(self, domain_id: int, cameras=CAMERAS):
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+        from sensor_msgs.msg import Image, JointState
+        from std_msgs.msg import String
+
+        from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW
+
+        os.environ.update(node_env(domain_id))
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("rvt_demo", context=self.context)
         self.lock = threading.Lock()
-        for name in cameras:
+        self.cameras = tuple(cameras)
+        self.episode: dict | None = None
+        self.statuses: list[tuple[float, dict]] = []  # (wall, /rvt/status)
+        self.executor_status: dict | None = None
+        self.actions: list[tuple[float, dict]] = []  # (wall, /rvt/action)
+        self.views: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S, 3) uint8 RGB, the newest 64
+        self.heatmaps: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S)
+        self.views_config: dict | None = None
+        self.front: list[tuple[float, np.ndarray]] = []  # (stamp s, rgb) for the GIF
+        self.frame_set: tuple[int, dict] | None = None  # the first complete frame set
+        self._partial: dict[int, dict] = {}
+        self.joints: list[tuple[float, np.ndarray]] = []  # (wall, arm q), ~20 Hz
+        s = self.node.create_subscription
+        s(String, "/sim/episode", self._on_episode, LATCHED)
+        s(String, "/rvt/status", self._on_status, LATCHED)
+        s(String, "/executor/status", self._on_executor, LATCHED)
+        s(String, "/rvt/action", self._on_action, RELIABLE)
+        s(String, "/rvt/virtual_views/config", self._on_views_config, LATCHED)
+        s(Image, "/rvt/virtual_views", self._on_views, RELIABLE_SHALLOW)
+        s(Image, "/rvt/heatmaps", self._on_heatmaps, RELIABLE_SHALLOW)
+        s(JointState, "/joint_states", self._on_joints, RELIABLE)
+        for name in self.cameras:
             for kind in ("color", "depth"):
-                node.create_subscription(
-                    Image, f"/cameras/{name}/{kind}/image_raw",
-                    lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW,
-                )
+                s(Image, f"/cameras/{name}/{kind}/image_raw", lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
+        self.pub_command = self.node.create_publisher(String, "/rvt/command", RELIABLE)
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.thread.join(timeout=5.0)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+    # ---- callbacks --------------------------------------------------------------------------
+    def _on_episode(self, msg) -> None:
+        with self.lock:
+            self.episode = json.loads(msg.data)
+
+    def _on_status(self, msg) -> None:
+        with self.lock:
+            self.statuses.append((time.monotonic(), json.loads(msg.data)))
+
+    def _on_executor(self, msg) -> None:
+        with self.lock:
+            self.executor_status = json.loads(msg.data)
+
+    def _on_action(self, msg) -> None:
+        with self.lock:
+            self.actions.append((time.monotonic(), json.loads(msg.data)))
+
+    def _on_views_config(self, msg) -> None:
+        with self.lock:
+            self.views_config = json.loads(msg.data)
+
+    def _on_views(self, msg) -> None:
+        from rvt_ros.nodes.common import image_to_numpy
+
+        # Only the RGB channels, as uint8: a decision takes seconds, so the views it was decided
+        # from must still be here when its heatmaps arrive (64 frame sets: ~13 s at 5 Hz).
+        rgb = (np.clip(image_to_numpy(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
+        with self.lock:
+            self.views[_stamp_ns(msg.header.stamp)] = rgb
+            while len(self.views) > 64:
+                self.views.pop(min(self.views))
+
+    def _on_heatmaps(self, msg) -> None:
+        from rvt_ros.nodes.common import image_to_numpy
+
+        with self.lock:
+            self.heatmaps[_stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
+
+    def _on_joints(self, msg) -> None:
+        from rvt_ros.control import franka
+
+        now = time.monotonic()
+        with self.lock:
+            if self.joints and now - self.joints[-1][0] < 0.05:
+                return
+            d = dict(zip(msg.name, msg.position))
+            try:
+                self.joints.append((now, np.array([d[j] for j in franka.ARM_JOINTS])))
+            except KeyError:
+                return
 
     def _on_image(self, camera: str, kind: str, msg) -> None:
         from rvt_ros.nodes.common import image_to_numpy
 
-        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        key = _stamp_ns(msg.header.stamp)
         with self.lock:
-            self.frames.setdefault(key, {})[(camera, kind)] = image_to_numpy(msg)
+            if camera == "front" and kind == "color":
+                self.front.append((key * 1e-9, image_to_numpy(msg)))
+            if self.frame_set is not None:
+                return
+            got = self._partial.setdefault(key, {})
+            got[(camera, kind)] = image_to_numpy(msg)
+            if len(got) == 2 * len(self.cameras):
+                self.frame_set = (key, got)
+                self._partial.clear()
+            while len(self._partial) > 16:
+                self._partial.pop(min(self._partial))
 
-    def frame_set(self, stamp_ns: int, cameras) -> dict | None:
+    # ---- queries ----------------------------------------------------------------------------
+    def last_status(self) -> dict | None:
         with self.lock:
-            got = self.frames.get(stamp_ns, {})
-            if all((c, k) in got for c in cameras for k in ("color", "depth")):
-                return dict(got)
-        return None
+            return self.statuses[-1][1] if self.statuses else None
+
+    def arm_speed(self, window_s: float = 1.0) -> float | None:
+        """Max |dq|/dt (rad/s) over the last window_s of /joint_states (None without samples)."""
+        with self.lock:
+            samples = list(self.joints)
+        if len(samples) < 2:
+            return None
+        t_end = samples[-1][0]
+        recent = [s for s in samples if s[0] >= t_end - window_s]
+        if len(recent) < 2:
+            recent = samples[-2:]
+        return float(max(np.abs(b[1] - a[1]).max() / max(b[0] - a[0], 1e-6) for a, b in zip(recent, recent[1:])))
 
 
+# -------------------------------------------------------------------------------------- pictures
 def contact_sheet(frames: dict, cameras, path: Path, title: str) -> None:
     """2 x len(cameras) grid: RGB on top, depth (metres, NaN grey) below."""
     import matplotlib
@@ -77,80 +232,353 @@ def contact_sheet(frames: dict, cameras, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def capture_frame_set(domain_id: int, cameras, timeout_s: float) -> tuple[int, dict, dict]:
-    """Wait for the graph, trigger /cameras/capture, return (stamp ns, frames, episode dict)."""
-    import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+def step_figure(views: np.ndarray, heatmaps: np.ndarray | None, uv: np.ndarray | None, path: Path, title: str) -> None:
+    """views (5S, S, 3) uint8 RGB of the stacked views; heatmaps (5S, S) in [0, 1] or None; uv (5, 2) pixel
+    (col, row) of the predicted keyframe per view or None. Row 1: RGB + keyframe; row 2: heatmap
+    over the RGB + keyframe."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    S = views.shape[1]
+    V = views.shape[0] // S
+    fig, axes = plt.subplots(2, V, figsize=(2.6 * V, 5.6), squeeze=False)
+    for v in range(V):
+        rgb = views[v * S:(v + 1) * S, :, :3].astype(np.float32) / 255.0
+        axes[0, v].imshow(rgb)
+        axes[0, v].set_title(_VIEW_NAMES[v] if v < len(_VIEW_NAMES) else f"view {v}")
+        axes[1, v].imshow(rgb.mean(-1), cmap="gray", vmin=0, vmax=1)
+        if heatmaps is not None:
+            axes[1, v].imshow(heatmaps[v * S:(v + 1) * S], cmap="inferno", alpha=0.65, vmin=0, vmax=1)
+        for ax in axes[:, v]:
+            if uv is not None and np.all(np.isfinite(uv[v])):
+                ax.plot(uv[v, 0], uv[v, 1], marker="x", color="cyan", markersize=10, mew=2.5)
+            ax.set_xlim(-0.5, S - 0.5), ax.set_ylim(S - 0.5, -0.5)
+            ax.set_xticks([]), ax.set_yticks([])
+    axes[1, 0].set_ylabel("heatmap" if heatmaps is not None else "no heatmap received")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_gif(frames: list[tuple[float, np.ndarray]], path: Path, max_frames: int = 600) -> int:
+    """Front-camera frames (stamp s, rgb) in stamp order -> an animated GIF at their sim rate."""
+    import imageio.v2 as imageio
+
+    frames = sorted({round(t, 6): f for t, f in frames}.items())
+    if not frames:
+        return 0
+    step = max(1, len(frames) // max_frames)
+    frames = frames[::step]
+    dt = np.median(np.diff([t for t, _ in frames])) if len(frames) > 1 else 0.2
+    imageio.mimsave(path, [_captioned(f, f"t = {t:.1f} s") for t, f in frames], duration=float(dt) * step, loop=0)
+    return len(frames)
+
+
+def _captioned(rgb: np.ndarray, text: str) -> np.ndarray:
+    """The frame at twice its size with the sim time written in (GIF writers also merge identical
+    frames, which would hide a still arm's time passing)."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.kron(rgb, np.ones((2, 2, 1), dtype=np.uint8)))
+    draw = ImageDraw.Draw(img)
+    draw.rectangle((0, 0, 8 * len(text) + 6, 14), fill=(0, 0, 0))
+    draw.text((3, 2), text, fill=(255, 255, 255))
+    return np.asarray(img)
+
+
+# -------------------------------------------------------------------------------------- the run
+def build_profile(args, checkpoint: Path | None) -> tuple[Profile, list[str]]:
+    profile = Profile.load(PROFILE)
+    overrides = [f"sim_node.task:={args.task}", f"sim_node.variation:={args.variation}", f"sim_node.seed:={args.seed}"]
+    if checkpoint is not None:
+        overrides += [f"policy_node.checkpoint:={checkpoint}", f"fusion_node.checkpoint:={checkpoint}"]
+    else:
+        from rvt_ros.policy.mvt import MVTConfig
+
+        overrides += ["policy_node.allow_untrained:=true", f"fusion_node.image_size:={MVTConfig.preset('cpu').image_size}"]
+    if args.record:
+        profile.nodes.append(NodeSpec("recorder_node", parameters={"out_dir": str(Path(args.record).resolve())}))
+    return profile, overrides + list(args.set or [])
+
+
+class Outcome:
+    def __init__(self):
+        self.state = "not started"
+        self.reason = ""
+        self.died: dict[str, list[int]] = {}
+        self.arm_speed_after_s: float | None = None
+        self.actions_after_death = 0
+
+
+def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcome, str]:
+    """Wait for the graph, send the command, wait for the end. Returns (outcome, command)."""
+    out = Outcome()
+    deadline = time.monotonic() + args.startup_timeout
+    base_restarts = {n: launch.restarts(n) for n in launch.nodes}
+
+    def dead() -> str | None:
+        for n in launch.nodes:
+            if launch.restarts(n) > base_restarts[n] or (launch.exit_codes(n) and not launch.alive(n)):
+                codes = launch.exit_codes(n)
+                out.died[n] = codes
+                return f"node {n} died (exit code {codes[-1] if codes else '?'})"
+        return None
+
+    # 1. the graph comes up: the scene, the executor, the views config, a policy ready for commands
+    while True:
+        st = client.last_status()
+        if st is not None and st["state"] == "error":
+            out.state, out.reason = "error", f"policy_node cannot act: {st['reason']}"
+            return out, ""
+        with client.lock:
+            ready = client.episode is not None and client.executor_status is not None and client.views_config is not None
+        if ready and st is not None and st["state"] == "idle" and client.pub_command.get_subscription_count() > 0:
+            break
+        problem = dead()
+        if problem:
+            out.state, out.reason = "error", f"{problem} while the graph came up; see {launch.log_dir}"
+            return out, ""
+        if time.monotonic() > deadline:
+            missing = [w for w, ok in (("/sim/episode", client.episode), ("/executor/status", client.executor_status),
+                                        ("/rvt/virtual_views/config", client.views_config), ("/rvt/status idle", st and st["state"] == "idle")) if not ok]
+            out.state, out.reason = "error", f"the graph did not come up within {args.startup_timeout:.0f} s (missing {', '.join(missing)}); see {launch.log_dir}"
+            return out, ""
+        time.sleep(0.2)
+
     from std_msgs.msg import String
-    from std_srvs.srv import Trigger
 
-    from rvt_ros.nodes.common import LATCHED
+    command = args.command or client.episode["description"]
+    n_status = len(client.statuses)
+    say(f"command {command!r} (task {client.episode['task']} v{client.episode['variation']} seed {client.episode['seed']})")
+    client.pub_command.publish(String(data=command))
 
-    os.environ.update(node_env(domain_id))
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("rvt_demo", context=context)
-    executor = MultiThreadedExecutor(num_threads=2, context=context)
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    try:
-        episode: dict = {}
-        node.create_subscription(String, "/sim/episode", lambda m: episode.update(json.loads(m.data)), LATCHED)
-        client = FrameSetClient(node, cameras)
-        capture = node.create_client(Trigger, "/cameras/capture")
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if episode and capture.service_is_ready():
-                answer = capture.call(Trigger.Request(), timeout_sec=10.0)  # noqa: F841 - blocking call
-                if answer is not None and answer.success:
-                    stamp_ns = int(round(float(answer.message) * 1e9))
-                    while time.monotonic() < deadline:
-                        frames = client.frame_set(stamp_ns, cameras)
-                        if frames is not None:
-                            return stamp_ns, frames, episode
-                        time.sleep(0.05)
-            time.sleep(0.2)
-        raise TimeoutError(f"no complete frame set from {list(cameras)} within {timeout_s:.0f} s")
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+    # 2. the episode
+    deadline = time.monotonic() + args.timeout
+    killed_at = None
+    started = False
+    last_said = None
+    while True:
+        with client.lock:
+            new = [s for _, s in client.statuses[n_status:]]
+            n_actions = len(client.actions)
+        for s in new:
+            if s.get("command") == command and s["state"] not in ("idle", "error"):
+                started = True
+            if started and s["state"] in FINAL:
+                out.state, out.reason = s["state"], s["reason"]
+            elif s["state"] == "idle" and s.get("reason", "").startswith("rejected command") and command in s["reason"]:
+                out.state, out.reason = "error", s["reason"]
+            if (s["state"], s["step"]) != last_said and s["state"] in ("executing", "succeeded", "failed", "stopped"):
+                last_said = (s["state"], s["step"])
+                lat = s.get("decision_latency_s")
+                say(f"step {s['step']}: {s['state']}" + (f" ({s['reason']})" if s["reason"] else "")
+                    + (f", decided in {lat:.2f} s" if lat is not None and s["state"] == "executing" else ""))
+        n_status += len(new)
+        if out.state in FINAL:
+            break
+        if args.kill and killed_at is None and (n_actions > 0 if args.kill_when == "action" else started):
+            pid = launch.pid(args.kill)
+            if pid is not None:
+                say(f"fault injection: SIGKILL {args.kill} (pid {pid}) " + ("after the first action" if args.kill_when == "action" else "while the episode runs"))
+                os.kill(pid, signal.SIGKILL)
+                killed_at = time.monotonic()
+        problem = dead()
+        if problem:
+            died_at = time.monotonic()
+            with client.lock:
+                actions_at_death = len(client.actions)
+            respawned = ready = False
+            name = next(iter(out.died))
+            n_seen = len(client.statuses)
+            while time.monotonic() < died_at + args.respawn_timeout:  # see the node come back
+                respawned = respawned or (launch.alive(name) and launch.restarts(name) > base_restarts[name])
+                with client.lock:
+                    ready = any(s["state"] == "idle" for _, s in client.statuses[n_seen:])
+                if respawned and (name != "policy_node" or ready):
+                    break
+                time.sleep(0.2)
+            time.sleep(args.hold_check_s)  # the executor finishes what it had, then must hold still
+            with client.lock:
+                out.actions_after_death = len(client.actions) - actions_at_death
+            out.arm_speed_after_s = client.arm_speed(1.0)
+            out.state = "failed"
+            out.reason = (f"{problem} at step {len(client.actions)} of the episode; "
+                          + ("the launcher respawned it" if respawned else "it was not respawned")
+                          + (" and it is ready for a new command" if name == "policy_node" and ready else "")
+                          + f"; no new action after its death: {out.actions_after_death == 0}"
+                          + (f"; arm speed {out.arm_speed_after_s:.4f} rad/s {args.hold_check_s:.0f} s later" if out.arm_speed_after_s is not None else "")
+                          + "; the episode was abandoned (the respawned policy does not resume a command)")
+            break
+        if time.monotonic() > deadline:
+            out.state, out.reason = "failed", f"no end of the episode within {args.timeout:.0f} s (wall)"
+            break
+        time.sleep(0.1)
+    time.sleep(2.0)  # the last frames and heatmaps in flight, and the end state in the GIF
+    return out, command
+
+
+def write_outputs(client: DemoClient, out_dir: Path, outcome: Outcome, command: str, meta: dict) -> dict:
+    import torch
+
+    from rvt_ros.perception.render import OrthoRenderer
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {}
+    with client.lock:
+        episode = dict(client.episode or {})
+        statuses = [s for _, s in client.statuses]
+        actions = [a for _, a in client.actions if a.get("command") == command]
+        views, heatmaps = dict(client.views), dict(client.heatmaps)
+        frame_set, front, config = client.frame_set, list(client.front), client.views_config
+    if frame_set is not None:
+        stamp_ns, frames = frame_set
+        path = out_dir / "frame_set.png"
+        contact_sheet(frames, client.cameras, path,
+                      f"{episode.get('task')} v{episode.get('variation')} seed {episode.get('seed')}: \"{episode.get('description')}\" at t={stamp_ns * 1e-9:.3f} s")
+        files["frame_set"] = str(path)
+    if front:
+        path = out_dir / "episode.gif"
+        ours = [s["stamp"] for s in statuses if s.get("command") == command]
+        t0 = min(ours) - 2.0 if ours else -np.inf  # from just before the command
+        write_gif([f for f in front if f[0] >= t0], path)
+        files["episode_gif"] = str(path)
+    renderer = OrthoRenderer.from_config(config) if config else None
+    latency = {}
+    for s in statuses:
+        if s.get("action_id") and s.get("decision_latency_s") is not None:
+            latency.setdefault(s["action_id"], s["decision_latency_s"])
+    steps = []
+    for k, a in enumerate(actions):
+        key = int(round((a.get("observation_stamp") or 0.0) * 1e9))
+        v = views.get(key)
+        h = heatmaps.get(key)
+        if v is None and views:  # missed that frame set: the nearest one, said so in the summary
+            near = min(views, key=lambda t: abs(t - key))
+            if abs(near - key) < 0.5e9:
+                v = views[near]
+                entry_note = f"views of {near * 1e-9:.3f} s (the decision's frame set was not received)"
+            else:
+                entry_note = ""
+        else:
+            entry_note = ""
+        entry = {"step": a["step"], "id": a["id"], "observation_stamp": a.get("observation_stamp"), "position": a["position"],
+                 "quaternion": a["quaternion"], "gripper_open": a["gripper_open"], "ignore_collisions": a.get("ignore_collisions"),
+                 "decision_latency_s": latency.get(a["id"]), "heatmaps": h is not None, "views": v is not None}
+        if entry_note:
+            entry["note"] = entry_note
+        if v is not None:
+            uv = None
+            if renderer is not None:
+                uv_t, _ = renderer.project(torch.tensor([a["position"]], dtype=torch.float32))
+                uv = uv_t[:, 0].numpy()
+                entry["keyframe_px"] = uv.round(2).tolist()
+            if h is not None:
+                S = v.shape[1]
+                peaks = [np.unravel_index(int(np.argmax(h[i * S:(i + 1) * S])), (S, S))[::-1] for i in range(v.shape[0] // S)]
+                entry["heatmap_peak_px"] = [[int(c), int(r)] for c, r in peaks]
+            path = out_dir / f"step_{k:02d}.png"
+            g = "open" if a["gripper_open"] else "close"
+            step_figure(v, h, uv, path, f"step {a['step']}: \"{command}\" -> ({', '.join(f'{x:.3f}' for x in a['position'])}) m, gripper {g}"
+                        + (f", decided in {entry['decision_latency_s']:.2f} s" if entry["decision_latency_s"] is not None else ""))
+            entry["png"] = str(path)
+        steps.append(entry)
+    files["steps"] = [s["png"] for s in steps if "png" in s]
+    final_step = next((s["step"] for s in reversed(statuses) if s.get("command") == command), 0)
+    summary = {
+        "success": outcome.state == "succeeded",
+        "state": outcome.state,
+        "reason": outcome.reason,
+        "command": command,
+        "task": episode.get("task"), "variation": episode.get("variation"), "seed": episode.get("seed"),
+        "steps": final_step,
+        "actions": len(actions),
+        "decision_latency_s": [s["decision_latency_s"] for s in steps],
+        "step_details": steps,
+        "node_deaths": outcome.died,
+        "actions_after_node_death": outcome.actions_after_death if outcome.died else None,
+        "arm_speed_after_node_death_rad_s": outcome.arm_speed_after_s,
+        "files": files,
+        **meta,
+    }
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="rvt-ros demo", description=__doc__)
-    parser.add_argument("--out", default="demo_output", help="output folder")
-    parser.add_argument("--task", default="stack_blocks")
-    parser.add_argument("--variation", type=int, default=0)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the frame set")
+    parser = argparse.ArgumentParser(prog="rvt-ros demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
+    parser.add_argument("--task", default=DEFAULT_TASK, help=f"task (default {DEFAULT_TASK})")
+    parser.add_argument("--variation", type=int, default=DEFAULT_VARIATION, help=f"variation (default {DEFAULT_VARIATION})")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    parser.add_argument("--command", default="", help="language command (default: the scene's description)")
+    parser.add_argument("--checkpoint", default="", help="checkpoint directory (default: the shipped one)")
+    parser.add_argument("--allow-untrained", action="store_true", help="run a random model when there is no checkpoint")
+    parser.add_argument("--timeout", type=float, default=900.0, help="wall s for the episode (default 900)")
+    parser.add_argument("--startup-timeout", type=float, default=240.0, help="wall s for the graph to come up (default 240)")
+    parser.add_argument("--record", default="", help="also record the run into bags under this folder (recorder_node)")
+    parser.add_argument("--set", action="append", metavar="NODE.PARAM:=VALUE", help="extra parameter override (repeatable)")
+    parser.add_argument("--kill", default="", metavar="NODE", help="fault injection: SIGKILL NODE during the episode")
+    parser.add_argument("--kill-when", choices=("action", "running"), default="action",
+                        help="with --kill: right after the first action (default), or as soon as the episode runs")
+    parser.add_argument("--respawn-timeout", type=float, default=180.0, help=argparse.SUPPRESS)
+    parser.add_argument("--hold-check-s", type=float, default=5.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    overrides = [f"sim_node.task:={args.task}", f"sim_node.variation:={args.variation}", f"sim_node.seed:={args.seed}"]
-    with Launcher("sim_cameras", overrides, output="log") as launch:
-        print(f"demo: graph on ROS_DOMAIN_ID={launch.domain_id}, logs in {launch.log_dir}")
+
+    def say(text: str) -> None:
+        print(f"demo: {text}", flush=True)
+
+    if args.checkpoint:
+        checkpoint = Path(args.checkpoint).resolve()
+        if not (checkpoint / "config.json").is_file():
+            say(f"FAILED: --checkpoint {args.checkpoint}: no config.json there")
+            return 2
+    else:
+        checkpoint = find_checkpoint()
+    if checkpoint is None and not args.allow_untrained:
+        say("FAILED: no checkpoint: pass --checkpoint DIR (a trained model, `rvt-ros train`), "
+            "or --allow-untrained to run the graph with a random model")
+        return 2
+    if checkpoint is None:
+        say("*** NO TRAINED CHECKPOINT: running an UNTRAINED (random) model. The graph, the pictures and the "
+            "summary are real, but the episode will NOT succeed. ***")
+    else:
+        say(f"checkpoint {checkpoint}")
+    profile, overrides = build_profile(args, checkpoint)
+    if args.kill and args.kill not in [n.name for n in profile.nodes]:
+        say(f"FAILED: --kill {args.kill}: not a node of {PROFILE} ({', '.join(n.name for n in profile.nodes)})")
+        return 2
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.monotonic()
+    client = None
+    with Launcher(profile, overrides, output="log") as launch:
+        say(f"graph on ROS_DOMAIN_ID={launch.domain_id}, logs in {launch.log_dir}")
         try:
-            stamp_ns, frames, episode = capture_frame_set(launch.domain_id, CAMERAS, args.timeout)
-        except TimeoutError as e:
-            print(f"demo: FAILED: {e}")
-            return 1
-    sheet = out / "frame_set.png"
-    title = f"{episode.get('task')} v{episode.get('variation')} seed {episode.get('seed')}: \"{episode.get('description')}\" at t={stamp_ns * 1e-9:.3f} s"
-    contact_sheet(frames, CAMERAS, sheet, title)
-    summary = {
-        "stamp": stamp_ns * 1e-9,
-        "episode": episode,
-        "cameras": {
-            c: {"valid_depth_fraction": float(np.isfinite(frames[(c, "depth")]).mean()),
-                "shape": list(frames[(c, "color")].shape)} for c in CAMERAS
-        },
-        "contact_sheet": str(sheet),
-    }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"demo: wrote {sheet} and {out / 'summary.json'}")
-    return 0
+            client = DemoClient(launch.domain_id)
+            outcome, command = run_episode(launch, client, args, say)
+            restarts = {n: launch.restarts(n) for n in launch.nodes}
+        except BaseException:
+            if client is not None:
+                client.close()
+            raise
+        say("stopping the graph")
+    client.close()
+    meta = {"checkpoint": str(checkpoint) if checkpoint else "untrained", "untrained": checkpoint is None,
+            "profile": PROFILE, "overrides": overrides, "restarts": restarts, "log_dir": str(launch.log_dir),
+            "wall_s": round(time.monotonic() - t_start, 1)}
+    if checkpoint is None and outcome.state != "succeeded":
+        outcome.reason += " (an untrained model: not expected to succeed)"
+    summary = write_outputs(client, out_dir, outcome, command, meta)
+    say(f"wrote {out_dir}/summary.json, {len(summary['files'].get('steps', []))} step picture(s)"
+        + (", episode.gif" if "episode_gif" in summary["files"] else "") + (", frame_set.png" if "frame_set" in summary["files"] else ""))
+    if summary["success"]:
+        say(f"SUCCEEDED in {summary['steps']} step(s): {outcome.reason}")
+        return 0
+    say(f"FAILED ({outcome.state}): {outcome.reason}")
+    return 1
 
 
 if __name__ == "__main__":
