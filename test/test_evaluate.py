@@ -1,0 +1,112 @@
+"""`rvt-ros eval` in process: an untrained checkpoint through EpisodeRunner over SimEnv, the table /
+JSON / bar chart with the expert and replay baselines, training-seed overlap refused, the curve."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rvt_ros.learning import evaluate as E
+
+CAMERAS = ["front"]
+
+
+def make_checkpoint(path: Path, training: dict | None = None, cameras=CAMERAS) -> Path:
+    from rvt_ros.policy.agent import Agent
+    from rvt_ros.policy.checkpoint import save_checkpoint
+
+    agent = Agent.untrained("cpu", seed=0)
+    return save_checkpoint(path, agent.model, agent.checkpoint_config(cameras=list(cameras), preset="cpu", training=training or {}))
+
+
+def make_episode_bag(root: Path, task: str, variation: int, seed: int) -> Path:
+    """A real (tiny) bag folder that records one training episode, as generate / the recorder name it."""
+    from rvt_ros.data import messages as M
+    from rvt_ros.data.bag import EPISODE_KEY, BagWriter
+
+    ep = {"task": task, "variation": variation, "seed": seed, "description": "x", "bodies": [], "success": True, "stamp": 1.0,
+          "start_stamp": 0.0}
+    path = root / f"{task}_v{variation}_s{seed}_t0.000"
+    with BagWriter(path, custom_data={EPISODE_KEY: json.dumps(ep)}) as bag:
+        M.add_standard_topics(bag)
+        M.write_json(bag, "/sim/episode", ep, 1)
+    return path
+
+
+@pytest.fixture(scope="module")
+def trained_on(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ckpt")
+    bags = root / "bags"
+    make_episode_bag(bags, "stack_blocks", 0, 3)
+    make_episode_bag(bags, "stack_blocks", 1, 4)
+    ckpt = make_checkpoint(root / "checkpoint", {"step": 10, "samples_seen": 80, "data": {"data": [str(bags)]}})
+    return ckpt, bags
+
+
+def test_training_seeds_come_from_the_training_bags(trained_on):
+    ckpt, bags = trained_on
+    config = json.loads((ckpt / "config.json").read_text())
+    seeds, source = E.training_seeds(config)
+    assert seeds == {("stack_blocks", 3), ("stack_blocks", 4)} and "training bags" in source
+    assert E.training_seeds({"training": {"data": {"episodes": [{"task": "open_drawer", "variation": 0, "seed": 7}]}}})[0] == {("open_drawer", 7)}
+    assert E.training_seeds({"training": {}})[0] is None
+
+
+def test_overlapping_seeds_are_refused(trained_on, tmp_path, capsys):
+    ckpt, _ = trained_on
+    rc = E.main(["--checkpoint", str(ckpt), "--tasks", "stack_blocks", "--episodes", "3", "--seeds", "2", "--out", str(tmp_path / "e"),
+                 "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "overlap the training seeds" in err and "('stack_blocks', 3)" in err and "('stack_blocks', 4)" in err
+    assert not (tmp_path / "e" / "eval.json").exists()
+
+
+def test_untrained_checkpoint_writes_the_table_json_and_chart(trained_on, tmp_path):
+    ckpt, _ = trained_on
+    out = tmp_path / "eval"
+    rc = E.main(["--checkpoint", str(ckpt), "--tasks", "stack_blocks", "--variations", "0", "--episodes", "1", "--seeds", "1000",
+                 "--max-steps", "2", "--camera-size", "64", "--out", str(out), "--threads", "1", "--no-progress"])
+    assert rc == 0
+    s = json.loads((out / "eval.json").read_text())
+    assert s["seed_check"].startswith("disjoint from 2 training")
+    (ep,) = s["episodes"]
+    assert (ep["task"], ep["variation"], ep["seed"], ep["mode"]) == ("stack_blocks", 0, 1000, "inprocess")
+    assert 1 <= ep["steps"] <= 2 and ep["first_action"] is not None and len(ep["first_action"]["position"]) == 3
+    assert ep["command"] == "stack 2 red blocks" and isinstance(ep["success"], bool)
+    row = s["rows"][0]
+    assert row["task"] == "stack_blocks" and row["episodes"] == 1 and row["success"] == float(ep["success"])
+    assert row["expert"] == 1.0 and row["replay"] in (0.0, 1.0) and row["std"] == 0.0  # the expert solves seed 1000
+    md = (out / "eval.md").read_text()
+    assert "| stack_blocks | 1 |" in md and "expert" in md and "replay baseline" in md
+    png = (out / "eval.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    cached = json.loads((out / "baselines.json").read_text())
+    assert list(cached["episodes"]) == [json.dumps(["stack_blocks", 0, 1000])]
+
+
+def test_std_over_seed_groups_and_repeats():
+    cfg = E.EvalConfig(checkpoint=None, tasks=["a", "b"], episodes=4, groups=2)
+    recs = [{"task": t, "variation": 0, "seed": s, "repeat": 0, "success": ok, "steps": 1}
+            for t, s, ok in [("a", 0, True), ("a", 1, True), ("a", 2, False), ("a", 3, False),
+                             ("b", 0, True), ("b", 1, True), ("b", 2, True), ("b", 3, True)]]
+    rows = E.task_rows(recs, None, cfg)
+    assert [r["task"] for r in rows] == ["a", "b", "mean"]
+    assert rows[0]["success"] == 0.5 and rows[0]["std"] == pytest.approx(0.5)  # groups {1, 1} and {0, 0}
+    assert rows[1]["std"] == 0.0 and rows[2]["success"] == 0.75 and rows[2]["std"] == pytest.approx(0.25)
+    rep = E.EvalConfig(checkpoint=None, tasks=["stack_blocks"], episodes=2, repeats=2, seed_start=10, variations=[0])
+    assert [(s, r) for _, _, s, r in rep.scenes()] == [(10, 0), (11, 0), (12, 1), (13, 1)]
+
+
+def test_curve_over_intermediate_checkpoints(tmp_path):
+    run = tmp_path / "run"
+    for step in (5, 10):
+        make_checkpoint(run / "checkpoints" / f"step_{step:07d}", {"step": step, "samples_seen": 8 * step})
+    out = tmp_path / "curve"
+    rc = E.main(["--curve", str(run), "--tasks", "stack_blocks", "--variations", "0", "--episodes", "1", "--seeds", "2000",
+                 "--max-steps", "1", "--camera-size", "48", "--baselines", "none", "--out", str(out), "--threads", "1", "--no-progress"])
+    assert rc == 0
+    c = json.loads((out / "curve.json").read_text())
+    assert [p["samples_seen"] for p in c["points"]] == [40, 80] and all(p["success"] in (0.0, 1.0) for p in c["points"])
+    assert (out / "curve.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "step_0000005" / "eval.json").exists() and (out / "step_0000010" / "eval.md").exists()
