@@ -147,7 +147,9 @@ class ExpertDecider:
 @dataclass
 class StepRecord:
     """One step: the observation stamp (s), the /rvt/action dict, the executor's final status dict
-    (None if it never finished), decision latency (wall s: proprio + decide + message), success after it."""
+    (None if it never finished), decision latency (wall s: proprio + decide + message), success after it.
+    observe_s: wall s to make the observation (in-process: render the cameras + fuse), None if unknown;
+    observe_s + decision_latency_s is the in-process "settled -> action" time."""
 
     step: int
     observation_stamp: float
@@ -155,6 +157,7 @@ class StepRecord:
     result: dict | None = None
     decision_latency_s: float = 0.0
     success: bool | None = None
+    observe_s: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -339,10 +342,13 @@ class EpisodeRunner:
             if self.should_stop():
                 loop.stop("stop requested", env.time_s)
                 break
+            t0 = time.perf_counter()
             obs = env.observe(loop.observation_after)
+            observe_s = time.perf_counter() - t0
             action = loop.decide(obs, env.time_s)
             if action is None:
                 break
+            loop.records[-1].observe_s = observe_s
             result = env.execute(action)
             loop.executed(result, env.time_s, env.success())
             if self.on_step is not None:
