@@ -1,0 +1,171 @@
+"""The real-robot path through real processes, with the sim standing in for the hardware:
+- a camera stream as a real RGB-D driver sends it (16UC1 mm depth, depth stamped later than colour,
+  camera_info with every frame) plus camera_pose_node's static extrinsic fuses through
+  fusion_node;
+- executor dry_run end to end: actions are planned and the path published, nothing moves; the
+  episode ends on /rvt/stop."""
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+from conftest import wait_for
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import Marker
+
+from rvt_ros import schemas
+from rvt_ros.control import franka
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.perception import Workspace, depth_to_points
+from rvt_ros.perception.calibration import matrix_pose, sim_calibration
+
+STARTUP_S = 120.0
+HISTORY = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+JITTER_S = 0.013  # the depth image is stamped this much after its colour image
+
+
+class Rec:
+    def __init__(self, node, typ, topic, qos, parse=None):
+        self.msgs, self.lock, self.parse = [], threading.Lock(), parse
+        self.sub = node.create_subscription(typ, topic, self._cb, qos)
+
+    def _cb(self, m):
+        with self.lock:
+            self.msgs.append(self.parse(m) if self.parse else m)
+
+    def all(self):
+        with self.lock:
+            return list(self.msgs)
+
+
+def cloud_xyz(msg: PointCloud2) -> np.ndarray:
+    fields = {f.name: f.offset for f in msg.fields}
+    raw = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(-1, msg.point_step)
+    return np.stack([raw[:, fields[k]:fields[k] + 4].copy().view("<f4")[:, 0] for k in "xyz"], axis=1)
+
+
+class RealDriver:
+    """Re-publishes the sim's front camera as a real driver would, under camera name `name`:
+    rgb8 colour at the frame stamp, 16UC1 millimetre depth (0 = no return) stamped JITTER_S later,
+    camera_info with every colour image."""
+
+    def __init__(self, node, name="realcam", source="front"):
+        base = f"/cameras/{name}"
+        self.color = node.create_publisher(Image, f"{base}/color/image_raw", RELIABLE_SHALLOW)
+        self.depth = node.create_publisher(Image, f"{base}/depth/image_raw", RELIABLE_SHALLOW)
+        # Latched: fusion_node subscribes camera_info transient-local, which a volatile publisher
+        # (most drivers) does not match (reported; until fixed, relay camera_info latched).
+        self.info = node.create_publisher(CameraInfo, f"{base}/camera_info", LATCHED)
+        self.lock = threading.Lock()
+        self.K = None
+        self.sent_color: list[float] = []
+        self.depth_m: dict[float, np.ndarray] = {}
+        node.create_subscription(CameraInfo, f"/cameras/{source}/camera_info", self._on_info, LATCHED)
+        node.create_subscription(Image, f"/cameras/{source}/color/image_raw", self._on_color, RELIABLE_SHALLOW)
+        node.create_subscription(Image, f"/cameras/{source}/depth/image_raw", self._on_depth, RELIABLE_SHALLOW)
+
+    def _on_info(self, msg):
+        self.K = msg
+
+    def _on_color(self, msg):
+        if self.K is None:
+            return
+        info = CameraInfo()
+        info.header = msg.header
+        info.height, info.width, info.k, info.d, info.distortion_model = self.K.height, self.K.width, self.K.k, self.K.d, self.K.distortion_model
+        self.info.publish(info)
+        msg.header.frame_id = "realcam_optical_frame"
+        self.color.publish(msg)
+        with self.lock:
+            self.sent_color.append(stamp_to_sec(msg.header.stamp))
+
+    def _on_depth(self, msg):
+        depth = image_to_numpy(msg)
+        mm = np.where(np.isfinite(depth), np.round(depth * 1000.0), 0).astype(np.uint16)
+        stamp = stamp_to_sec(msg.header.stamp)
+        with self.lock:
+            self.depth_m[round(stamp, 6)] = depth
+        self.depth.publish(numpy_to_image(mm, "16UC1", sec_to_stamp(stamp + JITTER_S), "realcam_optical_frame"))
+
+
+def test_16uc1_depth_with_unequal_stamps_and_a_static_extrinsic_fuses(launch_node, ros_client):
+    t, q = matrix_pose(sim_calibration(["front"])["front"].matrix)
+    launch_node("sim_node", use_sim_time=False)
+    launch_node("camera_node", use_sim_time=True, cameras="[front]", rate_hz=5.0)
+    launch_node("camera_pose_node", use_sim_time=True, camera="realcam", parent="panda_link0",
+                translation="[" + ",".join(f"{v:.9f}" for v in t) + "]", rotation_xyzw="[" + ",".join(f"{v:.9f}" for v in q) + "]")
+    fusion = launch_node("fusion_node", use_sim_time=True, cameras="[realcam]", slop_s=0.03, image_size=64)
+    driver = RealDriver(ros_client)
+    points = Rec(ros_client, PointCloud2, "/rvt/points", RELIABLE_SHALLOW)
+    status = Rec(ros_client, String, "/fusion/status", HISTORY, lambda m: json.loads(m.data))
+    wait_for(lambda: len(points.all()) >= 3, STARTUP_S, what="fused clouds from the 16UC1 stream")
+    cloud = points.all()[-1]
+    stamp = stamp_to_sec(cloud.header.stamp)
+    # the frame set is stamped with its oldest image: the colour image, not the later depth
+    with driver.lock:
+        assert any(abs(stamp - s) < 1e-6 for s in driver.sent_color), (stamp, driver.sent_color[-3:])
+        depth_m = driver.depth_m[round(stamp, 6)]
+    xyz = cloud_xyz(cloud)
+    assert len(xyz) > 1000 and np.all(np.isfinite(xyz))
+    # millimetre depth through the sim front camera's extrinsic: the table top (z = 0) comes out flat
+    table = np.abs(xyz[:, 2]) < 0.01
+    assert table.mean() > 0.3 and np.abs(xyz[table, 2]).mean() < 0.004
+    # the same points as the metric depth gives through the same intrinsics and extrinsic, to the
+    # millimetre rounding
+    K = np.asarray(driver.K.k, dtype=float).reshape(3, 3)
+    ref = depth_to_points(depth_m, K, sim_calibration(["front"])["front"].matrix).reshape(-1, 3)
+    ref = ref[np.all(np.isfinite(ref), axis=1)]
+    ref = ref[Workspace.sim_table().contains(ref)]
+    assert abs(len(xyz) - len(ref)) <= 0.01 * len(ref), (len(xyz), len(ref))
+    assert np.abs(np.median(xyz, axis=0) - np.median(ref, axis=0)).max() < 0.002
+    ok = [s for s in status.all() if s["state"] == "ok"]
+    assert ok and "realcam" in ok[-1]["cameras"], status.all()[-3:]
+    assert fusion.alive()
+
+
+@pytest.mark.slow
+def test_dry_run_end_to_end_plans_publishes_and_nothing_moves(launch_node, ros_client):
+    launch_node("sim_node", task="push_buttons", variation=0, seed=0)
+    launch_node("camera_node", use_sim_time=True, cameras="[front]", width=64, height=64, rate_hz=5.0)
+    launch_node("executor_node", use_sim_time=True, backend="ros2_control", dry_run=True)
+    launch_node("expert_node", use_sim_time=True, camera="front")
+    status = Rec(ros_client, String, "/rvt/status", HISTORY, lambda m: schemas.parse("policy_status", m.data))
+    actions = Rec(ros_client, String, "/rvt/action", RELIABLE, lambda m: schemas.parse("keyframe_action", m.data))
+    execs = Rec(ros_client, String, "/executor/status", HISTORY, lambda m: schemas.parse("executor_status", m.data))
+    episodes = Rec(ros_client, String, "/sim/episode", LATCHED, lambda m: schemas.parse("sim_episode", m.data))
+    paths = Rec(ros_client, Marker, "/executor/planned_path", RELIABLE)
+    arm = Rec(ros_client, JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
+    hand = Rec(ros_client, JointTrajectory, "/panda_hand_controller/joint_trajectory", RELIABLE)
+    joints = Rec(ros_client, JointState, "/joint_states", RELIABLE)
+    wait_for(lambda: episodes.all() and any(s["state"] == "idle" for s in status.all())
+             and any("ready" in e["reason"] for e in execs.all()), STARTUP_S, what="the graph up")
+    d0 = dict(zip(joints.all()[-1].name, joints.all()[-1].position))
+    q0 = np.array([d0[j] for j in franka.ARM_JOINTS])
+    pub = ros_client.create_publisher(String, "/rvt/command", RELIABLE)
+    wait_for(lambda: pub.get_subscription_count() > 0, 30, what="expert subscribed")
+    pub.publish(String(data=episodes.all()[-1]["description"]))
+
+    def dry_done():
+        return [e for e in execs.all() if e["state"] == "succeeded" and e.get("dry_run")]
+
+    wait_for(lambda: len(dry_done()) >= 2, 240, what="two dry-run actions planned")
+    stop = ros_client.create_client(Trigger, "/rvt/stop")
+    assert stop.wait_for_service(timeout_sec=30)
+    answer = stop.call(Trigger.Request(), timeout_sec=30)
+    assert answer is not None and answer.success
+    wait_for(lambda: any(s["state"] in ("stopped", "succeeded", "failed") for s in status.all()), 60, what="the episode's end")
+    final = [s for s in status.all() if s["state"] in ("stopped", "succeeded", "failed")][-1]
+    assert final["state"] == "stopped" and "/rvt/stop" in final["reason"], final
+    # planned and published ...
+    assert len(actions.all()) >= 2 and all("dry run" in e["reason"] for e in dry_done())
+    assert paths.all() and max(len(m.points) for m in paths.all()) > 10
+    # ... and nothing moved: no trajectory went out, the arm is where it was
+    assert arm.all() == [] and hand.all() == []
+    d1 = dict(zip(joints.all()[-1].name, joints.all()[-1].position))
+    assert np.abs(np.array([d1[j] for j in franka.ARM_JOINTS]) - q0).max() < 1e-3
