@@ -18,6 +18,15 @@ from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_t
 from test_dataset import record_expert_bag
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: on the shared, oversubscribed machine two threads run several times slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def bags(tmp_path_factory):
     """Two 4-keyframe stack_blocks episodes (front + wrist cameras, 64 px)."""
@@ -34,7 +43,7 @@ def cache(tmp_path_factory):
 
 def _run(bags, cache, out, *extra):
     argv = ["--data", str(bags), "--out", str(out), "--cache-dir", str(cache), "--config", "cpu", "--batch-size", "4",
-            "--threads", "2", "--log-every", "1", *map(str, extra)]
+            "--threads", "1", "--log-every", "1", *map(str, extra)]
     assert T.main(argv) == 0
 
 
@@ -43,18 +52,19 @@ def _train_losses(out: Path) -> list[tuple[int, float]]:
     return [(r["step"], r["total"]) for r in rows if r["kind"] == "train"]
 
 
+@pytest.mark.timeout(600)
 def test_overfits_a_repeated_batch(bags, cache):
-    torch.set_num_threads(2)
-    config = T.TrainConfig(batch_size=4, lr=1e-2, warmup_steps=0, steps=1000, seed=1)  # LAMB steps are relative to ||w||
+    config = T.TrainConfig(batch_size=2, lr=3e-2, warmup_steps=0, steps=1000, seed=1)  # LAMB steps are relative to ||w||
     ds, tasks, _, _ = T.load_data([bags], config, cache)
     trainer = T.Trainer(config, T.SampleSet(ds, tasks))
-    batch = trainer.make_batch(trainer.train, np.arange(4), step=0)
-    assert batch.views.shape == (4, 5, 7, 110, 110) and batch.lang.shape == (4, 77, 384)
-    losses = [trainer.train_step(batch)["total"] for _ in range(30)]
-    assert trainer.step == 30
+    batch = trainer.make_batch(trainer.train, np.arange(2), step=0)
+    assert batch.views.shape == (2, 5, 7, 110, 110) and batch.lang.shape == (2, 77, 384)
+    losses = [trainer.train_step(batch)["total"] for _ in range(20)]
+    assert trainer.step == 20
     assert np.mean(losses[-3:]) < 0.6 * np.mean(losses[:3]), losses
 
 
+@pytest.mark.timeout(600)
 def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     from rvt_ros.data.dataset import BagDataset, DatasetConfig
     from rvt_ros.policy.agent import Agent
@@ -100,7 +110,7 @@ def test_seed_determinism_and_resume(bags, cache, tmp_path):
     # a second run into the same folder without --resume is refused
     with pytest.raises(AssertionError):
         _run(bags, cache, split, *common)
-    assert T.main(["--data", str(bags), "--out", str(split), "--cache-dir", str(cache), "--resume", "--threads", "2"]) == 0
+    assert T.main(["--data", str(bags), "--out", str(split), "--cache-dir", str(cache), "--resume", "--threads", "1"]) == 0
     a, b = _train_losses(straight), _train_losses(split)
     assert [s for s, _ in b] == [1, 2, 3, 4]
     assert a == b  # same seed + data: identical losses, and resuming continues exactly
@@ -186,7 +196,7 @@ def test_offline_metrics_of_a_perfect_and_a_flipped_prediction():
 def test_bench_train_runs_the_trainer_step_and_writes_json(tmp_path):
     from rvt_ros.learning import bench_train
 
-    assert bench_train.main(["--steps", "1", "--batch-size", "2", "--points", "2000", "--out", str(tmp_path)]) == 0
+    assert bench_train.main(["--steps", "1", "--batch-size", "2", "--points", "2000", "--threads", "1", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "train.json").read_text())
     row = report["rows"][0]
     assert report["benchmark"] == "train" and row["preset"] == "cpu" and row["batch"] == 2

@@ -445,8 +445,10 @@ class Trainer:
         for j, s in zip(positions, items):
             if augmentation and self.augmentation.enabled:
                 rng = np.random.default_rng([self.config.seed, int(step), int(j), 1])
-                a = augment(s.points, s.position, s.quaternion, self.workspace, rng, self.augmentation)
-                points.append(a.points.to(self.device))
+                # the cloud goes to the device first, so the transform runs there
+                cloud = torch.as_tensor(s.points, dtype=torch.float32).to(self.device)
+                a = augment(cloud, s.position, s.quaternion, self.workspace, rng, self.augmentation)
+                points.append(a.points)
                 pos.append(a.position)
                 quat.append(a.quaternion)
             else:
@@ -561,7 +563,7 @@ class Trainer:
         end = min(c.steps, stop_at) if stop_at is not None else c.steps
         logger = _Logger(self.out, self.dist.main, self.history)
         bar = tqdm(total=end, initial=self.step, desc="train", unit="step", disable=not self.dist.main, dynamic_ncols=True,
-                   file=sys.stderr)
+                   file=sys.stderr, mininterval=0.5 if sys.stderr.isatty() else 30.0)  # a log file gets a line per 30 s
         window, t_window = [], time.perf_counter()
         try:
             while self.step < end:
