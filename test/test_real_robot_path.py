@@ -169,3 +169,19 @@ def test_dry_run_end_to_end_plans_publishes_and_nothing_moves(launch_node, ros_c
     assert arm.all() == [] and hand.all() == []
     d1 = dict(zip(joints.all()[-1].name, joints.all()[-1].position))
     assert np.abs(np.array([d1[j] for j in franka.ARM_JOINTS]) - q0).max() < 1e-3
+
+
+@pytest.mark.parametrize("name", ["real_single_camera", "real_panda", "sim_demo"])
+def test_shipped_profiles_name_real_nodes_and_real_ones_start_in_dry_run(name):
+    from rvt_ros.launcher import Launcher
+
+    launch = Launcher(name, output="log")  # checks every node's module exists; starts nothing
+    nodes = {n.name: n for n in launch.profile.nodes}
+    assert {"fusion_node", "policy_node", "executor_node"} <= set(nodes)
+    assert nodes["policy_node"].respawn and nodes["policy_node"].parameters["allow_untrained"] is False
+    if name.startswith("real"):
+        assert "sim_node" not in nodes and "camera_node" not in nodes and launch.profile.use_sim_time is False
+        ex = nodes["executor_node"].parameters
+        assert ex["dry_run"] is True and ex["backend"] == "ros2_control"
+        assert nodes["policy_node"].parameters["capture_service"] == "none"
+        assert "camera_pose_node" in nodes
