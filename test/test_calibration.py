@@ -93,3 +93,32 @@ def test_hand_eye_solver_refuses_degenerate_motions():
 def test_extrinsic_rejects_a_non_rotation():
     with pytest.raises(ValueError, match="rotation"):
         CameraExtrinsic("front", "panda_link0", np.diag([1.0, 1.0, -1.0, 1.0]))
+
+
+def test_calibration_command_solves_stations_from_joints_and_updates_the_file(tmp_path, capsys):
+    import yaml
+
+    from rvt_ros.perception.calibration import main, matrix_pose
+
+    rng = np.random.default_rng(1)
+    ik = PandaIK()
+    mount = sim_calibration(["wrist"])["wrist"].matrix  # the unknown hand <- optical
+    base_T_target = pose_matrix([0.55, 0.05, 0.0], Rotation.from_euler("z", 20, degrees=True).as_quat())
+    stations = []
+    for _ in range(10):
+        q = franka.Q_READY + rng.uniform(-0.35, 0.35, 7)
+        c = invert(ik.link_poses(q)[franka.HAND_FRAME] @ mount) @ base_T_target
+        t, quat = matrix_pose(c)
+        stations.append({"joints": q.tolist(), "camera_T_target": {"translation": t.tolist(), "rotation_xyzw": quat.tolist()}})
+    path = tmp_path / "stations.yaml"
+    path.write_text(yaml.safe_dump({"stations": stations}))
+    out = tmp_path / "calib.yaml"
+    save_calibration(out, sim_calibration(["front"]))  # an existing file keeps its other cameras
+    assert main([str(path), "--camera", "wrist", "--mode", "eye_in_hand", "--out", str(out)]) == 0
+    assert "target consistency" in capsys.readouterr().out
+    cams = load_calibration(out)
+    assert set(cams) == {"front", "wrist"} and cams["wrist"].parent == franka.HAND_FRAME
+    dt, dr = transform_distance(cams["wrist"].matrix, mount)
+    assert dt < 1e-4 and dr < 0.01
+    (tmp_path / "bad.yaml").write_text("stations: [{joints: [0, 0]}]")
+    assert main([str(tmp_path / "bad.yaml"), "--camera", "w", "--mode", "eye_in_hand", "--out", str(out)]) == 1

@@ -21,7 +21,9 @@ FK(q(t)) of panda_hand composed with the mount). The calibration file (YAML)::
     cams = load_calibration("calib.yaml")        # {name: CameraExtrinsic}
     cams["front"].matrix                         # (4, 4) parent <- optical
 
-Solving (see solve_hand_eye): record N >= 3 robot poses (base <- hand from FK) and, at each, the
+Solving (see solve_hand_eye, or the command
+`python -m rvt_ros.perception.calibration STATIONS.yaml --camera NAME --mode MODE --out calib.yaml`,
+stations format in load_stations): record N >= 3 robot poses (base <- hand from FK) and, at each, the
 pose of a calibration target in the camera (camera <- target, e.g. from a checkerboard / ArUco
 board detector of your choice). eye_in_hand gives panda_hand <- optical; eye_to_hand (the target
 held in the gripper, the camera fixed) gives panda_link0 <- optical.
@@ -275,3 +277,86 @@ def solve_hand_eye(base_T_hand: list[np.ndarray], camera_T_target: list[np.ndarr
         else:
             raise ValueError(f"mode {mode!r}: use 'eye_in_hand' or 'eye_to_hand'")
     return solve_ax_xb(A, B)
+
+
+# ------------------------------------------------------------------------------------ the command
+def _transform(d, where: str) -> np.ndarray:
+    if isinstance(d, dict) and "translation" in d:
+        return pose_matrix(d["translation"], d.get("rotation_xyzw", [0.0, 0.0, 0.0, 1.0]))
+    M = np.asarray(d, dtype=float)
+    if M.shape != (4, 4):
+        raise ValueError(f"{where}: need {{translation, rotation_xyzw}} or a 4x4 matrix")
+    return M
+
+
+def load_stations(path: str | Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A stations YAML -> (base_T_hand list, camera_T_target list). Format::
+
+        stations:
+          - joints: [q1, ..., q7]            # rad, measured at rest; or base_T_hand: {translation, rotation_xyzw}
+            camera_T_target: {translation: [x, y, z], rotation_xyzw: [x, y, z, w]}   # or a 4x4 list
+    """
+    data = yaml.safe_load(Path(path).read_text())
+    if not isinstance(data, dict) or not isinstance(data.get("stations"), list):
+        raise ValueError(f"{path}: needs a list `stations`")
+    ik = None
+    H, C = [], []
+    for i, s in enumerate(data["stations"]):
+        where = f"{path}: station {i}"
+        if "joints" in s:
+            if ik is None:
+                from rvt_ros.control.ik import PandaIK
+
+                ik = PandaIK()
+            q = np.asarray(s["joints"], dtype=float)
+            if q.shape != (7,):
+                raise ValueError(f"{where}: joints needs 7 values")
+            H.append(ik.link_poses(q)[HAND_FRAME])
+        elif "base_T_hand" in s:
+            H.append(_transform(s["base_T_hand"], where))
+        else:
+            raise ValueError(f"{where}: needs joints or base_T_hand")
+        if "camera_T_target" not in s:
+            raise ValueError(f"{where}: needs camera_T_target")
+        C.append(_transform(s["camera_T_target"], where))
+    return H, C
+
+
+def main(argv=None) -> int:
+    """`python -m rvt_ros.perception.calibration STATIONS.yaml --camera NAME --mode eye_in_hand|eye_to_hand
+    [--out calib.yaml]`: solve the hand-eye problem and add the camera to the calibration file."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="rvt_ros.perception.calibration", description=main.__doc__)
+    parser.add_argument("stations", help="stations YAML (see load_stations)")
+    parser.add_argument("--camera", required=True, help="camera name, e.g. wrist or front")
+    parser.add_argument("--mode", required=True, choices=("eye_in_hand", "eye_to_hand"),
+                        help="eye_in_hand: camera on the hand, target fixed; eye_to_hand: camera fixed, target on the hand")
+    parser.add_argument("--out", default="calibration.yaml", help="calibration file to create or update")
+    args = parser.parse_args(argv)
+    try:
+        H, C = load_stations(args.stations)
+        X = solve_hand_eye(H, C, args.mode)
+    except ValueError as e:
+        print(f"calibration: FAILED: {e}")
+        return 1
+    # residual: how well one fixed target pose explains every station
+    if args.mode == "eye_in_hand":
+        targets = [h @ X @ c for h, c in zip(H, C)]  # base <- target, constant
+    else:
+        targets = [invert(h) @ X @ c for h, c in zip(H, C)]  # hand <- target, constant
+    mean = targets[0]
+    res = [transform_distance(mean, t) for t in targets[1:]]
+    cams = load_calibration(args.out) if Path(args.out).is_file() else {}
+    cams[args.camera] = CameraExtrinsic(args.camera, HAND_FRAME if args.mode == "eye_in_hand" else BASE_FRAME, X)
+    save_calibration(args.out, cams)
+    t, q = matrix_pose(X)
+    print(f"calibration: {args.camera} ({args.mode}, {len(H)} stations): translation {np.round(t, 4).tolist()} m, "
+          f"rotation_xyzw {np.round(q, 5).tolist()}")
+    print(f"calibration: target consistency over stations: max {max(r[0] for r in res) * 1e3:.1f} mm, "
+          f"{max(r[1] for r in res):.2f} deg; wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
