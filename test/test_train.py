@@ -84,6 +84,13 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     meta = config["training"]
     assert meta["step"] == 4 and meta["samples_seen"] == 16 and meta["batch_size"] == 4
     assert meta["data"]["tasks"] == {"stack_blocks": 4} and len(meta["data"]["heldout_bags"]) == 1
+    # the trained episode's (task, seed), for evaluation to keep its seeds disjoint; not the held-out one
+    (episode,) = meta["data"]["episodes"]
+    assert episode["task"] == "stack_blocks" and episode["seed"] in (3, 4)
+    assert not meta["data"]["heldout_bags"][0].endswith(episode["bag"])
+    from rvt_ros.learning.evaluate import training_seeds
+
+    assert training_seeds(config)[0] == {("stack_blocks", episode["seed"])}
     assert meta["metrics"]["heldout"]["samples"] == 4
     assert config["cameras"] == ["front", "wrist"] and config["renderer"]["splat_radius_px"] == 1
 

@@ -765,6 +765,7 @@ def main(argv: list[str] | None = None) -> int:
         train = SampleSet(ds, tasks)
         heldout = SampleSet(held_ds, held_tasks)
         held_bags = [str(b) for b in held_ds.bags]
+        train_bags = list(range(len(ds.bags)))
     else:
         train_bags, held = split_heldout(ds.bags, config.heldout_fraction, config.seed)
         tr = [i for i in range(len(ds)) if bag_of[i] in set(train_bags)]
@@ -774,7 +775,10 @@ def main(argv: list[str] | None = None) -> int:
         held_bags = [str(ds.bags[i]) for i in held]
     cameras = list(config.cameras) if config.cameras else sorted(set.intersection(*[set(m["cameras"]) for m in metas]))
     task_counts = {t: train.tasks.count(t) for t in sorted(set(train.tasks))}
-    data_info = {"data": [str(p) for p in args.data], "bags": len(ds.bags), "train_samples": len(train),
+    # the episodes trained on, so that evaluation can refuse their seeds (rvt_ros.learning.evaluate)
+    episodes = [{"task": metas[b]["task"], "variation": metas[b]["variation"], "seed": metas[b]["seed"], "bag": ds.bags[b].name}
+                for b in train_bags if metas[b]["task"] is not None and metas[b]["seed"] is not None]
+    data_info = {"data": [str(p) for p in args.data], "bags": len(ds.bags), "episodes": episodes, "train_samples": len(train),
                  "heldout_samples": len(heldout) if heldout else 0, "heldout_bags": held_bags, "tasks": task_counts,
                  "skipped": ds.skipped}
     log(f"data: {len(train)} training samples over {len(task_counts)} tasks {task_counts}, "
