@@ -367,7 +367,9 @@ def bar_chart(rows: list[dict], path: Path, title: str) -> Path:
     ax.set_xticklabels(names, rotation=30, ha="right")
     ax.set_ylim(0, 105)
     ax.set_ylabel("success (%)")
-    ax.set_title(title)
+    import textwrap
+
+    ax.set_title("\n".join(textwrap.wrap(title, 70)), fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
