@@ -13,6 +13,8 @@ NODES = [
     "policy_node",
     "executor_node",
     "recorder_node",
+    "expert_node",
+    "camera_pose_node",
 ]
 
 setup(

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -101,7 +101,7 @@ def run(node_factory, args=None, threads: int = 2) -> None:
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)  # the launcher's stop takes the same clean path
     node = None
-    executor = MultiThreadedExecutor(num_threads=threads)
+    executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(num_threads=threads)
     try:
         node = node_factory()
         executor.add_node(node)
@@ -115,7 +115,7 @@ def run(node_factory, args=None, threads: int = 2) -> None:
         executor.shutdown(timeout_sec=5.0)
         # rclpy 7.1's Executor.shutdown does not wait for in-flight callbacks; let the thread pool
         # finish them (dropping queued ones) before the node's entities are destroyed under them.
-        pool = getattr(executor, "_executor", None)
+        pool = getattr(executor, "_executor", None)  # MultiThreadedExecutor only
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
         if node is not None:

@@ -25,7 +25,7 @@ import threading
 import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 from std_msgs.msg import String
@@ -120,12 +120,15 @@ class ExecutorNode(Node):
         self.ex.warm_up()
         self.lock = threading.Lock()
         cb = ReentrantCallbackGroup()
+        # Joint states in their own exclusive group: handled one at a time, in arrival order, so a
+        # backlog never looks like a jump of the arm (which would reset the hand's goal tracking).
+        joints_cb = MutuallyExclusiveCallbackGroup()
         self.pub_arm = self.create_publisher(JointTrajectory, arm_topic, RELIABLE)
         self.pub_hand = self.create_publisher(JointTrajectory, hand_topic, RELIABLE)
         self.pub_status = self.create_publisher(String, "/executor/status", LATCHED)
         self.pub_path = self.create_publisher(Marker, "/executor/planned_path", RELIABLE)
         self.create_subscription(String, g("action_topic"), self.on_action, RELIABLE, callback_group=cb)
-        self.create_subscription(JointState, g("joint_states_topic"), self.on_joints, RELIABLE, callback_group=cb)
+        self.create_subscription(JointState, g("joint_states_topic"), self.on_joints, RELIABLE, callback_group=joints_cb)
         self.create_subscription(PointCloud2, g("points_topic"), self.on_points, RELIABLE_SHALLOW, callback_group=cb)
         self.create_service(Trigger, "/executor/stop", self.on_stop, callback_group=cb)
         self.create_timer(1.0 / g("tick_hz"), self.on_tick, callback_group=cb)

@@ -14,7 +14,7 @@ from the first observation's true state (rvt_ros.learning.episode.ExpertDecider)
 So demonstrations recorded through ROS look exactly like policy runs.
 
 Parameters: camera ("front": whose frame stamps mark frame sets), max_steps (25), plus
-episode_node's views_timeout_s, executor_timeout_s, capture_service.
+rvt_ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service.
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from rvt_ros.control import franka
 from rvt_ros.learning.episode import ExpertDecider, Observation
 from rvt_ros.nodes.camera_node import snapshot_from_msgs, stamp_ns
 from rvt_ros.nodes.common import RELIABLE, RELIABLE_SHALLOW, run
-from rvt_ros.nodes.episode_node import EpisodeNode, ObservationRejected
+from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.sim import tasks
 from rvt_ros.sim.mirror import Mirror
 
