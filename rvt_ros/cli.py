@@ -26,7 +26,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench record": ("rvt_ros.data.bench:main", "benchmark recorder message loss and compression"),
     "bench render": ("rvt_ros.perception.bench:main", "benchmark fusion + rendering"),
     "bench control": ("rvt_ros.control.bench:main", "benchmark IK, planning and executor latency"),
-    "bench model": ("rvt_ros.policy.bench:main", "benchmark the MVT presets and decision latency"),
+    "bench model": ("rvt_ros.policy.bench:main", "benchmark the MVT presets: size, memory, forward latency"),
+    "bench decision": ("rvt_ros.nodes.policy_bench:main", "policy_node decision latency, settled to action published"),
+    "bench train": ("rvt_ros.learning.bench_train:main", "training samples/s, rendering and augmentation included"),
+    "bench experts": ("rvt_ros.learning.experts:main", "scripted expert and replay-baseline success per task"),
 }
 
 

@@ -14,7 +14,6 @@ and the next command starts a new one, so every sample is a real wait-decide-pub
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import threading
