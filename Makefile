@@ -33,11 +33,21 @@ test: install
 test-all: install
 	$(PY) -m pytest -q test
 
+# The shipped checkpoint when there is one, else an untrained model (the episode then fails, and says so).
+TASK      ?= push_buttons
+VARIATION ?= 0
+SEED      ?= 0
+COMMAND   ?=
+CHECKPOINT ?=
 demo: install
-	$(VENV)/bin/rvt-ros demo --out demo_output
+	$(VENV)/bin/rvt-ros demo --out demo_output --task $(TASK) --variation $(VARIATION) --seed $(SEED) \
+	  $(if $(COMMAND),--command "$(COMMAND)") $(if $(CHECKPOINT),--checkpoint $(CHECKPOINT)) \
+	  $(if $(or $(CHECKPOINT),$(wildcard checkpoints/*/config.json)),,--allow-untrained)
 
 bench: install
-	$(VENV)/bin/rvt-ros bench all --out bench_output
+	for b in sim render control model train record; do $(VENV)/bin/rvt-ros bench $$b --out bench_output || exit 1; done
+	$(VENV)/bin/rvt-ros bench decision --json bench_output/decision.json
+	$(VENV)/bin/rvt-ros bench experts --out bench_output/experts.json
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info demo_output bench_output
