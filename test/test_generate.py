@@ -152,3 +152,16 @@ def test_fast_state_messages_equal_the_reference_serialization(task, tmp_path):
         world.close()
     if task == "open_drawer":
         assert len(snap.object_joint_names) > 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_parallel_workers_keep_the_first_successful_seeds(tmp_path):
+    out = tmp_path / "bags"
+    cfg = G.GenerateConfig(tasks=["stack_blocks"], episodes=2, out=str(out), variations=[0], seed_start=20, cameras=("front",),
+                           size=32, workers=2)
+    summary = G.generate(cfg, progress=False)
+    assert summary["complete"] and summary["written"] == 2 and summary["attempts"] == 2
+    assert sorted(p.name.split("_t")[0] for p in out.iterdir() if p.is_dir()) == ["stack_blocks_v0_s20", "stack_blocks_v0_s21"]
+    ds = BagDataset([out], DatasetConfig(cameras=("front",)), log=lambda *_: None)
+    assert len(ds.bags) == 2 and not ds.skipped and len(ds) >= 12
