@@ -100,6 +100,12 @@ class AgentDecider:
     def max_steps(self) -> int:
         return int(self.agent.max_steps)
 
+    @property
+    def proprio(self) -> ProprioSpec:
+        """The checkpoint's proprio definition: the step encoding must match training, whatever
+        step cap an evaluation sets."""
+        return self.agent.proprio
+
     def reset(self, command: str) -> None:
         pass
 
@@ -197,7 +203,7 @@ class EpisodeLoop:
         self.decider = decider
         self.command = command
         self.max_steps = int(max_steps)
-        self.proprio = proprio or ProprioSpec(max_steps=max(2, self.max_steps))
+        self.proprio = proprio or getattr(decider, "proprio", None) or ProprioSpec(max_steps=max(2, self.max_steps))
         self.id_prefix = id_prefix or uuid.uuid4().hex[:8]
         self.step = 0  # keyframes executed
         self.gripper_open = True  # the last commanded state; the Panda starts open
