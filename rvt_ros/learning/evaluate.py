@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import sys
 import time
@@ -378,150 +377,6 @@ def bar_chart(rows: list[dict], path: Path, title: str) -> Path:
     return path
 
 
-# ----------------------------------------------------------------------------------------------
-# ROS mode
-
-
-def ros_overrides(config: EvalConfig, checkpoint_config: dict, first) -> list[str]:
-    task, variation, seed, _ = first
-    cams = camera_names(checkpoint_config)
-    cam_list = "[" + ",".join(cams) + "]"
-    out = [f"sim_node.task:={task}", f"sim_node.variation:={variation}", f"sim_node.seed:={seed}",
-           f"camera_node.cameras:={cam_list}", f"camera_node.width:={config.camera_size}", f"camera_node.height:={config.camera_size}",
-           f"fusion_node.cameras:={cam_list}", f"policy_node.precision:={config.precision}"]
-    if config.checkpoint:
-        out += [f"fusion_node.checkpoint:={config.checkpoint}", f"policy_node.checkpoint:={config.checkpoint}"]
-    else:
-        out += ["policy_node.allow_untrained:=true", f"fusion_node.image_size:={checkpoint_config['renderer']['image_size']}"]
-    return out
-
-
-ROS_PROFILE = {
-    "description": "rvt-ros eval --ros: sim_node + camera_node + fusion_node + executor_node + policy_node",
-    "nodes": [
-        {"name": "sim_node", "required": True, "parameters": {}},
-        {"name": "camera_node", "parameters": {"rate_hz": 5.0}},
-        {"name": "fusion_node", "parameters": {}},
-        {"name": "executor_node", "parameters": {}},
-        {"name": "policy_node", "parameters": {}},
-    ],
-}
-
-
-def run_ros_episodes(config: EvalConfig, checkpoint_config: dict, scenes, cap: int, log=print, stop_after_first: bool = False) -> list[dict]:
-    """The scenes through the node graph (see the module docstring) -> episode records. rclpy is
-    imported here only (the library modules stay ROS-free otherwise)."""
-    import copy
-
-    from rvt_ros.launcher import Launcher
-
-    profile = copy.deepcopy(ROS_PROFILE)
-    saved_domain = os.environ.get("ROS_DOMAIN_ID")
-    with Launcher(profile, ros_overrides(config, checkpoint_config, scenes[0]), output="log") as launch:
-        os.environ["ROS_DOMAIN_ID"] = str(launch.domain_id)  # our client joins the launch's domain
-        try:
-            records = _ros_episodes(config, scenes, cap, launch, log, stop_after_first)
-        finally:
-            if saved_domain is None:
-                os.environ.pop("ROS_DOMAIN_ID", None)
-            else:
-                os.environ["ROS_DOMAIN_ID"] = saved_domain
-    return records
-
-
-def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_first: bool) -> list[dict]:
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import String
-    from std_srvs.srv import Trigger
-
-    from rvt_ros import schemas
-    from rvt_ros.nodes import tools
-
-    latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-    records = []
-    with tools.ros_client("eval") as (node, ex):
-        got = {"status": [], "action": [], "episode": []}
-        node.create_subscription(String, "/rvt/status", lambda m: got["status"].append(schemas.parse("policy_status", m.data)), latched)
-        node.create_subscription(String, "/rvt/action", lambda m: got["action"].append(json.loads(m.data)), reliable)
-        node.create_subscription(String, "/sim/episode", lambda m: got["episode"].append(json.loads(m.data)), latched)
-        pub = node.create_publisher(String, "/rvt/command", reliable)
-        stop = node.create_client(Trigger, "/rvt/stop")
-
-        def ready() -> bool:
-            st = got["status"][-1] if got["status"] else None
-            return st is not None and st["state"] != "error" and pub.get_subscription_count() > 0
-        if not tools.spin_until(ex, ready, 300.0):
-            raise RuntimeError(f"the policy graph did not come up (logs in {launch.log_dir}): "
-                               f"{got['status'][-1] if got['status'] else 'no /rvt/status'}")
-        last_start = -1.0
-        for index, (task, variation, seed, repeat) in enumerate(scenes):
-            wall0 = time.perf_counter()
-            req = SetParameters.Request(parameters=[Parameter("task", value=task).to_parameter_msg(),
-                                                    Parameter("variation", value=int(variation)).to_parameter_msg(),
-                                                    Parameter("seed", value=int(seed)).to_parameter_msg()])
-            ans = tools._call(node, ex, SetParameters, "/sim_node/set_parameters", req, 30.0)
-            if ans is None or not all(r.successful for r in ans.results):
-                raise RuntimeError(f"sim_node refused task/variation/seed {task}/{variation}/{seed}")
-            ans = tools._call(node, ex, Trigger, "/sim/reset", Trigger.Request(), 60.0)
-            if ans is None or not ans.success:
-                raise RuntimeError(f"/sim/reset failed: {getattr(ans, 'message', 'no answer')}")
-
-            def fresh_episode():
-                for e in reversed(got["episode"]):
-                    if (e["task"], e["variation"], e["seed"]) == (task, variation, seed) and e.get("start_stamp", 0) > last_start:
-                        return e
-                return None
-            if not tools.spin_until(ex, lambda: fresh_episode() is not None, 60.0):
-                raise RuntimeError(f"no /sim/episode for {task}/{variation}/{seed} after /sim/reset")
-            ep = fresh_episode()
-            last_start = float(ep.get("start_stamp", ep["stamp"]))
-            # the policy goes idle (stopped by the reset) before it takes a command
-            tools.spin_until(ex, lambda: got["status"] and got["status"][-1]["state"] not in ("waiting_for_views", "deciding", "executing"), 60.0)
-            command = config.command or (ep["descriptions"][1 + index % (len(ep["descriptions"]) - 1)]
-                                         if config.paraphrases and len(ep.get("descriptions", [])) > 1 else ep["description"])
-            n_status, n_action = len(got["status"]), len(got["action"])
-            pub.publish(String(data=command))
-
-            def final():
-                for s in got["status"][n_status:]:
-                    if s["command"] == command and s["state"] in ("succeeded", "failed", "stopped"):
-                        return s
-                return None
-
-            def over_cap() -> bool:
-                return len(got["action"]) - n_action >= (1 if stop_after_first else cap) and bool(got["status"]) \
-                    and got["status"][-1]["state"] == "waiting_for_views"
-            deadline = time.monotonic() + config.ros_timeout_s
-            stopped_for_cap = False
-            while final() is None and time.monotonic() < deadline:
-                ex.spin_once(timeout_sec=0.05)
-                if not stopped_for_cap and (over_cap() or (stop_after_first and len(got["action"]) > n_action)):
-                    stopped_for_cap = True
-                    stop.call_async(Trigger.Request())
-            st = final()
-            success_ep = any(e["success"] and (e["task"], e["variation"], e["seed"]) == (task, variation, seed)
-                             and float(e.get("start_stamp", -2)) == last_start for e in got["episode"])
-            actions = [a for a in got["action"][n_action:] if a.get("command") == command]
-            if st is None:
-                outcome, reason = "failed", f"no final /rvt/status within {config.ros_timeout_s} s"
-                stop.call_async(Trigger.Request())
-            else:
-                outcome, reason = st["state"], st["reason"]
-            if stopped_for_cap and outcome == "stopped":
-                reason = f"max_steps: {cap} keyframes without success" if not stop_after_first else "stopped after the first action"
-            success = bool(success_ep or outcome == "succeeded")
-            records.append({
-                "task": task, "variation": variation, "seed": seed, "repeat": repeat, "mode": "ros", "command": command,
-                "success": success, "outcome": "succeeded" if success else "failed", "reason": reason, "steps": len(actions),
-                "first_action": first_action([{"action": a} for a in actions]), "wall_s": time.perf_counter() - wall0,
-            })
-            log(f"ros {task} v{variation} s{seed}: {'ok' if success else 'FAIL'} ({len(actions)} keyframes) {reason}")
-    return records
-
-
 def agreement(a: list[dict], b: list[dict]) -> dict:
     """How far the first actions of the same scenes are apart in two lists of records, and how often the outcomes agree."""
     from scipy.spatial.transform import Rotation
@@ -605,6 +460,8 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
                 bar.close()
         if config.ros:
             torch.set_num_threads(1)
+            from rvt_ros.nodes.eval_client import run_ros_episodes  # the only part that needs ROS
+
             ros_records = run_ros_episodes(config, ckpt_config, scenes, cap, log=log)
         baselines = None
         if config.baselines == "run":
