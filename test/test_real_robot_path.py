@@ -131,10 +131,10 @@ def test_16uc1_depth_with_unequal_stamps_and_a_static_extrinsic_fuses(launch_nod
 
 @pytest.mark.slow
 def test_dry_run_end_to_end_plans_publishes_and_nothing_moves(launch_node, ros_client):
-    launch_node("sim_node", task="push_buttons", variation=0, seed=0)
+    launch_node("sim_node", task="stack_blocks", variation=0, seed=1)  # many keyframes: /rvt/stop comes mid-episode
     launch_node("camera_node", use_sim_time=True, cameras="[front]", width=64, height=64, rate_hz=5.0)
-    launch_node("executor_node", use_sim_time=True, backend="ros2_control", dry_run=True)
-    launch_node("expert_node", use_sim_time=True, camera="front")
+    ex = launch_node("executor_node", use_sim_time=True, backend="ros2_control", dry_run=True)
+    expert = launch_node("expert_node", use_sim_time=True, camera="front")
     status = Rec(ros_client, String, "/rvt/status", HISTORY, lambda m: schemas.parse("policy_status", m.data))
     actions = Rec(ros_client, String, "/rvt/action", RELIABLE, lambda m: schemas.parse("keyframe_action", m.data))
     execs = Rec(ros_client, String, "/executor/status", HISTORY, lambda m: schemas.parse("executor_status", m.data))
@@ -154,14 +154,21 @@ def test_dry_run_end_to_end_plans_publishes_and_nothing_moves(launch_node, ros_c
     def dry_done():
         return [e for e in execs.all() if e["state"] == "succeeded" and e.get("dry_run")]
 
-    wait_for(lambda: len(dry_done()) >= 2, 240, what="two dry-run actions planned")
+    try:
+        wait_for(lambda: len(dry_done()) >= 2, 240, what="two dry-run actions planned")
+    except BaseException:
+        print("EXPERT LOG\n", expert.log()[-3000:], "\nEXECUTOR LOG\n", ex.log()[-3000:], "\nSTATUS", status.all()[-3:], "\nEXEC", execs.all()[-3:])
+        raise
     stop = ros_client.create_client(Trigger, "/rvt/stop")
     assert stop.wait_for_service(timeout_sec=30)
     answer = stop.call(Trigger.Request(), timeout_sec=30)
     assert answer is not None and answer.success
     wait_for(lambda: any(s["state"] in ("stopped", "succeeded", "failed") for s in status.all()), 60, what="the episode's end")
     final = [s for s in status.all() if s["state"] in ("stopped", "succeeded", "failed")][-1]
-    assert final["state"] == "stopped" and "/rvt/stop" in final["reason"], final
+    if answer.message == "nothing to stop":  # dry runs are instant: the expert may have run out of keyframes first
+        assert final["state"] == "failed" and "keyframes are done" in final["reason"], final
+    else:
+        assert final["state"] == "stopped" and "/rvt/stop" in final["reason"], final
     # planned and published ...
     assert len(actions.all()) >= 2 and all("dry run" in e["reason"] for e in dry_done())
     assert paths.all() and max(len(m.points) for m in paths.all()) > 10
