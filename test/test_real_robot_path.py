@@ -1,6 +1,6 @@
 """The real-robot path through real processes, with the sim standing in for the hardware:
 - a camera stream as a real RGB-D driver sends it (16UC1 mm depth, depth stamped later than colour,
-  camera_info with every frame) plus camera_pose_node's static extrinsic fuses through
+  camera_info volatile with every frame) plus camera_pose_node's static extrinsic fuses through
   fusion_node;
 - executor dry_run end to end: actions are planned and the path published, nothing moves; the
   episode ends on /rvt/stop."""
@@ -59,9 +59,7 @@ class RealDriver:
         base = f"/cameras/{name}"
         self.color = node.create_publisher(Image, f"{base}/color/image_raw", RELIABLE_SHALLOW)
         self.depth = node.create_publisher(Image, f"{base}/depth/image_raw", RELIABLE_SHALLOW)
-        # Latched: fusion_node subscribes camera_info transient-local, which a volatile publisher
-        # (most drivers) does not match (reported; until fixed, relay camera_info latched).
-        self.info = node.create_publisher(CameraInfo, f"{base}/camera_info", LATCHED)
+        self.info = node.create_publisher(CameraInfo, f"{base}/camera_info", RELIABLE)  # volatile, like most drivers
         self.lock = threading.Lock()
         self.K = None
         self.sent_color: list[float] = []
