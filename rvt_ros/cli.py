@@ -14,6 +14,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "param": ("rvt_ros.nodes.tools:param", "set a node parameter: NODE NAME VALUE"),
     "reset": ("rvt_ros.nodes.tools:reset", "reset the sim (/sim/reset)"),
     "demo": ("rvt_ros.nodes.demo:main", "run the main job and write pictures under demo_output/"),
+    "calibrate": ("rvt_ros.perception.calibration:main", "solve a hand-eye calibration from stations (fixed or wrist camera)"),
     "views": ("rvt_ros.perception.views_tool:main", "write a PNG of the 5 virtual views (live topic or bag)"),
     "record": ("rvt_ros.nodes.recorder_node:record", "record topics into rosbag2 MCAP bags, one per episode"),
     "bag info": ("rvt_ros.data.bag_tools:info", "topics, counts, duration and episode metadata of bags"),
