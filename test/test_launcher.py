@@ -224,7 +224,8 @@ def test_stale_file_cleanup_spares_live_objects():
 def test_cli_list_and_print(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID="0")
     out = subprocess.run([sys.executable, "-m", "rvt_ros.cli", "launch", "--list"], capture_output=True, text=True, env=env)
-    assert out.returncode == 0 and out.stdout.startswith("sim_cameras")
+    assert out.returncode == 0
+    assert {"sim_cameras", "sim_demo"} <= {line.split()[0] for line in out.stdout.splitlines() if line.strip()}
     out = subprocess.run(
         [sys.executable, "-m", "rvt_ros.cli", "launch", "sim_cameras", "--print", "--log-dir", str(tmp_path), "sim_node.seed:=7"],
         capture_output=True, text=True, env=env, cwd=REPO,

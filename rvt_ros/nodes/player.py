@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                 pubs[c.topic] = node.create_publisher(message_class(c.msgtype), c.topic, _qos(c))
         clock = None if args.no_clock else node.create_publisher(Clock, "/clock", RELIABLE)
         deadline = time.monotonic() + args.wait_subscribers
-        while time.monotonic() < deadline and not all(p.get_subscription_count() > 0 for p in pubs.values()):
+        waited = list(pubs.values()) + ([clock] if clock is not None else [])  # use_sim_time nodes need /clock too
+        while time.monotonic() < deadline and not all(p.get_subscription_count() > 0 for p in waited):
             time.sleep(0.05)
         time.sleep(0.3)  # let discovery finish for subscribers that just matched
         print(f"playing {args.bag}: {len(pubs)} topics, {reader.duration * 1e-9:.2f} s at rate {args.rate}")
