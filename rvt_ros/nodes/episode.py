@@ -145,6 +145,10 @@ class EpisodeNode(Node):
             if self.loop_episode_key is None:  # the first episode seen since the command
                 self.loop_episode_key = self._episode_key(ep)
             if self._episode_key(ep) != self.loop_episode_key:
+                if float(ep.get("start_stamp", ep["stamp"])) <= self.loop_start_s:
+                    # a reset from before the command, heard only now: it is this loop's episode
+                    self.loop_episode_key = self._episode_key(ep)
+                    return
                 loop.stop("the sim episode changed (reset)", now)
                 self.waiter.cancel()
                 self.publish_status()
