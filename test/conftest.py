@@ -109,6 +109,30 @@ def ros_client(ros_env):
     rclpy.shutdown(context=context)
 
 
+class Rec:
+    """Keeps every message of a topic (optionally parsed), thread-safe, on an rclpy node."""
+
+    def __init__(self, node, msg_type, topic, qos=None, parse=None):
+        import threading
+
+        from rvt_ros.nodes.common import RELIABLE
+
+        self.msgs, self.lock, self.parse = [], threading.Lock(), parse
+        self.sub = node.create_subscription(msg_type, topic, self._cb, RELIABLE if qos is None else qos)
+
+    def _cb(self, m):
+        with self.lock:
+            self.msgs.append(self.parse(m) if self.parse else m)
+
+    def all(self):
+        with self.lock:
+            return list(self.msgs)
+
+    def last(self):
+        with self.lock:
+            return self.msgs[-1] if self.msgs else None
+
+
 def wait_for(predicate, timeout: float = 20.0, period: float = 0.05, what: str = "condition"):
     """Poll `predicate` until it returns a truthy value; fail the test with `what` on timeout."""
     deadline = time.monotonic() + timeout

@@ -3,11 +3,9 @@ A stack_blocks demonstration succeeds, each action decided from a frame set stam
 previous action settled, exactly like policy_node's actions."""
 from __future__ import annotations
 
-import json
-import threading
 
 import pytest
-from conftest import wait_for
+from conftest import Rec, wait_for
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -18,19 +16,6 @@ from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW
 STARTUP_S = 120.0
 HISTORY = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-
-class Rec:
-    def __init__(self, node, typ, topic, qos, parse=None):
-        self.msgs, self.lock, self.parse = [], threading.Lock(), parse
-        self.sub = node.create_subscription(typ, topic, self._cb, qos)
-
-    def _cb(self, m):
-        with self.lock:
-            self.msgs.append(self.parse(m) if self.parse else m)
-
-    def all(self):
-        with self.lock:
-            return list(self.msgs)
 
 
 def test_without_an_episode_the_command_is_refused(launch_node, ros_client):

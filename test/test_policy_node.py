@@ -4,12 +4,11 @@ observation rule (views stamped after settled_stamp) is checked exactly."""
 from __future__ import annotations
 
 import json
-import threading
 import time
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -25,23 +24,6 @@ STARTUP_S = 120.0  # loading torch + the text encoder on a shared machine
 STATUS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CPU_SIZE = 110  # MVTConfig.cpu().image_size: the untrained agent's renderer
 
-
-class Rec:
-    def __init__(self, node, typ, topic, qos=RELIABLE, parse=None):
-        self.msgs, self.lock, self.parse = [], threading.Lock(), parse
-        self.sub = node.create_subscription(typ, topic, self._cb, qos)
-
-    def _cb(self, m):
-        with self.lock:
-            self.msgs.append(self.parse(m) if self.parse else m)
-
-    def all(self):
-        with self.lock:
-            return list(self.msgs)
-
-    def last(self):
-        with self.lock:
-            return self.msgs[-1] if self.msgs else None
 
 
 class FakeGraph:

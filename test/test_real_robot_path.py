@@ -11,7 +11,7 @@ import threading
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import Rec, wait_for
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import String
@@ -29,19 +29,6 @@ STARTUP_S = 120.0
 HISTORY = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 JITTER_S = 0.013  # the depth image is stamped this much after its colour image
 
-
-class Rec:
-    def __init__(self, node, typ, topic, qos, parse=None):
-        self.msgs, self.lock, self.parse = [], threading.Lock(), parse
-        self.sub = node.create_subscription(typ, topic, self._cb, qos)
-
-    def _cb(self, m):
-        with self.lock:
-            self.msgs.append(self.parse(m) if self.parse else m)
-
-    def all(self):
-        with self.lock:
-            return list(self.msgs)
 
 
 def cloud_xyz(msg: PointCloud2) -> np.ndarray:
