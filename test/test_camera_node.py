@@ -7,6 +7,7 @@ import numpy as np
 from conftest import wait_for
 from geometry_msgs.msg import PoseArray, PoseStamped
 from scipy.spatial.transform import Rotation
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 from test_sim_node import Recorder, trajectory, wait_subscribed
@@ -203,7 +204,8 @@ def test_mirror_follows_a_sim_reset(launch_node, ros_client):
 
     sim, cam = start_graph(launch_node, ros_client, cameras=["front"], rate_hz=10.0)
     frames = Frames(ros_client, ["front"])
-    poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
+    # 120 Hz: a deep queue, so the pose message of the frame's stamp is never overwritten unread
+    poses = Recorder(ros_client, PoseArray, "/sim/object_poses", QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
     wait_for(lambda: len(frames.complete()) >= 1, 90, what="front frames")
     setp = ros_client.create_client(SetParameters, "/sim_node/set_parameters")
     reset = ros_client.create_client(Trigger, "/sim/reset")
