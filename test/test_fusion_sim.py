@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 import torch
 from geometry_msgs.msg import PoseArray
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from conftest import wait_for
-from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
+from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
 
 TOLERANCE_M = 0.005
@@ -26,7 +27,8 @@ class Poses:
     def __init__(self, node):
         self.lock = threading.Lock()
         self.by_stamp: dict[int, PoseArray] = {}
-        node.create_subscription(PoseArray, "/sim/object_poses", self._cb, RELIABLE)
+        # 120 Hz: a deep queue, so the pose message of the views' stamp is never overwritten unread
+        node.create_subscription(PoseArray, "/sim/object_poses", self._cb, QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
 
     def _cb(self, msg):
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
