@@ -110,3 +110,19 @@ def test_curve_over_intermediate_checkpoints(tmp_path):
     assert [p["samples_seen"] for p in c["points"]] == [40, 80] and all(p["success"] in (0.0, 1.0) for p in c["points"])
     assert (out / "curve.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "step_0000005" / "eval.json").exists() and (out / "step_0000010" / "eval.md").exists()
+
+
+def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on, tmp_path):
+    ckpt, _ = trained_on
+    common = ["--checkpoint", str(ckpt), "--tasks", "open_drawer", "--episodes", "2", "--seeds", "1000", "--max-steps", "2",
+              "--camera-size", "64", "--threads", "1", "--no-progress"]
+    assert E.main([*common, "--out", str(tmp_path / "one")]) == 0
+    assert E.main([*common, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
+    one, two = (json.loads((tmp_path / d / "eval.json").read_text()) for d in ("one", "two"))
+    assert [e["seed"] for e in two["episodes"]] == [1000, 1001]  # scene order, whichever worker finished first
+    for a, b in zip(one["episodes"], two["episodes"]):
+        assert (a["seed"], a["success"], a["steps"]) == (b["seed"], b["success"], b["steps"])
+        assert a["first_action"]["position"] == pytest.approx(b["first_action"]["position"], abs=1e-3)
+    assert [(r["expert"], r["replay"]) for r in one["rows"]] == [(r["expert"], r["replay"]) for r in two["rows"]]
+    assert json.loads((tmp_path / "two" / "baselines.json").read_text())["episodes"].keys() == \
+        json.loads((tmp_path / "one" / "baselines.json").read_text())["episodes"].keys()

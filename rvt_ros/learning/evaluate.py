@@ -75,6 +75,7 @@ class EvalConfig:
     ros: bool = False
     compare: bool = False
     ros_timeout_s: float = 900.0
+    workers: int = 1  # in-process episodes over this many processes, each with its own simulator
 
     def variations_of(self, task: str) -> list[int]:
         from rvt_ros.sim import tasks
@@ -252,12 +253,22 @@ def replay_seed(seed: int, num_variations: int) -> int:
     return seed + num_variations * (1 + (seed * 7919) % 5)
 
 
-def run_baselines(config: EvalConfig, env, scenes, cache_path: Path | None, log=print) -> dict:
-    """{(task, variation, seed): {"expert": bool, "replay": bool}} on `scenes`, with a JSON cache."""
+def baseline_episode(env, task: str, variation: int, seed: int) -> dict:
+    """The scripted expert and the replay baseline on one scene -> {"expert": bool, "replay": bool, reasons}."""
     from rvt_ros.learning import experts
     from rvt_ros.sim import tasks
 
-    key = {"cameras": list(env.config.cameras), "size": env.config.width}
+    n_var = tasks.get_task(task).num_variations()
+    e = experts.run_episode(task, variation, seed, env=env)
+    r = experts.run_episode(task, variation, seed, replay_seed=replay_seed(seed, n_var), env=env)
+    return {"expert": bool(e.success), "replay": bool(r.success), "expert_reason": e.reason, "replay_reason": r.reason}
+
+
+def run_baselines(config: EvalConfig, env, scenes, cache_path: Path | None, log=print, pool=None) -> dict:
+    """{(task, variation, seed): {"expert": bool, "replay": bool}} on `scenes`, with a JSON cache;
+    the missing episodes run in `pool` (an EpisodePool) when given, else in `env`."""
+    cameras = pool.cameras if pool is not None else list(env.config.cameras)
+    key = {"cameras": list(cameras), "size": config.camera_size}
     cache = {}
     if cache_path is not None and cache_path.exists():
         try:
@@ -266,22 +277,69 @@ def run_baselines(config: EvalConfig, env, scenes, cache_path: Path | None, log=
                 cache = {tuple(json.loads(k)): v for k, v in saved["episodes"].items()}
         except (ValueError, KeyError):
             cache = {}
-    out = {}
-    for task, variation, seed, _ in scenes:
-        k = (task, variation, seed)
-        if k in out:
-            continue
-        if k not in cache:
-            n_var = tasks.get_task(task).num_variations()
-            e = experts.run_episode(task, variation, seed, env=env)
-            r = experts.run_episode(task, variation, seed, replay_seed=replay_seed(seed, n_var), env=env)
-            cache[k] = {"expert": bool(e.success), "replay": bool(r.success), "expert_reason": e.reason, "replay_reason": r.reason}
-            log(f"baselines {task} v{variation} s{seed}: expert {'ok' if e.success else 'FAIL'}, replay {'ok' if r.success else 'fail'}")
-            if cache_path is not None:
-                cache_path.parent.mkdir(parents=True, exist_ok=True)
-                cache_path.write_text(json.dumps({"key": key, "episodes": {json.dumps(list(kk)): v for kk, v in cache.items()}}, indent=1))
-        out[k] = cache[k]
-    return out
+    missing = list(dict.fromkeys((t, v, s) for t, v, s, _ in scenes if (t, v, s) not in cache))
+    if pool is not None:
+        results = pool.map("baseline", [(*k, 0) for k in missing])
+    else:
+        results = (baseline_episode(env, *k) for k in missing)
+    for k, b in zip(missing, results):
+        cache[k] = b
+        log(f"baselines {k[0]} v{k[1]} s{k[2]}: expert {'ok' if b['expert'] else 'FAIL'}, replay {'ok' if b['replay'] else 'fail'}")
+        if cache_path is not None:
+            cache_path.parent.mkdir(parents=True, exist_ok=True)
+            cache_path.write_text(json.dumps({"key": key, "episodes": {json.dumps(list(kk)): v for kk, v in cache.items()}}, indent=1))
+    return {(t, v, s): cache[(t, v, s)] for t, v, s, _ in scenes}
+
+
+# ----------------------------------------------------------------------------------------------
+# Worker processes (--workers)
+
+_WORKER: dict = {}
+
+
+def _init_worker(config: EvalConfig) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    agent, ckpt_config, _ = load_agent(config)
+    _WORKER.update(config=config, agent=agent, ckpt_config=ckpt_config, env=None)
+
+
+def _worker_episode(kind: str, scene: tuple, index: int) -> dict:
+    w = _WORKER
+    if w["env"] is None:  # one simulator per worker, reset for every scene as in one process
+        w["env"] = make_env(w["config"], w["agent"], w["ckpt_config"], *scene[:3])
+    if kind == "policy":
+        return run_policy_episode(w["env"], w["agent"], w["config"], *scene, index)
+    return baseline_episode(w["env"], *scene[:3])
+
+
+class EpisodePool:
+    """In-process episodes over `workers` spawned processes (1 torch thread each); each loads the
+    checkpoint once and keeps one simulator. map() returns the results in the order of its scenes."""
+
+    def __init__(self, config: EvalConfig, ckpt_config: dict, workers: int):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.cameras = camera_names(ckpt_config)
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                         initializer=_init_worker, initargs=(config,))
+
+    def map(self, kind: str, scenes: list[tuple], on_done=None) -> list[dict]:
+        """kind "policy" (run_policy_episode) or "baseline" (baseline_episode); scenes (task, variation, seed, repeat)."""
+        from concurrent.futures import as_completed
+
+        futures = {self._pool.submit(_worker_episode, kind, tuple(sc), i): i for i, sc in enumerate(scenes)}
+        results: list = [None] * len(scenes)
+        for f in as_completed(futures):
+            results[futures[f]] = f.result()
+            if on_done is not None:
+                on_done(results[futures[f]])
+        return results
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -438,24 +496,34 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
     wall0 = time.perf_counter()
     records: list[dict] = []
     ros_records: list[dict] = []
-    env = None
+    env = pool = None
     try:
         if not config.ros or config.compare or config.baselines == "run":
-            env = make_env(config, agent, ckpt_config, *scenes[0][:3])
+            if config.workers > 1:
+                pool = EpisodePool(config, ckpt_config, config.workers)
+            else:
+                env = make_env(config, agent, ckpt_config, *scenes[0][:3])
         if not config.ros or config.compare:
             bar = None
             if progress:
                 from tqdm import tqdm
 
                 bar = tqdm(total=len(scenes), desc="episodes", unit="ep", dynamic_ncols=True, file=sys.stderr)
-            for i, (task, variation, seed, repeat) in enumerate(scenes):
-                rec = run_policy_episode(env, agent, config, task, variation, seed, repeat, i)
+
+            def done(rec):
                 records.append(rec)
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix(task=task, success=f"{np.mean([r['success'] for r in records]):.2f}")
+                    bar.set_postfix(task=rec["task"], success=f"{np.mean([r['success'] for r in records]):.2f}")
                 else:
-                    log(f"{task} v{variation} s{seed}: {'ok' if rec['success'] else 'FAIL'} ({rec['steps']} keyframes) {rec['reason']}")
+                    log(f"{rec['task']} v{rec['variation']} s{rec['seed']}: {'ok' if rec['success'] else 'FAIL'} "
+                        f"({rec['steps']} keyframes) {rec['reason']}")
+
+            if pool is not None:
+                records[:] = pool.map("policy", scenes, on_done=done)  # back in scene order
+            else:
+                for i, scene in enumerate(scenes):
+                    done(run_policy_episode(env, agent, config, *scene, i))
             if bar is not None:
                 bar.close()
         if config.ros:
@@ -465,13 +533,15 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
             ros_records = run_ros_episodes(config, ckpt_config, scenes, cap, log=log)
         baselines = None
         if config.baselines == "run":
-            baselines = run_baselines(config, env, scenes, out / "baselines.json", log=log)
+            baselines = run_baselines(config, env, scenes, out / "baselines.json", log=log, pool=pool)
         elif config.baselines != "none":
             saved = json.loads(Path(config.baselines).read_text())
             baselines = {tuple(json.loads(k)): v for k, v in saved["episodes"].items()}
     finally:
         if env is not None:
             env.close()
+        if pool is not None:
+            pool.close()
     main_records = ros_records if config.ros else records
     std_over = f"{config.repeats} repeats" if config.repeats > 1 else \
         f"{max(1, min(config.groups, config.episodes))} seed groups per task"
@@ -585,6 +655,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-size", type=int, default=128, help="simulated camera width = height, px (default 128)")
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
     p.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    p.add_argument("--workers", type=int, default=1, help="processes for the in-process episodes and baselines, each with "
+                   "its own simulator and 1 torch thread (default 1)")
     p.add_argument("--ros", action="store_true", help="run the episodes through the ROS node graph")
     p.add_argument("--compare", action="store_true", help="with --ros: also in process, and report the agreement")
     p.add_argument("--out", default="eval", help="output folder (default eval/)")
@@ -604,12 +676,12 @@ def main(argv: list[str] | None = None) -> int:
     names = list(registry.task_names()) if a.tasks == ["all"] else list(a.tasks)
     if not (a.checkpoint or a.curve or a.allow_untrained):
         p.error("give --checkpoint DIR, --curve RUN_DIR, or --allow-untrained")
-    if a.episodes < 1 or a.repeats < 1 or a.groups < 1 or not 1 <= a.max_steps <= MAX_STEPS or a.seeds < 0:
-        p.error(f"--episodes, --repeats, --groups must be >= 1, --max-steps in 1..{MAX_STEPS}, --seeds >= 0")
+    if a.episodes < 1 or a.repeats < 1 or a.groups < 1 or a.workers < 1 or not 1 <= a.max_steps <= MAX_STEPS or a.seeds < 0:
+        p.error(f"--episodes, --repeats, --groups, --workers must be >= 1, --max-steps in 1..{MAX_STEPS}, --seeds >= 0")
     config = EvalConfig(checkpoint=a.checkpoint, tasks=names, episodes=a.episodes, seed_start=a.seeds, repeats=a.repeats, groups=a.groups,
                         max_steps=a.max_steps, variations=a.variations, command=a.command, paraphrases=a.paraphrases,
                         allow_untrained=a.allow_untrained, baselines=a.baselines, camera_size=a.camera_size, precision=a.precision,
-                        out=a.out, ros=a.ros, compare=a.compare)
+                        out=a.out, ros=a.ros, compare=a.compare, workers=a.workers)
     log = lambda m: print(m, flush=True)  # noqa: E731
     try:
         if a.curve:
