@@ -34,14 +34,15 @@ test-all: install
 	$(PY) -m pytest -q test
 
 # The shipped checkpoint when there is one, else an untrained model (the episode then fails, and says so).
-TASK      ?= push_buttons
-VARIATION ?= 0
-SEED      ?= 0
+# The default scene (task, variation, seed) is rvt_ros/nodes/demo.py's; TASK= VARIATION= SEED= COMMAND= override it.
+TASK      ?=
+VARIATION ?=
+SEED      ?=
 COMMAND   ?=
 CHECKPOINT ?=
 demo: install
-	$(VENV)/bin/rvt-ros demo --out demo_output --task $(TASK) --variation $(VARIATION) --seed $(SEED) \
-	  $(if $(COMMAND),--command "$(COMMAND)") $(if $(CHECKPOINT),--checkpoint $(CHECKPOINT)) \
+	$(VENV)/bin/rvt-ros demo --out demo_output $(if $(TASK),--task $(TASK)) $(if $(VARIATION),--variation $(VARIATION)) \
+	  $(if $(SEED),--seed $(SEED)) $(if $(COMMAND),--command "$(COMMAND)") $(if $(CHECKPOINT),--checkpoint $(CHECKPOINT)) \
 	  $(if $(or $(CHECKPOINT),$(wildcard checkpoints/*/config.json)),,--allow-untrained)
 
 bench: install

@@ -1,7 +1,7 @@
 """`rvt-ros demo` (what `make demo` runs): the sim_demo graph as real processes, one language
-command, pictures and a summary. No trained checkpoint ships yet, so these run --allow-untrained:
-the episode is expected to fail, and the test checks that the failure is reported with its reason
-and that every picture is still written."""
+command, pictures and a summary. With the shipped checkpoint (checkpoints/) the default episode
+succeeds; with --allow-untrained the episode is expected to fail, and the tests check that the
+failure is reported with its reason and that every picture is still written."""
 import json
 import subprocess
 import sys
@@ -9,6 +9,8 @@ import sys
 import numpy as np
 import pytest
 from PIL import Image
+
+from rvt_ros.nodes.demo import DEFAULT_SEED, DEFAULT_TASK, DEFAULT_VARIATION, find_checkpoint
 
 
 def run_demo(ros_env, out, *extra, timeout=900):
@@ -26,9 +28,34 @@ def test_demo_without_a_checkpoint_refuses_unless_allowed(ros_env, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.ci
+def test_demo_with_the_shipped_checkpoint_succeeds_and_its_heatmaps_peak_at_the_keyframes(ros_env, tmp_path):
+    checkpoint = find_checkpoint()
+    assert checkpoint is not None, "no checkpoint ships under checkpoints/"
+    out = tmp_path / "demo"
+    result = run_demo(ros_env, out)  # the documented defaults: task, variation, seed, shipped model
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] and not summary["untrained"] and summary["checkpoint"] == str(checkpoint)
+    assert (summary["task"], summary["variation"], summary["seed"]) == (DEFAULT_TASK, DEFAULT_VARIATION, DEFAULT_SEED)
+    assert "SUCCEEDED" in result.stdout and summary["node_deaths"] == {}
+    assert summary["actions"] >= 2 and all(v is not None and v > 0 for v in summary["decision_latency_s"])
+    # RVT working: the translation heatmaps peak where the predicted keyframe projects. A view can
+    # be ambiguous along its depth-free axis (a tap seen from the front), so not every view must agree.
+    near = []
+    for step in summary["step_details"]:
+        off_px = np.linalg.norm(np.array(step["heatmap_peak_px"]) - np.array(step["keyframe_px"]), axis=1)
+        assert (off_px <= 3.0).sum() >= 2, (step["step"], off_px)
+        near += list(off_px <= 3.0)
+    assert np.mean(near) >= 0.5, near
+    assert Image.open(out / "episode.gif").n_frames >= 2
+
+
+@pytest.mark.slow
+@pytest.mark.ci
 def test_demo_untrained_writes_pictures_summary_and_the_reason(ros_env, tmp_path):
     out = tmp_path / "demo"
-    result = run_demo(ros_env, out, "--allow-untrained", "--seed", "3")
+    result = run_demo(ros_env, out, "--untrained", "--task", "push_buttons", "--variation", "0", "--seed", "3")
     log = result.stdout + result.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert "UNTRAINED" in result.stdout, log
@@ -56,7 +83,7 @@ def test_demo_untrained_writes_pictures_summary_and_the_reason(ros_env, tmp_path
 @pytest.mark.slow
 def test_killing_the_policy_mid_episode_holds_the_arm_and_reports_why(ros_env, tmp_path):
     out = tmp_path / "demo"
-    result = run_demo(ros_env, out, "--allow-untrained", "--kill", "policy_node", "--kill-when", "running")
+    result = run_demo(ros_env, out, "--untrained", "--kill", "policy_node", "--kill-when", "running")
     log = result.stdout + result.stderr
     assert result.returncode == 1, log
     summary = json.loads((out / "summary.json").read_text())

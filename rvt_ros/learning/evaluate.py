@@ -261,7 +261,8 @@ def baseline_episode(env, task: str, variation: int, seed: int) -> dict:
     n_var = tasks.get_task(task).num_variations()
     e = experts.run_episode(task, variation, seed, env=env)
     r = experts.run_episode(task, variation, seed, replay_seed=replay_seed(seed, n_var), env=env)
-    return {"expert": bool(e.success), "replay": bool(r.success), "expert_reason": e.reason, "replay_reason": r.reason}
+    return {"task": task, "variation": variation, "seed": seed, "expert": bool(e.success), "replay": bool(r.success),
+            "expert_reason": e.reason, "replay_reason": r.reason}
 
 
 def run_baselines(config: EvalConfig, env, scenes, cache_path: Path | None, log=print, pool=None) -> dict:
@@ -278,16 +279,20 @@ def run_baselines(config: EvalConfig, env, scenes, cache_path: Path | None, log=
         except (ValueError, KeyError):
             cache = {}
     missing = list(dict.fromkeys((t, v, s) for t, v, s, _ in scenes if (t, v, s) not in cache))
-    if pool is not None:
-        results = pool.map("baseline", [(*k, 0) for k in missing])
-    else:
-        results = (baseline_episode(env, *k) for k in missing)
-    for k, b in zip(missing, results):
+
+    def done(b):  # saved as each episode ends, so an interrupted run keeps what it did
+        k = (b["task"], b["variation"], b["seed"])
         cache[k] = b
         log(f"baselines {k[0]} v{k[1]} s{k[2]}: expert {'ok' if b['expert'] else 'FAIL'}, replay {'ok' if b['replay'] else 'fail'}")
         if cache_path is not None:
             cache_path.parent.mkdir(parents=True, exist_ok=True)
             cache_path.write_text(json.dumps({"key": key, "episodes": {json.dumps(list(kk)): v for kk, v in cache.items()}}, indent=1))
+
+    if pool is not None:
+        pool.map("baseline", [(*k, 0) for k in missing], on_done=done)
+    else:
+        for k in missing:
+            done(baseline_episode(env, *k))
     return {(t, v, s): cache[(t, v, s)] for t, v, s, _ in scenes}
 
 

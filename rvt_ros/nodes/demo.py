@@ -14,12 +14,14 @@ stops the graph and writes under --out:
 Exit code 0 when the task succeeded; otherwise 1 with the reason printed (the episode failed, a
 node died, the graph did not come up), 2 for a usage error.
 
-Defaults: task push_buttons, variation 0 ("push the red button"), seed 0; --task/--variation/--seed
-pick another scene, --command sends another text than the scene's description. The checkpoint is
---checkpoint DIR, else the shipped one (checkpoints/sim_demo, else the first checkpoints/*/ with a
-config.json, looked up in the working directory and beside the package). Without one the demo
+Defaults: task turn_tap, variation 1 ("turn the left tap clockwise"), seed 100001 (not a training
+seed); --task/--variation/--seed pick another scene, --command sends another text than the scene's
+description. The checkpoint is --checkpoint DIR, else the shipped one (checkpoints/sim_demo, else
+the first checkpoints/*/ with a config.json, looked up in the working directory and beside the
+package: checkpoints/rvt_suite_cpu in this repository). Without one the demo
 refuses to run unless --allow-untrained: then it runs a random cpu-preset model and says so; that
-model will not succeed, so the exit code is 1 with reason "...".
+model will not succeed, so the exit code is 1 with reason "...". --untrained runs the random model
+even when a checkpoint ships.
 
 --kill NODE (fault injection, for checking the safety behaviour): SIGKILL that node of the graph
 right after the first action (--kill-when action) or as soon as the episode runs (running); the
@@ -43,7 +45,8 @@ from rvt_ros.launcher import Launcher, NodeSpec, Profile
 from rvt_ros.rosenv import node_env
 
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
-DEFAULT_TASK, DEFAULT_VARIATION = "push_buttons", 0
+# a held-out scene (training used seeds 0..103) that the shipped checkpoint solves, in process and through ROS
+DEFAULT_TASK, DEFAULT_VARIATION, DEFAULT_SEED = "turn_tap", 1, 100001
 PROFILE = "sim_demo"
 FINAL = ("succeeded", "failed", "stopped", "error")
 _VIEW_NAMES = ("top", "front", "back", "left", "right")
@@ -512,10 +515,11 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
     parser.add_argument("--task", default=DEFAULT_TASK, help=f"task (default {DEFAULT_TASK})")
     parser.add_argument("--variation", type=int, default=DEFAULT_VARIATION, help=f"variation (default {DEFAULT_VARIATION})")
-    parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"scene seed (default {DEFAULT_SEED})")
     parser.add_argument("--command", default="", help="language command (default: the scene's description)")
     parser.add_argument("--checkpoint", default="", help="checkpoint directory (default: the shipped one)")
     parser.add_argument("--allow-untrained", action="store_true", help="run a random model when there is no checkpoint")
+    parser.add_argument("--untrained", action="store_true", help="run a random model even when a checkpoint ships (checks the failure path)")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall s for the episode (default 900)")
     parser.add_argument("--startup-timeout", type=float, default=240.0, help="wall s for the graph to come up (default 240)")
     parser.add_argument("--record", default="", help="also record the run into bags under this folder (recorder_node)")
@@ -530,14 +534,16 @@ def main(argv=None) -> int:
     def say(text: str) -> None:
         print(f"demo: {text}", flush=True)
 
-    if args.checkpoint:
+    if args.untrained:
+        checkpoint = None
+    elif args.checkpoint:
         checkpoint = Path(args.checkpoint).resolve()
         if not (checkpoint / "config.json").is_file():
             say(f"FAILED: --checkpoint {args.checkpoint}: no config.json there")
             return 2
     else:
         checkpoint = find_checkpoint()
-    if checkpoint is None and not args.allow_untrained:
+    if checkpoint is None and not (args.allow_untrained or args.untrained):
         say("FAILED: no checkpoint: pass --checkpoint DIR (a trained model, `rvt-ros train`), "
             "or --allow-untrained to run the graph with a random model")
         return 2
