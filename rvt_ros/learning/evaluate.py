@@ -1,6 +1,6 @@
 """`rvt-ros eval`: closed-loop success per task, in one process (or through the ROS node graph).
 
-    rvt-ros eval --checkpoint runs/cpu/checkpoint --tasks all --episodes 25 --seeds 100000 --out eval/
+    rvt-ros eval --checkpoint runs/cpu/checkpoint --tasks all --episodes 25 --seeds 100000 --workers 2 --out eval/
     rvt-ros eval --checkpoint C --tasks open_drawer --variations 0 --command "pull the top drawer open" --out eval_para/
     rvt-ros eval --checkpoint C --tasks stack_blocks --episodes 2 --ros --compare --out eval_ros/
     rvt-ros eval --curve runs/cpu --tasks all --episodes 5 --seeds 100000 --out curve/
@@ -29,6 +29,9 @@ fusion_node and policy_node with the checkpoint, executor_node): per episode sim
 variation and seed are set and /sim/reset called, the command sent on /rvt/command, the outcome read
 from /rvt/status and /sim/episode. --compare also runs them in process and reports how far the two
 first actions are apart (same seed, same checkpoint) and how often the outcomes agree.
+
+--workers N: the in-process episodes and the baselines over N spawned processes, each with its own
+simulator, the checkpoint loaded once and 1 torch thread; the records come back in scene order.
 
 --curve RUN_DIR: evaluate every intermediate checkpoint of a training run
 (RUN_DIR/checkpoints/step_*) -> curve.json + curve.png (success against training samples seen).
