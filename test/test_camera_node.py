@@ -220,11 +220,9 @@ def test_mirror_follows_a_sim_reset(launch_node, ros_client):
     t_reset = stamp_to_sec(poses.last().header.stamp)
     key = wait_for(lambda: next((k for k in frames.complete() if k * 1e-9 > t_reset + 0.5), None), 60,
                    what="a frame set after the reset")
-    blocks = {}
-    for m in poses.all():
-        if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec == key:
-            blocks = [np.array([p.position.x, p.position.y]) for p in m.poses[1:]]
-    assert blocks, "the poses of the frame's stamp"
+    at_key = wait_for(lambda: next((m for m in poses.all() if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec == key), None),
+                      10, what="the poses of the frame's stamp")
+    blocks = [np.array([p.position.x, p.position.y]) for p in at_key.poses[1:]]
     fs = frames.get(key)["front"]
     K = np.array(frames.info["front"].k).reshape(3, 3)
     p = depth_to_points(image_to_numpy(fs["depth"]), K, pose_matrix(fs["pose"])).reshape(-1, 3)

@@ -27,6 +27,7 @@ class Poses:
     def __init__(self, node):
         self.lock = threading.Lock()
         self.by_stamp: dict[int, PoseArray] = {}
+        self.first_key: int | None = None  # poses from before the subscription matched never arrive
         # 120 Hz: a deep queue, so the pose message of the views' stamp is never overwritten unread
         node.create_subscription(PoseArray, "/sim/object_poses", self._cb, QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
 
@@ -34,6 +35,8 @@ class Poses:
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self.lock:
             self.by_stamp[key] = msg
+            if self.first_key is None:
+                self.first_key = key
             if len(self.by_stamp) > 600:
                 del self.by_stamp[min(self.by_stamp)]
 
@@ -72,8 +75,13 @@ def test_virtual_views_xyz_match_true_block_positions(launch_node, ros_client):
     r = OrthoRenderer.from_config(json.loads(wait_for(lambda: config_msgs and config_msgs[-1], 10, what="config").data))
     assert r.image_size == 220
 
-    msg = views_msgs[-1]
-    key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    def stamp_ns(m):
+        return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+    # views of a frame taken after the pose subscription matched, so its pose message can be here
+    msg = wait_for(lambda: poses.first_key is not None and next((m for m in reversed(views_msgs) if stamp_ns(m) >= poses.first_key), None),
+                   60, what="/rvt/virtual_views stamped after the first /sim/object_poses")
+    key = stamp_ns(msg)
     truth = wait_for(lambda: poses.at(key), 10, what=f"/sim/object_poses at the views' stamp {stamp_to_sec(msg.header.stamp):.3f}")
     views = unstack_views(image_to_numpy(msg))
     tops = block_tops(episode, truth)
