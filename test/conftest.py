@@ -54,6 +54,17 @@ class NodeProcess:
 
 
 @pytest.fixture
+def one_torch_thread():
+    """One torch thread: on the shared, oversubscribed machine two threads run several times slower."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
 def ros_domain():
     """A ROS domain id that no other test graph on this machine uses, held for the test."""
     domain, lock = claim_domain_id()

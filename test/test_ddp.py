@@ -25,13 +25,7 @@ def bags(tmp_path_factory):
         record_expert_bag(root / f"stack_blocks_s{seed}", seed=seed, max_keyframes=3)
     return root
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _free_port() -> int:

@@ -17,14 +17,7 @@ from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_t
 
 from test_dataset import record_expert_bag
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on the shared, oversubscribed machine two threads run several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="session")

@@ -29,9 +29,8 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros import schemas
 from rvt_ros.control.franka import BASE_FRAME
-from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, numpy_to_image, run, sec_to_stamp
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, numpy_to_image, parse_json_msg, run, sec_to_stamp
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
 from rvt_ros.sim.mirror import Mirror
 from rvt_ros.sim.panda import ROBOT_VISUALS
@@ -154,10 +153,8 @@ class CameraNode(Node):
 
     # --- inputs -------------------------------------------------------------------------------
     def on_episode(self, msg: String) -> None:
-        try:
-            ep = schemas.parse("sim_episode", msg.data)
-        except schemas.SchemaError as e:
-            self.get_logger().error(f"ignoring /sim/episode: {e}")
+        ep = parse_json_msg(self.get_logger(), "sim_episode", msg, "/sim/episode")
+        if ep is None:
             return
         with self.render_lock:
             try:

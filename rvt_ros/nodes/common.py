@@ -77,6 +77,16 @@ def json_msg(schema: str, message: dict) -> String:
     return String(data=schemas.dumps(schema, message))
 
 
+def parse_json_msg(logger, schema: str, msg: String, topic: str, **log_options) -> dict | None:
+    """The JSON object in `msg`, validated against `schema`; None (with the reason logged as an error,
+    `log_options` e.g. throttle_duration_sec) when it does not parse or validate: never acted on."""
+    try:
+        return schemas.parse(schema, msg.data)
+    except schemas.SchemaError as e:
+        logger.error(f"ignoring {topic}: {e}", **log_options)
+        return None
+
+
 def stamp_to_sec(stamp: Time) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 

@@ -22,10 +22,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros import schemas
 from rvt_ros.control import franka
 from rvt_ros.learning.episode import EpisodeLoop, Observation
-from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg
+from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg, parse_json_msg
 from rvt_ros.nodes.observation import ObservationWaiter
 from rvt_ros.policy.text import TextEncoderError, validate_command
 
@@ -131,10 +130,8 @@ class EpisodeNode(Node):
             pass  # a partial message without the fingers
 
     def on_episode(self, msg: String) -> None:
-        try:
-            ep = schemas.parse("sim_episode", msg.data)
-        except schemas.SchemaError as e:
-            self.get_logger().error(f"ignoring /sim/episode: {e}")
+        ep = parse_json_msg(self.get_logger(), "sim_episode", msg, "/sim/episode")
+        if ep is None:
             return
         with self.lock:
             self.episode = ep

@@ -13,7 +13,6 @@ The loop logic itself is rvt_ros.learning.episode.EpisodeLoop; this is only its 
 """
 from __future__ import annotations
 
-import json
 import threading
 import time
 from typing import Callable
@@ -22,8 +21,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros import schemas
-from rvt_ros.nodes.common import LATCHED
+from rvt_ros.nodes.common import LATCHED, parse_json_msg
 
 FINAL = ("succeeded", "failed", "stopped")
 
@@ -44,10 +42,8 @@ class ObservationWaiter:
 
     # ---- executor status -----------------------------------------------------------------------
     def _on_status(self, msg: String) -> None:
-        try:
-            status = schemas.parse("executor_status", msg.data)
-        except (schemas.SchemaError, json.JSONDecodeError) as e:
-            self.node.get_logger().error(f"ignoring /executor/status: {e}", throttle_duration_sec=5.0)
+        status = parse_json_msg(self.node.get_logger(), "executor_status", msg, "/executor/status", throttle_duration_sec=5.0)
+        if status is None:
             return
         done = None
         with self.lock:
