@@ -226,3 +226,29 @@ def test_the_arm_where_the_cloud_saw_it_is_not_an_obstacle(ik, planner):
     stale = planner.obstacles(arm_points, q_now, 0.04, *target)
     assert len(stale) > 100  # without the old joints the old arm is an obstacle
     assert len(planner.obstacles(arm_points, q_now, 0.04, *target, cloud_q=q_old)) == 0
+
+
+def test_obstacle_queries_match_brute_force(ik):
+    """The voxel filter keeps each voxel's first point; a whole trajectory's clearance in one query
+    equals the smallest per-configuration clearance; a bounded query is exact below its bound."""
+    from rvt_ros.control.collision import ObstacleCloud, point_capsule_distance
+
+    rng = np.random.default_rng(3)
+    points = rng.uniform([0.2, -0.4, 0.0], [0.8, 0.4, 0.6], (4000, 3))
+    obs = ObstacleCloud(points, voxel_m=0.05)
+    keys = [tuple(k) for k in np.floor(points / 0.05).astype(int)]
+    firsts = sorted({k: i for i, k in reversed(list(enumerate(keys)))}.values())
+    assert np.array_equal(obs.points, points[firsts])
+
+    qs = [ik.q_min + rng.uniform(0.2, 0.8, 7) * (ik.q_max - ik.q_min) for _ in range(12)]
+    caps = [ik.capsules(q, 0.04) for q in qs]
+    A, B, R = np.stack([c[0] for c in caps]), np.stack([c[1] for c in caps]), caps[0][2]
+    one_by_one = [obs.clearance_m(a, b, R, MotionPlanner._MOVING) for a, b in zip(A, B)]
+    assert obs.clearance_m(A, B, R, MotionPlanner._MOVING) == pytest.approx(min(one_by_one))
+    # the sphere chains are conservative: never more clearance than the exact capsule distance
+    exact = [point_capsule_distance(obs.points, a, b, R)[:, MotionPlanner._MOVING].min() for a, b in zip(A, B)]
+    assert all(c <= e + 1e-9 for c, e in zip(one_by_one, exact))
+    for bound in (min(one_by_one) + 0.01, min(one_by_one) - 0.01):
+        bounded = obs.clearance_m(A, B, R, MotionPlanner._MOVING, up_to_m=bound)
+        assert bounded == pytest.approx(min(one_by_one)) if min(one_by_one) <= bound else bounded > bound
+    assert obs.nearest_m(points[:5] + 0.3, up_to_m=1e-4) == np.inf

@@ -153,8 +153,12 @@ class ObstacleCloud:
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         p = p[np.all(np.isfinite(p), axis=1)]
         if len(p) and voxel_m > 0:
+            # the first point of each voxel, in input order; one flat key per voxel (np.unique on
+            # rows is several times slower, and this runs once per planned action)
             keys = np.floor(p / voxel_m).astype(np.int64)
-            _, first = np.unique(keys, axis=0, return_index=True)
+            keys -= keys.min(axis=0)
+            flat = np.ravel_multi_index(keys.T, keys.max(axis=0) + 1)
+            _, first = np.unique(flat, return_index=True)
             p = p[np.sort(first)]
         self.points = p
         self._tree = cKDTree(p) if len(p) else None
@@ -162,32 +166,40 @@ class ObstacleCloud:
     def __len__(self) -> int:
         return len(self.points)
 
-    def clearance_m(self, A: np.ndarray, B: np.ndarray, R: np.ndarray, links: np.ndarray | None = None) -> float:
-        """Smallest (point distance - capsule radius) over the capsules (K) (or the `links` subset), m.
+    def clearance_m(self, A: np.ndarray, B: np.ndarray, R: np.ndarray, links: np.ndarray | None = None,
+                    up_to_m: float = np.inf) -> float:
+        """Smallest (point distance - capsule radius) over the capsules, m: A, B (K,3) for one
+        configuration or (M,K,3) for M of them (one query for a whole trajectory), R (K,);
+        `links` selects a subset of the K capsules.
 
-        Negative means a point lies inside a capsule. +inf with no points.
+        Negative means a point lies inside a capsule. +inf with no points. With up_to_m, a result
+        above up_to_m only means "more than up_to_m" (+inf, or a value that happened to be found):
+        the bounded search is several times faster, and a collision check needs no more.
         """
         if self._tree is None:
             return float("inf")
+        A = np.asarray(A, dtype=float).reshape(-1, len(R), 3)
+        B = np.asarray(B, dtype=float).reshape(-1, len(R), 3)
+        R = np.asarray(R, dtype=float)
         if links is not None:
-            A, B, R = A[links], B[links], R[links]
-        centres, radii = [], []
-        for a, b, r in zip(A, B, R):
-            length = float(np.linalg.norm(b - a))
-            n = max(1, int(np.ceil(length / (0.5 * r))))
-            t = np.linspace(0.0, 1.0, n + 1)[:, None]
-            centres.append(a + t * (b - a))
-            # a sphere of radius sqrt(r^2 + (h/2)^2) covers the capsule between neighbours h apart
-            radii.append(np.full(n + 1, np.hypot(r, 0.5 * length / n)))
-        c, rr = np.vstack(centres), np.concatenate(radii)
-        d, _ = self._tree.query(c, k=1)
-        return float(np.min(d - rr))
+            A, B, R = A[:, links], B[:, links], R[links]
+        # Capsules are rigid in their links, so one configuration gives every chain's layout.
+        length = np.linalg.norm(B[0] - A[0], axis=1)  # (K,)
+        n = np.maximum(1, np.ceil(length / (0.5 * R)).astype(int))
+        capsule = np.repeat(np.arange(len(R)), n + 1)  # (S,) the capsule of each sphere
+        t = np.concatenate([np.linspace(0.0, 1.0, k + 1) for k in n])  # (S,)
+        # a sphere of radius sqrt(r^2 + (h/2)^2) covers the capsule between neighbours h apart
+        radii = np.hypot(R, 0.5 * length / n)[capsule]  # (S,)
+        centres = A[:, capsule] + t[None, :, None] * (B - A)[:, capsule]  # (M,S,3)
+        d, _ = self._tree.query(centres.reshape(-1, 3), k=1, distance_upper_bound=up_to_m + radii.max())
+        return float(np.min(d.reshape(len(A), -1) - radii))
 
-    def nearest_m(self, points: np.ndarray) -> float:
-        """Smallest distance (m) from any of points (M,3) to the obstacles; +inf with none."""
+    def nearest_m(self, points: np.ndarray, up_to_m: float = np.inf) -> float:
+        """Smallest distance (m) from any of points (M,3) to the obstacles; +inf with none, and
+        +inf when it exceeds up_to_m (as in clearance_m)."""
         if self._tree is None or len(points) == 0:
             return float("inf")
-        d, _ = self._tree.query(np.asarray(points, dtype=float), k=1)
+        d, _ = self._tree.query(np.asarray(points, dtype=float), k=1, distance_upper_bound=up_to_m)
         return float(np.min(d))
 
     def without(self, mask: np.ndarray) -> "ObstacleCloud":

@@ -146,20 +146,22 @@ class MotionPlanner:
         drop |= (axial > -cfg.approach_m - 0.12) & (axial < 0.04) & (radial < cfg.corridor_radius_m)
         return obs.without(drop)
 
-    def clearance_m(self, traj: JointTrajectory, obs: collision.ObstacleCloud, finger_m: float) -> float:
-        """Smallest clearance (m) between the moving links and the obstacles along traj."""
+    def clearance_m(self, traj: JointTrajectory, obs: collision.ObstacleCloud, finger_m: float, up_to_m: float = np.inf) -> float:
+        """Smallest clearance (m) between the moving links (and any attached points) and the
+        obstacles, at every check_every_s along traj; above up_to_m it only means "more than
+        up_to_m" (collision.ObstacleCloud.clearance_m)."""
         if len(obs) == 0:
             return float("inf")
         step = max(1, int(round(self.config.check_every_s / max(self.config.dt_s, 1e-6))))
-        idx = list(range(0, len(traj.positions), step)) + [len(traj.positions) - 1]
-        best = float("inf")
+        qs = traj.positions[list(range(0, len(traj.positions), step)) + [len(traj.positions) - 1]]
+        capsules = [self.ik.capsules(q, finger_m) for q in qs]
+        A, B = np.stack([c[0] for c in capsules]), np.stack([c[1] for c in capsules])  # (M,K,3)
+        best = obs.clearance_m(A, B, capsules[0][2], self._MOVING, up_to_m)
         attached = getattr(self, "_attached_local", np.zeros((0, 3)))
-        for i in idx:
-            A, B, R = self.ik.capsules(traj.positions[i], finger_m)
-            best = min(best, obs.clearance_m(A, B, R, self._MOVING))
-            if len(attached):
-                T = self.ik.tool_pose(traj.positions[i])
-                best = min(best, obs.nearest_m(attached @ T[:3, :3].T + T[:3, 3]))
+        if len(attached):
+            T = np.stack([self.ik.tool_pose(q) for q in qs])  # (M,4,4)
+            moved = np.einsum("mij,pj->mpi", T[:, :3, :3], attached) + T[:, None, :3, 3]  # (M,P,3)
+            best = min(best, obs.nearest_m(moved.reshape(-1, 3), up_to_m))
         return best
 
     # ---- the planner ----------------------------------------------------------------------------
@@ -190,7 +192,7 @@ class MotionPlanner:
             except (IKError, PathError, TrajectoryError, PlanError) as e:
                 reasons.append(f"{name}: {getattr(e, 'reason', str(e))}")
                 continue
-            c = self.clearance_m(traj, obs, finger_m)
+            c = self.clearance_m(traj, obs, finger_m, up_to_m=self.config.collision_margin_m)
             if c >= self.config.collision_margin_m:
                 return self._finish(traj, traj.kind, t_start, len(obs))
             reasons.append(f"{name}: blocked (clearance {c * 1000:.0f} mm)")
