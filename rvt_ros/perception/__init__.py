@@ -1,7 +1,15 @@
 """Perception: depth back-projection, multi-camera fusion, the workspace cube and the RVT renderer."""
 from rvt_ros.perception.depth import depth_in_metres, depth_to_points
 from rvt_ros.perception.fusion import FrameSetAssembler, fuse
-from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.perception.workspace import VIEWS, Workspace
 
 __all__ = ["depth_in_metres", "depth_to_points", "FrameSetAssembler", "fuse", "OrthoRenderer", "VIEWS", "Workspace"]
+
+
+def __getattr__(name):
+    # The renderer needs torch (seconds to import); the sim, executor and generator never render.
+    if name == "OrthoRenderer":
+        from rvt_ros.perception.render import OrthoRenderer
+
+        return OrthoRenderer
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -262,22 +262,14 @@ class JointTrajectoryController:
             d00, d10, d01, d11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
             return h00 * q0 + h10 * v0 + h01 * q1 + h11 * v1, (d00 * q0 + d10 * v0 + d01 * q1 + d11 * v1) / h
         a0, a1 = self._knots_ddq[i] * h * h, self._knots_ddq[i + 1] * h * h
-        # Quintic Hermite basis on [0, 1] and its derivative.
-        b = [
-            1 - 10 * s**3 + 15 * s**4 - 6 * s**5,
-            s - 6 * s**3 + 8 * s**4 - 3 * s**5,
-            0.5 * s**2 - 1.5 * s**3 + 1.5 * s**4 - 0.5 * s**5,
-            0.5 * s**3 - s**4 + 0.5 * s**5,
-            -4 * s**3 + 7 * s**4 - 3 * s**5,
-            10 * s**3 - 15 * s**4 + 6 * s**5,
-        ]
-        db = [
-            -30 * s**2 + 60 * s**3 - 30 * s**4,
-            1 - 18 * s**2 + 32 * s**3 - 15 * s**4,
-            s - 4.5 * s**2 + 6 * s**3 - 2.5 * s**4,
-            1.5 * s**2 - 4 * s**3 + 2.5 * s**4,
-            -12 * s**2 + 28 * s**3 - 15 * s**4,
-            30 * s**2 - 60 * s**3 + 30 * s**4,
-        ]
-        terms = (q0, v0, a0, a1, v1, q1)
-        return sum(c * x for c, x in zip(b, terms)), sum(c * x for c, x in zip(db, terms)) / h
+        # Quintic Hermite basis on [0, 1] (rows: value, derivative) against (q0, v0, a0, a1, v1, q1);
+        # one matrix product, as this runs at every physics step.
+        s2, s3, s4, s5 = s * s, s**3, s**4, s**5
+        basis = np.array([
+            [1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5,
+             0.5 * s3 - s4 + 0.5 * s5, -4 * s3 + 7 * s4 - 3 * s5, 10 * s3 - 15 * s4 + 6 * s5],
+            [-30 * s2 + 60 * s3 - 30 * s4, 1 - 18 * s2 + 32 * s3 - 15 * s4, s - 4.5 * s2 + 6 * s3 - 2.5 * s4,
+             1.5 * s2 - 4 * s3 + 2.5 * s4, -12 * s2 + 28 * s3 - 15 * s4, 30 * s2 - 60 * s3 + 30 * s4],
+        ])
+        value, slope = basis @ np.stack((q0, v0, a0, a1, v1, q1))
+        return value, slope / h
