@@ -3,6 +3,7 @@ JSON / bar chart with the expert and replay baselines, training-seed overlap ref
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -103,13 +104,20 @@ def test_curve_over_intermediate_checkpoints(tmp_path):
     for step in (5, 10):
         make_checkpoint(run / "checkpoints" / f"step_{step:07d}", {"step": step, "samples_seen": 8 * step})
     out = tmp_path / "curve"
-    rc = E.main(["--curve", str(run), "--tasks", "stack_blocks", "--variations", "0", "--episodes", "1", "--seeds", "2000",
-                 "--max-steps", "1", "--camera-size", "48", "--baselines", "none", "--out", str(out), "--threads", "1", "--no-progress"])
-    assert rc == 0
+    args = ["--curve", str(run), "--tasks", "stack_blocks", "--variations", "0", "--episodes", "1", "--seeds", "2000",
+            "--max-steps", "1", "--camera-size", "48", "--baselines", "none", "--out", str(out), "--threads", "1", "--no-progress"]
+    assert E.main(args) == 0
     c = json.loads((out / "curve.json").read_text())
     assert [p["samples_seen"] for p in c["points"]] == [40, 80] and all(p["success"] in (0.0, 1.0) for p in c["points"])
     assert (out / "curve.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "step_0000005" / "eval.json").exists() and (out / "step_0000010" / "eval.md").exists()
+    # a rerun reuses the finished evaluations, and a changed scene set is evaluated afresh
+    stamp = (out / "step_0000010" / "eval.json").stat().st_mtime_ns
+    assert E.main(args) == 0 and (out / "step_0000010" / "eval.json").stat().st_mtime_ns == stamp
+    assert json.loads((out / "curve.json").read_text())["points"] == c["points"]
+    sub = E.EvalConfig(**{**json.loads((out / "step_0000010" / "eval.json").read_text())["config"]})
+    assert E.finished_evaluation(sub) is not None
+    assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "seed_start": 3000})) is None
 
 
 def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on, tmp_path):

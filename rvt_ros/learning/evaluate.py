@@ -595,8 +595,31 @@ def run_checkpoints(run_dir) -> list[Path]:
     return found
 
 
+#: EvalConfig fields that decide the episodes' outcomes (not where they ran or what they are compared with).
+_OUTCOME_FIELDS = ("tasks", "episodes", "seed_start", "repeats", "groups", "max_steps", "variations", "command",
+                   "paraphrases", "allow_untrained", "untrained_seed", "camera_size", "precision", "ros")
+
+
+def finished_evaluation(config: EvalConfig) -> dict | None:
+    """The summary in config.out/eval.json if it evaluated the same checkpoint (after symlinks) on the
+    same scenes in the same way, else None; so that an interrupted or extended curve resumes."""
+    path = Path(config.out) / "eval.json"
+    if not path.exists() or config.checkpoint is None:
+        return None
+    try:
+        summary = json.loads(path.read_text())
+        done = summary["config"]
+    except (ValueError, KeyError):
+        return None
+    if done.get("checkpoint") is None or Path(done["checkpoint"]).resolve() != Path(config.checkpoint).resolve():
+        return None
+    mine = asdict(config)
+    return summary if all(done.get(k) == mine[k] for k in _OUTCOME_FIELDS) else None
+
+
 def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict:
-    """Evaluate every intermediate checkpoint of run_dir with `config` -> curve.json + curve.png in config.out."""
+    """Evaluate every intermediate checkpoint of run_dir with `config` -> curve.json + curve.png in config.out.
+    A checkpoint whose evaluation is already in config.out/<step_*> (finished_evaluation) is not run again."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -613,7 +636,11 @@ def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict
         # the baselines do not depend on the checkpoint: run them once, reuse them after
         sub.baselines = config.baselines if k == 0 or config.baselines != "run" else str(out / ckpts[0].name / "baselines.json")
         log(f"curve: {ck} (step {meta.get('step')}, {meta.get('samples_seen')} samples)")
-        s = evaluate(sub, log=log, progress=progress)
+        s = finished_evaluation(sub)
+        if s is None:
+            s = evaluate(sub, log=log, progress=progress)
+        else:
+            log(f"curve: {Path(sub.out) / 'eval.json'} already evaluates these scenes with {ck.name}: reused")
         mean = next(r for r in s["rows"] if r["task"] == "mean") if len(config.tasks) > 1 else s["rows"][0]
         points.append({"checkpoint": str(ck), "step": meta.get("step"), "samples_seen": meta.get("samples_seen"),
                        "success": mean["success"], "std": mean["std"], "expert": mean.get("expert"), "replay": mean.get("replay"),
