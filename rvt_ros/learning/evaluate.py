@@ -595,9 +595,10 @@ def run_checkpoints(run_dir) -> list[Path]:
     return found
 
 
-#: EvalConfig fields that decide the episodes' outcomes (not where they ran or what they are compared with).
-_OUTCOME_FIELDS = ("tasks", "episodes", "seed_start", "repeats", "groups", "max_steps", "variations", "command",
-                   "paraphrases", "allow_untrained", "untrained_seed", "camera_size", "precision", "ros")
+#: EvalConfig fields that do not decide the policy's outcomes: where they ran and what they are
+#: compared with (the checkpoint is compared after resolving symlinks). Every other field must match,
+#: so a field added later counts until it is listed here.
+_NOT_OUTCOME_FIELDS = ("checkpoint", "baselines", "out", "compare", "ros_timeout_s", "workers")
 
 
 def finished_evaluation(config: EvalConfig) -> dict | None:
@@ -614,7 +615,7 @@ def finished_evaluation(config: EvalConfig) -> dict | None:
     if done.get("checkpoint") is None or Path(done["checkpoint"]).resolve() != Path(config.checkpoint).resolve():
         return None
     mine = asdict(config)
-    return summary if all(done.get(k) == mine[k] for k in _OUTCOME_FIELDS) else None
+    return summary if all(done.get(k) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
 
 
 def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict:
