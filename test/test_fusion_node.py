@@ -200,7 +200,8 @@ def test_checkpoint_sets_the_renderer_and_a_bad_one_is_a_clear_error(launch_node
     status_rec = Recorder(ros_client, String, "/fusion/status", LATCHED)
     s = wait_for(lambda: status(status_rec), 30, what="/fusion/status")
     assert s["state"] == "error" and "renderer config" in s["message"]
-    time.sleep(1.0)
+    again = wait_for(lambda: (m := status(status_rec)) and m["stamp"] > s["stamp"] and m, 10, what="a repeated /fusion/status")
+    assert again["state"] == "error" and again["message"] == s["message"]
     assert node.alive() and "cannot start fusing" in node.log()
 
 

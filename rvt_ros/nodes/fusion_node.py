@@ -15,7 +15,7 @@ Publishes, each stamped with the frame set's stamp (its oldest image):
 Renderer settings: from `checkpoint` (a directory whose config.json has a "renderer" key holding
 OrthoRenderer.to_config(), and optionally "cameras") when set, else from image_size,
 workspace_center, workspace_size and splat_radius_px. A bad checkpoint is logged as an error and
-reported on /fusion/status (state error); the node then fuses nothing.
+reported on /fusion/status (state error, every second); the node then fuses nothing.
 Frame sets: see rvt_ros.perception.fusion.FrameSetAssembler (slop_s, stale_after_s, allow_partial).
 Staleness compares stamps with this node's clock: run it with use_sim_time under the sim.
 """
@@ -120,6 +120,8 @@ class FusionNode(Node):
             self.get_logger().error(f"fusion_node cannot start fusing: {e}")
             self.cameras = cameras
             self.publish_status("error", self.error)
+            # still every second, so a late or flaky subscriber sees why (not only the latched copy)
+            self.create_timer(1.0, lambda: self.publish_status("error", self.error))
             return
         self.cameras = cameras
 
