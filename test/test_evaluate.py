@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from rvt_ros.learning import evaluate as E
+from rvt_ros.learning.episode import failure_kind
 
 CAMERAS = ["front"]
 
@@ -75,6 +76,9 @@ def test_untrained_checkpoint_writes_the_table_json_and_chart(trained_on, tmp_pa
     assert (ep["task"], ep["variation"], ep["seed"], ep["mode"]) == ("stack_blocks", 0, 1000, "inprocess")
     assert 1 <= ep["steps"] <= 2 and ep["first_action"] is not None and len(ep["first_action"]["position"]) == 3
     assert ep["command"] == "stack 2 red blocks" and isinstance(ep["success"], bool)
+    assert len(ep["keyframes"]) == ep["steps"] and ep["keyframes"][0]["position"] == pytest.approx(ep["first_action"]["position"], abs=6e-4)
+    assert 0.0 <= ep["keyframes"][0]["confidence"] <= 1.0
+    assert s["failures"] == ([] if ep["success"] else [{"reason": failure_kind(ep["reason"]), "episodes": 1, "tasks": {"stack_blocks": 1}}])
     row = s["rows"][0]
     assert row["task"] == "stack_blocks" and row["episodes"] == 1 and row["success"] == float(ep["success"])
     assert row["expert"] == 1.0 and row["replay"] in (0.0, 1.0) and row["std"] == 0.0  # the expert solves seed 1000
@@ -84,6 +88,19 @@ def test_untrained_checkpoint_writes_the_table_json_and_chart(trained_on, tmp_pa
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
     cached = json.loads((out / "baselines.json").read_text())
     assert list(cached["episodes"]) == [json.dumps(["stack_blocks", 0, 1000])]
+
+
+def test_failures_grouped_by_kind_of_reason():
+    recs = [{"task": t, "success": ok, "reason": why} for t, ok, why in [
+        ("a", False, "executor failed: target height -0.007 m is below the table (min -0.005 m)"),
+        ("b", False, "executor failed: target height -0.012 m is below the table (min -0.005 m)"),
+        ("b", False, "max_steps: 25 keyframes without success"), ("b", False, "max_steps: 25 keyframes without success"),
+        ("b", False, "max_steps: 25 keyframes without success"), ("a", True, "task succeeded")]]
+    rows = E.failure_rows(recs)
+    assert rows == [{"reason": "max_steps: # keyframes without success", "episodes": 3, "tasks": {"b": 3}},
+                    {"reason": "executor failed: target height # m is below the table (min # m)", "episodes": 2, "tasks": {"a": 1, "b": 1}}]
+    md = E.markdown([], "t", "x", rows)
+    assert "| max_steps: # keyframes without success | 3 | b 3 |" in md
 
 
 def test_std_over_seed_groups_and_repeats():

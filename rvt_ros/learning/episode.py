@@ -26,6 +26,7 @@ the last *commanded* state (open at the start), the two finger positions, and k 
 """
 from __future__ import annotations
 
+import re
 import time
 import uuid
 from dataclasses import asdict, dataclass, field
@@ -306,6 +307,14 @@ class EpisodeLoop:
             self._go("failed", now_s, reason)
 
 
+def failure_kind(reason: str) -> str:
+    """A short category of an episode's end reason (numbers blanked, whitespace squeezed, at most
+    90 characters), for counting failures by kind."""
+    text = re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
+    text = re.sub(r"\s+", " ", text).strip()
+    return text[:90] or "unknown"
+
+
 class Environment(Protocol):
     """What EpisodeRunner drives (rvt_ros.learning.sim_env.SimEnv is one)."""
 
@@ -364,5 +373,5 @@ class EpisodeRunner:
 
 __all__ = [
     "AgentDecider", "Decider", "DeciderDone", "Decision", "EpisodeLoop", "EpisodeResult", "EpisodeRunner",
-    "Environment", "ExpertDecider", "Observation", "StepRecord", "FINAL_STATES", "RUNNING_STATES",
+    "Environment", "ExpertDecider", "Observation", "StepRecord", "FINAL_STATES", "RUNNING_STATES", "failure_kind",
 ]

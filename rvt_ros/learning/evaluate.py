@@ -219,6 +219,15 @@ def first_action(steps) -> dict | None:
     return {k: a[k] for k in ("position", "quaternion", "gripper_open", "ignore_collisions", "observation_stamp") if k in a}
 
 
+def keyframes(steps: list[dict]) -> list[dict]:
+    """Each decided step in short, so a failed episode can be read back from eval.json: position (m,
+    rounded to mm), quaternion (x, y, z, w), gripper_open, ignore_collisions, the policy's confidence."""
+    return [{"position": [round(float(v), 3) for v in s["action"]["position"]],
+             "quaternion": [round(float(v), 3) for v in s["action"]["quaternion"]],
+             "gripper_open": bool(s["action"]["gripper_open"]), "ignore_collisions": bool(s["action"]["ignore_collisions"]),
+             "confidence": s["action"].get("confidence")} for s in steps]
+
+
 def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int, seed: int, repeat: int, index: int) -> dict:
     """One in-process episode -> its record (JSON-able)."""
     from rvt_ros.learning.episode import AgentDecider, EpisodeRunner
@@ -241,7 +250,7 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     return {
         "task": task, "variation": variation, "seed": seed, "repeat": repeat, "mode": "inprocess", "command": command,
         "success": bool(result.success), "outcome": "succeeded" if result.success else "failed", "reason": reason,
-        "steps": len(steps), "first_action": first_action(steps), "sim_s": env.time_s - t0, "wall_s": time.perf_counter() - wall0,
+        "steps": len(steps), "first_action": first_action(steps), "keyframes": keyframes(steps), "sim_s": env.time_s - t0, "wall_s": time.perf_counter() - wall0,
         "decision_latency_s": float(np.mean([s["decision_latency_s"] for s in steps])) if steps else None,
     }
 
@@ -397,7 +406,21 @@ def task_rows(records: list[dict], baselines: dict | None, config: EvalConfig) -
     return rows
 
 
-def markdown(rows: list[dict], title: str, std_over: str) -> str:
+def failure_rows(records: list[dict]) -> list[dict]:
+    """The failed episodes grouped by the kind of their end reason (episode.failure_kind), most
+    frequent first: [{"reason", "episodes", "tasks": {task: count}}]."""
+    from rvt_ros.learning.episode import failure_kind
+
+    groups: dict[str, dict[str, int]] = {}
+    for r in records:
+        if not r["success"]:
+            tasks = groups.setdefault(failure_kind(r["reason"] or ""), {})
+            tasks[r["task"]] = tasks.get(r["task"], 0) + 1
+    rows = [{"reason": k, "episodes": sum(t.values()), "tasks": dict(sorted(t.items(), key=lambda kv: -kv[1]))} for k, t in groups.items()]
+    return sorted(rows, key=lambda r: -r["episodes"])
+
+
+def markdown(rows: list[dict], title: str, std_over: str, failures: list[dict] = ()) -> str:
     has_base = any("expert" in r for r in rows)
     head = "| task | episodes | policy success | " + ("expert | replay baseline | " if has_base else "") + "mean keyframes |"
     lines = [f"## {title}", "", f"success as mean ± std over {std_over}", "", head, "|" + "---|" * (head.count("|") - 1)]
@@ -408,6 +431,11 @@ def markdown(rows: list[dict], title: str, std_over: str) -> str:
             cells += [pct(r.get("expert"), r.get("expert_std")), pct(r.get("replay"), r.get("replay_std"))]
         cells.append("-" if r["mean_steps"] is None else f"{r['mean_steps']:.1f}")
         lines.append("| " + " | ".join(cells) + " |")
+    if failures:
+        lines += ["", "why the failed episodes ended", "", "| reason | episodes | tasks |", "|---|---|---|"]
+        for f in failures:
+            tasks = ", ".join(f"{t} {n}" for t, n in f["tasks"].items())
+            lines.append(f"| {f['reason'].replace('|', '/')} | {f['episodes']} | {tasks} |")
     return "\n".join(lines) + "\n"
 
 
@@ -564,13 +592,14 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
         "max_steps": cap,
         "std_over": std_over,
         "rows": rows,
+        "failures": failure_rows(main_records),
         "episodes": main_records,
         "wall_s": time.perf_counter() - wall0,
     }
     if config.ros and config.compare:
         summary["inprocess_episodes"] = records
         summary["agreement"] = agreement(ros_records, records)
-    md = markdown(rows, title, std_over)
+    md = markdown(rows, title, std_over, summary["failures"])
     (out / "eval.md").write_text(md)
     (out / "eval.json").write_text(json.dumps(summary, indent=2, default=str))
     bar_chart(rows, out / "eval.png", title)

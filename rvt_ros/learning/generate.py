@@ -47,6 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rvt_ros.learning.episode import failure_kind
+
 #: Keyframes at most per episode (the policy's max_steps).
 MAX_STEPS = 25
 #: Key of the generator's settings in a bag's metadata.yaml custom_data.
@@ -339,13 +341,6 @@ class Attempt:
 
 def folder_mb(path) -> float:
     return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file()) / 1e6
-
-
-def failure_kind(reason: str) -> str:
-    """A short category of a failure reason (numbers and ids blanked), for the summary's counts."""
-    text = re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
-    text = re.sub(r"\s+", " ", text).strip()
-    return text[:90] or "unknown"
 
 
 def existing_bags(out, task: str) -> dict[int, Path]:
