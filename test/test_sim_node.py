@@ -100,8 +100,9 @@ def test_state_topics_share_stamps_and_episode_validates(launch_node, ros_client
     assert len(common) > 30, "the three state topics should carry the same stamps"
     steps = np.diff(sorted(t_js))
     assert np.median(steps) <= 0.01 + 1e-9
-    # /clock follows the same sim time.
-    assert abs(stamp_to_sec(clock.last().clock) - max(t_js)) < 0.5
+    # /clock carries the same sim times (compared as sets: the topics arrive on their own schedules)
+    t_clock = {stamp_to_sec(m.clock) for m in clock.all()}
+    assert len(t_clock & t_js) > 30, "/clock should tick with the state topics' stamps"
 
     # Poses in /sim/episode body order; the blocks rest on the table (z = half their size).
     p = poses.last().poses
