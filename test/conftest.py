@@ -121,27 +121,41 @@ def ros_client(ros_env):
 
 
 class Rec:
-    """Keeps every message of a topic (optionally parsed), thread-safe, on an rclpy node."""
+    """Keeps every message of a topic (optionally parsed) with its arrival time (time.monotonic()),
+    thread-safe, on an rclpy node."""
 
     def __init__(self, node, msg_type, topic, qos=None, parse=None):
         import threading
 
+        from rclpy.qos import QoSProfile
+
         from rvt_ros.nodes.common import RELIABLE
 
-        self.msgs, self.lock, self.parse = [], threading.Lock(), parse
-        self.sub = node.create_subscription(msg_type, topic, self._cb, RELIABLE if qos is None else qos)
+        self._stamped, self.lock, self.parse = [], threading.Lock(), parse
+        # default: RELIABLE with a deep reader queue, so a busy test process still gets every message
+        deep = QoSProfile(depth=1000, reliability=RELIABLE.reliability, durability=RELIABLE.durability, history=RELIABLE.history)
+        self.sub = node.create_subscription(msg_type, topic, self._cb, deep if qos is None else qos)
 
     def _cb(self, m):
         with self.lock:
-            self.msgs.append(self.parse(m) if self.parse else m)
+            self._stamped.append((time.monotonic(), self.parse(m) if self.parse else m))
 
-    def all(self):
+    @property
+    def msgs(self) -> list:
+        return self.all()
+
+    def all(self) -> list:
         with self.lock:
-            return list(self.msgs)
+            return [m for _, m in self._stamped]
 
     def last(self):
         with self.lock:
-            return self.msgs[-1] if self.msgs else None
+            return self._stamped[-1][1] if self._stamped else None
+
+    def stamped(self) -> list:
+        """[(arrival time.monotonic() s, message)]"""
+        with self.lock:
+            return list(self._stamped)
 
 
 def wait_for(predicate, timeout: float = 20.0, period: float = 0.05, what: str = "condition"):

@@ -4,12 +4,11 @@ checked move goes around a tall (sensed) block, stop halts."""
 from __future__ import annotations
 
 import json
-import threading
 import time
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseArray
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
@@ -36,28 +35,6 @@ def down(yaw_deg=0.0):
     return Rotation.from_euler("xyz", [180.0, 0.0, yaw_deg], degrees=True).as_quat().tolist()
 
 
-class Recorder:
-    def __init__(self, node, msg_type, topic, qos=RELIABLE):
-        self.msgs, self.lock = [], threading.Lock()
-        self.sub = node.create_subscription(msg_type, topic, self._cb, qos)
-
-    def _cb(self, msg):
-        with self.lock:
-            self.msgs.append((time.monotonic(), msg))
-
-    def last(self):
-        with self.lock:
-            return self.msgs[-1][1] if self.msgs else None
-
-    def all(self):
-        with self.lock:
-            return [m for _, m in self.msgs]
-
-    def stamped(self):
-        with self.lock:
-            return list(self.msgs)
-
-
 class Rig:
     """sim_node + executor_node + the test's publishers and recorders."""
 
@@ -65,13 +42,13 @@ class Rig:
         self.sim = launch_node("sim_node")
         self.ex = launch_node("executor_node", use_sim_time=True, **executor_params)
         self.node = ros_client
-        self.joints = Recorder(ros_client, JointState, "/joint_states")
-        self.status = Recorder(ros_client, String, "/executor/status", STATUS_QOS)
-        self.arm = Recorder(ros_client, JointTrajectory, ARM_TOPIC)
-        self.hand = Recorder(ros_client, JointTrajectory, "/panda_hand_controller/joint_trajectory")
-        self.path = Recorder(ros_client, Marker, "/executor/planned_path")
-        self.episode = Recorder(ros_client, String, "/sim/episode", STATUS_QOS)
-        self.poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
+        self.joints = Rec(ros_client, JointState, "/joint_states")
+        self.status = Rec(ros_client, String, "/executor/status", STATUS_QOS)
+        self.arm = Rec(ros_client, JointTrajectory, ARM_TOPIC)
+        self.hand = Rec(ros_client, JointTrajectory, "/panda_hand_controller/joint_trajectory")
+        self.path = Rec(ros_client, Marker, "/executor/planned_path")
+        self.episode = Rec(ros_client, String, "/sim/episode", STATUS_QOS)
+        self.poses = Rec(ros_client, PoseArray, "/sim/object_poses")
         self.pub = ros_client.create_publisher(String, "/rvt/action", RELIABLE)
         self.pub_points = ros_client.create_publisher(PointCloud2, "/rvt/points", RELIABLE)
         wait_for(lambda: self.joints.last() is not None and any("ready" in m.data for m in self.status.all()), STARTUP_S, what="sim and executor up")
@@ -292,7 +269,7 @@ def test_pick_and_lift_with_the_sensed_cloud(launch_node, ros_client):
     rig = Rig(launch_node, ros_client)
     launch_node("camera_node", use_sim_time=True)
     launch_node("fusion_node", use_sim_time=True)
-    clouds = Recorder(ros_client, PointCloud2, "/rvt/points")
+    clouds = Rec(ros_client, PointCloud2, "/rvt/points")
     wait_for(lambda: len(clouds.all()) >= 2, STARTUP_S, what="fused clouds on /rvt/points")
     blocks = rig.block_poses()
     name = next(n for n, (_, _, b) in blocks.items() if b["kind"] == "block")

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import String
 
-from conftest import wait_for
+from conftest import Rec, wait_for
 from fusion_scenes import TABLE, Box, camera_frames
 from rvt_ros.nodes.common import LATCHED, RELIABLE, image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
 from rvt_ros.nodes.pointcloud import cloud_to_points
@@ -20,21 +20,6 @@ from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
 from rvt_ros.perception.workspace import Workspace
 
 RED = Box((0.6, 0.1, 0.025), (0.025, 0.025, 0.025), (230, 20, 20))
-
-
-class Recorder:
-    def __init__(self, node, msg_type, topic, qos=RELIABLE):
-        self.msgs = []
-        self.lock = threading.Lock()
-        self.sub = node.create_subscription(msg_type, topic, self._cb, qos)
-
-    def _cb(self, msg):
-        with self.lock:
-            self.msgs.append(msg)
-
-    def last(self):
-        with self.lock:
-            return self.msgs[-1] if self.msgs else None
 
 
 class FakeCameras:
@@ -84,7 +69,7 @@ def now_s(node) -> float:
     return node.get_clock().now().nanoseconds * 1e-9
 
 
-def status(rec: Recorder) -> dict | None:
+def status(rec: Rec) -> dict | None:
     m = rec.last()
     return json.loads(m.data) if m else None
 
@@ -92,11 +77,11 @@ def status(rec: Recorder) -> dict | None:
 def test_views_points_config_from_synthetic_cameras(launch_node, ros_client):
     names = ("front", "wrist")
     node = launch_node("fusion_node", cameras=f"[{','.join(names)}]", image_size=64)
-    views_rec = Recorder(ros_client, Image, "/rvt/virtual_views")
-    rgb_rec = Recorder(ros_client, Image, "/rvt/virtual_views/rgb")
-    points_rec = Recorder(ros_client, PointCloud2, "/rvt/points")
-    config_rec = Recorder(ros_client, String, "/rvt/virtual_views/config", LATCHED)
-    status_rec = Recorder(ros_client, String, "/fusion/status", LATCHED)
+    views_rec = Rec(ros_client, Image, "/rvt/virtual_views")
+    rgb_rec = Rec(ros_client, Image, "/rvt/virtual_views/rgb")
+    points_rec = Rec(ros_client, PointCloud2, "/rvt/points")
+    config_rec = Rec(ros_client, String, "/rvt/virtual_views/config", LATCHED)
+    status_rec = Rec(ros_client, String, "/fusion/status", LATCHED)
     cams = FakeCameras(ros_client, names)
     cams.wait_matched()
     frames = camera_frames([TABLE, RED], names=names, size=96)
@@ -138,8 +123,8 @@ def test_views_points_config_from_synthetic_cameras(launch_node, ros_client):
 def test_missing_camera_and_nan_depth_are_reported_and_node_survives(launch_node, ros_client):
     names = ("front", "wrist")
     node = launch_node("fusion_node", cameras=f"[{','.join(names)}]", image_size=32, stale_after_s=1.0)
-    status_rec = Recorder(ros_client, String, "/fusion/status", LATCHED)
-    points_rec = Recorder(ros_client, PointCloud2, "/rvt/points")
+    status_rec = Rec(ros_client, String, "/fusion/status", LATCHED)
+    points_rec = Rec(ros_client, PointCloud2, "/rvt/points")
     cams = FakeCameras(ros_client, names)
     cams.wait_matched()
     frames = camera_frames([TABLE, RED], names=names, size=48)
@@ -185,7 +170,7 @@ def test_checkpoint_sets_the_renderer_and_a_bad_one_is_a_clear_error(launch_node
     renderer = OrthoRenderer(Workspace((0.5, 0.0, 0.3), 0.6), image_size=40, splat_radius_px=1)
     (good / "config.json").write_text(json.dumps({"renderer": renderer.to_config(), "cameras": [{"name": "front", "width": 128}]}))
     node = launch_node("fusion_node", checkpoint=str(good))
-    config_rec = Recorder(ros_client, String, "/rvt/virtual_views/config", LATCHED)
+    config_rec = Rec(ros_client, String, "/rvt/virtual_views/config", LATCHED)
     cfg = wait_for(lambda: config_rec.last(), 30, what="/rvt/virtual_views/config").data
     assert json.loads(cfg) == renderer.to_config()
     # the camera set came from the checkpoint
@@ -197,7 +182,7 @@ def test_checkpoint_sets_the_renderer_and_a_bad_one_is_a_clear_error(launch_node
     bad.mkdir()
     (bad / "config.json").write_text(json.dumps({"renderer": {"image_size": 10}}))
     node = launch_node("fusion_node", checkpoint=str(bad))
-    status_rec = Recorder(ros_client, String, "/fusion/status", LATCHED)
+    status_rec = Rec(ros_client, String, "/fusion/status", LATCHED)
     s = wait_for(lambda: status(status_rec), 30, what="/fusion/status")
     assert s["state"] == "error" and "renderer config" in s["message"]
     again = wait_for(lambda: (m := status(status_rec)) and m["stamp"] > s["stamp"] and m, 10, what="a repeated /fusion/status")

@@ -1,12 +1,11 @@
 """sim_node as a real process: state topics, /sim/episode, the trajectory controllers, /sim/reset."""
 from __future__ import annotations
 
-import threading
 
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Duration
-from conftest import wait_for
+from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -21,27 +20,6 @@ from rvt_ros.control import franka
 from rvt_ros.nodes.common import LATCHED, RELIABLE, stamp_to_sec
 
 STARTUP_S = 60.0  # generous: the machine is shared
-
-
-class Recorder:
-    """Keeps every message of a topic, with a lock."""
-
-    def __init__(self, node, msg_type, topic, qos=RELIABLE):
-        self.msgs = []
-        self.lock = threading.Lock()
-        self.sub = node.create_subscription(msg_type, topic, self._cb, qos)
-
-    def _cb(self, msg):
-        with self.lock:
-            self.msgs.append(msg)
-
-    def last(self):
-        with self.lock:
-            return self.msgs[-1] if self.msgs else None
-
-    def all(self):
-        with self.lock:
-            return list(self.msgs)
 
 
 def arm_q(js: JointState) -> np.ndarray:
@@ -63,9 +41,9 @@ def trajectory(names, points, stamp_zero=True) -> JointTrajectory:
 
 def start_sim(launch_node, ros_client, **params):
     sim = launch_node("sim_node", **params)
-    joints = Recorder(ros_client, JointState, "/joint_states")
-    episode = Recorder(ros_client, String, "/sim/episode", LATCHED)
-    events = Recorder(ros_client, String, "/sim/controller_events")
+    joints = Rec(ros_client, JointState, "/joint_states")
+    episode = Rec(ros_client, String, "/sim/episode", LATCHED)
+    events = Rec(ros_client, String, "/sim/controller_events")
     wait_for(lambda: joints.last() is not None and episode.last() is not None, STARTUP_S, what="sim_node state")
     return sim, joints, episode, events
 
@@ -76,9 +54,9 @@ def wait_subscribed(pub, timeout=20.0):
 
 def test_state_topics_share_stamps_and_episode_validates(launch_node, ros_client):
     sim, joints, episode, _ = start_sim(launch_node, ros_client)
-    poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
-    obj = Recorder(ros_client, JointState, "/sim/object_joints")
-    clock = Recorder(ros_client, Clock, "/clock")
+    poses = Rec(ros_client, PoseArray, "/sim/object_poses")
+    obj = Rec(ros_client, JointState, "/sim/object_joints")
+    clock = Rec(ros_client, Clock, "/clock")
     wait_for(lambda: len(obj.all()) > 50 and len(poses.all()) > 50 and len(clock.all()) > 50, 60, what="state topics")
 
     ep = schemas.parse("sim_episode", episode.last().data)
@@ -184,7 +162,7 @@ def test_malformed_trajectories_are_rejected_and_the_arm_holds(launch_node, ros_
 
 def test_reset_rebuilds_from_parameters(launch_node, ros_client):
     sim, joints, episode, _ = start_sim(launch_node, ros_client)
-    poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
+    poses = Rec(ros_client, PoseArray, "/sim/object_poses")
     wait_for(lambda: poses.last() is not None, 30, what="object poses")
     before = [(p.position.x, p.position.y) for p in poses.last().poses]
 
