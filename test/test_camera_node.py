@@ -4,13 +4,13 @@ from __future__ import annotations
 import threading
 
 import numpy as np
-from conftest import wait_for
+from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseArray, PoseStamped
 from scipy.spatial.transform import Rotation
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
-from test_sim_node import Recorder, trajectory, wait_subscribed
+from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.control import franka
@@ -75,7 +75,7 @@ def start_graph(launch_node, ros_client, cameras=CAMERA_NAMES, **camera_params):
 def test_four_cameras_deliver_matching_frame_sets_with_exact_geometry(launch_node, ros_client):
     sim, cam = start_graph(launch_node, ros_client)
     frames = Frames(ros_client, CAMERA_NAMES)
-    poses = Recorder(ros_client, PoseArray, "/sim/object_poses")
+    poses = Rec(ros_client, PoseArray, "/sim/object_poses")
     wait_for(lambda: len(frames.complete()) >= 2, 90, what="two complete frame sets from all four cameras")
     stamps = frames.complete()
     assert stamps[-1] > stamps[0]
@@ -134,7 +134,7 @@ def test_wrist_camera_pose_is_forward_kinematics_at_the_frame_stamp(launch_node,
     import pinocchio as pin
 
     sim, cam = start_graph(launch_node, ros_client, cameras=["wrist"], rate_hz=10.0)
-    joints = Recorder(ros_client, JointState, "/joint_states")
+    joints = Rec(ros_client, JointState, "/joint_states")
     frames = Frames(ros_client, ["wrist"])
     wait_for(lambda: len(frames.complete()) >= 1 and joints.last() is not None, 90, what="wrist frames")
     arm = ros_client.create_publisher(JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
@@ -189,8 +189,10 @@ def test_capture_service_with_one_camera(launch_node, ros_client):
     t = float(res.message)
     key = int(round(t * 1e9))
     wait_for(lambda: key in frames.complete(), 30, what="the captured frame set")
-    res2 = call()
-    assert res2.success and float(res2.message) > t, "each capture is a new frame set"
+    # a capture renders the newest snapshot: once the sim has moved on, that is a new frame set
+    res2 = wait_for(lambda: (r := call()).success and float(r.message) > t and r, 30, what="a capture of a later snapshot")
+    key2 = int(round(float(res2.message) * 1e9))
+    wait_for(lambda: key2 in frames.complete(), 30, what="the second captured frame set")
     info = frames.info["front"]
     assert np.allclose(np.array(info.k).reshape(3, 3), DEFAULT_CAMERAS["front"].intrinsics())
     assert ros_client.count_publishers("/cameras/wrist/color/image_raw") == 0
@@ -205,7 +207,7 @@ def test_mirror_follows_a_sim_reset(launch_node, ros_client):
     sim, cam = start_graph(launch_node, ros_client, cameras=["front"], rate_hz=10.0)
     frames = Frames(ros_client, ["front"])
     # 120 Hz: a deep queue, so the pose message of the frame's stamp is never overwritten unread
-    poses = Recorder(ros_client, PoseArray, "/sim/object_poses", QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
+    poses = Rec(ros_client, PoseArray, "/sim/object_poses", QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
     wait_for(lambda: len(frames.complete()) >= 1, 90, what="front frames")
     setp = ros_client.create_client(SetParameters, "/sim_node/set_parameters")
     reset = ros_client.create_client(Trigger, "/sim/reset")

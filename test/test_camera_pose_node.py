@@ -5,11 +5,11 @@ from __future__ import annotations
 import threading
 
 import numpy as np
-from conftest import wait_for
+from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseStamped
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
-from test_sim_node import Recorder, trajectory, wait_subscribed
+from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.control import franka
@@ -45,7 +45,7 @@ def test_static_extrinsic_is_published_latched(launch_node, ros_client):
     node = launch_node("camera_pose_node", camera="front", parent="panda_link0", translation="[1.1, 0.05, 0.7]",
                        rotation_xyzw="[" + ",".join(f"{v:.9f}" for v in q) + "]")
     wait_for(lambda: "fixed cameras ['front']" in node.log(), 60, what="camera_pose_node up")
-    got = Recorder(ros_client, PoseStamped, "/cameras/front/pose", LATCHED)  # subscribed after the publish
+    got = Rec(ros_client, PoseStamped, "/cameras/front/pose", LATCHED)  # subscribed after the publish
     msg = wait_for(got.last, 30, what="the latched pose")
     assert msg.header.frame_id == "panda_link0"
     T = pose_matrix(msg)
@@ -70,8 +70,8 @@ def test_wrist_pose_is_fk_at_the_image_stamp_like_the_simulated_wrist(launch_nod
     launch_node("camera_pose_node", use_sim_time=True, calibration_file=str(calib), pose_topic="/calib/{name}/pose")
     truth = ByStamp(ros_client, "/cameras/wrist/pose")
     ours = ByStamp(ros_client, "/calib/wrist/pose")
-    front = Recorder(ros_client, PoseStamped, "/calib/front/pose", LATCHED)
-    joints = Recorder(ros_client, JointState, "/joint_states")
+    front = Rec(ros_client, PoseStamped, "/calib/front/pose", LATCHED)
+    joints = Rec(ros_client, JointState, "/joint_states")
     wait_for(lambda: set(truth.snapshot()) & set(ours.snapshot()), 90, what="wrist poses from both nodes")
     arm = ros_client.create_publisher(JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
     wait_subscribed(arm)
