@@ -79,14 +79,16 @@ def test_stack_blocks_success_predicate(client):
     platform = state.poses["platform"][0]
     q = np.array([0, 0, 0, 1.0])
 
-    def stack(names, offset=(0, 0)):
+    def stack(names, offset=(0, 0), finger_gap_m=0.08):
         poses = dict(state.poses)
         for k, n in enumerate(names):
             z = PLATFORM_HEIGHT_M + (k + 0.5) * BLOCK_SIZE_M
             poses[n] = (np.array([platform[0] + offset[0], platform[1] + offset[1], z]), q)
-        return tasks.ObjectState(poses)
+        return tasks.ObjectState(poses, fingers_m=np.full(2, finger_gap_m / 2))
 
     assert t.success(s, stack(["block0", "block1", "block2"]))
+    assert t.success(s, stack(["block0", "block1", "block2"], finger_gap_m=0.0)), "closed on nothing"
+    assert not t.success(s, stack(["block0", "block1", "block2"], finger_gap_m=BLOCK_SIZE_M - 0.002)), "the top block still held"
     assert t.success(s, stack(["block3", "block1", "block0"], offset=(0.01, -0.01)))
     assert not t.success(s, stack(["block0", "block1"])), "only 2 of 3"
     assert not t.success(s, stack(["block0", "block1", "block4"])), "a distractor does not count"

@@ -3,7 +3,8 @@
 Variation v picks the colour COLOR_NAMES[v // 3] and the count N = 2 + v % 3 (60 variations, as
 in RLBench). The scene holds 4 blocks of the target colour, 2 distractor blocks of other colours
 and a thin static platform. Success: N target blocks form a stack on the platform, one per layer
-from the platform up.
+from the platform up, and the gripper has let go (as RLBench's NothingGrasped): its finger gap is
+not that of a block held between the fingers.
 """
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ CARRY_Z_M = 0.30
 RELEASE_ABOVE_M = 0.01
 #: A block counts as on a layer if its centre is this close to the layer's height and over the platform.
 LAYER_TOLERANCE_M = 0.01
+#: The gripper holds a block while its finger gap is this close to the block's size.
+HOLD_GAP_TOLERANCE_M = 0.01
 
 
 class StackBlocks(Task):
@@ -89,7 +92,8 @@ class StackBlocks(Task):
             k = int(round(layer))
             if k >= 0 and abs(layer - k) * BLOCK_SIZE_M <= LAYER_TOLERANCE_M:
                 layers.add(k)
-        return all(k in layers for k in range(scene.info["count"]))
+        holding = abs(float(np.sum(state.fingers_m)) - BLOCK_SIZE_M) < HOLD_GAP_TOLERANCE_M
+        return not holding and all(k in layers for k in range(scene.info["count"]))
 
     def expert(self, scene: TaskScene, state: ObjectState) -> list[Keyframe]:
         """For each of the `count` target blocks nearest the platform: approach, grasp (close),
