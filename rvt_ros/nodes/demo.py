@@ -148,13 +148,15 @@ class DemoClient:
     def _on_views(self, msg) -> None:
         from rvt_ros.nodes.common import image_to_numpy
 
-        # Only the RGB channels, as uint8: a decision takes seconds, so the views it was decided
-        # from must still be here when its heatmaps arrive (64 frame sets: ~13 s at 5 Hz).
+        # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
+        # the step pictures; of the others the newest 64 (~13 s at 5 Hz), so a decision's views are
+        # still here when its heatmaps arrive.
         rgb = (np.clip(image_to_numpy(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
         with self.lock:
             self.views[_stamp_ns(msg.header.stamp)] = rgb
-            while len(self.views) > 64:
-                self.views.pop(min(self.views))
+            undecided = sorted(k for k in self.views if k not in self.heatmaps)
+            for k in undecided[:-64]:
+                self.views.pop(k)
 
     def _on_heatmaps(self, msg) -> None:
         from rvt_ros.nodes.common import image_to_numpy
@@ -337,7 +339,8 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
             out.state, out.reason = "error", f"policy_node cannot act: {st['reason']}"
             return out, ""
         with client.lock:
-            ready = client.episode is not None and client.executor_status is not None and client.views_config is not None
+            # views already arriving here too, so the first decision's views are in the pictures
+            ready = client.episode is not None and client.executor_status is not None and client.views_config is not None and bool(client.views)
         if ready and st is not None and st["state"] == "idle" and client.pub_command.get_subscription_count() > 0:
             break
         problem = dead()
@@ -346,7 +349,8 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
             return out, ""
         if time.monotonic() > deadline:
             missing = [w for w, ok in (("/sim/episode", client.episode), ("/executor/status", client.executor_status),
-                                        ("/rvt/virtual_views/config", client.views_config), ("/rvt/status idle", st and st["state"] == "idle")) if not ok]
+                                        ("/rvt/virtual_views/config", client.views_config), ("/rvt/virtual_views", client.views),
+                                        ("/rvt/status idle", st and st["state"] == "idle")) if not ok]
             out.state, out.reason = "error", f"the graph did not come up within {args.startup_timeout:.0f} s (missing {', '.join(missing)}); see {launch.log_dir}"
             return out, ""
         time.sleep(0.2)
@@ -558,6 +562,9 @@ def main(argv=None) -> int:
         return 2
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # an earlier run's pictures would pass for this run's (a step this one has no views for)
+    for old in [*out_dir.glob("step_*.png"), out_dir / "episode.gif", out_dir / "frame_set.png", out_dir / "summary.json"]:
+        old.unlink(missing_ok=True)
     t_start = time.monotonic()
     client = None
     with Launcher(profile, overrides, output="log") as launch:
