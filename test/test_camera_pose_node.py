@@ -76,7 +76,7 @@ def test_wrist_pose_is_fk_at_the_image_stamp_like_the_simulated_wrist(launch_nod
     arm = ros_client.create_publisher(JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
     wait_subscribed(arm)
     goal = franka.Q_READY + np.array([0.6, 0.3, -0.3, 0.4, 0.5, -0.4, 0.8])
-    t_send = stamp_to_sec(joints.last().header.stamp)
+    t_send = stamp_to_sec(wait_for(joints.last, 30, what="joint states").header.stamp)
     arm.publish(trajectory(franka.ARM_JOINTS, [(3.0, goal)]))
     wait_for(lambda: stamp_to_sec(joints.last().header.stamp) > t_send + 3.5, 120, what="the motion to finish")
 

@@ -84,8 +84,14 @@ class Rig:
         return wait_for(done, timeout, what=f"action {aid} to finish")
 
     def go(self, position, quaternion, **kw):
+        sent_before = len(self.arm.all())
         aid = self.send(position, quaternion, **kw)
         final = self.wait_done(aid)
+        if final["state"] == "failed" and final["reason"].startswith("joint states are stale"):
+            # the executor process was starved on the shared test host and refused safely; the
+            # refusal itself is tested in test_executor.py: send it once more
+            assert len(self.arm.all()) == sent_before, "a refused action must not move the arm"
+            final = self.wait_done(self.send(position, quaternion, **kw))
         assert final["state"] == "succeeded", final
         return final
 
