@@ -127,14 +127,11 @@ class Rec:
     def __init__(self, node, msg_type, topic, qos=None, parse=None):
         import threading
 
-        from rclpy.qos import QoSProfile
-
-        from rvt_ros.nodes.common import RELIABLE
+        from rvt_ros.nodes.common import reliable
 
         self._stamped, self.lock, self.parse = [], threading.Lock(), parse
-        # default: RELIABLE with a deep reader queue, so a busy test process still gets every message
-        deep = QoSProfile(depth=1000, reliability=RELIABLE.reliability, durability=RELIABLE.durability, history=RELIABLE.history)
-        self.sub = node.create_subscription(msg_type, topic, self._cb, deep if qos is None else qos)
+        # default: a deep reader queue, so a busy test process still gets every message
+        self.sub = node.create_subscription(msg_type, topic, self._cb, reliable(1000) if qos is None else qos)
 
     def _cb(self, m):
         with self.lock:

@@ -7,14 +7,13 @@ import numpy as np
 from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseArray, PoseStamped
 from scipy.spatial.transform import Rotation
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.control import franka
-from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, reliable, stamp_to_sec
 from rvt_ros.perception import depth_to_points
 from rvt_ros.sim.camera import CAMERA_NAMES, DEFAULT_CAMERAS
 
@@ -207,7 +206,7 @@ def test_mirror_follows_a_sim_reset(launch_node, ros_client):
     sim, cam = start_graph(launch_node, ros_client, cameras=["front"], rate_hz=10.0)
     frames = Frames(ros_client, ["front"])
     # 120 Hz: a deep queue, so the pose message of the frame's stamp is never overwritten unread
-    poses = Rec(ros_client, PoseArray, "/sim/object_poses", QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
+    poses = Rec(ros_client, PoseArray, "/sim/object_poses", reliable(2000))
     wait_for(lambda: len(frames.complete()) >= 1, 90, what="front frames")
     setp = ros_client.create_client(SetParameters, "/sim_node/set_parameters")
     reset = ros_client.create_client(Trigger, "/sim/reset")

@@ -33,13 +33,13 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
 from rvt_ros.control import franka
-from rvt_ros.nodes.common import LATCHED, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.nodes.common import LATCHED, reliable, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, matrix_pose, pose_matrix, wrist_camera_pose
 
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: /joint_states: every sample is interpolated between, so a busy node must queue rather than drop
 #: them (200 = 1.7 s at 120 Hz).
-_JOINTS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE)
+_JOINTS = reliable(200)
 
 
 def pose_msg(T: np.ndarray, stamp_s: float) -> PoseStamped:

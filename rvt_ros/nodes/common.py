@@ -16,14 +16,15 @@ from std_msgs.msg import String
 
 from rvt_ros import schemas
 
+def reliable(depth: int) -> QoSProfile:
+    """Reliable, volatile, the last `depth` messages queued."""
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+
 #: Data we record or act on: reliable, a few messages deep.
-RELIABLE = QoSProfile(
-    depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST
-)
+RELIABLE = reliable(10)
 #: Large messages (images, views): reliable but shallow, so a slow reader never queues seconds of data.
-RELIABLE_SHALLOW = QoSProfile(
-    depth=2, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST
-)
+RELIABLE_SHALLOW = reliable(2)
 #: Latched state (/sim/episode, statuses, camera_info, pose): late joiners get the last message.
 LATCHED = QoSProfile(
     depth=1,

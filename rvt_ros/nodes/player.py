@@ -18,15 +18,13 @@ import time
 from pathlib import Path
 
 from rvt_ros.data.bag import BagError, is_latched, open_reader
-from rvt_ros.nodes.common import LATCHED, RELIABLE
+from rvt_ros.nodes.common import LATCHED, RELIABLE, reliable
 
 
 def _qos(connection):
-    from rclpy.qos import QoSProfile
-
     if is_latched(connection.ext.offered_qos_profiles):
         return LATCHED
-    return QoSProfile(depth=100, reliability=RELIABLE.reliability, durability=RELIABLE.durability, history=RELIABLE.history)
+    return reliable(100)
 
 
 def main(argv: list[str] | None = None) -> int:
