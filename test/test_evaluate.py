@@ -78,6 +78,7 @@ def test_untrained_checkpoint_writes_the_table_json_and_chart(trained_on, tmp_pa
     assert ep["command"] == "stack 2 red blocks" and isinstance(ep["success"], bool)
     assert len(ep["keyframes"]) == ep["steps"] and ep["keyframes"][0]["position"] == pytest.approx(ep["first_action"]["position"], abs=6e-4)
     assert 0.0 <= ep["keyframes"][0]["confidence"] <= 1.0
+    assert ep["object_joints"] == {}  # stack_blocks has no articulated props
     assert s["failures"] == ([] if ep["success"] else [{"reason": failure_kind(ep["reason"]), "episodes": 1, "tasks": {"stack_blocks": 1}}])
     row = s["rows"][0]
     assert row["task"] == "stack_blocks" and row["episodes"] == 1 and row["success"] == float(ep["success"])

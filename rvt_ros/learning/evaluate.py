@@ -250,7 +250,10 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     return {
         "task": task, "variation": variation, "seed": seed, "repeat": repeat, "mode": "inprocess", "command": command,
         "success": bool(result.success), "outcome": "succeeded" if result.success else "failed", "reason": reason,
-        "steps": len(steps), "first_action": first_action(steps), "keyframes": keyframes(steps), "sim_s": env.time_s - t0, "wall_s": time.perf_counter() - wall0,
+        "steps": len(steps), "first_action": first_action(steps), "keyframes": keyframes(steps),
+        # where the props ended ("<body>/<joint>": m or rad), e.g. which drawer was opened
+        "object_joints": {k: round(float(v), 4) for k, v in env.scene.object_state().joints.items()},
+        "sim_s": env.time_s - t0, "wall_s": time.perf_counter() - wall0,
         "decision_latency_s": float(np.mean([s["decision_latency_s"] for s in steps])) if steps else None,
     }
 
