@@ -84,6 +84,24 @@ def test_executor_failure_ends_the_episode(env):
     assert len(result.steps) == 1 and result.steps[0].result["state"] == "failed"
 
 
+def test_a_scene_plays_the_same_after_other_scenes(env):
+    """eval and generate workers run scenes in any order: a scene's episode must not depend on it."""
+    def two_keyframes(e):
+        result = EpisodeRunner(e, ExpertDecider(), max_steps=2).run()
+        return [s.action["position"] for s in result.steps], e.world.snapshot().joint_position
+
+    fresh = SimEnv("stack_blocks", 0, 3, SMALL)
+    try:
+        expected_actions, expected_q = two_keyframes(fresh)
+    finally:
+        fresh.close()
+    EpisodeRunner(env, ExpertDecider(), max_steps=3).run()  # another scene first
+    env.reset("stack_blocks", 0, 3)
+    actions, q = two_keyframes(env)
+    assert actions == expected_actions
+    assert np.array_equal(q, expected_q)
+
+
 def test_loop_refuses_old_observations_and_builds_proprio():
     d = _Fixed([0.5, 0.0, 0.3])
     loop = EpisodeLoop(d, "do it", max_steps=4, start_s=1.0)

@@ -97,6 +97,15 @@ def test_ik_returns_the_solution_nearest_the_seed(ik):
         assert np.max(np.abs(q - q_true)) < 0.5
 
 
+def test_ik_answers_do_not_depend_on_earlier_calls(ik):
+    # far from the seed, so the seeded descent fails and the random restarts decide the answer
+    poses = _reachable_poses(ik, 12, seed=6)
+    first = [ik.solve(pos, quat, franka.Q_MIN + 0.1) for _, pos, quat in poses]
+    again = [ik.solve(pos, quat, franka.Q_MIN + 0.1) for _, pos, quat in reversed(poses)][::-1]
+    for a, b in zip(first, again):
+        assert np.array_equal(a, b)
+
+
 def test_ik_errors_have_reasons(ik):
     down = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat()
     with pytest.raises(IKError, match="unreachable"):

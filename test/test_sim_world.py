@@ -53,6 +53,8 @@ def test_blocks_rest_and_reset_keeps_the_clock(world):
     assert world.episode()["description"] == "stack 2 maroon blocks"
     with pytest.raises(ValueError):
         world.reset("stack_blocks", 999, 0)
+    world.reset("stack_blocks", 3, 9, restart_clock=True)  # in-process episodes: each from 0
+    assert world.time_s == 0.0 and world.start_s == 0.0
 
 
 def test_real_joint_limits_hold_in_physics(world):

@@ -53,7 +53,8 @@ class PandaIK:
     self-collision filter (the fitted capsules are fat, so a small negative margin avoids rejecting
     poses the real arm reaches). A solution reached by descending from the seed itself is taken at
     once: DLS follows the branch the seed is on, so it does not flip the elbow. Otherwise restarts
-    collect up to max_solutions solutions and the one nearest the seed wins.
+    collect up to max_solutions solutions and the one nearest the seed wins. seed: of the restarts'
+    random starts, drawn afresh in every solve(), so an answer never depends on earlier calls.
     """
 
     def __init__(
@@ -81,7 +82,7 @@ class PandaIK:
         self.self_collision = self_collision
         self.self_collision_margin_m = self_collision_margin_m
         self.max_solutions = max_solutions
-        self._rng = np.random.default_rng(seed)
+        self.seed = seed
 
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -146,15 +147,16 @@ class PandaIK:
         if not np.all(np.isfinite(seed)):
             raise IKError("IK seed has NaN values")
         seed_in = np.clip(seed, self.q_min, self.q_max)
+        rng = np.random.default_rng(self.seed)  # per call: the same query gets the same answer, whatever came before
         solutions: list[np.ndarray] = []
         converged_colliding = 0
         for attempt in range(self.restarts + 1):
             if attempt == 0:
                 start = seed_in
             elif attempt <= 3:
-                start = np.clip(seed_in + self._rng.normal(0.0, 0.3 * attempt, 7), self.q_min, self.q_max)
+                start = np.clip(seed_in + rng.normal(0.0, 0.3 * attempt, 7), self.q_min, self.q_max)
             else:
-                start = self._rng.uniform(self.q_min, self.q_max)
+                start = rng.uniform(self.q_min, self.q_max)
             q, ok = self._descend(target, start.copy())
             if not ok:
                 continue

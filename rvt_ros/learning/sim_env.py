@@ -83,7 +83,7 @@ class SimEnv:
         self.executor = executor or Executor(self.config.executor)
         self.rejected: list[str] = []  # controller rejections (as sim_node logs them)
         if world is not None:
-            self.world.reset(task, variation, seed)
+            self.world.reset(task, variation, seed, restart_clock=True)
         self._settle()
 
     # ---- episode ------------------------------------------------------------------------------
@@ -103,8 +103,9 @@ class SimEnv:
         return self.world.episode()
 
     def reset(self, task: str, variation: int, seed: int) -> None:
-        """A new scene (the clock keeps running), a fresh executor state, props settled."""
-        self.world.reset(task, variation, seed)
+        """A new scene at sim time 0, a fresh executor state, props settled: a scene's episode is the
+        same whichever scenes this process ran before (eval and generate workers share none)."""
+        self.world.reset(task, variation, seed, restart_clock=True)
         self.executor = Executor(self.executor.config, self.executor.ik)
         self.rejected = []
         self._settle()

@@ -189,14 +189,19 @@ class World:
     def time_s(self) -> float:
         return self.steps * TIME_STEP_S
 
-    def reset(self, task: str, variation: int, seed: int) -> Scene:
+    def reset(self, task: str, variation: int, seed: int, restart_clock: bool = False) -> Scene:
         """Rebuild the world for (task, variation, seed). Sim time keeps running (the clock never
-        goes back). Raises ValueError for an unknown task or variation, leaving the old scene."""
+        goes back, as /clock must not), unless restart_clock: then it starts again at 0, so that the
+        scene plays out bit for bit the same whatever ran before it (sim time's magnitude enters the
+        controllers' float arithmetic, and contact physics amplifies the last bits). Raises
+        ValueError for an unknown task or variation, leaving the old scene."""
         t = tasks.get_task(task)
         t.check_variation(variation)
         if seed < 0:
             raise ValueError(f"seed must be >= 0, got {seed}")
         pb.resetSimulation(physicsClientId=self.client)
+        if restart_clock:
+            self.steps = 0
         self.scene = build_scene(
             self.client, task, variation, seed, grip_force_n=self.grip_force_n, robot_visual=self.robot_visual
         )
