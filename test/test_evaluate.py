@@ -146,9 +146,9 @@ def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on,
     assert E.main([*common, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
     one, two = (json.loads((tmp_path / d / "eval.json").read_text()) for d in ("one", "two"))
     assert [e["seed"] for e in two["episodes"]] == [1000, 1001]  # scene order, whichever worker finished first
-    for a, b in zip(one["episodes"], two["episodes"]):
+    for a, b in zip(one["episodes"], two["episodes"]):  # bit for bit, though each process ran other scenes before
         assert (a["seed"], a["success"], a["steps"]) == (b["seed"], b["success"], b["steps"])
-        assert a["first_action"]["position"] == pytest.approx(b["first_action"]["position"], abs=1e-3)
+        assert (a["keyframes"], a["object_joints"]) == (b["keyframes"], b["object_joints"])
     assert [(r["expert"], r["replay"]) for r in one["rows"]] == [(r["expert"], r["replay"]) for r in two["rows"]]
     assert json.loads((tmp_path / "two" / "baselines.json").read_text())["episodes"].keys() == \
         json.loads((tmp_path / "one" / "baselines.json").read_text())["episodes"].keys()
