@@ -1,6 +1,5 @@
 """Text encoders: the offline MiniLM default, command validation, caching, the optional CLIP extra."""
 import importlib.util
-import time
 
 import pytest
 import torch

@@ -16,7 +16,6 @@ Data flow for one sample (paper preset: V = 5 views, S = 220 px, patch 11 -> 20 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -261,7 +260,7 @@ class UpsampleConv(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         N, _, h, w = x.shape
-        O, k, S = self.conv.out_channels, self.kernel, h * self.factor
+        O, k = self.conv.out_channels, self.kernel  # output is (N, O, S, S), S = h * factor
         weight = self.conv.weight  # (O, I, dy, dx)
         # channel mixing for every kernel offset, at low resolution
         mixed = torch.matmul(weight.permute(0, 2, 3, 1).reshape(O * k * k, -1), x.reshape(N, -1, h * w))  # (N, O*k*k, h*w)
