@@ -119,3 +119,29 @@ def test_articulated_props_publish_their_joints():
         finally:
             pb.disconnect(mirror_client)
             w.close()
+
+
+def test_push_buttons_success_needs_the_commanded_order():
+    from rvt_ros.sim.tasks.push_buttons import SEQUENCES, TRAVEL_M
+    from rvt_ros.sim.world import World
+
+    variation = next(v for v, seq in enumerate(SEQUENCES) if len(seq) == 2)
+    w = World("push_buttons", variation, 3)
+    try:
+        def press(names):
+            for name in names:
+                b = w.scene.task.body(name)
+                pb.resetJointState(b.body_id, b.joint_indices[0], TRAVEL_M, 0.0, physicsClientId=w.client)
+                w.step(2)  # the latching friction holds it in
+
+        targets = w.scene.task.info["targets"]
+        press(targets[::-1])
+        assert w.scene.task.info["pressed_order"] == targets[::-1]
+        assert not w.scene.success(), "both buttons are in, in the wrong order"
+        w.reset("push_buttons", variation, 3)
+        assert w.scene.task.info["pressed_order"] == []
+        press(targets)
+        assert w.scene.success()
+        assert w.episode()["info"]["pressed_order"] == targets
+    finally:
+        w.close()

@@ -213,6 +213,7 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance physics n steps of TIME_STEP_S, driving the motors from the controllers."""
         panda = self.scene.panda
+        task = tasks.get_task(self.scene.task.task)
         for _ in range(n):
             t = self.time_s + TIME_STEP_S  # the set point for the end of this step
             q, dq = self.arm.sample(t)
@@ -220,6 +221,7 @@ class World:
             panda.command(q, float(fingers[0]), dq)
             pb.stepSimulation(physicsClientId=self.client)
             self.steps += 1
+            task.on_physics_step(self.client, self.scene.task)
 
     def snapshot(self) -> SceneState:
         return self.scene.snapshot(self.time_s)

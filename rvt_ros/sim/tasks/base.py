@@ -122,6 +122,11 @@ class Task(ABC):
         executed in order. Tasks without one raise NotImplementedError."""
         raise NotImplementedError(f"task {self.name} has no scripted expert")
 
+    def on_physics_step(self, client: int, scene: TaskScene) -> None:
+        """Called by the World after every physics step. For goals about the order of events, which
+        one ObjectState cannot show: record them in scene.info for success() to read. Most tasks
+        need nothing here."""
+
     def check_variation(self, variation: int) -> None:
         if not 0 <= variation < self.num_variations():
             raise ValueError(f"task {self.name}: variation {variation} not in 0..{self.num_variations() - 1}")

@@ -6,8 +6,9 @@ pressed in, 0 .. TRAVEL_M); a weak joint motor acts as friction so a pushed butt
 drawn from BUTTON_COLORS in a fixed order; the scene always holds 3 buttons, the rest of them
 distractors of other button colours. Layout per seed: the buttons at x in [0.40, 0.62] m, y in
 [-0.20, 0.20] m, 4 cm apart at least, yaw in [-45, 45] deg.
-Success: every button of the sequence is pressed (>= PRESSED_M) and no other is. The predicate
-sees one state, so it cannot check the order; the expert presses in the commanded order.
+Success (RLBench's): every button of the sequence is pressed (>= PRESSED_M), in the sequence's
+order, and no other is. The order is info["pressed_order"], which on_physics_step keeps: the
+buttons in the order they first went past PRESSED_M.
 """
 from __future__ import annotations
 
@@ -88,11 +89,19 @@ class PushButtons(Task):
                                attrs={"color": c, "size_m": list(HOUSING_M)}))
         by_color = {b.attrs["color"]: b.name for b in bodies}
         return bodies, {"sequence": list(seq), "targets": [by_color[c] for c in seq],
-                        "distractors": [b.name for b in bodies if b.attrs["color"] not in seq]}
+                        "distractors": [b.name for b in bodies if b.attrs["color"] not in seq], "pressed_order": []}
+
+    def on_physics_step(self, client: int, scene: TaskScene) -> None:
+        order = scene.info["pressed_order"]
+        if len(order) == len(scene.bodies):
+            return
+        for b in scene.bodies:
+            if b.name not in order and pb.getJointState(b.body_id, b.joint_indices[0], physicsClientId=client)[0] >= PRESSED_M:
+                order.append(b.name)
 
     def success(self, scene: TaskScene, state: ObjectState) -> bool:
         pressed = {b.name for b in scene.bodies if state.joints[f"{b.name}/plunger"] >= PRESSED_M}
-        return pressed == set(scene.info["targets"])
+        return pressed == set(scene.info["targets"]) and scene.info["pressed_order"] == scene.info["targets"]
 
     def expert(self, scene: TaskScene, state: ObjectState) -> list[Keyframe]:
         """Per button of the sequence: above it with closed fingers, press straight down, back up."""
