@@ -138,11 +138,16 @@ def test_curve_over_intermediate_checkpoints(tmp_path):
     assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "seed_start": 3000})) is None
 
 
-def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on, tmp_path):
+def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on, tmp_path, monkeypatch):
     ckpt, _ = trained_on
     common = ["--checkpoint", str(ckpt), "--tasks", "open_drawer", "--episodes", "2", "--seeds", "1000", "--max-steps", "2",
               "--camera-size", "64", "--threads", "1", "--no-progress"]
     assert E.main([*common, "--out", str(tmp_path / "one")]) == 0
+
+    def no_model_here(config):
+        raise AssertionError("with --workers the main process builds no model")
+
+    monkeypatch.setattr(E, "load_agent", no_model_here)  # the spawned workers import their own
     assert E.main([*common, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
     one, two = (json.loads((tmp_path / d / "eval.json").read_text()) for d in ("one", "two"))
     assert [e["seed"] for e in two["episodes"]] == [1000, 1001]  # scene order, whichever worker finished first

@@ -167,6 +167,17 @@ def seed_overlap(config: EvalConfig, trained: set[tuple[str, int]]) -> list[tupl
 # Agent and environment
 
 
+def checkpoint_info(config: EvalConfig) -> tuple[dict, str]:
+    """-> (checkpoint config dict, name) without building the model: the main process of --workers
+    and of --ros runs no in-process episode itself."""
+    if config.checkpoint:
+        from rvt_ros.policy.checkpoint import read_config
+
+        return read_config(config.checkpoint), str(config.checkpoint)
+    _, ckpt_config, name = load_agent(config)  # an untrained cpu-preset model is cheap
+    return ckpt_config, name
+
+
 def load_agent(config: EvalConfig):
     """-> (Agent, checkpoint config dict, name)."""
     from rvt_ros.policy.agent import Agent
@@ -189,18 +200,20 @@ def camera_names(checkpoint_config: dict) -> tuple[str, ...]:
     return tuple(names) or tuple(CAMERA_NAMES)
 
 
-def make_env(config: EvalConfig, agent, checkpoint_config: dict, task: str, variation: int, seed: int):
+def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: int, seed: int):
     from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig
+    from rvt_ros.perception.render import OrthoRenderer
 
+    workspace = OrthoRenderer.from_config(checkpoint_config["renderer"]).workspace  # the cube the model sees
     cfg = SimEnvConfig(cameras=camera_names(checkpoint_config), width=config.camera_size, height=config.camera_size,
-                       workspace=agent.renderer.workspace)
+                       workspace=workspace)
     env = SimEnv(task, variation, seed, cfg)
     env.executor.warm_up()
     return env
 
 
-def step_cap(config: EvalConfig, agent) -> int:
-    return max(1, min(MAX_STEPS, int(config.max_steps), int(agent.max_steps)))
+def step_cap(config: EvalConfig, checkpoint_config: dict) -> int:
+    return max(1, min(MAX_STEPS, int(config.max_steps), int(checkpoint_config["max_steps"])))
 
 
 def episode_command(config: EvalConfig, env, index: int) -> str:
@@ -235,7 +248,7 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
     command = episode_command(config, env, index)
-    cap = step_cap(config, agent)
+    cap = step_cap(config, agent.checkpoint.config)
     holder = {}
     # max_steps stays the checkpoint's (its proprio's step encoding); a smaller cap stops the loop
     runner = EpisodeRunner(env, AgentDecider(agent), max_steps=int(agent.max_steps),
@@ -328,7 +341,7 @@ def _init_worker(config: EvalConfig) -> None:
 def _worker_episode(kind: str, scene: tuple, index: int) -> dict:
     w = _WORKER
     if w["env"] is None:  # one simulator per worker, reset for every scene as in one process
-        w["env"] = make_env(w["config"], w["agent"], w["ckpt_config"], *scene[:3])
+        w["env"] = make_env(w["config"], w["ckpt_config"], *scene[:3])
     if kind == "policy":
         return run_policy_episode(w["env"], w["agent"], w["config"], *scene, index)
     return baseline_episode(w["env"], *scene[:3])
@@ -517,7 +530,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
             registry.get_task(t).check_variation(v)
     if config.command and len(config.tasks) != 1:
         raise ValueError("--command is a goal for one task: give exactly one --tasks (and its --variations)")
-    agent, ckpt_config, name = load_agent(config)
+    ckpt_config, name = checkpoint_info(config)
     trained, source = training_seeds(ckpt_config)
     if trained is not None:
         overlap = seed_overlap(config, trained)
@@ -529,7 +542,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
         seed_check = f"unverified: {source}"
         log(f"warning: cannot check that the evaluation seeds are disjoint from the training seeds ({source})")
     scenes = config.scenes()
-    cap = step_cap(config, agent)
+    cap = step_cap(config, ckpt_config)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
@@ -541,7 +554,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
             if config.workers > 1:
                 pool = EpisodePool(config, ckpt_config, config.workers)
             else:
-                env = make_env(config, agent, ckpt_config, *scenes[0][:3])
+                env = make_env(config, ckpt_config, *scenes[0][:3])
         if not config.ros or config.compare:
             bar = None
             if progress:
@@ -561,6 +574,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
             if pool is not None:
                 records[:] = pool.map("policy", scenes, on_done=done)  # back in scene order
             else:
+                agent, _, _ = load_agent(config)
                 for i, scene in enumerate(scenes):
                     done(run_policy_episode(env, agent, config, *scene, i))
             if bar is not None:
