@@ -32,6 +32,7 @@ SIGKILLed, the children get SIGTERM from the kernel (PR_SET_PDEATHSIG), so none 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import dataclasses
 import fcntl
@@ -460,6 +461,20 @@ class Launcher:
     @property
     def nodes(self) -> list[str]:
         return [n.name for n in self.profile.nodes]
+
+    @contextlib.contextmanager
+    def joined(self):
+        """While open, this process's ROS_DOMAIN_ID is the launch's, so an rclpy client made here
+        (nodes.tools.ros_client) joins the launched graph; the earlier value comes back on exit."""
+        saved = os.environ.get("ROS_DOMAIN_ID")
+        os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
+        try:
+            yield self
+        finally:
+            if saved is None:
+                os.environ.pop("ROS_DOMAIN_ID", None)
+            else:
+                os.environ["ROS_DOMAIN_ID"] = saved
 
     def pid(self, name: str) -> int | None:
         """Pid of the node's current process (None while it is down)."""

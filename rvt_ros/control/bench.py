@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import threading
 import time
 from pathlib import Path
 
@@ -163,45 +164,14 @@ def bench_library_latency(n: int) -> dict:
 def bench_ros_latency(n: int) -> dict:
     """sim_node + executor_node processes; action publish -> first arm trajectory message (wall)."""
     import json
-    import os
-    import signal
-    import subprocess
-    import sys
-    import tempfile
-    import threading
 
-    from rvt_ros.rosenv import claim_domain_id, node_env
-
-    domain, lock = claim_domain_id()
-    env = node_env(domain)
-    logs = Path(tempfile.mkdtemp(prefix="bench_control_"))
-    procs = []
-    for name, params in (("sim_node", []), ("executor_node", ["-p", "use_sim_time:=true"])):
-        log = open(logs / f"{name}.log", "w")
-        procs.append(subprocess.Popen([sys.executable, "-m", f"rvt_ros.nodes.{name}", "--ros-args", *params], env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
-    saved = dict(os.environ)
-    os.environ.update(env)
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
     from trajectory_msgs.msg import JointTrajectory
 
+    from rvt_ros.launcher import Launcher
     from rvt_ros.nodes.common import RELIABLE
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("bench_control", context=ctx)
-    spinner = SingleThreadedExecutor(context=ctx)
-    spinner.add_node(node)
-    th = threading.Thread(target=spinner.spin, daemon=True)
-    th.start()
-    first_traj: list[float] = []
-    statuses: list[dict] = []
-    node.create_subscription(JointTrajectory, "/panda_arm_controller/joint_trajectory", lambda m: first_traj.append(time.perf_counter()), RELIABLE)
-    qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    node.create_subscription(String, "/executor/status", lambda m: statuses.append(json.loads(m.data)), qos)
-    pub = node.create_publisher(String, "/rvt/action", RELIABLE)
+    from rvt_ros.nodes.tools import ros_client
 
     def wait(pred, timeout):
         end = time.monotonic() + timeout
@@ -211,10 +181,19 @@ def bench_ros_latency(n: int) -> dict:
             time.sleep(0.005)
         return False
 
+    graph = {"nodes": [{"name": "sim_node"}, {"name": "executor_node"}]}
+    first_traj: list[float] = []
+    statuses: list[dict] = []
     lat = []
-    try:
+    with Launcher(graph, output="log") as launch, launch.joined(), ros_client("bench_control") as (node, ex):
+        node.create_subscription(JointTrajectory, "/panda_arm_controller/joint_trajectory", lambda m: first_traj.append(time.perf_counter()), RELIABLE)
+        # latched, and deep: every status of an action counts, not just the last
+        latched = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(String, "/executor/status", lambda m: statuses.append(json.loads(m.data)), latched)
+        pub = node.create_publisher(String, "/rvt/action", RELIABLE)
+        threading.Thread(target=ex.spin, daemon=True).start()
         if not wait(lambda: any("ready" in s["reason"] for s in statuses) and pub.get_subscription_count() > 0, 120):
-            raise RuntimeError(f"sim/executor did not come up; logs in {logs}")
+            raise RuntimeError(f"sim/executor did not come up; logs in {launch.log_dir}")
         down = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat().tolist()
         goals = [[0.45, -0.15, 0.2], [0.5, 0.15, 0.25]]
         for k in range(n):
@@ -230,20 +209,6 @@ def bench_ros_latency(n: int) -> dict:
             final = [s for s in statuses if s["id"] == aid]
             if final and final[-1]["state"] == "failed":
                 print(f"bench: action {aid} failed: {final[-1]['reason']}")
-    finally:
-        spinner.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        for p in procs:
-            os.killpg(p.pid, signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-        os.environ.clear()
-        os.environ.update(saved)
-        lock.close()
     if not lat:
         return {"path": "/rvt/action -> arm JointTrajectory (ROS)", "n": 0, "median_ms": float("nan"), "max_ms": float("nan")}
     return {"path": "/rvt/action -> arm JointTrajectory (ROS)", "n": len(lat), "median_ms": 1e3 * statistics.median(lat), "max_ms": 1e3 * max(lat)}

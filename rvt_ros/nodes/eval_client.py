@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 import time
 
 from rvt_ros.learning.evaluate import EvalConfig, camera_names, first_action
@@ -45,17 +44,8 @@ def run_ros_episodes(config: EvalConfig, checkpoint_config: dict, scenes, cap: i
     from rvt_ros.launcher import Launcher
 
     profile = copy.deepcopy(ROS_PROFILE)
-    saved_domain = os.environ.get("ROS_DOMAIN_ID")
-    with Launcher(profile, ros_overrides(config, checkpoint_config, scenes[0]), output="log") as launch:
-        os.environ["ROS_DOMAIN_ID"] = str(launch.domain_id)  # our client joins the launch's domain
-        try:
-            records = _ros_episodes(config, scenes, cap, launch, log, stop_after_first)
-        finally:
-            if saved_domain is None:
-                os.environ.pop("ROS_DOMAIN_ID", None)
-            else:
-                os.environ["ROS_DOMAIN_ID"] = saved_domain
-    return records
+    with Launcher(profile, ros_overrides(config, checkpoint_config, scenes[0]), output="log") as launch, launch.joined():
+        return _ros_episodes(config, scenes, cap, launch, log, stop_after_first)
 
 
 def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_first: bool) -> list[dict]:

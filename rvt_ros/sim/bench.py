@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -90,25 +88,14 @@ def bench_coverage() -> list[dict]:
 
 
 def bench_nodes(seconds: float) -> list[dict]:
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image, JointState
 
+    from rvt_ros.launcher import Launcher
     from rvt_ros.nodes.common import RELIABLE, RELIABLE_SHALLOW, stamp_to_sec
-    from rvt_ros.rosenv import claim_domain_id, node_env
+    from rvt_ros.nodes.tools import ros_client
 
-    domain, lock = claim_domain_id()
-    env = node_env(domain)
-    os.environ.update(env)
-    procs = [
-        subprocess.Popen([sys.executable, "-m", f"rvt_ros.nodes.{name}", "--ros-args", *args], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
-        for name, args in (("sim_node", []), ("camera_node", ["-p", "use_sim_time:=true"]))
-    ]
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("bench_sim", context=context)
+    graph = {"nodes": [{"name": "sim_node"}, {"name": "camera_node"}]}  # the nodes' default parameters
     lk = threading.Lock()
     clock = {"sim": None}
     js_wall: list[float] = []
@@ -127,19 +114,17 @@ def bench_nodes(seconds: float) -> list[dict]:
             if clock["sim"] is not None:
                 frames.setdefault(name, []).append((time.monotonic(), clock["sim"] - stamp_to_sec(m.header.stamp)))
 
-    node.create_subscription(Clock, "/clock", on_clock, RELIABLE)
-    node.create_subscription(JointState, "/joint_states", on_js, RELIABLE)
-    for cam in ("front", "left_shoulder", "right_shoulder", "wrist"):
-        node.create_subscription(Image, f"/cameras/{cam}/color/image_raw", lambda m, c=cam: on_image(c, m), RELIABLE_SHALLOW)
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(node)
-    spin = threading.Thread(target=ex.spin, daemon=True)
-    spin.start()
-    rows = []
-    try:
+    with Launcher(graph, output="log") as launch, launch.joined(), ros_client("bench_sim") as (node, ex):
+        node.create_subscription(Clock, "/clock", on_clock, RELIABLE)
+        node.create_subscription(JointState, "/joint_states", on_js, RELIABLE)
+        for cam in ("front", "left_shoulder", "right_shoulder", "wrist"):
+            node.create_subscription(Image, f"/cameras/{cam}/color/image_raw", lambda m, c=cam: on_image(c, m), RELIABLE_SHALLOW)
+        threading.Thread(target=ex.spin, daemon=True).start()
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and len(frames.get("wrist", [])) < 3:
             time.sleep(0.1)
+        if len(frames.get("wrist", [])) < 3:
+            raise RuntimeError(f"sim_node / camera_node sent no frames in 120 s; logs in {launch.log_dir}")
         with lk:
             sim0, wall0, n_js0 = clock["sim"], time.monotonic(), len(js_wall)
             n_fr0 = {k: len(v) for k, v in frames.items()}
@@ -147,26 +132,14 @@ def bench_nodes(seconds: float) -> list[dict]:
         with lk:
             sim1, wall1, n_js1 = clock["sim"], time.monotonic(), len(js_wall)
             lags = {k: [lag for _, lag in v[n_fr0.get(k, 0):]] for k, v in frames.items()}
-        wall = wall1 - wall0
-        rows.append({"what": "sim_node real-time factor", "value": (sim1 - sim0) / wall, "unit": "sim s / wall s",
-                     "note": "<= 1 by design"})
-        rows.append({"what": "/joint_states rate", "value": (n_js1 - n_js0) / wall, "unit": "Hz (wall)",
-                     "note": "120 Hz in sim time"})
-        for k, v in sorted(lags.items()):
-            rows.append({"what": f"camera {k} frames", "value": len(v) / wall, "unit": "Hz (wall)",
-                         "note": f"lag {np.median(v) * 1e3:.0f} ms sim (median)" if v else "none"})
-    finally:
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-        for p in procs:
-            os.killpg(p.pid, signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-        lock.close()
+    wall = wall1 - wall0
+    rows = [
+        {"what": "sim_node real-time factor", "value": (sim1 - sim0) / wall, "unit": "sim s / wall s", "note": "<= 1 by design"},
+        {"what": "/joint_states rate", "value": (n_js1 - n_js0) / wall, "unit": "Hz (wall)", "note": "120 Hz in sim time"},
+    ]
+    for k, v in sorted(lags.items()):
+        rows.append({"what": f"camera {k} frames", "value": len(v) / wall, "unit": "Hz (wall)",
+                     "note": f"lag {np.median(v) * 1e3:.0f} ms sim (median)" if v else "none"})
     return rows
 
 
