@@ -170,6 +170,17 @@ def test_config_presets_yaml_and_lr_scaling(tmp_path):
         T.TrainConfig.load("nonexistent.yaml")
 
 
+def test_shipped_wide_config_loads_and_builds_its_model():
+    from pathlib import Path
+
+    from rvt_ros.policy.mvt import MVT, MVTConfig
+
+    c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_wide.yaml"))
+    assert (c.preset, c.steps, c.learning_rate) == ("cpu", 40000, pytest.approx(3e-3))
+    model = MVT(MVTConfig.from_dict({**MVTConfig.cpu().to_dict(), **c.model}))
+    assert 4.5e6 < sum(p.numel() for p in model.parameters()) < 5.0e6  # the 4.8 M its comment says
+
+
 def test_offline_metrics_of_a_perfect_and_a_flipped_prediction():
     from rvt_ros.perception.render import OrthoRenderer
     from rvt_ros.perception.workspace import Workspace

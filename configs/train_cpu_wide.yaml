@@ -1,0 +1,16 @@
+# The cpu preset made wider: attention 256 in 4 heads of 64, 32-channel image, proprio and decoder
+# features. 4.8 M parameters, about 8 training samples/s on 2 cores (rvt-ros bench train --config).
+preset: cpu
+model:
+  attention_dim: 256
+  attention_heads: 4
+  image_channels: 32
+  proprio_channels: 32
+  decoder_channels: 32
+  head_hidden: [128, 64]
+lr: 0.003
+warmup_steps: 300
+steps: 40000
+eval_every: 1000
+checkpoint_every: 1000
+seed: 0
