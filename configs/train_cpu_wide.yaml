@@ -1,5 +1,6 @@
 # The cpu preset made wider: attention 256 in 4 heads of 64, 32-channel image, proprio and decoder
-# features. 4.8 M parameters, about 8 training samples/s on 2 cores (rvt-ros bench train --config).
+# features. 4.8 M parameters; on 2 cores 8 training samples/s in `rvt-ros bench train --config` (synthetic
+# clouds), about 6 on the suite's bags. The 40000-step schedule is fixed, so a run continues with --resume alone.
 preset: cpu
 model:
   attention_dim: 256
