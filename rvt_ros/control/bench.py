@@ -165,12 +165,11 @@ def bench_ros_latency(n: int) -> dict:
     """sim_node + executor_node processes; action publish -> first arm trajectory message (wall)."""
     import json
 
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
     from trajectory_msgs.msg import JointTrajectory
 
     from rvt_ros.launcher import Launcher
-    from rvt_ros.nodes.common import RELIABLE
+    from rvt_ros.nodes.common import RELIABLE, latched
     from rvt_ros.nodes.tools import ros_client
 
     def wait(pred, timeout):
@@ -187,9 +186,8 @@ def bench_ros_latency(n: int) -> dict:
     lat = []
     with Launcher(graph, output="log") as launch, launch.joined(), ros_client("bench_control") as (node, ex):
         node.create_subscription(JointTrajectory, "/panda_arm_controller/joint_trajectory", lambda m: first_traj.append(time.perf_counter()), RELIABLE)
-        # latched, and deep: every status of an action counts, not just the last
-        latched = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        node.create_subscription(String, "/executor/status", lambda m: statuses.append(json.loads(m.data)), latched)
+        # deep: every status of an action counts, not just the last
+        node.create_subscription(String, "/executor/status", lambda m: statuses.append(json.loads(m.data)), latched(50))
         pub = node.create_publisher(String, "/rvt/action", RELIABLE)
         threading.Thread(target=ex.spin, daemon=True).start()
         if not wait(lambda: any("ready" in s["reason"] for s in statuses) and pub.get_subscription_count() > 0, 120):

@@ -16,9 +16,15 @@ from std_msgs.msg import String
 
 from rvt_ros import schemas
 
+
 def reliable(depth: int) -> QoSProfile:
     """Reliable, volatile, the last `depth` messages queued."""
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+
+def latched(depth: int) -> QoSProfile:
+    """Reliable, transient-local: a late joiner gets the last `depth` messages."""
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 
 
 #: Data we record or act on: reliable, a few messages deep.
@@ -26,12 +32,7 @@ RELIABLE = reliable(10)
 #: Large messages (images, views): reliable but shallow, so a slow reader never queues seconds of data.
 RELIABLE_SHALLOW = reliable(2)
 #: Latched state (/sim/episode, statuses, camera_info, pose): late joiners get the last message.
-LATCHED = QoSProfile(
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-)
+LATCHED = latched(1)
 
 _IMAGE_DTYPES = {"rgb8": (np.uint8, 3), "mono8": (np.uint8, 1), "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1)}
 

@@ -51,22 +51,21 @@ def run_ros_episodes(config: EvalConfig, checkpoint_config: dict, scenes, cap: i
 def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_first: bool) -> list[dict]:
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
     from rvt_ros import schemas
     from rvt_ros.nodes import tools
+    from rvt_ros.nodes.common import latched, reliable
 
-    latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    status_qos, data_qos = latched(10), reliable(50)
     records = []
     with tools.ros_client("eval") as (node, ex):
         got = {"status": [], "action": [], "episode": []}
-        node.create_subscription(String, "/rvt/status", lambda m: got["status"].append(schemas.parse("policy_status", m.data)), latched)
-        node.create_subscription(String, "/rvt/action", lambda m: got["action"].append(json.loads(m.data)), reliable)
-        node.create_subscription(String, "/sim/episode", lambda m: got["episode"].append(json.loads(m.data)), latched)
-        pub = node.create_publisher(String, "/rvt/command", reliable)
+        node.create_subscription(String, "/rvt/status", lambda m: got["status"].append(schemas.parse("policy_status", m.data)), status_qos)
+        node.create_subscription(String, "/rvt/action", lambda m: got["action"].append(json.loads(m.data)), data_qos)
+        node.create_subscription(String, "/sim/episode", lambda m: got["episode"].append(json.loads(m.data)), status_qos)
+        pub = node.create_publisher(String, "/rvt/command", data_qos)
         stop = node.create_client(Trigger, "/rvt/stop")
 
         def ready() -> bool:

@@ -14,7 +14,6 @@ and the next command starts a new one, so every sample is a real wait-decide-pub
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import threading
 import time
@@ -26,32 +25,22 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
                      command: str = "stack 2 red blocks") -> list[dict]:
     """-> one row per action: {"step", "kind" ("after settled" | "after command"), "latency_ms",
     "decide_ms" (None: not reported), "executor"}."""
-    import rclpy
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from rvt_ros import schemas
     from rvt_ros.launcher import Launcher
-    from rvt_ros.nodes.common import RELIABLE
+    from rvt_ros.nodes.common import RELIABLE, latched
+    from rvt_ros.nodes.tools import ros_client
 
-    launch = Launcher(profile, overrides=overrides, output="log")
-    launch.start()
     rows: list[dict] = []
-    try:
-        os.environ.update(launch.env)
-        context = rclpy.Context()
-        rclpy.init(args=[], context=context)
-        node = rclpy.create_node(f"rvt_policy_bench_{os.getpid()}", context=context, start_parameter_services=False)
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(node)
+    with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("policy_bench") as (node, executor):
         statuses, lock = [], threading.Lock()
-        qos = QoSProfile(depth=STATUS_DEPTH, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
         def on_status(m):
             with lock:
                 statuses.append(schemas.parse("policy_status", m.data))
 
-        node.create_subscription(String, "/rvt/status", on_status, qos)
+        node.create_subscription(String, "/rvt/status", on_status, latched(STATUS_DEPTH))
         pub = node.create_publisher(String, "/rvt/command", RELIABLE)
         deadline = time.monotonic() + timeout_s
         seen_actions: set[str] = set()
@@ -78,11 +67,6 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
             if rows:
                 rows[-1]["episode_end"] = f"{end['state']}: {end['reason'][:60]}"
             time.sleep(1.0)  # let the arm come to rest before the next command
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-    finally:
-        launch.stop()
     for r in rows:
         r.setdefault("episode_end", "")
     return rows[:samples]
