@@ -177,7 +177,7 @@ def test_shipped_wide_config_loads_and_builds_its_model():
 
     c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_wide.yaml"))
     assert (c.preset, c.steps, c.learning_rate) == ("cpu", 40000, pytest.approx(3e-3))
-    model = MVT(MVTConfig.from_dict({**MVTConfig.cpu().to_dict(), **c.model}))
+    model = MVT(MVTConfig.from_dict({**MVTConfig.preset(c.preset).to_dict(), **c.model}))  # as Trainer merges them
     assert 4.5e6 < sum(p.numel() for p in model.parameters()) < 5.0e6  # the 4.8 M its comment says
 
 
