@@ -22,7 +22,7 @@ from rvt_ros import schemas
 from rvt_ros.control import franka
 from rvt_ros.control.collision import ObstacleCloud
 from rvt_ros.control.ik import PandaIK
-from rvt_ros.nodes.common import RELIABLE
+from rvt_ros.nodes.common import RELIABLE, stamp_to_sec
 
 STARTUP_S = 90.0  # generous: the machine is shared
 MOVE_S = 90.0
@@ -93,6 +93,9 @@ class Rig:
             assert len(self.arm.all()) == sent_before, "a refused action must not move the arm"
             final = self.wait_done(self.send(position, quaternion, **kw))
         assert final["state"] == "succeeded", final
+        # the status can overtake the joint states still queued for this process: read the arm
+        # only once a state from the settled moment has arrived
+        wait_for(lambda: stamp_to_sec(self.joints.last().header.stamp) >= final["settled_stamp"], 30, what="joint states up to the settled stamp")
         return final
 
     def block_poses(self):
