@@ -247,15 +247,16 @@ class SampleSet:
         return self.items[int(i)]
 
 
-def load_data(paths, config: TrainConfig, cache_dir, log=print):
-    """Bags under paths -> (BagDataset, per-sample task names, per-bag metadata, per-sample bag number)."""
+def load_data(paths, config: TrainConfig, cache_dir, log=print, keep_bags: int = 1 << 30):
+    """Bags under paths -> (BagDataset, per-sample task names, per-bag metadata, per-sample bag number).
+
+    keep_bags: bags whose samples stay in memory once loaded. Training keeps all of them: random
+    task-uniform batches would otherwise re-read a bag's npz for nearly every sample."""
     from rvt_ros.data.dataset import BagDataset, DatasetConfig
 
     ds_config = DatasetConfig(cameras=tuple(config.cameras) if config.cameras else None, workspace_center=config.workspace_center,
                               workspace_size_m=config.workspace_size_m, max_steps=config.max_steps)
-    # keep every bag's samples in memory once loaded: random task-uniform batches would otherwise
-    # re-read a bag's npz for nearly every sample
-    ds = BagDataset(paths, ds_config, cache_dir=cache_dir, log=log, keep_bags=1 << 30)
+    ds = BagDataset(paths, ds_config, cache_dir=cache_dir, log=log, keep_bags=keep_bags)
     metas = [bag_metadata(b) for b in ds.bags]
     bag_number = {str(b): k for k, b in enumerate(ds.bags)}
     bag_of = [bag_number[ds[i].bag] for i in range(len(ds))]

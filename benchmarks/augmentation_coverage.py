@@ -1,0 +1,70 @@
+"""Where SE(3) augmentation puts a training set's targets and its table, relative to the workspace cube.
+
+    python benchmarks/augmentation_coverage.py --data /tmp/rvt_data/bags --cache-dir /tmp/rvt_data/cache \
+        [--config cpu|paper|FILE.yaml] [--repeats 3] [--table-z-m 0.0] [--out coverage.json]
+
+The renderer crops the cloud to the cube, so a translation that moves the table top below the
+cube's bottom face removes the table from every view. At test time the scene is never moved and
+the table is always in view. Per task, over `repeats` draws per keyframe with the training's own
+`augment` (seeded), this prints the share of augmented samples:
+- whose table top left the cube;
+- whose target lies on the cube's lowest voxel row;
+- whose translation had to be clipped to keep the target inside.
+It writes the same numbers as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+
+import numpy as np
+
+from rvt_ros.data.augmentation import augment
+from rvt_ros.learning.train import TrainConfig, load_data
+from rvt_ros.perception.workspace import Workspace
+from rvt_ros.policy.mvt import MVTConfig
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", nargs="+", required=True, help="bag files or folders")
+    ap.add_argument("--cache-dir", default=None)
+    ap.add_argument("--config", default="cpu", help="cpu | paper | a training YAML")
+    ap.add_argument("--repeats", type=int, default=3, help="augmentation draws per keyframe")
+    ap.add_argument("--table-z-m", type=float, default=0.0, help="table top height in panda_link0, m")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None, help="JSON file")
+    args = ap.parse_args(argv)
+
+    config = TrainConfig.load(args.config)
+    workspace = Workspace(config.workspace_center, config.workspace_size_m)
+    image_size = MVTConfig.from_dict({**MVTConfig.preset(config.preset).to_dict(), **config.model}).image_size
+    voxel_m = workspace.size / image_size
+    ds, tasks, _, _ = load_data(args.data, config, args.cache_dir, log=lambda *a, **k: None, keep_bags=8)
+    rng = np.random.default_rng(args.seed)
+    counts = defaultdict(lambda: np.zeros(4))  # samples, table cropped, target on the bottom row, clipped
+    for i, task in enumerate(tasks):
+        s = ds[i]
+        for _ in range(args.repeats):
+            a = augment(np.zeros((1, 3)), s.position, s.quaternion, workspace, rng, config.augmentation_config)
+            row = [1, args.table_z_m + a.translation_m[2] < workspace.lower[2],
+                   a.position[2] < workspace.lower[2] + voxel_m, a.clipped]
+            counts[task] += row
+            counts["all"] += row
+    result = {"config": args.config, "workspace": workspace.to_dict(), "voxel_m": voxel_m, "repeats": args.repeats,
+              "augmentation": config.augmentation_config.to_dict(), "tasks": {}}
+    print("| task | augmented samples | table cropped | target on the bottom voxel row | clipped |\n|---|---|---|---|---|")
+    for task in sorted(counts, key=lambda t: (t == "all", t)):
+        n, cropped, bottom, clipped = counts[task]
+        result["tasks"][task] = {"samples": int(n), "table_cropped": cropped / n, "target_on_bottom_row": bottom / n, "clipped": clipped / n}
+        print(f"| {task} | {int(n)} | {100 * cropped / n:.1f} % | {100 * bottom / n:.1f} % | {100 * clipped / n:.2f} % |")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+        print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
