@@ -181,6 +181,30 @@ def test_shipped_wide_config_loads_and_builds_its_model():
     assert 4.5e6 < sum(p.numel() for p in model.parameters()) < 5.0e6  # the 4.8 M its comment says
 
 
+def test_low_cube_config_keeps_the_table_inside_under_every_z_shift():
+    c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_low_cube.yaml"))
+    lower_z = c.workspace_center[2] - c.workspace_size_m / 2
+    assert lower_z < -c.augmentation_config.translation_m  # the table top (z = 0) stays above the bottom face
+    assert (c.preset, c.steps, c.warmup_steps, c.learning_rate) == ("cpu", 8000, 300, pytest.approx(3e-3))
+
+
+@pytest.mark.timeout(600)
+def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, tmp_path):
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "benchmarks" / "augmentation_coverage.py"
+    spec = importlib.util.spec_from_file_location("augmentation_coverage", path)
+    coverage = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(coverage)
+    args = ["--data", str(bags), "--cache-dir", str(cache), "--repeats", "20"]
+    default = coverage.main([*args, "--out", str(tmp_path / "default.json")])["tasks"]["all"]
+    low = coverage.main([*args, "--config", str(path.parents[1] / "configs" / "train_cpu_low_cube.yaml")])["tasks"]["all"]
+    assert default["samples"] == low["samples"] == 20 * 8  # 2 episodes of 4 keyframes
+    assert 0.2 < default["table_cropped"] < 0.7  # P(z shift < -1 cm) = 0.46 under +-12.5 cm
+    assert low["table_cropped"] == 0.0
+    assert json.loads((tmp_path / "default.json").read_text())["tasks"]["all"] == default
+
+
 def test_offline_metrics_of_a_perfect_and_a_flipped_prediction():
     from rvt_ros.perception.render import OrthoRenderer
     from rvt_ros.perception.workspace import Workspace
