@@ -118,7 +118,11 @@ def test_fp32_and_bf16_agree_on_argmax_of_a_fitted_model():
     with torch.no_grad():
         a = m(views, proprio, lang, precision="fp32")
         b = m(views, proprio, lang, precision="bf16")
-    assert torch.equal(a.heatmaps.flatten(2).argmax(-1), b.heatmaps.flatten(2).argmax(-1))
+    # The heatmap peak spans a few pixels (sigma 1.5), whose logits can tie within bf16's 8-bit mantissa,
+    # so bf16's pick must score, in fp32, within that rounding of fp32's maximum.
+    fp32, picked = a.heatmaps.flatten(2), b.heatmaps.flatten(2).argmax(-1, keepdim=True)
+    best = fp32.max(-1, keepdim=True).values
+    assert torch.all(fp32.gather(-1, picked) >= best - 2 ** -7 * best.abs()), (fp32.argmax(-1), picked[..., 0])
     assert torch.equal(a.rotation.argmax(-1), b.rotation.argmax(-1))
     assert torch.equal(a.gripper.argmax(-1), b.gripper.argmax(-1))
     assert torch.equal(a.collision.argmax(-1), b.collision.argmax(-1))
