@@ -22,8 +22,6 @@ import numpy as np
 
 from rvt_ros.data.augmentation import augment
 from rvt_ros.learning.train import TrainConfig, load_data
-from rvt_ros.perception.workspace import Workspace
-from rvt_ros.policy.mvt import MVTConfig
 
 
 def main(argv=None) -> dict:
@@ -38,9 +36,8 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     config = TrainConfig.load(args.config)
-    workspace = Workspace(config.workspace_center, config.workspace_size_m)
-    image_size = MVTConfig.from_dict({**MVTConfig.preset(config.preset).to_dict(), **config.model}).image_size
-    voxel_m = workspace.size / image_size
+    workspace = config.workspace
+    voxel_m = workspace.size / config.model_config.image_size
     ds, tasks, _, _ = load_data(args.data, config, args.cache_dir, log=lambda *a, **k: None, keep_bags=8)
     rng = np.random.default_rng(args.seed)
     counts = defaultdict(lambda: np.zeros(4))  # samples, table cropped, target on the bottom row, clipped

@@ -2,7 +2,7 @@
 # with the workspace cube 13 cm lower: z from -0.14 to 0.51 m instead of -0.01 to 0.64 m. With the
 # default cube, the +-12.5 cm z augmentation moves the table top out of the cube in 38 % of the
 # samples; here it stays inside in all of them, and every augmented target (z <= 0.30 + 0.125 m) is
-# still below the top face. Compare its step 7000 with the shipped run's step 7000 (11 %).
+# still below the top face. Compare its step 7000 with the shipped run's step 7000 (10.5 %; README, "A lower cube, tested").
 preset: cpu
 lr: 0.003
 warmup_steps: 300

@@ -173,18 +173,17 @@ def test_config_presets_yaml_and_lr_scaling(tmp_path):
 def test_shipped_wide_config_loads_and_builds_its_model():
     from pathlib import Path
 
-    from rvt_ros.policy.mvt import MVT, MVTConfig
+    from rvt_ros.policy.mvt import MVT
 
     c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_wide.yaml"))
     assert (c.preset, c.steps, c.learning_rate) == ("cpu", 40000, pytest.approx(3e-3))
-    model = MVT(MVTConfig.from_dict({**MVTConfig.preset(c.preset).to_dict(), **c.model}))  # as Trainer merges them
+    model = MVT(c.model_config)  # the preset and overrides, as Trainer merges them
     assert 4.5e6 < sum(p.numel() for p in model.parameters()) < 5.0e6  # the 4.8 M its comment says
 
 
 def test_low_cube_config_keeps_the_table_inside_under_every_z_shift():
     c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_low_cube.yaml"))
-    lower_z = c.workspace_center[2] - c.workspace_size_m / 2
-    assert lower_z < -c.augmentation_config.translation_m  # the table top (z = 0) stays above the bottom face
+    assert c.workspace.lower[2] < -c.augmentation_config.translation_m  # the table top (z = 0) stays above the bottom face
     assert (c.preset, c.steps, c.warmup_steps, c.learning_rate) == ("cpu", 8000, 300, pytest.approx(3e-3))
 
 

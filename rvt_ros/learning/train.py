@@ -47,6 +47,7 @@ import torch
 from rvt_ros.data.augmentation import AugmentationConfig, augment
 from rvt_ros.learning.lamb import Lamb
 from rvt_ros.learning.schedule import WarmupCosine, scaled_lr
+from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
 from rvt_ros.policy.mvt import MVT, MVTConfig
 
@@ -113,6 +114,15 @@ class TrainConfig:
     @property
     def augmentation_config(self) -> AugmentationConfig:
         return AugmentationConfig(**self.augmentation)
+
+    @property
+    def workspace(self) -> Workspace:
+        return Workspace(self.workspace_center, self.workspace_size_m)
+
+    @property
+    def model_config(self) -> MVTConfig:
+        """The preset with this config's `model` overrides (the Trainer adds the workspace and text encoder)."""
+        return MVTConfig.from_dict({**MVTConfig.preset(self.preset).to_dict(), **self.model})
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -384,7 +394,6 @@ class Trainer:
                  device: str | torch.device = "cpu", dist: Distributed | None = None, text_encoder=None,
                  cameras: list | None = None, data_info: dict | None = None, log=print):
         from rvt_ros.perception.render import OrthoRenderer
-        from rvt_ros.perception.workspace import Workspace
         from rvt_ros.policy.proprio import ProprioSpec
         from rvt_ros.policy.text import make_text_encoder
 
@@ -397,11 +406,10 @@ class Trainer:
         self.data_info = dict(data_info or {})
         if config.batch_size % self.dist.world_size:
             raise ValueError(f"batch_size {config.batch_size} must be a multiple of the {self.dist.world_size} processes")
-        self.workspace = Workspace(config.workspace_center, config.workspace_size_m)
+        self.workspace = config.workspace
         self.text_encoder = text_encoder or make_text_encoder(config.text_encoder)
-        base = MVTConfig.preset(config.preset).to_dict()
         self.model_config = MVTConfig.from_dict({
-            **base, **config.model, "workspace_center": list(self.workspace.center), "workspace_size_m": self.workspace.size,
+            **config.model_config.to_dict(), "workspace_center": list(self.workspace.center), "workspace_size_m": self.workspace.size,
             "lang_dim": self.text_encoder.token_dim, "lang_len": self.text_encoder.max_tokens,
         })
         self.renderer = OrthoRenderer(self.workspace, image_size=self.model_config.image_size, splat_radius_px=config.splat_radius_px)
