@@ -17,47 +17,22 @@ robot_visual ("simple" | "full", simple: see rvt_ros.sim.panda.ROBOT_VISUALS), u
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
 
 import numpy as np
-from geometry_msgs.msg import PoseArray, PoseStamped
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from scipy.spatial.transform import Rotation
-from sensor_msgs.msg import CameraInfo, Image, JointState
+from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros.control.franka import BASE_FRAME
-from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, numpy_to_image, parse_json_msg, run, sec_to_stamp
+from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, numpy_to_image, parse_json_msg, pose_stamped, run, sec_to_stamp
+from rvt_ros.nodes.sim_state import SimStateListener
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
 from rvt_ros.sim.mirror import Mirror
 from rvt_ros.sim.panda import ROBOT_VISUALS
 from rvt_ros.sim.world import SceneState
-
-_KEEP_STAMPS = 64  # partial snapshots kept while waiting for their other topics
-
-
-def stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def snapshot_from_msgs(js: JointState, poses: PoseArray, obj: JointState) -> SceneState:
-    """The three state messages of one stamp -> SceneState."""
-    n = len(js.name)
-    object_poses = np.array(
-        [[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
-         for p in poses.poses], dtype=float,
-    ).reshape(-1, 7)
-    return SceneState(
-        stamp_ns(js.header.stamp) * 1e-9, tuple(js.name), np.asarray(js.position, dtype=float),
-        np.asarray(js.velocity if len(js.velocity) == n else np.zeros(n), dtype=float),
-        np.asarray(js.effort if len(js.effort) == n else np.zeros(n), dtype=float),
-        object_poses, tuple(obj.name), np.asarray(obj.position, dtype=float),
-        np.asarray(obj.velocity if len(obj.velocity) == len(obj.name) else np.zeros(len(obj.name)), dtype=float),
-    )
-
 
 def camera_info(spec, K: np.ndarray, stamp) -> CameraInfo:
     msg = CameraInfo()
@@ -71,16 +46,6 @@ def camera_info(spec, K: np.ndarray, stamp) -> CameraInfo:
     P = np.zeros((3, 4))
     P[:, :3] = K
     msg.p = P.reshape(-1).tolist()
-    return msg
-
-
-def pose_stamped(T: np.ndarray, stamp) -> PoseStamped:
-    msg = PoseStamped()
-    msg.header.stamp = stamp
-    msg.header.frame_id = BASE_FRAME
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, T[:3, 3])
-    q = Rotation.from_matrix(T[:3, :3]).as_quat()  # x, y, z, w
-    msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = map(float, q)
     return msg
 
 
@@ -117,23 +82,13 @@ class CameraNode(Node):
             visual = "simple"
         self.mirror = Mirror(robot_visual=visual)
         self.render_lock = threading.Lock()
-        self.state_lock = threading.Lock()
-        self.partial: OrderedDict[int, dict] = OrderedDict()
-        self.latest: SceneState | None = None
         self.last_rendered_ns: int | None = None
         self.episode: dict | None = None
 
         state_group = MutuallyExclusiveCallbackGroup()
         render_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(String, "/sim/episode", self.on_episode, LATCHED, callback_group=state_group)
-        for topic, kind, typ in (
-            ("/joint_states", "joints", JointState),
-            ("/sim/object_poses", "poses", PoseArray),
-            ("/sim/object_joints", "objects", JointState),
-        ):
-            self.create_subscription(
-                typ, topic, lambda m, k=kind: self.on_state(k, m), RELIABLE, callback_group=state_group
-            )
+        self.sim_state = SimStateListener(self, callback_group=state_group)
         self.pubs = {}
         for spec in self.specs:
             base = f"/cameras/{spec.name}"
@@ -164,33 +119,13 @@ class CameraNode(Node):
                 return
             self.episode = ep
         if rebuilt:
-            with self.state_lock:
-                start_ns = int(round(self.mirror.start_s * 1e9))
-                # States from before this episode belong to the old scene.
-                if self.latest is not None and self.latest.time_s * 1e9 < start_ns - 1:
-                    self.latest = None
+            self.sim_state.forget_before(self.mirror.start_s)
             self.get_logger().info(f"mirroring {ep['task']} variation {ep['variation']} seed {ep['seed']}")
-
-    def on_state(self, kind: str, msg) -> None:
-        key = stamp_ns(msg.header.stamp)
-        with self.state_lock:
-            entry = self.partial.setdefault(key, {})
-            entry[kind] = msg
-            if len(entry) == 3:
-                del self.partial[key]
-                if self.latest is None or key > self.latest.time_s * 1e9 - 0.5:
-                    try:
-                        self.latest = snapshot_from_msgs(entry["joints"], entry["poses"], entry["objects"])
-                    except (ValueError, TypeError) as e:
-                        self.get_logger().error(f"bad state at {key} ns: {e}")
-            while len(self.partial) > _KEEP_STAMPS:
-                self.partial.popitem(last=False)
 
     # --- rendering ----------------------------------------------------------------------------
     def capture(self, force: bool) -> SceneState | None:
         """Render and publish a frame set from the newest complete snapshot; returns it, or None."""
-        with self.state_lock:
-            state = self.latest
+        state = self.sim_state.latest
         if state is None:
             return None
         key = int(round(state.time_s * 1e9))
@@ -211,7 +146,7 @@ class CameraNode(Node):
             color.publish(numpy_to_image(f.rgb, "rgb8", stamp, spec.optical_frame))
             depth.publish(numpy_to_image(f.depth, "32FC1", stamp, spec.optical_frame))
             info.publish(camera_info(spec, f.K, stamp))
-            pose.publish(pose_stamped(f.pose, stamp))
+            pose.publish(pose_stamped(f.pose, state.time_s))
         self.last_rendered_ns = key
         return state
 

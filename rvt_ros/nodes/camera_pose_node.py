@@ -33,23 +33,13 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
 from rvt_ros.control import franka
-from rvt_ros.nodes.common import LATCHED, reliable, run, sec_to_stamp, stamp_to_sec
-from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, matrix_pose, pose_matrix, wrist_camera_pose
+from rvt_ros.nodes.common import LATCHED, pose_stamped, reliable, run, stamp_to_sec
+from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, pose_matrix, wrist_camera_pose
 
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: /joint_states: every sample is interpolated between, so a busy node must queue rather than drop
 #: them (200 = 1.7 s at 120 Hz).
 _JOINTS = reliable(200)
-
-
-def pose_msg(T: np.ndarray, stamp_s: float) -> PoseStamped:
-    msg = PoseStamped()
-    msg.header.stamp = sec_to_stamp(stamp_s)
-    msg.header.frame_id = franka.BASE_FRAME
-    t, q = matrix_pose(T)
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, t)
-    msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = map(float, q)
-    return msg
 
 
 class CameraPoseNode(Node):
@@ -79,7 +69,7 @@ class CameraPoseNode(Node):
         now = self.get_clock().now().nanoseconds * 1e-9
         for name, cam in self.cams.items():
             if cam.fixed:
-                self.pubs[name].publish(pose_msg(cam.matrix, now))
+                self.pubs[name].publish(pose_stamped(cam.matrix, now))
             else:
                 if self.ik is None:
                     from rvt_ros.control.ik import PandaIK
@@ -134,7 +124,7 @@ class CameraPoseNode(Node):
             q = self.history.at(stamp)
             if q is not None:
                 base_T_hand = self.ik.link_poses(q)[franka.HAND_FRAME]
-                self.pubs[name].publish(pose_msg(wrist_camera_pose(base_T_hand, self.cams[name].matrix), stamp))
+                self.pubs[name].publish(pose_stamped(wrist_camera_pose(base_T_hand, self.cams[name].matrix), stamp))
             elif newest is None or stamp > newest:
                 keep.append(stamp)  # the arm's state at that moment has not arrived yet
             else:

@@ -1,5 +1,5 @@
-"""What every rvt_ros node shares: QoS profiles, fast numpy <-> message conversion, JSON String
-helpers and a `run()` that spins a node and shuts down cleanly on SIGINT/SIGTERM."""
+"""What every rvt_ros node shares: QoS profiles, fast numpy <-> message conversion (images, poses),
+JSON String helpers and a `run()` that spins a node and shuts down cleanly on SIGINT/SIGTERM."""
 from __future__ import annotations
 
 import signal
@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -15,6 +16,8 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from rvt_ros import schemas
+from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.perception.calibration import matrix_pose, pose_matrix
 
 
 def reliable(depth: int) -> QoSProfile:
@@ -74,6 +77,23 @@ def image_to_numpy(msg: Image) -> np.ndarray:
     return out.reshape(msg.height, msg.width, channels) if channels > 1 else out.reshape(msg.height, msg.width)
 
 
+def pose_stamped(T: np.ndarray, stamp_s: float, frame_id: str = BASE_FRAME) -> PoseStamped:
+    """(4, 4) transform frame_id <- child (m), time (s) -> PoseStamped (quaternion with w >= 0)."""
+    t, q = matrix_pose(T)
+    msg = PoseStamped()
+    msg.header.stamp = sec_to_stamp(stamp_s)
+    msg.header.frame_id = frame_id
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, t)
+    msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = map(float, q)
+    return msg
+
+
+def pose_to_matrix(msg: PoseStamped) -> np.ndarray:
+    """PoseStamped -> (4, 4) transform header.frame_id <- child (m)."""
+    p, q = msg.pose.position, msg.pose.orientation
+    return pose_matrix((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+
+
 def json_msg(schema: str, message: dict) -> String:
     """A std_msgs/String carrying `message`, validated against msg_schemas/<schema>.schema.json."""
     return String(data=schemas.dumps(schema, message))
@@ -91,6 +111,11 @@ def parse_json_msg(logger, schema: str, msg: String, topic: str, **log_options) 
 
 def stamp_to_sec(stamp: Time) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
+
+
+def stamp_ns(stamp: Time) -> int:
+    """An exact key for a stamp (float seconds lose nanoseconds past about 100 days)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def sec_to_stamp(t: float) -> Time:

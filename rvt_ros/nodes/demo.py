@@ -66,10 +66,6 @@ def find_checkpoint() -> Path | None:
     return None
 
 
-def _stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 class DemoClient:
     """The demo's rclpy node (own context, spun in a thread): everything it needs from the graph."""
 
@@ -146,23 +142,23 @@ class DemoClient:
             self.views_config = json.loads(msg.data)
 
     def _on_views(self, msg) -> None:
-        from rvt_ros.nodes.common import image_to_numpy
+        from rvt_ros.nodes.common import image_to_numpy, stamp_ns
 
         # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
         # the step pictures; of the others the newest 64 (~13 s at 5 Hz), so a decision's views are
         # still here when its heatmaps arrive.
         rgb = (np.clip(image_to_numpy(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
         with self.lock:
-            self.views[_stamp_ns(msg.header.stamp)] = rgb
+            self.views[stamp_ns(msg.header.stamp)] = rgb
             undecided = sorted(k for k in self.views if k not in self.heatmaps)
             for k in undecided[:-64]:
                 self.views.pop(k)
 
     def _on_heatmaps(self, msg) -> None:
-        from rvt_ros.nodes.common import image_to_numpy
+        from rvt_ros.nodes.common import image_to_numpy, stamp_ns
 
         with self.lock:
-            self.heatmaps[_stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
+            self.heatmaps[stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
 
     def _on_joints(self, msg) -> None:
         from rvt_ros.control import franka
@@ -178,9 +174,9 @@ class DemoClient:
                 return
 
     def _on_image(self, camera: str, kind: str, msg) -> None:
-        from rvt_ros.nodes.common import image_to_numpy
+        from rvt_ros.nodes.common import image_to_numpy, stamp_ns
 
-        key = _stamp_ns(msg.header.stamp)
+        key = stamp_ns(msg.header.stamp)
         with self.lock:
             if camera == "front" and kind == "color":
                 self.front.append((key * 1e-9, image_to_numpy(msg)))

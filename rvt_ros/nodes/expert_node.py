@@ -3,7 +3,7 @@
 On a /rvt/command with a task on /sim/episode: wait for a camera frame set stamped after the
 executor's settled_stamp (the stamp of /cameras/<camera>/depth/image_raw, asking /cameras/capture
 for one), rebuild the true state at exactly that stamp (/joint_states + /sim/object_poses +
-/sim/object_joints share it, as camera_node pairs them) in a render-free mirror of the scene
+/sim/object_joints share it: rvt_ros.nodes.sim_state pairs them) in a render-free mirror of the scene
 (rvt_ros.sim.mirror.Mirror: the scene is a pure function of the episode's task, variation, seed),
 and publish the expert's next keyframe on /rvt/action (schema keyframe_action, source "expert",
 observation_stamp = the frame set's stamp). One keyframe per executor success; the plan is made
@@ -18,18 +18,14 @@ rvt_ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service.
 """
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
-
 import numpy as np
-from geometry_msgs.msg import PoseArray
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import Image
 
 from rvt_ros.control import franka
 from rvt_ros.learning.episode import ExpertDecider, Observation
-from rvt_ros.nodes.camera_node import snapshot_from_msgs, stamp_ns
-from rvt_ros.nodes.common import RELIABLE, RELIABLE_SHALLOW, run
+from rvt_ros.nodes.common import RELIABLE_SHALLOW, run, stamp_ns
 from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
+from rvt_ros.nodes.sim_state import SimStateListener
 from rvt_ros.sim import tasks
 from rvt_ros.sim.mirror import Mirror
 
@@ -46,15 +42,7 @@ class ExpertNode(EpisodeNode):
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         self._max_steps = max(1, int(p("max_steps")))
         self.mirror = Mirror()
-        self.state_lock = threading.Lock()
-        self.partial: OrderedDict[int, dict] = OrderedDict()
-        self.states: OrderedDict[int, object] = OrderedDict()
-        for topic, kind, typ in (
-            ("/joint_states", "joints", JointState),
-            ("/sim/object_poses", "poses", PoseArray),
-            ("/sim/object_joints", "objects", JointState),
-        ):
-            self.create_subscription(typ, topic, lambda m, k=kind: self.on_state(k, m), RELIABLE)
+        self.sim_state = SimStateListener(self, keep=_KEEP_STATES)
         camera = str(p("camera"))
         self.create_subscription(Image, f"/cameras/{camera}/depth/image_raw", self.on_frame, RELIABLE_SHALLOW,
                                  callback_group=self.obs_group)
@@ -72,33 +60,14 @@ class ExpertNode(EpisodeNode):
         tasks.get_task(ep["task"])  # raises ValueError for a task this code does not know
         return ExpertDecider()
 
-    # ---- state by stamp --------------------------------------------------------------------------
-    def on_state(self, kind: str, msg) -> None:
-        key = stamp_ns(msg.header.stamp)
-        with self.state_lock:
-            entry = self.partial.setdefault(key, {})
-            entry[kind] = msg
-            if len(entry) == 3:
-                del self.partial[key]
-                self.states[key] = entry
-                while len(self.states) > _KEEP_STATES:
-                    self.states.popitem(last=False)
-            while len(self.partial) > 64:
-                self.partial.popitem(last=False)
-
     def on_frame(self, msg: Image) -> None:
         stamp = stamp_ns(msg.header.stamp)
         self.observation(stamp * 1e-9, lambda: self._build(stamp))
 
     def _build(self, key: int) -> Observation:
-        with self.state_lock:
-            entry = self.states.get(key)
-            if entry is None:  # stamps survive a float round trip only to within a nanosecond or so
-                near = [k for k in reversed(self.states) if abs(k - key) <= 1000]
-                entry = self.states[near[0]] if near else None
-        if entry is None:
+        state = self.sim_state.at(key)
+        if state is None:
             raise ObservationRejected(f"no complete sim state stamped {key * 1e-9:.4f} (is sim_node publishing?)")
-        state = snapshot_from_msgs(entry["joints"], entry["poses"], entry["objects"])
         ep = self.episode
         try:
             self.mirror.ensure(ep["task"], ep["variation"], ep["seed"], ep.get("start_stamp", 0.0))

@@ -31,12 +31,11 @@ import torch
 from geometry_msgs.msg import PoseStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import String
 
 from rvt_ros.control.franka import BASE_FRAME
-from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, json_msg, numpy_to_image, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, json_msg, numpy_to_image, pose_to_matrix, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.nodes.pointcloud import points_to_cloud
 from rvt_ros.perception.fusion import FrameSet, FrameSetAssembler, fuse
 from rvt_ros.perception.render import OrthoRenderer, rgb_mosaic, stack_views
@@ -66,14 +65,6 @@ def renderer_from_checkpoint(path: str) -> tuple[OrthoRenderer, list[str] | None
             raise ValueError(f"checkpoint {path!r}: 'cameras' must be a non-empty list of names (or dicts with a name), got {cameras!r}")
         cameras = names
     return renderer, cameras
-
-
-def pose_to_matrix(msg: PoseStamped) -> np.ndarray:
-    p, q = msg.pose.position, msg.pose.orientation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = (p.x, p.y, p.z)
-    return T
 
 
 class FusionNode(Node):

@@ -30,8 +30,9 @@ from std_msgs.msg import String
 
 from rvt_ros.control.franka import BASE_FRAME
 from rvt_ros.learning.episode import AgentDecider, Observation
-from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
+from rvt_ros.perception.calibration import pose_matrix
 from rvt_ros.perception.render import config_differences, unstack_views
 
 
@@ -52,15 +53,6 @@ def heatmap_mosaic(heatmaps: torch.Tensor) -> np.ndarray:
     p = torch.softmax(heatmaps.float().reshape(V, -1), -1)
     p = p / p.max(-1, keepdim=True).values.clamp_min(1e-12)
     return p.reshape(V * S, S).cpu().numpy()
-
-
-def pose_msg(position, quaternion, stamp_s: float) -> PoseStamped:
-    m = PoseStamped()
-    m.header.stamp = sec_to_stamp(stamp_s)
-    m.header.frame_id = BASE_FRAME
-    m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in position)
-    m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = (float(v) for v in quaternion)
-    return m
 
 
 class PolicyNode(EpisodeNode):
@@ -161,7 +153,7 @@ class PolicyNode(EpisodeNode):
         return Observation(stamp=stamp, fingers_m=np.asarray(self.fingers_m, dtype=float), views=views)
 
     def published(self, action: dict, obs: Observation) -> None:
-        self.pub_target.publish(pose_msg(action["position"], action["quaternion"], action["stamp"]))
+        self.pub_target.publish(pose_stamped(pose_matrix(action["position"], action["quaternion"]), action["stamp"]))
         out = self.agent.last_output
         if out is not None:
             self.pub_heatmaps.publish(numpy_to_image(heatmap_mosaic(out.heatmaps[0]), "32FC1", sec_to_stamp(obs.stamp), BASE_FRAME))

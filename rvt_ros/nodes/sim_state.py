@@ -1,0 +1,96 @@
+"""The simulator's state back as one SceneState per tick.
+
+sim_node publishes /joint_states, /sim/object_poses and /sim/object_joints with the same stamp at
+every tick; SimStateListener subscribes a node to the three and pairs them back by that stamp, so
+a mirror of the scene (rvt_ros.sim.mirror.Mirror) can be put in exactly the simulator's state.
+"""
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+
+import numpy as np
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from rvt_ros.nodes.common import RELIABLE, stamp_ns
+from rvt_ros.sim.world import SceneState
+
+STATE_TOPICS = (("/joint_states", "joints", JointState), ("/sim/object_poses", "poses", PoseArray),
+                ("/sim/object_joints", "objects", JointState))
+_KEEP_PARTIAL = 64  # stamps still waiting for one of their three topics
+
+
+def snapshot_from_msgs(js: JointState, poses: PoseArray, obj: JointState) -> SceneState:
+    """The three state messages of one stamp -> SceneState. Raises ValueError on inconsistent sizes."""
+    n = len(js.name)
+    object_poses = np.array(
+        [[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
+         for p in poses.poses], dtype=float,
+    ).reshape(-1, 7)
+    return SceneState(
+        stamp_ns(js.header.stamp) * 1e-9, tuple(js.name), np.asarray(js.position, dtype=float),
+        np.asarray(js.velocity if len(js.velocity) == n else np.zeros(n), dtype=float),
+        np.asarray(js.effort if len(js.effort) == n else np.zeros(n), dtype=float),
+        object_poses, tuple(obj.name), np.asarray(obj.position, dtype=float),
+        np.asarray(obj.velocity if len(obj.velocity) == len(obj.name) else np.zeros(len(obj.name)), dtype=float),
+    )
+
+
+class SimStateListener:
+    """Subscribes `node` to the three state topics (reliable) and keeps the last `keep` complete
+    states by stamp (ns), plus the newest one (`latest`: stamps only move forward, until `forget_before`)."""
+
+    def __init__(self, node: Node, keep: int = 1, callback_group=None):
+        self._log = node.get_logger()
+        self._keep = max(1, int(keep))
+        self._lock = threading.Lock()
+        self._partial: OrderedDict[int, dict] = OrderedDict()
+        self._states: OrderedDict[int, SceneState] = OrderedDict()
+        self._latest: SceneState | None = None
+        for topic, kind, typ in STATE_TOPICS:
+            node.create_subscription(typ, topic, lambda m, k=kind: self._on_message(k, m), RELIABLE,
+                                     callback_group=callback_group)
+
+    def _on_message(self, kind: str, msg) -> None:
+        key = stamp_ns(msg.header.stamp)
+        with self._lock:
+            entry = self._partial.setdefault(key, {})
+            entry[kind] = msg
+            if len(entry) < 3:
+                while len(self._partial) > _KEEP_PARTIAL:
+                    self._partial.popitem(last=False)
+                return
+            del self._partial[key]
+            try:
+                state = snapshot_from_msgs(entry["joints"], entry["poses"], entry["objects"])
+            except (ValueError, TypeError) as e:
+                self._log.error(f"bad sim state at {key} ns: {e}")
+                return
+            self._states[key] = state
+            while len(self._states) > self._keep:
+                self._states.popitem(last=False)
+            if self._latest is None or key > self._latest.time_s * 1e9 - 0.5:
+                self._latest = state
+
+    @property
+    def latest(self) -> SceneState | None:
+        with self._lock:
+            return self._latest
+
+    def at(self, key_ns: int, tolerance_ns: int = 1000) -> SceneState | None:
+        """The state stamped key_ns (within tolerance_ns: stamps survive a float round trip only to
+        about a nanosecond), or None."""
+        with self._lock:
+            state = self._states.get(key_ns)
+            if state is None:
+                near = [k for k in reversed(self._states) if abs(k - key_ns) <= tolerance_ns]
+                state = self._states[near[0]] if near else None
+            return state
+
+    def forget_before(self, time_s: float) -> None:
+        """Drop `latest` if it is older than time_s: it belongs to a scene that is gone."""
+        with self._lock:
+            if self._latest is not None and self._latest.time_s * 1e9 < time_s * 1e9 - 1:
+                self._latest = None
