@@ -157,3 +157,26 @@ def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on,
     assert [(r["expert"], r["replay"]) for r in one["rows"]] == [(r["expert"], r["replay"]) for r in two["rows"]]
     assert json.loads((tmp_path / "two" / "baselines.json").read_text())["episodes"].keys() == \
         json.loads((tmp_path / "one" / "baselines.json").read_text())["episodes"].keys()
+
+
+def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success(tmp_path):
+    """benchmarks/grounding.py on the shipped eval.json: every success moved the asked part (the
+    tasks' predicates demand it), every episode lands in one cell, and the JSON matches."""
+    import importlib.util
+
+    root = Path(__file__).parents[1]
+    spec = importlib.util.spec_from_file_location("grounding", root / "benchmarks" / "grounding.py")
+    grounding = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(grounding)
+    eval_json = root / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
+    result = grounding.main([str(eval_json), "--out", str(tmp_path / "g.json")])
+    episodes = json.loads(eval_json.read_text())["episodes"]
+    assert set(result["tasks"]) == {"open_drawer", "put_item_in_drawer", "turn_tap"}
+    for task, row in result["tasks"].items():
+        mine = [e for e in episodes if e["task"] == task]
+        cells = [(asked, moved, c) for asked, r in row["asked_moved"].items() for moved, c in r.items()]
+        assert sum(c["episodes"] for *_, c in cells) == row["episodes"] == len(mine)
+        assert sum(c["successes"] for a, m, c in cells if a == m) == sum(e["success"] for e in mine)
+        assert sum(c["successes"] for a, m, c in cells if a != m) == 0
+        assert row["moved_the_asked_part"] >= sum(e["success"] for e in mine)
+    assert json.loads((tmp_path / "g.json").read_text())["tasks"] == json.loads(json.dumps(result["tasks"]))
