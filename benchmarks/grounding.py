@@ -1,6 +1,6 @@
 """Language grounding in closed loop: did each episode move the part its command names?
 
-    python benchmarks/grounding.py checkpoints/rvt_suite_cpu/eval/eval.json [--out grounding.json]
+    python benchmarks/grounding.py checkpoints/rvt_suite_cpu/eval/eval.json [--grasps] [--out grounding.json]
 
 Reads the props' final joints that `rvt-ros eval` keeps per episode (`object_joints`), for the
 tasks whose variations name one of several identical parts:
@@ -8,7 +8,10 @@ tasks whose variations name one of several identical parts:
   task's CLOSED_M (3 cm), against the drawer the variation names;
 - turn_tap: the tap turned most at the end, if by at least the task's IDLE_DEG (20 deg), and the
   way it turned, against the variation's tap and direction.
-Prints, per task, what was asked against what moved (a confusion table, successes in brackets),
+With --grasps it also rebuilds each drawer scene (the simulator, no rendering) and reports where
+the episode first closed the gripper: on the handle of which drawer (within GRASP_NEAR_M of it),
+or nowhere near one.
+Prints, per task, what was asked against what happened (confusion tables, successes in brackets),
 and writes the same numbers as JSON.
 """
 from __future__ import annotations
@@ -20,6 +23,9 @@ from collections import defaultdict
 import numpy as np
 
 from rvt_ros.sim.tasks import cabinet, open_drawer, turn_tap
+
+GRASP_NEAR_M = 0.03  # a first grasp this close to a handle counts as on it (handles are 13 cm apart)
+
 
 def drawer_moved(variation: int, joints: dict) -> tuple[str, str]:
     """-> (the drawer asked for, the drawer open most if open CLOSED_M or more, else "none")."""
@@ -43,39 +49,83 @@ PARTS = {"open_drawer": cabinet.DRAWERS, "put_item_in_drawer": cabinet.DRAWERS,
          "turn_tap": tuple(f"{s} {d}" for s in turn_tap.SIDES for d in turn_tap.DIRECTIONS)}
 
 
+class HandleFinder:
+    """The three drawer handles of an episode's scene (rebuilt in a simulator without cameras)."""
+
+    def __init__(self):
+        self.env = None
+
+    def __call__(self, task: str, variation: int, seed: int) -> np.ndarray:  # (3, 3) m, panda_link0
+        from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig
+
+        if self.env is None:
+            self.env = SimEnv(task, variation, seed, SimEnvConfig(cameras=("front",), width=8, height=8))
+        else:
+            self.env.reset(task, variation, seed)
+        state = self.env.scene.object_state()
+        return np.array([cabinet.handle_position(state, k) for k in range(len(cabinet.DRAWERS))])
+
+
+def drawer_grasped(episode: dict, handles: np.ndarray) -> tuple[str, str]:
+    """-> (the drawer asked for, the drawer whose handle the first closing keyframe is on,
+    "no handle" if none is within GRASP_NEAR_M, or "no grasp")."""
+    asked = cabinet.DRAWERS[int(episode["variation"])]
+    closing = [k for k in episode["keyframes"] if not k["gripper_open"]]
+    if not closing:
+        return asked, "no grasp"
+    distance_m = np.linalg.norm(handles - np.asarray(closing[0]["position"]), axis=1)
+    k = int(np.argmin(distance_m))
+    return asked, (cabinet.DRAWERS[k] if distance_m[k] <= GRASP_NEAR_M else "no handle")
+
+
+def confusion(title: str, rows, columns, counts: dict) -> dict:
+    """Print counts[row][column] = [episodes, successes] as a markdown table -> the same as a dict."""
+    print(f"\n{title}: episodes (successes), asked (rows) against what happened (columns)")
+    print("| asked | " + " | ".join(columns) + " |")
+    print("|---" * (len(columns) + 1) + "|")
+    for r in rows:
+        print(f"| {r} | " + " | ".join(f"{counts[r][c][0]} ({counts[r][c][1]})" for c in columns) + " |")
+    hits = sum(counts[r][r][0] for r in rows)
+    total = sum(n for r in rows for n, _ in counts[r].values())
+    print(f"as asked in {hits} of {total} episodes")
+    return {"table": {r: {c: {"episodes": n, "successes": k} for c, (n, k) in counts[r].items()} for r in rows},
+            "as_asked": hits, "episodes": total}
+
+
+def tally() -> dict:
+    return defaultdict(lambda: defaultdict(lambda: [0, 0]))  # row -> column -> [episodes, successes]
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("eval_json", help="an eval.json written by rvt-ros eval")
+    ap.add_argument("--grasps", action="store_true", help="also where each drawer episode first grasped (rebuilds the scenes)")
     ap.add_argument("--out", default=None, help="JSON file")
     args = ap.parse_args(argv)
 
     episodes = json.load(open(args.eval_json))["episodes"]
-    # task -> asked -> moved -> [episodes, successes]
-    counts: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(lambda: [0, 0])))
+    moved: dict = defaultdict(tally)  # task -> asked -> moved -> [episodes, successes]
+    grasped: dict = defaultdict(tally)
+    handles = HandleFinder()
     for e in episodes:
         classify = CLASSIFIERS.get(e["task"])
         if classify is None or e.get("object_joints") is None:
             continue
-        asked, moved = classify(int(e["variation"]), e["object_joints"])
-        cell = counts[e["task"]][asked][moved]
-        cell[0] += 1
-        cell[1] += bool(e["success"])
-    if not counts:
+        asked, what = classify(int(e["variation"]), e["object_joints"])
+        moved[e["task"]][asked][what][0] += 1
+        moved[e["task"]][asked][what][1] += bool(e["success"])
+        if args.grasps and e["task"] in ("open_drawer", "put_item_in_drawer"):
+            asked, where = drawer_grasped(e, handles(e["task"], int(e["variation"]), int(e["seed"])))
+            grasped[e["task"]][asked][where][0] += 1
+            grasped[e["task"]][asked][where][1] += bool(e["success"])
+    if not moved:
         raise SystemExit(f"{args.eval_json}: no episode of {sorted(CLASSIFIERS)} with object_joints")
-    result = {"eval_json": args.eval_json, "tasks": {}}
-    for task in sorted(counts):
-        moved_columns = list(PARTS[task]) + ["none"]
-        print(f"\n{task}: episodes (successes) by what was asked (rows) and what moved (columns)")
-        print("| asked | " + " | ".join(moved_columns) + " |")
-        print("|---" * (len(moved_columns) + 1) + "|")
-        for asked in PARTS[task]:
-            row = counts[task][asked]
-            print(f"| {asked} | " + " | ".join(f"{row[m][0]} ({row[m][1]})" for m in moved_columns) + " |")
-        table = {a: {m: {"episodes": n, "successes": k} for m, (n, k) in row.items()} for a, row in counts[task].items()}
-        named = sum(row[a][0] for a, row in counts[task].items())
-        total = sum(n for row in counts[task].values() for n, _ in row.values())
-        result["tasks"][task] = {"asked_moved": table, "moved_the_asked_part": named, "episodes": total}
-        print(f"moved the asked part in {named} of {total} episodes")
+    result = {"eval_json": args.eval_json, "moved": {}, "first_grasp": {}}
+    for task in sorted(moved):
+        result["moved"][task] = confusion(f"{task}, what moved", PARTS[task], list(PARTS[task]) + ["none"], moved[task])
+    for task in sorted(grasped):
+        result["first_grasp"][task] = confusion(f"{task}, the handle of the first grasp", PARTS[task],
+                                                list(PARTS[task]) + ["no handle", "no grasp"], grasped[task])
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)

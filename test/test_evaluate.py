@@ -171,12 +171,31 @@ def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success
     eval_json = root / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
     result = grounding.main([str(eval_json), "--out", str(tmp_path / "g.json")])
     episodes = json.loads(eval_json.read_text())["episodes"]
-    assert set(result["tasks"]) == {"open_drawer", "put_item_in_drawer", "turn_tap"}
-    for task, row in result["tasks"].items():
+    assert set(result["moved"]) == {"open_drawer", "put_item_in_drawer", "turn_tap"} and result["first_grasp"] == {}
+    for task, row in result["moved"].items():
         mine = [e for e in episodes if e["task"] == task]
-        cells = [(asked, moved, c) for asked, r in row["asked_moved"].items() for moved, c in r.items()]
+        cells = [(asked, moved, c) for asked, r in row["table"].items() for moved, c in r.items()]
         assert sum(c["episodes"] for *_, c in cells) == row["episodes"] == len(mine)
         assert sum(c["successes"] for a, m, c in cells if a == m) == sum(e["success"] for e in mine)
         assert sum(c["successes"] for a, m, c in cells if a != m) == 0
-        assert row["moved_the_asked_part"] >= sum(e["success"] for e in mine)
-    assert json.loads((tmp_path / "g.json").read_text())["tasks"] == json.loads(json.dumps(result["tasks"]))
+        assert row["as_asked"] >= sum(e["success"] for e in mine)
+    assert json.loads((tmp_path / "g.json").read_text())["moved"] == json.loads(json.dumps(result["moved"]))
+
+
+@pytest.mark.timeout(300)
+def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles():
+    """--grasps rebuilds each drawer scene: a successful episode's first grasp is on the asked handle."""
+    import importlib.util
+
+    root = Path(__file__).parents[1]
+    spec = importlib.util.spec_from_file_location("grounding", root / "benchmarks" / "grounding.py")
+    grounding = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(grounding)
+    eval_json = root / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
+    result = grounding.main([str(eval_json), "--grasps"])["first_grasp"]
+    episodes = json.loads(eval_json.read_text())["episodes"]
+    for task in ("open_drawer", "put_item_in_drawer"):
+        table = result[task]["table"]
+        assert sum(c["episodes"] for r in table.values() for c in r.values()) == sum(e["task"] == task for e in episodes)
+        on_asked = sum(table[d].get(d, {"successes": 0})["successes"] for d in table)
+        assert on_asked >= 0.8 * sum(e["success"] for e in episodes if e["task"] == task)

@@ -235,3 +235,33 @@ def test_bench_train_runs_the_trainer_step_and_writes_json(tmp_path):
     row = report["rows"][0]
     assert report["benchmark"] == "train" and row["preset"] == "cpu" and row["batch"] == 2
     assert row["samples_per_s"] > 0 and row["data_ms_per_sample"] > 0 and row["model_ms_per_sample"] > 0
+
+
+@pytest.mark.timeout(600)
+def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, tmp_path):
+    """benchmarks/language_probe.py: the target moves under another variation's command for a random
+    model, and not at all once the language projection is zeroed (every command then looks alike)."""
+    import importlib.util
+
+    from rvt_ros.policy.agent import Agent
+    from rvt_ros.policy.checkpoint import save_checkpoint
+
+    path = Path(__file__).parents[1] / "benchmarks" / "language_probe.py"
+    spec = importlib.util.spec_from_file_location("language_probe", path)
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    agent = Agent.untrained("cpu", seed=0)
+    config = agent.checkpoint_config(cameras=["front", "wrist"], preset="cpu")
+    args = ["--data", str(bags), "--cache-dir", str(cache), "--bags-per-task", "2"]
+    hearing = probe.main(["--checkpoint", str(save_checkpoint(tmp_path / "hearing", agent.model, config)), *args])
+    with torch.no_grad():
+        agent.model.language.weight.zero_()
+        agent.model.language.bias.zero_()
+    deaf = probe.main(["--checkpoint", str(save_checkpoint(tmp_path / "deaf", agent.model, config)), *args,
+                       "--out", str(tmp_path / "deaf.json")])
+    for result in (hearing, deaf):
+        assert result["tasks"]["stack_blocks"]["step 0"]["samples"] == 2  # one first decision per bag
+        assert result["tasks"]["stack_blocks"]["later"]["samples"] == 6
+    assert max(r["shift_median_mm"] for r in hearing["tasks"]["stack_blocks"].values()) > 0
+    assert all(r["shift_median_mm"] == 0 and r["gripper_flip"] == 0 for r in deaf["tasks"]["stack_blocks"].values())
+    assert json.loads((tmp_path / "deaf.json").read_text())["tasks"] == deaf["tasks"]

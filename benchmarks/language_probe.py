@@ -1,0 +1,93 @@
+"""Does the policy read its command? Each sample predicted with its own command and with another variation's.
+
+    python benchmarks/language_probe.py --checkpoint checkpoints/rvt_suite_cpu --data /tmp/rvt_data/bags \
+        --cache-dir /tmp/rvt_data/cache [--bags-per-task 8] [--out probe.json]
+
+For every keyframe sample of `bags-per-task` demonstrations per task (spread over the bags in name
+order), the agent predicts twice from the same observation: with the sample's own command and
+with the first description of the next variation of the same task (which names another drawer,
+tap, colour or order). A policy that grounds the command moves its target when the command names
+another part (the drawer handles are 13 cm apart, the taps 16 cm); one that reads only the scene
+does not. The first decision of an episode (step 0) is where that matters most: later, the arm
+itself already stands where the demonstration was going.
+
+Prints per task, for step 0 and for the later steps: the median translation error with the own
+command (mm), the median shift of the target under the other command (mm), and the share of
+samples whose gripper flag flips; writes the same numbers as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+
+import numpy as np
+
+from rvt_ros.data.dataset import BagDataset, DatasetConfig
+from rvt_ros.policy.agent import Agent
+from rvt_ros.sim import tasks as registry
+
+
+def other_command(task: str, variation: int) -> str:
+    """The first description of the next variation of `task` (cyclically)."""
+    t = registry.get_task(task)
+    return t.descriptions((variation + 1) % t.num_variations())[0]
+
+
+def spread(n: int, k: int) -> list[int]:
+    """k indices spread evenly over range(n) (all of them if k >= n)."""
+    return list(range(n)) if k >= n else sorted({int(round(i * (n - 1) / max(k - 1, 1))) for i in range(k)})
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--data", nargs="+", required=True, help="bag files or folders")
+    ap.add_argument("--cache-dir", default=None)
+    ap.add_argument("--bags-per-task", type=int, default=8)
+    ap.add_argument("--out", default=None, help="JSON file")
+    args = ap.parse_args(argv)
+
+    agent = Agent.from_checkpoint(args.checkpoint)
+    ws = agent.renderer.workspace
+    cameras = [c["name"] if isinstance(c, dict) else str(c) for c in agent.checkpoint.config.get("cameras") or []]
+    config = DatasetConfig(cameras=tuple(cameras) or None, workspace_center=tuple(float(v) for v in ws.center),
+                           workspace_size_m=float(ws.size), max_steps=agent.max_steps)
+    ds = BagDataset(args.data, config, cache_dir=args.cache_dir, log=lambda *a, **k: None, keep_bags=2)
+    bags_of = defaultdict(list)
+    for b, ep in enumerate(ds.episodes):
+        if ep and ep.get("task") in registry.task_names():
+            bags_of[ep["task"]].append(b)
+    chosen = {b for bags in bags_of.values() for b in (bags[i] for i in spread(len(bags), args.bags_per_task))}
+
+    rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": []})  # (task, phase) -> lists
+    for i in range(len(ds)):
+        b = ds.bag_of(i)
+        if b not in chosen:
+            continue
+        ep, s = ds.episodes[b], ds[i]
+        own = agent.act(s.points, s.colors, s.command, s.proprio)
+        other = agent.act(s.points, s.colors, other_command(ep["task"], int(ep["variation"])), s.proprio)
+        row = rows[(ep["task"], "step 0" if s.step == 0 else "later")]
+        row["error_mm"].append(1000 * float(np.linalg.norm(own.position - s.position)))
+        row["shift_mm"].append(1000 * float(np.linalg.norm(own.position - other.position)))
+        row["gripper_flip"].append(bool(own.gripper_open != other.gripper_open))
+
+    result = {"checkpoint": args.checkpoint, "bags_per_task": args.bags_per_task, "tasks": {}}
+    print("| task | decision | samples | median error, own command | median target shift, other command | gripper flag flips |")
+    print("|---|---|---|---|---|---|")
+    for (task, phase), r in sorted(rows.items()):
+        summary = {"samples": len(r["error_mm"]), "error_median_mm": float(np.median(r["error_mm"])),
+                   "shift_median_mm": float(np.median(r["shift_mm"])), "gripper_flip": float(np.mean(r["gripper_flip"]))}
+        result["tasks"].setdefault(task, {})[phase] = summary
+        print(f"| {task} | {phase} | {summary['samples']} | {summary['error_median_mm']:.0f} mm | "
+              f"{summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % |")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+        print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
