@@ -144,6 +144,21 @@ def test_sampler_is_uniform_over_tasks_and_shards_the_global_batch():
         s.shard(g, 0, 3)
 
 
+def test_sampler_draws_the_first_decisions_at_the_configured_share():
+    tasks = ["drawer"] * 60 + ["stack"] * 40
+    first = [i % 10 == 0 for i in range(100)]  # every tenth sample opens an episode
+    uniform = T.TaskBalancedSampler(tasks, seed=0)
+    np.testing.assert_array_equal(T.TaskBalancedSampler(tasks, 0, first, 0.0).batch(7, 24), uniform.batch(7, 24))
+    s = T.TaskBalancedSampler(tasks, seed=0, first=first, first_share=0.5)
+    idx = np.concatenate([s.batch(k, 24) for k in range(300)])
+    share = np.mean([first[i] for i in idx])
+    assert abs(share - (0.5 + 0.5 * 0.1)) < 0.03, share  # the share, plus the uniform draws' own tenth
+    assert abs(np.mean([tasks[i] == "drawer" for i in idx]) - 0.5) < 0.03  # still uniform over tasks
+    np.testing.assert_array_equal(s.batch(5, 24), s.batch(5, 24))
+    with pytest.raises(ValueError, match="first_decision_share"):
+        T.TrainConfig(first_decision_share=1.0)
+
+
 def test_heldout_split_keeps_whole_episodes():
     train, held = T.split_heldout(list(range(20)), 0.1, seed=0)
     assert len(held) == 2 and not set(train) & set(held) and sorted(train + held) == list(range(20))
@@ -185,6 +200,14 @@ def test_low_cube_config_keeps_the_table_inside_under_every_z_shift():
     c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_low_cube.yaml"))
     assert c.workspace.lower[2] < -c.augmentation_config.translation_m  # the table top (z = 0) stays above the bottom face
     assert (c.preset, c.steps, c.warmup_steps, c.learning_rate) == ("cpu", 8000, 300, pytest.approx(3e-3))
+
+
+def test_first_decisions_config_is_the_low_cube_run_but_for_its_sampling():
+    root = Path(__file__).parents[1] / "configs"
+    low = T.TrainConfig.load(str(root / "train_cpu_low_cube.yaml"))
+    first = T.TrainConfig.load(str(root / "train_cpu_first_decisions.yaml"))
+    assert first.first_decision_share == pytest.approx(0.3) and low.first_decision_share == 0
+    assert {k: v for k, v in first.to_dict().items() if low.to_dict()[k] != v} == {"first_decision_share": 0.3}
 
 
 @pytest.mark.timeout(600)

@@ -85,6 +85,9 @@ class TrainConfig:
     max_steps: int = 25  # proprio's episode length (keyframes)
     text_encoder: str = "minilm"
     heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given
+    # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
+    # that only the command decides (README, "The first decision ignores the command"); 0 = uniform.
+    first_decision_share: float = 0.0
     seed: int = 0
     log_every: int = 10
     eval_every: int = 500
@@ -103,6 +106,8 @@ class TrainConfig:
             raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         if not 0 <= self.heldout_fraction < 1:
             raise ValueError(f"heldout_fraction must be in [0, 1), got {self.heldout_fraction}")
+        if not 0 <= self.first_decision_share < 1:
+            raise ValueError(f"first_decision_share must be in [0, 1), got {self.first_decision_share}")
         MVTConfig.preset(self.preset)  # raises on an unknown preset
         AugmentationConfig(**self.augmentation)
         LossWeights(**self.loss_weights)
@@ -192,19 +197,30 @@ class TaskBalancedSampler:
     """Global batches drawn uniformly over tasks, then uniformly over the chosen task's samples.
 
     tasks: the task name of every sample. batch(step, size) -> (size,) int64 sample indices, a pure
-    function of (seed, step); shard(indices, rank, world) is that rank's slice."""
+    function of (seed, step); shard(indices, rank, world) is that rank's slice. With first_share > 0,
+    that share of each task's draws comes from its samples flagged in `first` (the first decisions)."""
 
-    def __init__(self, tasks: list[str], seed: int = 0):
+    def __init__(self, tasks: list[str], seed: int = 0, first=None, first_share: float = 0.0):
         if not tasks:
             raise ValueError("no training samples")
         self.seed = int(seed)
+        self.first_share = float(first_share)
         self.task_names = sorted(set(tasks))
         self.by_task = [np.array([i for i, t in enumerate(tasks) if t == name], dtype=np.int64) for name in self.task_names]
+        first = np.zeros(len(tasks), dtype=bool) if first is None else np.asarray(first, dtype=bool)
+        self.first_by_task = [ids[first[ids]] for ids in self.by_task]
 
     def batch(self, step: int, size: int) -> np.ndarray:
         rng = np.random.default_rng([self.seed, int(step), 0])
         chosen = rng.integers(0, len(self.by_task), size)
-        return np.array([self.by_task[t][rng.integers(0, len(self.by_task[t]))] for t in chosen], dtype=np.int64)
+        out = []
+        for t in chosen:
+            pool = self.by_task[t]
+            # no extra draw at share 0, so batches stay those of runs made before this option
+            if self.first_share > 0 and len(self.first_by_task[t]) and rng.random() < self.first_share:
+                pool = self.first_by_task[t]
+            out.append(pool[rng.integers(0, len(pool))])
+        return np.array(out, dtype=np.int64)
 
     @staticmethod
     def shard(indices: np.ndarray, rank: int, world_size: int) -> np.ndarray:
@@ -416,7 +432,8 @@ class Trainer:
         self.proprio = ProprioSpec(max_steps=config.max_steps)
         self.augmentation = config.augmentation_config
         self.loss_weights = LossWeights(**config.loss_weights)
-        self.sampler = TaskBalancedSampler(train.tasks, config.seed)
+        first = [train[i].step == 0 for i in range(len(train))] if config.first_decision_share > 0 else None
+        self.sampler = TaskBalancedSampler(train.tasks, config.seed, first, config.first_decision_share)
         self.schedule = WarmupCosine(config.learning_rate, config.warmup_steps, config.steps, config.final_lr)
 
         torch.manual_seed(config.seed)  # identical initial weights on every rank
