@@ -124,6 +124,19 @@ def test_seed_determinism_and_resume(bags, cache, tmp_path):
     assert _train_losses(other)[0][1] != a[0][1]  # another seed: other data order, augmentation and init
 
 
+@pytest.mark.timeout(600)
+def test_resume_may_change_the_first_decision_share_and_records_it(bags, cache, tmp_path):
+    out = tmp_path / "run"
+    _run(bags, cache, out, "--steps", 3, "--stop-at", 1, "--eval-every", 100, "--checkpoint-every", 100, "--warmup-steps", 1)
+    resume = ["--data", str(bags), "--out", str(out), "--cache-dir", str(cache), "--resume", "--threads", "1"]
+    assert T.main([*resume, "--first-decision-share", "1.5"]) == 2  # refused, state untouched
+    assert json.loads((out / "state" / "state.json").read_text())["step"] == 1
+    assert T.main([*resume, "--first-decision-share", "0.5"]) == 0
+    training = json.loads((out / "checkpoint" / "config.json").read_text())["training"]
+    assert training["step"] == 3 and training["config"]["first_decision_share"] == 0.5
+    assert T.read_state(out / "state")["config"]["first_decision_share"] == 0.5  # a later --resume keeps it
+
+
 def test_resume_without_state_is_an_error(tmp_path, bags):
     assert T.main(["--data", str(bags), "--out", str(tmp_path / "nothing"), "--resume"]) == 2
 

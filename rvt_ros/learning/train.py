@@ -717,6 +717,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int)
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--no-augmentation", action="store_true")
+    p.add_argument("--first-decision-share", type=float,
+                   help="share of each task's draws from first decisions (TrainConfig.first_decision_share); may change on --resume")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, help="torch CPU threads per process")
     return p
@@ -725,7 +727,7 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve_config(args) -> TrainConfig:
     config = TrainConfig.load(args.config)
     overrides = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "warmup_steps", "seed", "precision", "log_every",
-                                               "eval_every", "checkpoint_every") if getattr(args, k) is not None}
+                                               "eval_every", "checkpoint_every", "first_decision_share") if getattr(args, k) is not None}
     if args.cameras:
         overrides["cameras"] = [c for c in args.cameras.split(",") if c]
     if args.no_augmentation:
@@ -757,10 +759,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"rvt-ros train: cannot resume: {e}", file=sys.stderr)
             return 2
         saved = TrainConfig.from_dict(state["config"])
-        # the saved run defines the training; only how long it runs may change
-        changes = {k: getattr(args, k) for k in ("steps",) if getattr(args, k) is not None}
-        config = replace(saved, **changes)
-        log(f"resuming {out} at step {state['step']} of {config.steps}")
+        # the saved run defines the training; only how long it runs and what it samples may change
+        changes = {k: getattr(args, k) for k in ("steps", "first_decision_share") if getattr(args, k) is not None}
+        try:
+            config = replace(saved, **changes)
+        except ValueError as e:
+            print(f"rvt-ros train: bad configuration: {e}", file=sys.stderr)
+            return 2
+        log(f"resuming {out} at step {state['step']} of {config.steps}"
+            + (f", first_decision_share {config.first_decision_share}" if config.first_decision_share else ""))
     else:
         try:
             config = resolve_config(args)
