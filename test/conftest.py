@@ -54,6 +54,20 @@ class NodeProcess:
 
 
 @pytest.fixture
+def benchmark_script():
+    """load(name) -> benchmarks/<name>.py as a module (the scripts are run by path, not a package)."""
+    import importlib.util
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "benchmarks" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
+
+
+@pytest.fixture
 def one_torch_thread():
     """One torch thread: on the shared, oversubscribed machine two threads run several times slower."""
     import torch

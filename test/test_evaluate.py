@@ -159,16 +159,11 @@ def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on,
         json.loads((tmp_path / "one" / "baselines.json").read_text())["episodes"].keys()
 
 
-def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success(tmp_path):
+def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success(tmp_path, benchmark_script):
     """benchmarks/grounding.py on the shipped eval.json: every success moved the asked part (the
     tasks' predicates demand it), every episode lands in one cell, and the JSON matches."""
-    import importlib.util
-
-    root = Path(__file__).parents[1]
-    spec = importlib.util.spec_from_file_location("grounding", root / "benchmarks" / "grounding.py")
-    grounding = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(grounding)
-    eval_json = root / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
+    grounding = benchmark_script("grounding")
+    eval_json = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
     result = grounding.main([str(eval_json), "--out", str(tmp_path / "g.json")])
     episodes = json.loads(eval_json.read_text())["episodes"]
     assert set(result["moved"]) == {"open_drawer", "put_item_in_drawer", "turn_tap"} and result["first_grasp"] == {}
@@ -183,15 +178,10 @@ def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success
 
 
 @pytest.mark.timeout(300)
-def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles():
+def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchmark_script):
     """--grasps rebuilds each drawer scene: a successful episode's first grasp is on the asked handle."""
-    import importlib.util
-
-    root = Path(__file__).parents[1]
-    spec = importlib.util.spec_from_file_location("grounding", root / "benchmarks" / "grounding.py")
-    grounding = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(grounding)
-    eval_json = root / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
+    grounding = benchmark_script("grounding")
+    eval_json = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
     result = grounding.main([str(eval_json), "--grasps"])["first_grasp"]
     episodes = json.loads(eval_json.read_text())["episodes"]
     for task in ("open_drawer", "put_item_in_drawer"):

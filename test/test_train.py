@@ -224,16 +224,11 @@ def test_first_decisions_config_is_the_low_cube_run_but_for_its_sampling():
 
 
 @pytest.mark.timeout(600)
-def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, tmp_path):
-    import importlib.util
-
-    path = Path(__file__).parents[1] / "benchmarks" / "augmentation_coverage.py"
-    spec = importlib.util.spec_from_file_location("augmentation_coverage", path)
-    coverage = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(coverage)
+def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, tmp_path, benchmark_script):
+    coverage = benchmark_script("augmentation_coverage")
     args = ["--data", str(bags), "--cache-dir", str(cache), "--repeats", "20"]
     default = coverage.main([*args, "--out", str(tmp_path / "default.json")])["tasks"]["all"]
-    low = coverage.main([*args, "--config", str(path.parents[1] / "configs" / "train_cpu_low_cube.yaml")])["tasks"]["all"]
+    low = coverage.main([*args, "--config", str(Path(__file__).parents[1] / "configs" / "train_cpu_low_cube.yaml")])["tasks"]["all"]
     assert default["samples"] == low["samples"] == 20 * 8  # 2 episodes of 4 keyframes
     assert 0.2 < default["table_cropped"] < 0.7  # P(z shift < -1 cm) = 0.46 under +-12.5 cm
     assert low["table_cropped"] == 0.0
@@ -274,18 +269,13 @@ def test_bench_train_runs_the_trainer_step_and_writes_json(tmp_path):
 
 
 @pytest.mark.timeout(600)
-def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, tmp_path):
+def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, tmp_path, benchmark_script):
     """benchmarks/language_probe.py: the target moves under another variation's command for a random
     model, and not at all once the language projection is zeroed (every command then looks alike)."""
-    import importlib.util
-
     from rvt_ros.policy.agent import Agent
     from rvt_ros.policy.checkpoint import save_checkpoint
 
-    path = Path(__file__).parents[1] / "benchmarks" / "language_probe.py"
-    spec = importlib.util.spec_from_file_location("language_probe", path)
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
+    probe = benchmark_script("language_probe")
     agent = Agent.untrained("cpu", seed=0)
     config = agent.checkpoint_config(cameras=["front", "wrist"], preset="cpu")
     args = ["--data", str(bags), "--cache-dir", str(cache), "--bags-per-task", "2"]
