@@ -5,6 +5,7 @@ failure is reported with its reason and that every picture is still written."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,24 @@ def run_demo(ros_env, out, *extra, timeout=900):
         [sys.executable, "-m", "rvt_ros.cli", "demo", "--out", str(out), *extra],
         env=ros_env, capture_output=True, text=True, timeout=timeout,
     )
+
+
+def test_find_checkpoint_prefers_the_named_shipped_folders_and_skips_the_archive(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for name in ("archive/a_old", "a_first_sorted", "rvt_suite_cpu"):
+        (tmp_path / "checkpoints" / name).mkdir(parents=True)
+        (tmp_path / "checkpoints" / name / "config.json").write_text("{}")
+    assert find_checkpoint() == tmp_path / "checkpoints" / "rvt_suite_cpu"
+    (tmp_path / "checkpoints" / "sim_demo").mkdir()
+    (tmp_path / "checkpoints" / "sim_demo" / "config.json").write_text("{}")
+    assert find_checkpoint() == tmp_path / "checkpoints" / "sim_demo"
+    for name in ("sim_demo", "rvt_suite_cpu"):
+        (tmp_path / "checkpoints" / name / "config.json").unlink()
+    assert find_checkpoint() == tmp_path / "checkpoints" / "a_first_sorted"
+
+
+def test_the_shipped_checkpoint_is_the_one_the_readme_describes():
+    assert find_checkpoint() == Path(__file__).resolve().parents[1] / "checkpoints" / "rvt_suite_cpu"
 
 
 def test_demo_without_a_checkpoint_refuses_unless_allowed(ros_env, tmp_path):

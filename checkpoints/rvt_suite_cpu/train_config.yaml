@@ -19,12 +19,13 @@ cameras: null
 workspace_center:
 - 0.55
 - 0.0
-- 0.315
+- 0.185
 workspace_size_m: 0.65
 splat_radius_px: 1
 max_steps: 25
 text_encoder: minilm
 heldout_fraction: 0.1
+first_decision_share: 0.3
 seed: 0
 log_every: 10
 eval_every: 1000

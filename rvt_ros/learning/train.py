@@ -86,7 +86,7 @@ class TrainConfig:
     text_encoder: str = "minilm"
     heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
-    # that only the command decides (README, "The first decision ignores the command"); 0 = uniform.
+    # that only the command decides (README, "What limits it"); 0 = uniform.
     first_decision_share: float = 0.0
     seed: int = 0
     log_every: int = 10

@@ -17,8 +17,8 @@ node died, the graph did not come up), 2 for a usage error.
 Defaults: task turn_tap, variation 1 ("turn the left tap clockwise"), seed 100001 (not a training
 seed); --task/--variation/--seed pick another scene, --command sends another text than the scene's
 description. The checkpoint is --checkpoint DIR, else the shipped one (checkpoints/sim_demo, else
-the first checkpoints/*/ with a config.json, looked up in the working directory and beside the
-package: checkpoints/rvt_suite_cpu in this repository). Without one the demo
+checkpoints/rvt_suite_cpu, else the first checkpoints/*/ with a config.json, looked up in the
+working directory and beside the package). Without one the demo
 refuses to run unless --allow-untrained: then it runs a random cpu-preset model and says so; that
 model will not succeed, so the exit code is 1 with reason "...". --untrained runs the random model
 even when a checkpoint ships.
@@ -52,13 +52,18 @@ FINAL = ("succeeded", "failed", "stopped", "error")
 _VIEW_NAMES = ("top", "front", "back", "left", "right")
 
 
+SHIPPED_CHECKPOINTS = ("sim_demo", "rvt_suite_cpu")  # looked for first, in this order
+
+
 def find_checkpoint() -> Path | None:
-    """The shipped checkpoint: checkpoints/sim_demo, else the first checkpoints/*/config.json,
-    in the working directory, then beside the package (a source checkout)."""
+    """The shipped checkpoint: checkpoints/sim_demo, else checkpoints/rvt_suite_cpu, else the first
+    checkpoints/*/config.json (checkpoints/archive/ is not looked in), in the working directory,
+    then beside the package (a source checkout)."""
     roots = [Path.cwd() / "checkpoints", Path(__file__).resolve().parents[2] / "checkpoints"]
     for root in roots:
-        if (root / "sim_demo" / "config.json").is_file():
-            return root / "sim_demo"
+        for name in SHIPPED_CHECKPOINTS:
+            if (root / name / "config.json").is_file():
+                return root / name
         if root.is_dir():
             found = sorted(p.parent for p in root.glob("*/config.json"))
             if found:
