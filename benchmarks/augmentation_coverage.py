@@ -15,13 +15,13 @@ It writes the same numbers as JSON.
 from __future__ import annotations
 
 import argparse
-import json
 from collections import defaultdict
 
 import numpy as np
 
 from rvt_ros.data.augmentation import augment
 from rvt_ros.learning.train import TrainConfig, load_data
+from rvt_ros.report import write_result
 
 
 def main(argv=None) -> dict:
@@ -56,10 +56,7 @@ def main(argv=None) -> dict:
         n, cropped, bottom, clipped = counts[task]
         result["tasks"][task] = {"samples": int(n), "table_cropped": cropped / n, "target_on_bottom_row": bottom / n, "clipped": clipped / n}
         print(f"| {task} | {int(n)} | {100 * cropped / n:.1f} % | {100 * bottom / n:.1f} % | {100 * clipped / n:.2f} % |")
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
-        print(f"wrote {args.out}")
+    write_result(args.out, result)
     return result
 
 

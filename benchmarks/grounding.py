@@ -22,6 +22,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from rvt_ros.report import write_result
 from rvt_ros.sim.tasks import cabinet, open_drawer, turn_tap
 
 GRASP_NEAR_M = 0.03  # a first grasp this close to a handle counts as on it (handles are 13 cm apart)
@@ -126,10 +127,7 @@ def main(argv=None) -> dict:
     for task in sorted(grasped):
         result["first_grasp"][task] = confusion(f"{task}, the handle of the first grasp", PARTS[task],
                                                 list(PARTS[task]) + ["no handle", "no grasp"], grasped[task])
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
-        print(f"wrote {args.out}")
+    write_result(args.out, result)
     return result
 
 

@@ -18,13 +18,13 @@ samples whose gripper flag flips; writes the same numbers as JSON.
 from __future__ import annotations
 
 import argparse
-import json
 from collections import defaultdict
 
 import numpy as np
 
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.policy.agent import Agent
+from rvt_ros.report import write_result
 from rvt_ros.sim import tasks as registry
 
 
@@ -82,10 +82,7 @@ def main(argv=None) -> dict:
         result["tasks"].setdefault(task, {})[phase] = summary
         print(f"| {task} | {phase} | {summary['samples']} | {summary['error_median_mm']:.0f} mm | "
               f"{summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % |")
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
-        print(f"wrote {args.out}")
+    write_result(args.out, result)
     return result
 
 

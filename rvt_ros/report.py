@@ -42,3 +42,14 @@ def write_json(path: str | Path, name: str, rows: list[dict], **extra) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"benchmark": name, "machine": machine(), "rows": rows, **extra}, indent=2))
     return path
+
+
+def write_result(path: str | Path | None, result: dict) -> Path | None:
+    """A diagnostic's --out: write `result` as JSON to path (nothing when path is None) and say so."""
+    if path is None:
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=1))
+    print(f"wrote {path}")
+    return path
