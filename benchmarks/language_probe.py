@@ -12,8 +12,10 @@ does not. The first decision of an episode (step 0) is where that matters most: 
 itself already stands where the demonstration was going.
 
 Prints per task, for step 0 and for the later steps: the median translation error with the own
-command (mm), the median shift of the target under the other command (mm), and the share of
-samples whose gripper flag flips; writes the same numbers as JSON.
+command (mm), the median shift of the target under the other command (mm), the share of
+samples whose gripper flag flips, and how far apart the text encoder puts the two commands (the
+lowest cosine similarity between their tokens at the same position: 1 = the same words); writes
+the same numbers as JSON.
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ import argparse
 from collections import defaultdict
 
 import numpy as np
+import torch
 
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.policy.agent import Agent
@@ -32,6 +35,14 @@ def other_command(task: str, variation: int) -> str:
     """The first description of the next variation of `task` (cyclically)."""
     t = registry.get_task(task)
     return t.descriptions((variation + 1) % t.num_variations())[0]
+
+
+def token_cosine(encoder, a: str, b: str) -> float:
+    """Lowest cosine similarity between the token embeddings of commands a and b, position by
+    position over the tokens both have (1.0: the encoder cannot tell them apart there)."""
+    ea, eb = encoder.encode(a), encoder.encode(b)
+    n = int(min(ea.mask.sum(), eb.mask.sum()))
+    return float(torch.nn.functional.cosine_similarity(ea.tokens[:n], eb.tokens[:n], dim=1).min())
 
 
 def spread(n: int, k: int) -> list[int]:
@@ -60,28 +71,32 @@ def main(argv=None) -> dict:
             bags_of[ep["task"]].append(b)
     chosen = {b for bags in bags_of.values() for b in (bags[i] for i in spread(len(bags), args.bags_per_task))}
 
-    rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": []})  # (task, phase) -> lists
+    rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": [], "token_cosine": []})  # (task, phase) -> lists
     for i in range(len(ds)):
         b = ds.bag_of(i)
         if b not in chosen:
             continue
         ep, s = ds.episodes[b], ds[i]
         own = agent.act(s.points, s.colors, s.command, s.proprio)
-        other = agent.act(s.points, s.colors, other_command(ep["task"], int(ep["variation"])), s.proprio)
+        command = other_command(ep["task"], int(ep["variation"]))
+        other = agent.act(s.points, s.colors, command, s.proprio)
         row = rows[(ep["task"], "step 0" if s.step == 0 else "later")]
         row["error_mm"].append(1000 * float(np.linalg.norm(own.position - s.position)))
         row["shift_mm"].append(1000 * float(np.linalg.norm(own.position - other.position)))
         row["gripper_flip"].append(bool(own.gripper_open != other.gripper_open))
+        row["token_cosine"].append(token_cosine(agent.text_encoder, s.command, command))
 
     result = {"checkpoint": args.checkpoint, "bags_per_task": args.bags_per_task, "tasks": {}}
-    print("| task | decision | samples | median error, own command | median target shift, other command | gripper flag flips |")
-    print("|---|---|---|---|---|---|")
+    print("| task | decision | samples | median error, own command | median target shift, other command | gripper flag flips | "
+          "lowest token cosine, own vs other command |")
+    print("|---|---|---|---|---|---|---|")
     for (task, phase), r in sorted(rows.items()):
         summary = {"samples": len(r["error_mm"]), "error_median_mm": float(np.median(r["error_mm"])),
-                   "shift_median_mm": float(np.median(r["shift_mm"])), "gripper_flip": float(np.mean(r["gripper_flip"]))}
+                   "shift_median_mm": float(np.median(r["shift_mm"])), "gripper_flip": float(np.mean(r["gripper_flip"])),
+                   "token_cosine_median": float(np.median(r["token_cosine"]))}
         result["tasks"].setdefault(task, {})[phase] = summary
         print(f"| {task} | {phase} | {summary['samples']} | {summary['error_median_mm']:.0f} mm | "
-              f"{summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % |")
+              f"{summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % | {summary['token_cosine_median']:.2f} |")
     write_result(args.out, result)
     return result
 

@@ -290,4 +290,6 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
         assert result["tasks"]["stack_blocks"]["later"]["samples"] == 6
     assert max(r["shift_median_mm"] for r in hearing["tasks"]["stack_blocks"].values()) > 0
     assert all(r["shift_median_mm"] == 0 and r["gripper_flip"] == 0 for r in deaf["tasks"]["stack_blocks"].values())
+    for result in (hearing, deaf):  # the commands differ (another count or colour): the encoder sees it
+        assert all(0 < r["token_cosine_median"] < 0.999 for r in result["tasks"]["stack_blocks"].values())
     assert json.loads((tmp_path / "deaf.json").read_text())["tasks"] == deaf["tasks"]
