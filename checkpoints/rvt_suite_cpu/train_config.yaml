@@ -2,7 +2,7 @@ preset: cpu
 model: {}
 batch_size: 8
 lr: 0.003
-steps: 28000
+steps: 38000
 warmup_steps: 300
 final_lr: 0.0
 weight_decay: 1.0e-06
