@@ -223,6 +223,14 @@ def test_first_decisions_config_is_the_low_cube_run_but_for_its_sampling():
     assert {k: v for k, v in first.to_dict().items() if low.to_dict()[k] != v} == {"first_decision_share": 0.3}
 
 
+def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_decision_heavy():
+    root = Path(__file__).parents[1] / "configs"
+    low = T.TrainConfig.load(str(root / "train_cpu_low_cube.yaml"))
+    drawers = T.TrainConfig.load(str(root / "train_cpu_drawer_first_decisions.yaml"))
+    changed = {k: v for k, v in drawers.to_dict().items() if low.to_dict()[k] != v}
+    assert changed == {"steps": 2000, "eval_every": 500, "first_decision_share": pytest.approx(0.9)}
+
+
 @pytest.mark.timeout(600)
 def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, tmp_path, benchmark_script):
     coverage = benchmark_script("augmentation_coverage")
