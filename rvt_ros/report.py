@@ -38,18 +38,20 @@ def print_table(title: str, rows: list[dict]) -> str:
 
 def write_json(path: str | Path, name: str, rows: list[dict], **extra) -> Path:
     """Write {"benchmark": name, "machine": ..., "rows": rows, ...} to path; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"benchmark": name, "machine": machine(), "rows": rows, **extra}, indent=2))
-    return path
+    return _write(path, {"benchmark": name, "machine": machine(), "rows": rows, **extra}, indent=2)
 
 
 def write_result(path: str | Path | None, result: dict) -> Path | None:
     """A diagnostic's --out: write `result` as JSON to path (nothing when path is None) and say so."""
     if path is None:
         return None
+    path = _write(path, result, indent=1)
+    print(f"wrote {path}")
+    return path
+
+
+def _write(path: str | Path, data: dict, indent: int) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=1))
-    print(f"wrote {path}")
+    path.write_text(json.dumps(data, indent=indent))
     return path
