@@ -70,11 +70,13 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
 
         def ready() -> bool:
             st = got["status"][-1] if got["status"] else None
-            return st is not None and st["state"] != "error" and pub.get_subscription_count() > 0
+            return st is not None and st["state"] != "error" and pub.get_subscription_count() > 0 and bool(got["episode"])
         if not tools.spin_until(ex, ready, 300.0):
             raise RuntimeError(f"the policy graph did not come up (logs in {launch.log_dir}): "
                                f"{got['status'][-1] if got['status'] else 'no /rvt/status'}")
-        last_start = -1.0
+        # sim_node starts on the first scene, so its startup episode has the first scene's key: only an
+        # episode that starts after it comes from our /sim/reset
+        last_start = max(float(e.get("start_stamp", e["stamp"])) for e in got["episode"])
         for index, (task, variation, seed, repeat) in enumerate(scenes):
             wall0 = time.perf_counter()
             req = SetParameters.Request(parameters=[Parameter("task", value=task).to_parameter_msg(),
