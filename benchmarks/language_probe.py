@@ -12,10 +12,11 @@ does not. The first decision of an episode (step 0) is where that matters most: 
 itself already stands where the demonstration was going.
 
 Prints per task, for step 0 and for the later steps: the median translation error with the own
-command (mm), the median shift of the target under the other command (mm), the share of
-samples whose gripper flag flips, and how far apart the text encoder puts the two commands (the
-lowest cosine similarity between their tokens at the same position: 1 = the same words); writes
-the same numbers as JSON.
+command (mm) and the share of samples within HIT_MM of the demonstration's target, the median
+shift of the target under the other command (mm), the share of samples whose gripper flag flips,
+and how far apart the text encoder puts the two commands (the lowest cosine similarity between
+their tokens at the same position: 1 = the same words); writes the same numbers as JSON.
+Given benchmarks/paired_scenes.py bags, every scene is probed under each of its commands.
 """
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ from rvt_ros.policy.agent import Agent
 from rvt_ros.report import write_result
 from rvt_ros.sim import tasks as registry
 
+HIT_MM = 50.0  # a first target this close is at the right part: drawer handles are 130 mm apart, taps 160 mm
+
 
 def other_command(task: str, variation: int) -> str:
     """The first description of the next variation of `task` (cyclically)."""
@@ -43,6 +46,16 @@ def token_cosine(encoder, a: str, b: str) -> float:
     ea, eb = encoder.encode(a), encoder.encode(b)
     n = int(min(ea.mask.sum(), eb.mask.sum()))
     return float(torch.nn.functional.cosine_similarity(ea.tokens[:n], eb.tokens[:n], dim=1).min())
+
+
+def hits_by_variation(errors_mm, variations) -> dict:
+    """{"variation": [samples within HIT_MM, samples]}, in variation order (string keys, as in JSON)."""
+    out = {}
+    for v, e in sorted(zip(variations, errors_mm)):
+        hits = out.setdefault(str(v), [0, 0])
+        hits[0] += int(e < HIT_MM)
+        hits[1] += 1
+    return out
 
 
 def spread(n: int, k: int) -> list[int]:
@@ -71,7 +84,7 @@ def main(argv=None) -> dict:
             bags_of[ep["task"]].append(b)
     chosen = {b for bags in bags_of.values() for b in (bags[i] for i in spread(len(bags), args.bags_per_task))}
 
-    rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": [], "token_cosine": []})  # (task, phase) -> lists
+    rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": [], "token_cosine": [], "variation": []})  # (task, phase) -> lists
     for i in range(len(ds)):
         b = ds.bag_of(i)
         if b not in chosen:
@@ -85,18 +98,22 @@ def main(argv=None) -> dict:
         row["shift_mm"].append(1000 * float(np.linalg.norm(own.position - other.position)))
         row["gripper_flip"].append(bool(own.gripper_open != other.gripper_open))
         row["token_cosine"].append(token_cosine(agent.text_encoder, s.command, command))
+        row["variation"].append(int(ep["variation"]))
 
     result = {"checkpoint": args.checkpoint, "bags_per_task": args.bags_per_task, "tasks": {}}
-    print("| task | decision | samples | median error, own command | median target shift, other command | gripper flag flips | "
-          "lowest token cosine, own vs other command |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"| task | decision | samples | median error, own command | within {HIT_MM:.0f} mm | the same per variation | median target shift, other command | "
+          "gripper flag flips | lowest token cosine, own vs other command |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for (task, phase), r in sorted(rows.items()):
         summary = {"samples": len(r["error_mm"]), "error_median_mm": float(np.median(r["error_mm"])),
+                   "hit_share": float(np.mean(np.asarray(r["error_mm"]) < HIT_MM)),
+                   "hits_by_variation": hits_by_variation(r["error_mm"], r["variation"]),
                    "shift_median_mm": float(np.median(r["shift_mm"])), "gripper_flip": float(np.mean(r["gripper_flip"])),
                    "token_cosine_median": float(np.median(r["token_cosine"]))}
         result["tasks"].setdefault(task, {})[phase] = summary
         print(f"| {task} | {phase} | {summary['samples']} | {summary['error_median_mm']:.0f} mm | "
-              f"{summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % | {summary['token_cosine_median']:.2f} |")
+              f"{100 * summary['hit_share']:.0f} % | "
+              f"{', '.join(f'v{v} {h}/{n}' for v, (h, n) in summary['hits_by_variation'].items())} | {summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % | {summary['token_cosine_median']:.2f} |")
     write_result(args.out, result)
     return result
 

@@ -165,3 +165,25 @@ def test_parallel_workers_keep_the_first_successful_seeds(tmp_path):
     assert sorted(p.name.split("_t")[0] for p in out.iterdir() if p.is_dir()) == ["stack_blocks_v0_s20", "stack_blocks_v0_s21"]
     ds = BagDataset([out], DatasetConfig(cameras=("front",)), log=lambda *_: None)
     assert len(ds.bags) == 2 and not ds.skipped and len(ds) >= 12
+
+
+def test_paired_scenes_show_one_scene_under_every_command(tmp_path, benchmark_script):
+    """benchmarks/paired_scenes.py: the variations of a seed start from the same point cloud and go
+    to different drawers; plain generate gives each variation its own layout."""
+    paired = benchmark_script("paired_scenes")
+    out = tmp_path / "paired"
+    summaries = paired.main(["--task", "open_drawer", "--seeds", "0:1", "--out", str(out), "--cameras", "front", "--size", "64",
+                             "--no-progress"])
+    assert [s["tasks"][0]["bags"] for s in summaries] == [1, 1, 1]
+    ds = BagDataset([out / f"v{v}" for v in range(3)], DatasetConfig(cameras=("front",)), log=lambda *_: None)
+    first = [ds[i] for i in range(len(ds)) if ds[i].step == 0]
+    assert sorted(ds.episodes[ds.bag_of(i)]["variation"] for i in range(len(ds)) if ds[i].step == 0) == [0, 1, 2]
+    assert len({s.command for s in first}) == 3
+    for s in first[1:]:
+        np.testing.assert_array_equal(s.points, first[0].points)
+        assert np.linalg.norm(s.position - first[0].position) > 0.1  # drawer handles are 13 cm apart
+    plain = tmp_path / "plain"
+    G.main(["--task", "open_drawer", "--episodes", "1", "--out", str(plain), "--variations", "1", "--seeds", "0",
+            "--cameras", "front", "--size", "64", "--no-progress"])
+    other = BagDataset([plain], DatasetConfig(cameras=("front",)), log=lambda *_: None)[0]
+    assert other.points.shape != first[0].points.shape or not np.array_equal(other.points, first[0].points)

@@ -296,6 +296,10 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
     for result in (hearing, deaf):
         assert result["tasks"]["stack_blocks"]["step 0"]["samples"] == 2  # one first decision per bag
         assert result["tasks"]["stack_blocks"]["later"]["samples"] == 6
+        for r in result["tasks"]["stack_blocks"].values():
+            assert 0 <= r["hit_share"] < 1  # untrained: not every part found
+            assert sum(n for _, n in r["hits_by_variation"].values()) == r["samples"]
+            assert sum(h for h, _ in r["hits_by_variation"].values()) == round(r["hit_share"] * r["samples"])
     assert max(r["shift_median_mm"] for r in hearing["tasks"]["stack_blocks"].values()) > 0
     assert all(r["shift_median_mm"] == 0 and r["gripper_flip"] == 0 for r in deaf["tasks"]["stack_blocks"].values())
     for result in (hearing, deaf):  # the commands differ (another count or colour): the encoder sees it
