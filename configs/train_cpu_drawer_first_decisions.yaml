@@ -1,7 +1,9 @@
 # A diagnostic, not a model to ship: the lower cube's recipe on the two drawer tasks only, with 90 %
 # of the draws from first decisions (where only the command says which drawer), for 2000 steps
 # (16k samples, about 13 min here). Does the cpu preset learn "left / middle / right" when that is
-# almost all it trains on? README, "What limits it" (it did not, on held-out open_drawer scenes).
+# almost all it trains on? At step 2000 it did not, on held-out open_drawer scenes; resumed to
+# step 4000-6000 it did, "middle" best and "left" least (README, "Paired scenes and longer drawer
+# training, tested").
 #   rvt-ros train --data /tmp/rvt_data/bags/open_drawer_* /tmp/rvt_data/bags/put_item_in_drawer_* \
 #       --config configs/train_cpu_drawer_first_decisions.yaml --out /tmp/rvt_data/drawer_first --cache-dir /tmp/rvt_data/cache
 preset: cpu

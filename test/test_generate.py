@@ -176,8 +176,9 @@ def test_paired_scenes_show_one_scene_under_every_command(tmp_path, benchmark_sc
                              "--no-progress"])
     assert [s["tasks"][0]["bags"] for s in summaries] == [1, 1, 1]
     ds = BagDataset([out / f"v{v}" for v in range(3)], DatasetConfig(cameras=("front",)), log=lambda *_: None)
-    first = [ds[i] for i in range(len(ds)) if ds[i].step == 0]
-    assert sorted(ds.episodes[ds.bag_of(i)]["variation"] for i in range(len(ds)) if ds[i].step == 0) == [0, 1, 2]
+    starts = [i for i in range(len(ds)) if ds[i].step == 0]
+    first = [ds[i] for i in starts]
+    assert sorted(ds.episodes[ds.bag_of(i)]["variation"] for i in starts) == [0, 1, 2]
     assert len({s.command for s in first}) == 3
     for s in first[1:]:
         np.testing.assert_array_equal(s.points, first[0].points)
