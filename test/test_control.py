@@ -84,6 +84,18 @@ def test_toppra_line_parameterization_within_limits(ik):
     assert np.allclose(tr.positions[0], wp[0]) and np.allclose(tr.positions[-1], wp[-1])
 
 
+def test_a_line_along_a_joint_limit_stays_inside_it(planner):
+    # From an eval episode (put_item_in_drawer, seed 100020): the line drives joint 1 onto its limit,
+    # and a spline through waypoints on the limit overshot it by 0.002 rad, so the plan was refused.
+    q0 = np.array([2.3048, -0.6231, -2.3747, -2.2404, -0.8225, 2.6019, 1.0826])
+    quat = np.array([-0.9659258, -0.2588190, 0.0, 0.0])
+    plan = planner.plan(q0, np.array([0.489, 0.322, 0.019]), quat)
+    assert plan.kind == "line"
+    assert plan.trajectory.positions[:, 0].max() > franka.Q_MAX[0] - 0.05  # it does run along the limit
+    _within_limits(plan.trajectory)
+    safety.check_trajectory(plan.trajectory.positions, plan.trajectory.velocities)
+
+
 def test_stopping_is_jerk_limited_and_ends_at_rest():
     dq = franka.DQ_MAX * 0.5
     st = stopping(franka.Q_READY, dq, np.zeros(7))

@@ -199,3 +199,60 @@ def test_next_goal_is_accepted_when_contact_held_the_arm_off_its_set_point():
     goal = next(o for o in outs if isinstance(o, ArmGoal))
     loop.arm.submit(goal.joint_names, goal.times_s, goal.positions, goal.velocities, now_s=loop.t)  # raises if too fast
     assert outs[-1].message["timings"]["lead_in_s"] > 0.0
+
+
+class DisturbedLoop(Loop):
+    """Loop whose measured arm state, once its goal trajectory has ended, is the set point changed
+    by disturb(seconds past the end, q, dq) -> (q, dq): contact the set-point model lacks."""
+
+    def __init__(self, ex: Executor, disturb):
+        self.disturb, self.end_s = disturb, None
+        super().__init__(ex)
+
+    def feed(self):
+        super().feed()
+        a = self.ex.active
+        if a is not None and a.plan is not None and a.phase == "arm":
+            self.end_s = a.start_s + a.plan.trajectory.duration_s
+        past = None if self.end_s is None else self.t - self.end_s
+        if past is not None and past > 0:
+            q, dq = self.disturb(past, *self.arm.sample(self.t))
+            self.ex.joint_state(list(franka.ARM_JOINTS), q, dq)
+
+
+def _jammed(past, q, dq):
+    # a peg jammed in its hole: joint 6 held 0.15 rad short, chattering with 0.3 rad/s spikes
+    # more often than the still hold (as seen in insert_peg episodes)
+    q, dq = q.copy(), dq.copy()
+    spike = int(round(past / 0.01)) % 10 == 0
+    q[5] -= 0.15 + (0.003 if spike else 0.0)
+    dq[5] = 0.3 if spike else 0.0
+    return q, dq
+
+
+def _drifting(past, q, dq):
+    # an arm still on its way: joint 6 creeps at 0.05 rad/s and never stops
+    q, dq = q.copy(), dq.copy()
+    q[5] -= 0.05 * past
+    dq[5] = -0.05
+    return q, dq
+
+
+def test_an_arm_jammed_in_contact_counts_as_settled_there():
+    loop = DisturbedLoop(Executor(ExecutorConfig()), _jammed)
+    loop.act(id="jam", position=[0.5, 0.15, 0.15], gripper_open=False)
+    loop.run(30.0)
+    final = loop.statuses()[-1]
+    assert final["state"] == "succeeded" and final["reached"] is False, final
+    assert final["remaining_error"]["rotation_deg"] > 3.0
+    assert final["stamp"] > loop.ex.config.settle_timeout_s  # it waited for the timeout first
+    assert any(isinstance(o, HandGoal) for o in loop.outs)  # the gripper step still ran
+
+
+def test_an_arm_still_moving_after_the_settle_timeout_fails():
+    loop = DisturbedLoop(Executor(ExecutorConfig()), _drifting)
+    loop.act(id="drift", position=[0.5, 0.15, 0.15], gripper_open=False)
+    loop.run(30.0)
+    final = loop.statuses()[-1]
+    assert final["state"] == "failed" and "did not settle" in final["reason"], final
+    assert not any(isinstance(o, HandGoal) for o in loop.outs)

@@ -38,11 +38,12 @@ def _set(bullet, q, finger_m=0.04):
 
 
 def _reachable_poses(ik, n, seed):
-    """FK of random in-limit, self-collision-free configurations: (q, position, quaternion)."""
+    """FK of random self-collision-free configurations inside the IK's limits (the Franka limits
+    less its margin): (q, position, quaternion)."""
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < n:
-        q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
+        q = rng.uniform(ik.q_min, ik.q_max)
         if not ik.self_colliding(q):
             out.append((q, *ik.forward(q)))
     return out

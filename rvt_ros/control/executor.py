@@ -61,7 +61,10 @@ class Status:
 @dataclass
 class ExecutorConfig:
     """still_rad_s / hold_s: joints slower than this for hold_s count as settled. settle_timeout_s:
-    beyond the trajectory's end, give up waiting (sim time). gripper_timeout_s likewise for the hand.
+    beyond the trajectory's end, stop waiting (sim time). An arm whose joints then stayed within
+    stall_rad over the last stall_window_s is pressed against something (a peg jammed in a hole
+    chatters in place) and counts as settled there, with the remaining error in the status; an arm
+    still on its way fails the action. gripper_timeout_s likewise for the hand.
     dry_run: plan and publish the path, move nothing. stale_joint_states_s: refuse to plan from
     joint states older than this (a dead driver). moved_rad: a joint change that proves the
     controller took the trajectory. reached_m / reached_deg: the remaining error that counts as
@@ -73,6 +76,8 @@ class ExecutorConfig:
     still_rad_s: float = 0.02
     hold_s: float = 0.15
     settle_timeout_s: float = 5.0
+    stall_window_s: float = 0.5
+    stall_rad: float = 0.01
     gripper_timeout_s: float = 3.0
     dry_run: bool = False
     stale_joint_states_s: float = 1.0
@@ -92,11 +97,19 @@ class _Active:
     start_s: float = 0.0
     phase: str = "arm"  # arm | gripper
     still_since: float | None = None
+    after_end: list = field(default_factory=list)  # (time s, joints (7,) rad) since the trajectory's end
     hand_start_s: float = 0.0
     hand_end_s: float = 0.0
     q_start: np.ndarray | None = None
     moved: bool = False
     timings: dict = field(default_factory=dict)
+
+
+def _since(since_s: float | None, now_s: float, holds: bool) -> float | None:
+    """When a condition began to hold (s), given when it began so far; None while it does not."""
+    if not holds:
+        return None
+    return now_s if since_s is None else since_s
 
 
 class Executor:
@@ -294,15 +307,13 @@ class Executor:
             end = a.start_s + a.plan.trajectory.duration_s
             if now_s < end:
                 return []
-            if np.max(np.abs(self.dq())) < cfg.still_rad_s:
-                if a.still_since is None:
-                    a.still_since = now_s
-            else:
-                a.still_since = None
+            speed = float(np.max(np.abs(self.dq())))
+            a.still_since = _since(a.still_since, now_s, speed < cfg.still_rad_s)
+            a.after_end = [(t, q) for t, q in a.after_end if t >= now_s - cfg.stall_window_s] + [(now_s, self.q())]
             settled = a.still_since is not None and now_s - a.still_since >= cfg.hold_s
             if not settled and now_s - end < cfg.settle_timeout_s:
                 return []
-            if not settled:
+            if not settled and not self._stalled(a):
                 err = self._remaining_error()
                 return self._fail_keep(now_s, f"arm did not settle within {cfg.settle_timeout_s} s of the trajectory end", err)
             planned = float(np.max(np.abs(a.plan.q_goal - a.q_start))) if a.q_start is not None else 0.0
@@ -337,6 +348,14 @@ class Executor:
         out = [self._status("succeeded", now_s, "", remaining_error=err, settled_stamp=float(now_s), reached=reached)]
         self.active = None
         return out
+
+    def _stalled(self, a: _Active) -> bool:
+        """The joints stayed within stall_rad over the last stall_window_s (it takes a full window)."""
+        cfg = self.config
+        if not a.after_end or a.after_end[-1][0] - a.after_end[0][0] < 0.9 * cfg.stall_window_s:
+            return False
+        q = np.stack([q for _, q in a.after_end])
+        return bool(np.max(q.max(axis=0) - q.min(axis=0)) < cfg.stall_rad)
 
     def _fingers_still(self) -> bool:
         _, v = self.fingers()

@@ -55,6 +55,9 @@ class PandaIK:
     once: DLS follows the branch the seed is on, so it does not flip the elbow. Otherwise restarts
     collect up to max_solutions solutions and the one nearest the seed wins. seed: of the restarts'
     random starts, drawn afresh in every solve(), so an answer never depends on earlier calls.
+    limit_margin_rad: solutions keep this far inside the Franka position limits, so that a spline
+    through waypoints on a limit does not overshoot it (the check on a planned trajectory uses the
+    limits themselves).
     """
 
     def __init__(
@@ -68,6 +71,7 @@ class PandaIK:
         self_collision_margin_m: float = -0.01,
         max_solutions: int = 3,
         seed: int = 0,
+        limit_margin_rad: float = 0.01,
     ):
         full = pin.buildModelFromUrdf(str(franka.urdf_path()))
         lock = [full.getJointId(n) for n in franka.FINGER_JOINTS]
@@ -75,8 +79,8 @@ class PandaIK:
         self.data = self.model.createData()
         self.tool_id = self.model.getFrameId(franka.TOOL_FRAME)
         self._link_ids = {name: self.model.getFrameId(name) for name in collision.LINKS if "finger" not in name}
-        self.q_min = franka.Q_MIN.copy()
-        self.q_max = franka.Q_MAX.copy()
+        self.q_min = franka.Q_MIN + limit_margin_rad
+        self.q_max = franka.Q_MAX - limit_margin_rad
         self.tol_pos_m, self.tol_rot_rad = tol_pos_m, tol_rot_rad
         self.max_iters, self.restarts, self.damping = max_iters, restarts, damping
         self.self_collision = self_collision
