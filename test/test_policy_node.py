@@ -29,7 +29,7 @@ CPU_SIZE = 110  # MVTConfig.cpu().image_size: the untrained agent's renderer
 class FakeGraph:
     """The test's side: views publisher, latched config, latched executor status, recorders."""
 
-    def __init__(self, node, renderer: OrthoRenderer):
+    def __init__(self, node, renderer: OrthoRenderer, listen_actions: bool = True):
         self.node = node
         self.renderer = renderer
         self.pub_views = node.create_publisher(Image, "/rvt/virtual_views", RELIABLE)
@@ -37,7 +37,7 @@ class FakeGraph:
         self.pub_exec = node.create_publisher(String, "/executor/status", LATCHED)
         self.pub_cmd = node.create_publisher(String, "/rvt/command", RELIABLE)
         self.status = Rec(node, String, "/rvt/status", STATUS_QOS, lambda m: schemas.parse("policy_status", m.data))
-        self.actions = Rec(node, String, "/rvt/action", RELIABLE, lambda m: schemas.parse("keyframe_action", m.data))
+        self.actions = self.listen_actions() if listen_actions else None
         self.targets = Rec(node, PoseStamped, "/rvt/target_pose")
         self.heatmaps = Rec(node, Image, "/rvt/heatmaps")
         self.stop = node.create_client(Trigger, "/rvt/stop")
@@ -45,6 +45,9 @@ class FakeGraph:
         ws = renderer.workspace
         pts = ws.lower + rng.random((3000, 3)) * (ws.upper - ws.lower) * np.array([1, 1, 0.3])
         self.views = stack_views(renderer.render(pts.astype(np.float32), rng.random((3000, 3)).astype(np.float32)))
+
+    def listen_actions(self) -> Rec:
+        return Rec(self.node, String, "/rvt/action", RELIABLE, lambda m: schemas.parse("keyframe_action", m.data))
 
     def now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
@@ -75,9 +78,9 @@ class FakeGraph:
 
 @pytest.fixture
 def graph(launch_node, ros_client):
-    def start(**params):
+    def start(listen_actions=True, **params):
         node = launch_node("policy_node", **{"allow_untrained": True, "capture_service": "none", **params})
-        g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE))
+        g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE), listen_actions)
         g.proc = node
         return g
     return start
@@ -156,6 +159,59 @@ def test_executor_failure_ends_the_loop_and_a_new_command_starts_over(graph):
     n = len(g.status.all())
     g.command("open the drawer again")
     assert g.wait_state("waiting_for_views", n)["command"] == "open the drawer again"
+
+
+def test_a_reset_idles_a_finished_loop_and_later_views_must_follow_it(graph):
+    g = graph()
+    g.publish_config()
+    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_connected()
+    g.command("open the drawer")
+    t0 = g.wait_state("waiting_for_views")["settled_stamp"]
+    g.send_views(t0 + 0.01)
+    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action")
+    n = len(g.status.all())
+    g.executor(a["id"], "failed", None)
+    g.wait_state("failed", n)
+    # a reset whose start is ahead of the node's clock (a clock that lags the sim)
+    reset_s = g.now() + 5.0
+    pub_episode = g.node.create_publisher(String, "/sim/episode", LATCHED)
+    wait_for(lambda: pub_episode.get_subscription_count() > 0, 30, what="policy_node on /sim/episode")
+    n = len(g.status.all())
+    pub_episode.publish(json_msg("sim_episode", {
+        "task": "open_drawer", "variation": 1, "seed": 7, "description": "open the middle drawer", "bodies": [],
+        "success": False, "start_stamp": reset_s, "stamp": reset_s}))
+    idle = g.wait_state("idle", n)
+    assert idle["episode_start_stamp"] == pytest.approx(reset_s) and idle["command"] == "" and idle["step"] == 0
+    n = len(g.status.all())
+    g.command("open the middle drawer")
+    assert g.wait_state("waiting_for_views", n)["settled_stamp"] == pytest.approx(reset_s)
+    g.send_views(reset_s - 1.0)  # after the command by the node's clock, but from the old scene
+    time.sleep(1.0)
+    assert len(g.actions.all()) == 1
+    g.send_views(reset_s + 0.01)
+    wait_for(lambda: len(g.actions.all()) == 2, 60, what="the action on the new scene")
+    assert g.actions.last()["observation_stamp"] == pytest.approx(reset_s + 0.01, abs=1e-6)
+
+
+def test_no_action_is_sent_before_an_executor_subscribes(graph):
+    # A reliable message published before DDS matched a subscription is lost: the policy waits.
+    g = graph(listen_actions=False)
+    g.publish_config()
+    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_connected()
+    g.command("open the drawer")
+    t0 = g.wait_state("waiting_for_views")["settled_stamp"]
+    g.send_views(t0 + 0.01)
+    w = wait_for(lambda: next((s for s in g.status.all() if "no executor subscribed" in s["reason"]), None), 30,
+                 what="a status that says no executor listens")
+    assert w["state"] == "waiting_for_views" and w["step"] == 0
+    g.actions = g.listen_actions()
+    wait_for(lambda: g.node.count_publishers("/rvt/action") > 0 and g.actions.sub.get_publisher_count() > 0, 30,
+             what="/rvt/action matched")
+    g.send_views(t0 + 0.02)
+    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action once an executor listens")
+    assert a["step"] == 0 and a["observation_stamp"] == pytest.approx(t0 + 0.02, abs=1e-6)
 
 
 def test_malformed_commands_and_views_are_rejected_and_the_node_stays_up(graph):

@@ -2,7 +2,10 @@
 
 Subscribes /rvt/command (std_msgs/String), /sim/episode (latched), /joint_states, /executor/status
 (via ObservationWaiter); publishes /rvt/action (schema keyframe_action) and /rvt/status (latched,
-schema policy_status) at each transition; serves /rvt/stop (std_srvs/Trigger).
+schema policy_status) at each transition; serves /rvt/stop (std_srvs/Trigger). A new scene on
+/sim/episode (a reset) stops a running loop and leaves the node idle on it; the status's
+episode_start_stamp says which scene the node has heard of, so a client that resets the sim can send
+its command once the reset was heard (views before the scene's start are never used).
 
 A subclass supplies the decider and calls `observation(stamp_s, build)` when a frame set (or views)
 stamped stamp_s arrives; build() -> Observation runs only if the loop wants that stamp, and may raise
@@ -27,6 +30,8 @@ from rvt_ros.learning.episode import EpisodeLoop, Observation
 from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg, parse_json_msg
 from rvt_ros.nodes.observation import ObservationWaiter
 from rvt_ros.policy.text import TextEncoderError, validate_command
+
+NO_EXECUTOR = "no executor subscribed to /rvt/action yet: the action would be lost"
 
 
 class ObservationRejected(ValueError):
@@ -105,6 +110,7 @@ class EpisodeNode(Node):
             "settled_stamp": loop.observation_after if loop is not None else None,
             "decision_latency_s": self.last_latency_s,
             "checkpoint": self.checkpoint_name(),
+            "episode_start_stamp": self.episode.get("start_stamp") if self.episode else None,
         }
         self.last_status = msg
         self.pub_status.publish(json_msg("policy_status", msg))
@@ -134,24 +140,29 @@ class EpisodeNode(Node):
         if ep is None:
             return
         with self.lock:
+            new_scene = self._episode_key(ep) != self._episode_key(self.episode)
             self.episode = ep
             loop = self.loop
-            if loop is None or not loop.running:
-                return
-            now = self.now_s()
-            if self.loop_episode_key is None:  # the first episode seen since the command
-                self.loop_episode_key = self._episode_key(ep)
-            if self._episode_key(ep) != self.loop_episode_key:
-                if float(ep.get("start_stamp", ep["stamp"])) <= self.loop_start_s:
-                    # a reset from before the command, heard only now: it is this loop's episode
+            if loop is not None and loop.running:
+                now = self.now_s()
+                if self.loop_episode_key is None:  # the first episode seen since the command
                     self.loop_episode_key = self._episode_key(ep)
-                    return
-                loop.stop("the sim episode changed (reset)", now)
-                self.waiter.cancel()
-                self.publish_status()
-            elif self._fresh_success(ep):
-                loop.succeeded(now, "task succeeded (/sim/episode)")
-                self.waiter.cancel()
+                if self._episode_key(ep) != self.loop_episode_key:
+                    if float(ep.get("start_stamp", ep["stamp"])) <= self.loop_start_s:
+                        # a reset from before the command, heard only now: it is this loop's episode
+                        self.loop_episode_key = self._episode_key(ep)
+                        return
+                    loop.stop("the sim episode changed (reset)", now)
+                    self.waiter.cancel()
+                    self.publish_status()
+                elif self._fresh_success(ep):
+                    loop.succeeded(now, "task succeeded (/sim/episode)")
+                    self.waiter.cancel()
+                    self.publish_status()
+            if new_scene and not (self.loop is not None and self.loop.running):
+                # the finished loop's outcome belongs to the old scene: idle on the new one, which
+                # also tells a client that reset the sim that its reset was heard
+                self.loop = None
                 self.publish_status()
 
     def on_command(self, msg: String) -> None:
@@ -172,7 +183,10 @@ class EpisodeNode(Node):
                 return
             now = self.now_s()
             settled = self.waiter.settled_stamp
-            start = max(now, settled) if settled is not None else now
+            # Views must postdate the settled arm and the scene's reset: this node's sim clock may
+            # lag the reset that a client made before sending the command.
+            scene_start = float(self.episode.get("start_stamp", now)) if self.episode else now
+            start = max(now, scene_start, settled if settled is not None else now)
             try:
                 decider = self.make_decider()
             except ValueError as e:
@@ -195,6 +209,11 @@ class EpisodeNode(Node):
         with self.lock:
             loop = self.loop
             if loop is None or not loop.accepts(stamp_s) or not self.waiter.armed:
+                return False
+            if self.pub_action.get_subscription_count() == 0:
+                # DDS drops a reliable message sent before it matched the executor's subscription
+                if self.last_status.get("reason") != NO_EXECUTOR:
+                    self.publish_status("waiting_for_views", NO_EXECUTOR)
                 return False
             if not self.waiter.offer(stamp_s):
                 return False

@@ -98,8 +98,12 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
                 raise RuntimeError(f"no /sim/episode for {task}/{variation}/{seed} after /sim/reset")
             ep = fresh_episode()
             last_start = float(ep.get("start_stamp", ep["stamp"]))
-            # the policy goes idle (stopped by the reset) before it takes a command
-            tools.spin_until(ex, lambda: got["status"] and got["status"][-1]["state"] not in ("waiting_for_views", "deciding", "executing"), 60.0)
+            # the policy has heard of the reset (and is idle on the new scene) before it takes a command
+            def on_new_scene() -> bool:
+                st = got["status"][-1] if got["status"] else None
+                return st is not None and st.get("episode_start_stamp") == last_start and st["state"] == "idle"
+            if not tools.spin_until(ex, on_new_scene, 60.0):
+                raise RuntimeError(f"policy_node did not report the reset's episode (logs in {launch.log_dir}): {got['status'][-1]}")
             command = config.command or (ep["descriptions"][1 + index % (len(ep["descriptions"]) - 1)]
                                          if config.paraphrases and len(ep.get("descriptions", [])) > 1 else ep["description"])
             n_status, n_action = len(got["status"]), len(got["action"])
