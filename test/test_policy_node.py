@@ -143,11 +143,20 @@ def test_command_views_action_loop_and_stop(graph):
     assert g.proc.alive()
 
 
-def test_executor_failure_ends_the_loop_and_a_new_command_starts_over(graph):
+def _sim_episode(variation: int, start_s: float) -> String:
+    return json_msg("sim_episode", {"task": "open_drawer", "variation": variation, "seed": 7, "description": "open the drawer",
+                                    "bodies": [], "success": False, "start_stamp": start_s, "stamp": start_s})
+
+
+def test_executor_failure_ends_the_loop_a_new_command_starts_over_and_a_reset_stops_it(graph):
     g = graph()
     g.publish_config()
     g.wait_state("idle", timeout=STARTUP_S)
     g.wait_connected()
+    pub_episode = g.node.create_publisher(String, "/sim/episode", LATCHED)
+    wait_for(lambda: pub_episode.get_subscription_count() > 0, 30, what="policy_node on /sim/episode")
+    pub_episode.publish(_sim_episode(0, g.now()))
+    wait_for(lambda: g.status.last()["episode_start_stamp"] is not None, 30, what="the first scene heard")
     g.command("open the drawer")
     t0 = g.wait_state("waiting_for_views")["settled_stamp"]
     g.send_views(t0 + 0.01)
@@ -160,27 +169,12 @@ def test_executor_failure_ends_the_loop_and_a_new_command_starts_over(graph):
     g.command("open the drawer again")
     assert g.wait_state("waiting_for_views", n)["command"] == "open the drawer again"
 
-
-def test_a_reset_idles_a_finished_loop_and_later_views_must_follow_it(graph):
-    g = graph()
-    g.publish_config()
-    g.wait_state("idle", timeout=STARTUP_S)
-    g.wait_connected()
-    g.command("open the drawer")
-    t0 = g.wait_state("waiting_for_views")["settled_stamp"]
-    g.send_views(t0 + 0.01)
-    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action")
-    n = len(g.status.all())
-    g.executor(a["id"], "failed", None)
-    g.wait_state("failed", n)
-    # a reset whose start is ahead of the node's clock (a clock that lags the sim)
+    # a reset whose start is ahead of the node's clock (a clock that lags the sim's): it stops the
+    # running loop, leaves the node idle on the new scene, and later views must follow its start
     reset_s = g.now() + 5.0
-    pub_episode = g.node.create_publisher(String, "/sim/episode", LATCHED)
-    wait_for(lambda: pub_episode.get_subscription_count() > 0, 30, what="policy_node on /sim/episode")
     n = len(g.status.all())
-    pub_episode.publish(json_msg("sim_episode", {
-        "task": "open_drawer", "variation": 1, "seed": 7, "description": "open the middle drawer", "bodies": [],
-        "success": False, "start_stamp": reset_s, "stamp": reset_s}))
+    pub_episode.publish(_sim_episode(1, reset_s))
+    assert "reset" in g.wait_state("stopped", n)["reason"]
     idle = g.wait_state("idle", n)
     assert idle["episode_start_stamp"] == pytest.approx(reset_s) and idle["command"] == "" and idle["step"] == 0
     n = len(g.status.all())
