@@ -30,7 +30,9 @@ def test_without_an_episode_the_command_is_refused(launch_node, ros_client):
     assert node.alive()
 
 
-# Not in `make test` (no `ci` mark): it timed out once in ~6 runs and the cause is not found yet.
+# Not in `make test` (no `ci` mark): it timed out once in ~6 runs. One such failure showed the first
+# /rvt/action sent and never planned (the executor had not matched it yet); episode nodes now hold
+# actions until an executor subscribes. Not yet rerun often enough to put it back in CI.
 # The same expert + executor logic runs in CI in process (test_episode, test_dataset, test_generate).
 @pytest.mark.slow
 def test_stack_blocks_demonstration_succeeds_through_ros(launch_node, ros_client):
