@@ -31,7 +31,7 @@ def test_without_an_episode_the_command_is_refused(launch_node, ros_client):
 
 
 # Not in `make test` (no `ci` mark): it timed out once in ~6 runs. One such failure showed the first
-# /rvt/action sent and never planned (the executor had not matched it yet); episode nodes now hold
+# /rvt/action sent and never planned, as when DDS has not matched the executor yet; episode nodes now hold
 # actions until an executor subscribes. Not yet rerun often enough to put it back in CI.
 # The same expert + executor logic runs in CI in process (test_episode, test_dataset, test_generate).
 @pytest.mark.slow
