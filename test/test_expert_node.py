@@ -30,9 +30,11 @@ def test_without_an_episode_the_command_is_refused(launch_node, ros_client):
     assert node.alive()
 
 
-# Not in `make test` (no `ci` mark): it timed out once in ~6 runs. One such failure showed the first
-# /rvt/action sent and never planned, as when DDS has not matched the executor yet; episode nodes now hold
-# actions until an executor subscribes. Not yet rerun often enough to put it back in CI.
+# Not in `make test` (no `ci` mark): it failed intermittently. Two causes were seen on 2026-12-15: the first
+# /rvt/action sent and never planned, as when DDS has not matched the executor yet (episode nodes now hold
+# actions until an executor subscribes), and the command sent before the expert had heard /sim/episode, so
+# it was refused (the test now waits for the status's episode_start_stamp). Not yet rerun often enough to
+# put it back in CI.
 # The same expert + executor logic runs in CI in process (test_episode, test_dataset, test_generate).
 @pytest.mark.slow
 def test_stack_blocks_demonstration_succeeds_through_ros(launch_node, ros_client):
@@ -46,7 +48,9 @@ def test_stack_blocks_demonstration_succeeds_through_ros(launch_node, ros_client
     episodes = Rec(ros_client, String, "/sim/episode", LATCHED, lambda m: schemas.parse("sim_episode", m.data))
     frames = Rec(ros_client, Image, "/cameras/front/depth/image_raw", RELIABLE_SHALLOW,
                  lambda m: m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
-    wait_for(lambda: any(s["state"] == "idle" for s in status.all()), STARTUP_S, what="expert_node idle")
+    # idle on the scene: a command sent before the expert heard /sim/episode is refused
+    wait_for(lambda: any(s["state"] == "idle" and s["episode_start_stamp"] is not None for s in status.all()), STARTUP_S,
+             what="expert_node idle on the sim's scene")
     wait_for(lambda: episodes.all() and frames.all() and execs.all(), STARTUP_S, what="sim, camera and executor up")
     pub = ros_client.create_publisher(String, "/rvt/command", RELIABLE)
     wait_for(lambda: pub.get_subscription_count() > 0, 30, what="expert_node subscribed")
