@@ -86,6 +86,27 @@ def test_make_text_encoder(minilm):
     with pytest.raises(TextEncoderError, match="unknown"):
         make_text_encoder("bert-large")
     enc = make_text_encoder(minilm.to_config())
-    assert enc.to_config() == {"name": "minilm", "token_dim": 384, "max_tokens": 77}
+    assert enc.to_config() == {"name": "minilm", "token_dim": 384, "max_tokens": 77, "layers": [6]}
+    # a checkpoint written before `layers` existed builds the same encoder
+    old = make_text_encoder({"name": "minilm", "token_dim": 384, "max_tokens": 77})
+    torch.testing.assert_close(old.encode("open the left drawer").tokens, minilm.encode("open the left drawer").tokens)
     with pytest.raises(TextEncoderError, match="384"):
         make_text_encoder({"name": "minilm", "token_dim": 512})
+
+
+def test_minilm_layers_concatenate_hidden_states(minilm):
+    mixed = make_text_encoder({"name": "minilm", "layers": [0, 6]})
+    assert mixed.token_dim == 768 and mixed.to_config()["layers"] == [0, 6]
+    e, last = mixed.encode("open the left drawer"), minilm.encode("open the left drawer")
+    assert e.tokens.shape == (77, 768) and torch.equal(e.mask, last.mask)
+    torch.testing.assert_close(e.tokens[:, 384:], last.tokens)  # layer 6 is the default's tokens
+    # layer 0 holds "left" and "right" further apart than the last layer (the reason for the option)
+    right = mixed.encode("open the right drawer")
+    cos = torch.nn.functional.cosine_similarity
+    word = 3  # [CLS] open the left drawer [SEP]
+    assert cos(e.tokens[word, :384], right.tokens[word, :384], dim=0) < cos(e.tokens[word, 384:], right.tokens[word, 384:], dim=0) - 0.2
+    for bad in ([], [7], [6, 6], [-1]):
+        with pytest.raises(TextEncoderError, match="layers"):
+            make_text_encoder({"name": "minilm", "layers": bad})
+    with pytest.raises(TextEncoderError, match="768"):
+        make_text_encoder({"name": "minilm", "layers": [0, 6], "token_dim": 384})

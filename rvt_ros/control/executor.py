@@ -15,6 +15,7 @@ Times (now_s, stamps) are the node's clock: sim time under use_sim_time.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,7 +98,7 @@ class _Active:
     start_s: float = 0.0
     phase: str = "arm"  # arm | gripper
     still_since: float | None = None
-    after_end: list = field(default_factory=list)  # (time s, joints (7,) rad) since the trajectory's end
+    after_end: deque = field(default_factory=deque)  # (time s, joints (7,) rad) over the last stall_window_s
     hand_start_s: float = 0.0
     hand_end_s: float = 0.0
     q_start: np.ndarray | None = None
@@ -309,7 +310,9 @@ class Executor:
                 return []
             speed = float(np.max(np.abs(self.dq())))
             a.still_since = _since(a.still_since, now_s, speed < cfg.still_rad_s)
-            a.after_end = [(t, q) for t, q in a.after_end if t >= now_s - cfg.stall_window_s] + [(now_s, self.q())]
+            a.after_end.append((now_s, self.q()))
+            while a.after_end[0][0] < now_s - cfg.stall_window_s:
+                a.after_end.popleft()
             settled = a.still_since is not None and now_s - a.still_since >= cfg.hold_s
             if not settled and now_s - end < cfg.settle_timeout_s:
                 return []

@@ -83,7 +83,7 @@ class TrainConfig:
     workspace_size_m: float = 0.65
     splat_radius_px: int = 1
     max_steps: int = 25  # proprio's episode length (keyframes)
-    text_encoder: str = "minilm"
+    text_encoder: str | dict = "minilm"  # a name, or make_text_encoder's dict, e.g. {name: minilm, layers: [0, 6]}
     heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
     # that only the command decides (README, "What limits it"); 0 = uniform.

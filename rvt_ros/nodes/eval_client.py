@@ -68,12 +68,14 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
         pub = node.create_publisher(String, "/rvt/command", data_qos)
         stop = node.create_client(Trigger, "/rvt/stop")
 
+        def last_status() -> dict | None:
+            return got["status"][-1] if got["status"] else None
+
         def ready() -> bool:
-            st = got["status"][-1] if got["status"] else None
+            st = last_status()
             return st is not None and st["state"] != "error" and pub.get_subscription_count() > 0 and bool(got["episode"])
         if not tools.spin_until(ex, ready, 300.0):
-            raise RuntimeError(f"the policy graph did not come up (logs in {launch.log_dir}): "
-                               f"{got['status'][-1] if got['status'] else 'no /rvt/status'}")
+            raise RuntimeError(f"the policy graph did not come up (logs in {launch.log_dir}): {last_status() or 'no /rvt/status'}")
         # sim_node starts on the first scene, so its startup episode has the first scene's key: only an
         # episode that starts after it comes from our /sim/reset
         last_start = max(float(e.get("start_stamp", e["stamp"])) for e in got["episode"])
@@ -100,10 +102,11 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
             last_start = float(ep.get("start_stamp", ep["stamp"]))
             # the policy has heard of the reset (and is idle on the new scene) before it takes a command
             def on_new_scene() -> bool:
-                st = got["status"][-1] if got["status"] else None
+                st = last_status()
                 return st is not None and st.get("episode_start_stamp") == last_start and st["state"] == "idle"
             if not tools.spin_until(ex, on_new_scene, 60.0):
-                raise RuntimeError(f"policy_node did not report the reset's episode (logs in {launch.log_dir}): {got['status'][-1]}")
+                raise RuntimeError(f"policy_node did not report the reset's episode (logs in {launch.log_dir}): "
+                                   f"{last_status() or 'no /rvt/status'}")
             command = config.command or (ep["descriptions"][1 + index % (len(ep["descriptions"]) - 1)]
                                          if config.paraphrases and len(ep.get("descriptions", [])) > 1 else ep["description"])
             n_status, n_action = len(got["status"]), len(got["action"])
@@ -116,8 +119,8 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
                 return None
 
             def over_cap() -> bool:
-                return len(got["action"]) - n_action >= (1 if stop_after_first else cap) and bool(got["status"]) \
-                    and got["status"][-1]["state"] == "waiting_for_views"
+                return len(got["action"]) - n_action >= (1 if stop_after_first else cap) \
+                    and (last_status() or {}).get("state") == "waiting_for_views"
             deadline = time.monotonic() + config.ros_timeout_s
             stopped_for_cap = False
             while final() is None and time.monotonic() < deadline:
