@@ -2,7 +2,8 @@
 # encoder's embedding layer (layer 0) concatenated to its last layer, 768-d tokens. MiniLM's last
 # layer puts "left" and "right" close together (token cosine 0.79; 0.50 at layer 0), and models
 # trained on it told "middle" from "a side" but not left from right (README, "Paired scenes and
-# longer drawer training, tested"). Does a wider gap between the words help? Run like the original:
+# longer drawer training, tested"). Does a wider gap between the words help? No: 33 % at every step
+# to 6000, 0 mm shift (README, "Drawer words: the yaw augmentation, tested"). Run like the original:
 #   rvt-ros train --data /tmp/rvt_data/bags/open_drawer_* /tmp/rvt_data/bags/put_item_in_drawer_* \
 #       --config configs/train_cpu_drawer_words.yaml --out /tmp/rvt_data/drawer_words --cache-dir /tmp/rvt_data/cache
 #   rvt-ros train --data ... --out /tmp/rvt_data/drawer_words --cache-dir /tmp/rvt_data/cache --resume --steps 6000

@@ -2,9 +2,10 @@
 # warm-up steps, an 8000-step cosine, seed 0, the lower cube) without the yaw augmentation (the
 # +-12.5 cm translation stays). On the two drawer tasks, dropping it let the model read "left /
 # middle / right" on new scenes by step 2000 (83 % of first decisions at the asked handle,
-# against 40 % with it; README, "Drawer words: the yaw augmentation"). The scenes already turn
+# against 40 % with it). The scenes already turn
 # their objects; the model underfits, so an augmentation that makes fitting harder may cost more
-# than it gives. Compare its step 7000 with the shipped run's step 7000 (14.5 %).
+# than it gives. Its step 7000: 15 % (30 of 200), the shipped run's step 7000: 14.5 % (29), so
+# no gain by then; a longer run is untested (README, "Drawer words: the yaw augmentation, tested").
 #   rvt-ros train --data /tmp/rvt_data/bags --config configs/train_cpu_no_yaw.yaml --out /tmp/rvt_data/no_yaw \
 #       --cache-dir /tmp/rvt_data/cache
 preset: cpu

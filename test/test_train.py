@@ -231,6 +231,18 @@ def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_dec
     assert changed == {"steps": 2000, "eval_every": 500, "first_decision_share": pytest.approx(0.9)}
 
 
+@pytest.mark.parametrize("name, base, change", [
+    ("train_cpu_drawer_words", "train_cpu_drawer_first_decisions", {"text_encoder": {"name": "minilm", "layers": [0, 6]}}),
+    ("train_cpu_drawer_no_yaw", "train_cpu_drawer_first_decisions", {"augmentation": {"yaw_deg": 0.0}}),
+    ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0}}),
+])
+def test_each_ablation_config_changes_one_thing_of_its_base(name, base, change):
+    root = Path(__file__).parents[1] / "configs"
+    config, reference = (T.TrainConfig.load(str(root / f"{n}.yaml")) for n in (name, base))
+    assert {k: v for k, v in config.to_dict().items() if reference.to_dict()[k] != v} == change
+    assert config.augmentation_config.translation_m == reference.augmentation_config.translation_m
+
+
 @pytest.mark.timeout(600)
 def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, tmp_path, benchmark_script):
     coverage = benchmark_script("augmentation_coverage")
