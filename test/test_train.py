@@ -215,20 +215,25 @@ def test_low_cube_config_keeps_the_table_inside_under_every_z_shift():
     assert (c.preset, c.steps, c.warmup_steps, c.learning_rate) == ("cpu", 8000, 300, pytest.approx(3e-3))
 
 
+def changed_keys(config, reference) -> dict:
+    """The entries of config.to_dict() that differ from reference's."""
+    mine, theirs = config.to_dict(), reference.to_dict()
+    return {k: v for k, v in mine.items() if theirs[k] != v}
+
+
 def test_first_decisions_config_is_the_low_cube_run_but_for_its_sampling():
     root = Path(__file__).parents[1] / "configs"
     low = T.TrainConfig.load(str(root / "train_cpu_low_cube.yaml"))
     first = T.TrainConfig.load(str(root / "train_cpu_first_decisions.yaml"))
     assert first.first_decision_share == pytest.approx(0.3) and low.first_decision_share == 0
-    assert {k: v for k, v in first.to_dict().items() if low.to_dict()[k] != v} == {"first_decision_share": 0.3}
+    assert changed_keys(first, low) == {"first_decision_share": 0.3}
 
 
 def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_decision_heavy():
     root = Path(__file__).parents[1] / "configs"
     low = T.TrainConfig.load(str(root / "train_cpu_low_cube.yaml"))
     drawers = T.TrainConfig.load(str(root / "train_cpu_drawer_first_decisions.yaml"))
-    changed = {k: v for k, v in drawers.to_dict().items() if low.to_dict()[k] != v}
-    assert changed == {"steps": 2000, "eval_every": 500, "first_decision_share": pytest.approx(0.9)}
+    assert changed_keys(drawers, low) == {"steps": 2000, "eval_every": 500, "first_decision_share": pytest.approx(0.9)}
 
 
 @pytest.mark.parametrize("name, base, change", [
@@ -239,7 +244,7 @@ def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_dec
 def test_each_ablation_config_changes_one_thing_of_its_base(name, base, change):
     root = Path(__file__).parents[1] / "configs"
     config, reference = (T.TrainConfig.load(str(root / f"{n}.yaml")) for n in (name, base))
-    assert {k: v for k, v in config.to_dict().items() if reference.to_dict()[k] != v} == change
+    assert changed_keys(config, reference) == change
     assert config.augmentation_config.translation_m == reference.augmentation_config.translation_m
 
 
