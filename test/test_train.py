@@ -17,6 +17,13 @@ from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_t
 
 from test_dataset import record_expert_bag
 
+CONFIGS = Path(__file__).parents[1] / "configs"
+
+
+def repo_config(name: str) -> T.TrainConfig:
+    """configs/<name>.yaml, loaded."""
+    return T.TrainConfig.load(str(CONFIGS / f"{name}.yaml"))
+
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
@@ -199,18 +206,16 @@ def test_config_presets_yaml_and_lr_scaling(tmp_path):
 
 
 def test_shipped_wide_config_loads_and_builds_its_model():
-    from pathlib import Path
-
     from rvt_ros.policy.mvt import MVT
 
-    c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_wide.yaml"))
+    c = repo_config("train_cpu_wide")
     assert (c.preset, c.steps, c.learning_rate) == ("cpu", 40000, pytest.approx(3e-3))
     model = MVT(c.model_config)  # the preset and overrides, as Trainer merges them
     assert 4.5e6 < sum(p.numel() for p in model.parameters()) < 5.0e6  # the 4.8 M its comment says
 
 
 def test_low_cube_config_keeps_the_table_inside_under_every_z_shift():
-    c = T.TrainConfig.load(str(Path(__file__).parents[1] / "configs" / "train_cpu_low_cube.yaml"))
+    c = repo_config("train_cpu_low_cube")
     assert c.workspace.lower[2] < -c.augmentation_config.translation_m  # the table top (z = 0) stays above the bottom face
     assert (c.preset, c.steps, c.warmup_steps, c.learning_rate) == ("cpu", 8000, 300, pytest.approx(3e-3))
 
@@ -222,17 +227,13 @@ def changed_keys(config, reference) -> dict:
 
 
 def test_first_decisions_config_is_the_low_cube_run_but_for_its_sampling():
-    root = Path(__file__).parents[1] / "configs"
-    low = T.TrainConfig.load(str(root / "train_cpu_low_cube.yaml"))
-    first = T.TrainConfig.load(str(root / "train_cpu_first_decisions.yaml"))
+    low, first = repo_config("train_cpu_low_cube"), repo_config("train_cpu_first_decisions")
     assert first.first_decision_share == pytest.approx(0.3) and low.first_decision_share == 0
     assert changed_keys(first, low) == {"first_decision_share": 0.3}
 
 
 def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_decision_heavy():
-    root = Path(__file__).parents[1] / "configs"
-    low = T.TrainConfig.load(str(root / "train_cpu_low_cube.yaml"))
-    drawers = T.TrainConfig.load(str(root / "train_cpu_drawer_first_decisions.yaml"))
+    low, drawers = repo_config("train_cpu_low_cube"), repo_config("train_cpu_drawer_first_decisions")
     assert changed_keys(drawers, low) == {"steps": 2000, "eval_every": 500, "first_decision_share": pytest.approx(0.9)}
 
 
@@ -242,8 +243,7 @@ def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_dec
     ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0}}),
 ])
 def test_each_ablation_config_changes_one_thing_of_its_base(name, base, change):
-    root = Path(__file__).parents[1] / "configs"
-    config, reference = (T.TrainConfig.load(str(root / f"{n}.yaml")) for n in (name, base))
+    config, reference = repo_config(name), repo_config(base)
     assert changed_keys(config, reference) == change
     assert config.augmentation_config.translation_m == reference.augmentation_config.translation_m
 
@@ -253,7 +253,7 @@ def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, 
     coverage = benchmark_script("augmentation_coverage")
     args = ["--data", str(bags), "--cache-dir", str(cache), "--repeats", "20"]
     default = coverage.main([*args, "--out", str(tmp_path / "default.json")])["tasks"]["all"]
-    low = coverage.main([*args, "--config", str(Path(__file__).parents[1] / "configs" / "train_cpu_low_cube.yaml")])["tasks"]["all"]
+    low = coverage.main([*args, "--config", str(CONFIGS / "train_cpu_low_cube.yaml")])["tasks"]["all"]
     assert default["samples"] == low["samples"] == 20 * 8  # 2 episodes of 4 keyframes
     assert 0.2 < default["table_cropped"] < 0.7  # P(z shift < -1 cm) = 0.46 under +-12.5 cm
     assert low["table_cropped"] == 0.0
