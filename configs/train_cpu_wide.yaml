@@ -1,6 +1,8 @@
-# The cpu preset made wider: attention 256 in 4 heads of 64, 32-channel image, proprio and decoder
-# features. 4.8 M parameters; on 2 cores 8 training samples/s in `rvt-ros bench train --config` (synthetic
-# clouds), about 6 on the suite's bags. The 40000-step schedule is fixed, so a run continues with --resume alone.
+# The shipped model's recipe (configs/train_cpu_low_cube.yaml: cpu preset, lr 3e-3, 300 warm-up steps,
+# seed 0, the lower cube) made wider: attention 256 in 4 heads of 64, 32-channel image, proprio and
+# decoder features. 4.8 M parameters; on 2 cores 8 training samples/s in `rvt-ros bench train --config`
+# (synthetic clouds), about 6 on the suite's bags. The 40000-step schedule is fixed, so a run continues
+# with --resume alone (add --first-decision-share 0.3 from step 19000 on, as the shipped run did).
 preset: cpu
 model:
   attention_dim: 256
@@ -15,3 +17,4 @@ steps: 40000
 eval_every: 1000
 checkpoint_every: 1000
 seed: 0
+workspace_center: [0.55, 0.0, 0.185]

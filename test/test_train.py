@@ -241,8 +241,11 @@ def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_dec
     ("train_cpu_drawer_words", "train_cpu_drawer_first_decisions", {"text_encoder": {"name": "minilm", "layers": [0, 6]}}),
     ("train_cpu_drawer_no_yaw", "train_cpu_drawer_first_decisions", {"augmentation": {"yaw_deg": 0.0}}),
     ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0}}),
+    ("train_cpu_wide", "train_cpu_low_cube", {"steps": 40000, "model": {
+        "attention_dim": 256, "attention_heads": 4, "image_channels": 32, "proprio_channels": 32,
+        "decoder_channels": 32, "head_hidden": [128, 64]}}),
 ])
-def test_each_ablation_config_changes_one_thing_of_its_base(name, base, change):
+def test_each_derived_config_changes_only_what_its_comment_says_of_its_base(name, base, change):
     config, reference = repo_config(name), repo_config(base)
     assert changed_keys(config, reference) == change
     assert config.augmentation_config.translation_m == reference.augmentation_config.translation_m
