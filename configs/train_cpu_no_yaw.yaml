@@ -6,7 +6,9 @@
 # their objects; the model underfits, so an augmentation that makes fitting harder may cost more
 # than it gives. Its step 7000: 15 % (30 of 200), the shipped run's step 7000: 14.5 % (29); after
 # the second sitting (--resume --steps 16000, stopped after 14000) 27 % (54) against 24.5 % (49),
-# within the spread, drawers still unread (README, "Drawer words: the yaw augmentation, tested").
+# within the spread; at step 28000 (the shipped run's third and fourth sittings) 32 % (64) against
+# 35 % (70), drawers still unread. No gain: the default keeps the yaw (README, "Drawer words: the yaw
+# augmentation, tested").
 #   rvt-ros train --data /tmp/rvt_data/bags --config configs/train_cpu_no_yaw.yaml --out /tmp/rvt_data/no_yaw \
 #       --cache-dir /tmp/rvt_data/cache
 preset: cpu
