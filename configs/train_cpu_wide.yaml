@@ -1,8 +1,9 @@
 # The shipped model's recipe (configs/train_cpu_low_cube.yaml: cpu preset, lr 3e-3, 300 warm-up steps,
 # seed 0, the lower cube) made wider: attention 256 in 4 heads of 64, 32-channel image, proprio and
 # decoder features. 4.8 M parameters; on 2 cores 8 training samples/s in `rvt-ros bench train --config`
-# (synthetic clouds), a median 8.9 on the suite's bags (its first 7000 steps). The 40000-step schedule is fixed, so a run continues
-# with --resume alone (add --first-decision-share 0.3 from step 19000 on, as the shipped run did).
+# (synthetic clouds), a median 8.9 on the suite's bags (its first 7000 steps). The 40000-step schedule
+# is fixed, so a run continues with --resume alone (add --first-decision-share 0.3 from step 19000 on,
+# as the shipped run did).
 # Its step 7000: 18 % (36 of 200), the shipped run's step 7000: 14.5 % (README, "A wider preset, started").
 preset: cpu
 model:
