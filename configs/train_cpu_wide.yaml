@@ -4,7 +4,8 @@
 # (synthetic clouds), a median 8.9 on the suite's bags (its first 7000 steps). The 40000-step schedule
 # is fixed, so a run continues with --resume alone (add --first-decision-share 0.3 from step 19000 on,
 # as the shipped run did).
-# Its step 7000: 18 % (36 of 200), the shipped run's step 7000: 14.5 % (README, "A wider preset, started").
+# Its steps 7000 and 14000: 18 % and 25 % of 200 episodes; the shipped run's: 14.5 % and 24.5 %
+# (README, "A wider preset, started").
 preset: cpu
 model:
   attention_dim: 256
