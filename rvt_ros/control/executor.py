@@ -321,7 +321,10 @@ class Executor:
                 return self._fail_keep(now_s, f"arm did not settle within {cfg.settle_timeout_s} s of the trajectory end", err)
             planned = float(np.max(np.abs(a.plan.q_goal - a.q_start))) if a.q_start is not None else 0.0
             if not a.moved and planned > 5 * cfg.moved_rad:
-                return self._fail_keep(now_s, "the arm did not move: the controller rejected or ignored the trajectory", self._remaining_error())
+                # Both are seen: a rejected goal, and a closed gripper on a jointed prop (a tap's
+                # lever) that stops a small move into its constraint.
+                return self._fail_keep(now_s, f"the arm did not move ({planned:.3f} rad planned): the controller rejected or "
+                                       "ignored the trajectory, or a contact held the arm", self._remaining_error())
             a.timings["execution_s"] = now_s - a.start_s
             finger_p, _ = self.fingers()
             times, pos = gripper.command(a.gripper_open, float(np.mean(finger_p)), cfg.gripper, self._hand_target_m)
