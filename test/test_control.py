@@ -63,6 +63,22 @@ def test_line_rejects_a_branch_switch(ik):
         path.cartesian_line(ik, q0, p0, turned)
 
 
+def test_a_line_with_fast_joints_is_halved_not_refused(ik):
+    # From an eval episode (open_drawer, seed 100009, the wide preset at step 14000): at the fixed
+    # 16 steps joint 5 moved 0.11 rad in one step and the line was refused, though the jump halves
+    # with the step (a fast joint near the folded elbow, not a branch switch).
+    q0 = np.array([0.3103, 0.3152, -0.3528, -2.7522, 0.8626, 3.0001, -0.1859])
+    goal, quat = np.array([0.3444, -0.086, 0.1048]), np.array([-0.9990482, -0.0436194, 0.0, 0.0])
+    with pytest.raises(path.PathError, match="joint jump"):
+        path.cartesian_line(ik, q0, goal, quat, max_halvings=0)
+    wp = path.cartesian_line(ik, q0, goal, quat)
+    assert len(wp) > 17 and np.max(np.abs(np.diff(wp, axis=0))) <= 0.1
+    p0, _ = ik.forward(q0)
+    assert path.line_deviation_m(path.tool_positions(ik, wp), p0, goal) < 1e-3
+    dp, dr = ik.pose_error(wp[-1], goal, quat)
+    assert dp < 1e-3 and dr < 0.5
+
+
 def test_joint_move_is_time_optimal_and_within_limits():
     q1 = franka.Q_READY + np.array([0.8, -0.3, 0.5, 0.4, -0.6, 0.3, 1.0])
     for scale in (0.2, 0.5, 1.0):

@@ -33,14 +33,17 @@ def cartesian_line(
     step_deg: float = 2.0,
     max_joint_step_rad: float = 0.1,
     collision_every: int = 4,
+    max_halvings: int = 3,
 ) -> np.ndarray:
     """Joint waypoints (M,7) rad moving the tool in a straight line from FK(q_start) to the target.
 
-    Steps are at most step_m of translation and step_deg of rotation. Raises PathError if a point
-    is unreachable, or consecutive solutions differ by more than max_joint_step_rad (a branch
-    switch or a singularity: the joints would not follow the line between the points), or the
-    arm collides with itself (checked every collision_every points and at the end: neighbours are
-    at most a few cm apart, well inside the capsules' slack).
+    Steps are at most step_m of translation and step_deg of rotation. A step whose solutions differ
+    by more than max_joint_step_rad is halved, up to max_halvings times: near a singularity the
+    joints move fast but continuously, and the jump shrinks with the step; a branch switch keeps
+    its jump. Raises PathError if a point is unreachable, if a jump remains after the halvings (the
+    joints would not follow the line between the points), or if the arm collides with itself
+    (checked every collision_every points and at the end: neighbours are at most a few cm apart,
+    well inside the capsules' slack).
     """
     q0 = np.asarray(q_start, dtype=float)
     p0, quat0 = ik.forward(q0)
@@ -49,28 +52,38 @@ def cartesian_line(
     dist = float(np.linalg.norm(p1 - p0))
     angle = float(np.degrees((r1 * r0.inv()).magnitude()))
     n = max(1, int(np.ceil(max(dist / step_m, angle / step_deg))))
-    s = np.linspace(0.0, 1.0, n + 1)
-    rots = Slerp([0.0, 1.0], Rotation.concatenate([r0, r1]))(s).as_quat()
-    # Each point's IK is seeded from the previous one, with no restarts: a restart could jump branch.
-    waypoints = [q0]
-    q = q0
-    for k in range(1, n + 1):
-        p = p0 + s[k] * (p1 - p0)
+    slerp = Slerp([0.0, 1.0], Rotation.concatenate([r0, r1]))
+
+    def solve_at(t: float, q_seed: np.ndarray, k: int) -> np.ndarray:
+        p, quat = p0 + t * (p1 - p0), slerp(t).as_quat()
         try:
-            q_next = ik.solve_local(p, rots[k], q, check_self_collision=False)
+            return ik.solve_local(p, quat, q_seed, check_self_collision=False)
         except IKError:
             # A clamped descent can stall at a joint limit; seeded restarts find the neighbour,
-            # and the continuity check below still rejects a branch switch.
+            # and the continuity check still rejects a branch switch.
             try:
-                q_next = ik.solve(p, rots[k], q)
+                return ik.solve(p, quat, q_seed)
             except IKError as e:
                 raise PathError(f"straight line: point {k}/{n} has no IK solution ({e.reason})") from None
-        if np.max(np.abs(q_next - q)) > max_joint_step_rad:
-            raise PathError(f"straight line: joint jump of {np.max(np.abs(q_next - q)):.2f} rad at point {k}/{n}")
-        if (k % collision_every == 0 or k == n) and ik.self_collision and ik.self_colliding(q_next):
+
+    def follow(t0: float, t1: float, q_seed: np.ndarray, k: int, halvings: int) -> list[np.ndarray]:
+        """Solutions from t0 (excluded) to t1 (included), each seeded from the one before."""
+        q_next = solve_at(t1, q_seed, k)
+        jump = float(np.max(np.abs(q_next - q_seed)))
+        if jump <= max_joint_step_rad:
+            return [q_next]
+        if halvings == 0:
+            raise PathError(f"straight line: joint jump of {jump:.2f} rad at point {k}/{n}")
+        first = follow(t0, (t0 + t1) / 2, q_seed, k, halvings - 1)
+        return first + follow((t0 + t1) / 2, t1, first[-1], k, halvings - 1)
+
+    # Each point's IK is seeded from the previous one, with no restarts: a restart could jump branch.
+    s = np.linspace(0.0, 1.0, n + 1)
+    waypoints = [q0]
+    for k in range(1, n + 1):
+        waypoints += follow(s[k - 1], s[k], waypoints[-1], k, max_halvings)
+        if (k % collision_every == 0 or k == n) and ik.self_collision and ik.self_colliding(waypoints[-1]):
             raise PathError(f"straight line: point {k}/{n} is self-colliding")
-        waypoints.append(q_next)
-        q = q_next
     return np.array(waypoints)
 
 
