@@ -9,7 +9,10 @@ the table is always in view. Per task, over `repeats` draws per keyframe with th
 `augment` (seeded), this prints the share of augmented samples:
 - whose table top left the cube;
 - whose target lies on the cube's lowest voxel row;
-- whose translation had to be clipped to keep the target inside.
+- whose translation had to be clipped to keep the target inside;
+- made while holding a grasp (held), and of those the share whose canonicalized label is the
+  held pose turned 180 degrees about the tool axis (rvt_ros.data.augmentation.held_label: with
+  follow_held_yaw false such a label asks the wrist to turn the held object the other way).
 It writes the same numbers as JSON.
 """
 from __future__ import annotations
@@ -19,8 +22,9 @@ from collections import defaultdict
 
 import numpy as np
 
-from rvt_ros.data.augmentation import augment
-from rvt_ros.learning.train import TrainConfig, load_data
+from rvt_ros.data.augmentation import augment, held_label, rotate_quaternion
+from rvt_ros.learning.train import TrainConfig, held_orientations, load_data
+from rvt_ros.policy.rotation import geodesic_deg
 from rvt_ros.report import write_result
 
 
@@ -40,22 +44,28 @@ def main(argv=None) -> dict:
     voxel_m = workspace.size / config.model_config.image_size
     ds, tasks, _, _ = load_data(args.data, config, args.cache_dir, log=lambda *a, **k: None, keep_bags=8)
     rng = np.random.default_rng(args.seed)
-    counts = defaultdict(lambda: np.zeros(4))  # samples, table cropped, target on the bottom row, clipped
+    # samples, table cropped, target on the bottom row, clipped, held, held and flipped by canonicalizing
+    counts = defaultdict(lambda: np.zeros(6))
     for i, task in enumerate(tasks):
         s = ds[i]
+        held = held_orientations(ds, i)
         for _ in range(args.repeats):
             a = augment(np.zeros((1, 3)), s.position, s.quaternion, workspace, rng, config.augmentation_config)
+            flipped = bool(held) and geodesic_deg(held_label(held, s.quaternion, a.yaw_deg), rotate_quaternion(s.quaternion, a.yaw_deg)) > 90
             row = [1, args.table_z_m + a.translation_m[2] < workspace.lower[2],
-                   a.position[2] < workspace.lower[2] + voxel_m, a.clipped]
+                   a.position[2] < workspace.lower[2] + voxel_m, a.clipped, bool(held), flipped]
             counts[task] += row
             counts["all"] += row
     result = {"config": args.config, "workspace": workspace.to_dict(), "voxel_m": voxel_m, "repeats": args.repeats,
               "augmentation": config.augmentation_config.to_dict(), "tasks": {}}
-    print("| task | augmented samples | table cropped | target on the bottom voxel row | clipped |\n|---|---|---|---|---|")
+    print("| task | augmented samples | table cropped | target on the bottom voxel row | clipped | held | held, flipped by canonicalizing |\n"
+          "|---|---|---|---|---|---|---|")
     for task in sorted(counts, key=lambda t: (t == "all", t)):
-        n, cropped, bottom, clipped = counts[task]
-        result["tasks"][task] = {"samples": int(n), "table_cropped": cropped / n, "target_on_bottom_row": bottom / n, "clipped": clipped / n}
-        print(f"| {task} | {int(n)} | {100 * cropped / n:.1f} % | {100 * bottom / n:.1f} % | {100 * clipped / n:.2f} % |")
+        n, cropped, bottom, clipped, held, flipped = counts[task]
+        result["tasks"][task] = {"samples": int(n), "table_cropped": cropped / n, "target_on_bottom_row": bottom / n, "clipped": clipped / n,
+                                 "held": held / n, "held_flipped": flipped / held if held else 0.0}
+        print(f"| {task} | {int(n)} | {100 * cropped / n:.1f} % | {100 * bottom / n:.1f} % | {100 * clipped / n:.2f} % | "
+              f"{100 * held / n:.1f} % | {100 * flipped / max(held, 1):.1f} % |")
     write_result(args.out, result)
     return result
 

@@ -17,3 +17,6 @@ seed: 0
 workspace_center: [0.55, 0.0, 0.185]
 first_decision_share: 0.9
 text_encoder: {name: minilm, layers: [0, 6]}
+# follow_held_yaw false: every label yaw-canonicalized, the rule this recipe's runs used (README,
+# "Held turns keep their direction").
+augmentation: {follow_held_yaw: false}

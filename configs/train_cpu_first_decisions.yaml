@@ -14,3 +14,6 @@ checkpoint_every: 1000
 seed: 0
 workspace_center: [0.55, 0.0, 0.185]
 first_decision_share: 0.3
+# follow_held_yaw false: every label yaw-canonicalized, the rule this recipe's runs used (README,
+# "Held turns keep their direction").
+augmentation: {follow_held_yaw: false}

@@ -1,5 +1,6 @@
 """SE(3) augmentation (rvt_ros.data.augmentation): cloud and action move together, ranges, the action
-stays in the workspace, yaw is canonicalized, and the rendered target moves with the cloud."""
+stays in the workspace, yaw is canonicalized (a held move follows its grasp instead), and the rendered
+target moves with the cloud."""
 from __future__ import annotations
 
 import numpy as np
@@ -106,3 +107,30 @@ def test_rendered_target_pixel_follows_the_cloud():
     assert np.linalg.norm(out.position - position) > 0.01  # it really moved
     moved = transform_points(position[None], out.translation_m, out.yaw_deg, WS.center)
     np.testing.assert_allclose(moved[0].numpy(), out.position, atol=1e-6)
+
+
+def test_a_held_turn_keeps_its_direction_under_yaw():
+    # turn_tap: the lever grasped at yaw -15 and turned clockwise by 60 degrees, the scene turned by -30
+    from rvt_ros.data.augmentation import held_label, label
+
+    grasp, turn = euler_deg_to_quat([180, 0, -15]), euler_deg_to_quat([180, 0, -75])
+    yaw = lambda q: quat_to_euler_deg(q)[2]  # noqa: E731
+    assert yaw(label(turn, -30.0)) == pytest.approx(75.0)  # canonical: +120 degrees the other way
+    held = label(turn, -30.0, [grasp])
+    assert yaw(held) == pytest.approx(-105.0)  # continuous with the grasp (-45): the same -60 turn
+    assert geodesic_deg(held, label(grasp, -30.0)) == pytest.approx(60.0)
+    # letting go there keeps it; with the gripper open again the label is canonical
+    assert yaw(held_label([grasp, turn], turn, -30.0)) == pytest.approx(-105.0)
+    assert yaw(label(turn, -30.0, [])) == pytest.approx(75.0)
+    # the old rule, kept for the runs trained with it
+    assert yaw(label(turn, -30.0, [grasp], AugmentationConfig(follow_held_yaw=False))) == pytest.approx(75.0)
+    # a grasp across the canonical boundary flips the whole held sequence with it
+    assert yaw(label(turn, 110.0, [grasp])) == pytest.approx(-145.0)
+    assert geodesic_deg(label(turn, 110.0, [grasp]), label(grasp, 110.0)) == pytest.approx(60.0)
+    # inside augment, the same label
+    rng = np.random.default_rng(0)
+    cfg = AugmentationConfig(translation_m=0.0, yaw_deg=45.0)
+    for _ in range(20):
+        out = augment(np.zeros((1, 3)), WS.center, turn, WS, rng, cfg, [grasp])
+        assert np.allclose(out.quaternion, label(turn, out.yaw_deg, [grasp]))
+        assert geodesic_deg(out.quaternion, label(grasp, out.yaw_deg)) == pytest.approx(60.0)

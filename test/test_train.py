@@ -239,8 +239,8 @@ def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_dec
 
 @pytest.mark.parametrize("name, base, change", [
     ("train_cpu_drawer_words", "train_cpu_drawer_first_decisions", {"text_encoder": {"name": "minilm", "layers": [0, 6]}}),
-    ("train_cpu_drawer_no_yaw", "train_cpu_drawer_first_decisions", {"augmentation": {"yaw_deg": 0.0}}),
-    ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0}}),
+    ("train_cpu_drawer_no_yaw", "train_cpu_drawer_first_decisions", {"augmentation": {"yaw_deg": 0.0, "follow_held_yaw": False}}),
+    ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0, "follow_held_yaw": False}}),
     ("train_cpu_wide", "train_cpu_low_cube", {"steps": 40000, "model": {
         "attention_dim": 256, "attention_heads": 4, "image_channels": 32, "proprio_channels": 32,
         "decoder_channels": 32, "head_hidden": [128, 64]}}),
@@ -260,6 +260,7 @@ def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, 
     assert default["samples"] == low["samples"] == 20 * 8  # 2 episodes of 4 keyframes
     assert 0.2 < default["table_cropped"] < 0.7  # P(z shift < -1 cm) = 0.46 under +-12.5 cm
     assert low["table_cropped"] == 0.0
+    assert 0 < default["held"] < 1 and 0 <= default["held_flipped"] <= 1  # the grasp, then moves holding the block
     assert json.loads((tmp_path / "default.json").read_text())["tasks"]["all"] == default
 
 
@@ -325,3 +326,22 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
     for result in (hearing, deaf):  # the commands differ (another count or colour): the encoder sees it
         assert all(0 < r["token_cosine_median"] < 0.999 for r in result["tasks"]["stack_blocks"].values())
     assert json.loads((tmp_path / "deaf.json").read_text())["tasks"] == deaf["tasks"]
+
+
+def test_held_orientations_run_from_the_grasp_to_the_sample():
+    """The orientations a held move's label follows (augmentation.held_label): back to the grasp,
+    within one episode, and none while the gripper is open."""
+    from rvt_ros.data.dataset import Sample
+
+    def sample(bag, step, yaw_deg, open_at_observation):
+        return Sample(np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32), "turn the left tap clockwise",
+                      np.array([float(open_at_observation), 0.04, 0.04, 0.0], np.float32), np.zeros(3),
+                      euler_deg_to_quat([180, 0, yaw_deg]), True, False, float(step), step, bag)
+
+    # turn_tap's expert: above, grasp, turn, let go, retreat; then the next episode
+    episode = [sample("a", 0, -15, True), sample("a", 1, -15, True), sample("a", 2, -75, False),
+               sample("a", 3, -75, False), sample("a", 4, -75, True), sample("b", 0, 10, False)]
+    chains = [T.held_orientations(episode, i) for i in range(len(episode))]
+    assert [len(c) for c in chains] == [0, 0, 1, 2, 0, 0]  # "b" is a new episode, whatever its proprio
+    assert np.allclose(chains[2][0], episode[1].quaternion)
+    assert np.allclose(chains[3], [episode[1].quaternion, episode[2].quaternion])

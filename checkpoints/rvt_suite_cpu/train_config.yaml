@@ -14,7 +14,7 @@ grad_clip_norm: null
 precision: bf16
 loss_weights: {}
 heatmap_sigma_px: 1.5
-augmentation: {}
+augmentation: {follow_held_yaw: false}
 cameras: null
 workspace_center:
 - 0.55

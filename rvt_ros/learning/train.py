@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rvt_ros.data.augmentation import AugmentationConfig, augment
+from rvt_ros.data.augmentation import AugmentationConfig, augment, label
 from rvt_ros.learning.lamb import Lamb
 from rvt_ros.learning.schedule import WarmupCosine, scaled_lr
 from rvt_ros.perception.workspace import Workspace
@@ -273,6 +273,21 @@ class SampleSet:
         return self.items[int(i)]
 
 
+def held_orientations(samples, i: int) -> list[np.ndarray]:
+    """The orientations the tool kept its grasp through before sample i's target, oldest (the grasp)
+    first: the held argument of rvt_ros.data.augmentation.augment. [] when the gripper is open at
+    the sample's observation. The samples of an episode are consecutive, in step order."""
+    chain = []
+    s = samples[i]
+    while s.proprio[0] < 0.5 and i > 0:  # proprio[0]: the last commanded gripper state, 1 = open
+        previous = samples[i - 1]
+        if previous.bag != s.bag or previous.step != s.step - 1:
+            break
+        chain.append(np.asarray(previous.quaternion, dtype=float))
+        s, i = previous, i - 1
+    return chain[::-1]
+
+
 def load_data(paths, config: TrainConfig, cache_dir, log=print, keep_bags: int = 1 << 30):
     """Bags under paths -> (BagDataset, per-sample task names, per-bag metadata, per-sample bag number).
 
@@ -468,21 +483,20 @@ class Trainer:
         positions = np.arange(len(indices)) if positions is None else np.asarray(positions)
         items = [samples[i] for i in indices]
         points, colors, pos, quat = [], [], [], []
-        for j, s in zip(positions, items):
+        for j, i, s in zip(positions, indices, items):
+            held = held_orientations(samples, i) if self.augmentation.follow_held_yaw else []
             if augmentation and self.augmentation.enabled:
                 rng = np.random.default_rng([self.config.seed, int(step), int(j), 1])
                 # the cloud goes to the device first, so the transform runs there
                 cloud = torch.as_tensor(s.points, dtype=torch.float32).to(self.device)
-                a = augment(cloud, s.position, s.quaternion, self.workspace, rng, self.augmentation)
+                a = augment(cloud, s.position, s.quaternion, self.workspace, rng, self.augmentation, held)
                 points.append(a.points)
                 pos.append(a.position)
                 quat.append(a.quaternion)
             else:
-                from rvt_ros.policy.rotation import canonicalize_yaw
-
                 points.append(torch.as_tensor(s.points, dtype=torch.float32, device=self.device))
                 pos.append(np.asarray(s.position, dtype=float))
-                quat.append(canonicalize_yaw(np.asarray(s.quaternion, dtype=float)))
+                quat.append(label(s.quaternion, 0.0, held, self.augmentation))
             colors.append(torch.as_tensor(s.colors, dtype=torch.float32, device=self.device))
         views = self.renderer.render_batch(points, colors)
         pos, quat = np.stack(pos), np.stack(quat)
