@@ -50,6 +50,7 @@ from rvt_ros.learning.schedule import WarmupCosine, scaled_lr
 from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
 from rvt_ros.policy.mvt import MVT, MVTConfig
+from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
 
 STATE_FORMAT = "rvt_ros.train_state"
 STATE_VERSION = 1
@@ -277,9 +278,10 @@ def held_orientations(samples, i: int) -> list[np.ndarray]:
     """The orientations the tool kept its grasp through before sample i's target, oldest (the grasp)
     first: the held argument of rvt_ros.data.augmentation.augment. [] when the gripper is open at
     the sample's observation. The samples of an episode are consecutive, in step order."""
+    gripper_open = PROPRIO_FIELDS.index("gripper_open")  # the last commanded gripper state, 1 = open
     chain = []
     s = samples[i]
-    while s.proprio[0] < 0.5 and i > 0:  # proprio[0]: the last commanded gripper state, 1 = open
+    while s.proprio[gripper_open] < 0.5 and i > 0:
         previous = samples[i - 1]
         if previous.bag != s.bag or previous.step != s.step - 1:
             break
