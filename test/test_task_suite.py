@@ -121,6 +121,29 @@ def test_articulated_props_publish_their_joints():
             w.close()
 
 
+def test_a_kicked_prop_joint_comes_to_rest():
+    """A knock (a released grasp, a finger brushing past) must not leave a prop moving: pybullet
+    applies joint damping explicitly, so a damping too large for a light link's inertia feeds the
+    motion instead of damping it (a tap lever once spun at 64 rad/s for the rest of an episode)."""
+    from rvt_ros.sim.world import PHYSICS_HZ, World
+
+    for name in ("open_drawer", "push_buttons", "turn_tap"):
+        w = World(name, 0, 5)
+        try:
+            w.step(24)
+            for b in w.scene.task.bodies:
+                for joint, j in zip(b.joints, b.joint_indices):
+                    prismatic = pb.getJointInfo(b.body_id, j, physicsClientId=w.client)[2] == pb.JOINT_PRISMATIC
+                    q0 = pb.getJointState(b.body_id, j, physicsClientId=w.client)[0]
+                    pb.resetJointState(b.body_id, j, q0, 0.3 if prismatic else 3.0, physicsClientId=w.client)
+                    w.step(PHYSICS_HZ)  # 1 s
+                    q, v = pb.getJointState(b.body_id, j, physicsClientId=w.client)[:2]
+                    assert abs(v) < 1e-3, f"{name} {joint}: still moving at {v:.3f} after 1 s"
+                    assert abs(q - q0) < (0.3 if prismatic else 3.0), f"{name} {joint}: ran from {q0:.3f} to {q:.3f}"
+        finally:
+            w.close()
+
+
 def test_push_buttons_success_needs_the_commanded_order():
     from rvt_ros.sim.tasks.push_buttons import SEQUENCES, TRAVEL_M
     from rvt_ros.sim.world import World

@@ -108,7 +108,9 @@ class Link:
     (= link frame) in the parent's frame, m; joint: pb.JOINT_PRISMATIC / JOINT_REVOLUTE /
     JOINT_FIXED; axis: the joint axis in the link frame; parent: 0 = the base, k = link k-1;
     limits: (lower, upper) m or rad (pybullet enforces them softly); friction_n: a velocity motor of
-    that force holding the joint still, so a pushed button / pulled drawer stays where it was left.
+    that force holding the joint still, so a pushed button / pulled drawer stays where it was left;
+    damping: N s/m or N m s/rad, applied explicitly by pybullet, so damping * time step must stay well
+    below the link's mass (prismatic) or inertia about the axis (revolute), else it drives the joint.
     """
 
     name: str

@@ -31,6 +31,9 @@ SUCCESS_DEG = 45.0
 BASE_YAW_DEG = 29.0
 IDLE_DEG = 20.0
 TAP_FRICTION_NM = 0.3
+#: N m s/rad. pybullet applies it explicitly: damping * dt must stay well below the lever's inertia
+#: about its axis (3.5e-5 kg m^2), or it feeds motion (0.2 made a released lever spin at 64 rad/s).
+TAP_DAMPING_NMS = 0.002
 #: Expert: the grasp point this far above the lever's centre; approach height above its top.
 GRASP_ABOVE_CENTRE_M = 0.004
 APPROACH_M = 0.08
@@ -49,7 +52,7 @@ def build_tap(client: int, xy, yaw_rad: float) -> tuple[int, list[int]]:
     links = [
         Link(s, [((lx, ly, lz), (0, 0, lz)), ((ly, ly, lz * 0.6), (lx - ly, 0, lz))], position=(0, tap_y(s), BASE_M[2] + POST_M[2]),
              joint=pb.JOINT_REVOLUTE, axis=(0, 0, 1.0), mass_kg=0.05, rgb=(0.75, 0.75, 0.8) if s == "left" else (0.6, 0.6, 0.7),
-             limits=(-2.5, 2.5), friction_n=TAP_FRICTION_NM, damping=0.2)
+             limits=(-2.5, 2.5), friction_n=TAP_FRICTION_NM, damping=TAP_DAMPING_NMS)
         for s in SIDES
     ]
     return articulated(client, base, links, [xy[0], xy[1], 0.0], yaw_rad, base_rgb=(0.35, 0.35, 0.4))
