@@ -189,3 +189,21 @@ def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchm
         assert sum(c["episodes"] for r in table.values() for c in r.values()) == sum(e["task"] == task for e in episodes)
         on_asked = sum(table[d].get(d, {"successes": 0})["successes"] for d in table)
         assert on_asked >= 0.8 * sum(e["success"] for e in episodes if e["task"] == task)
+
+
+@pytest.mark.timeout(300)
+def test_replay_episode_reproduces_a_shipped_evaluation_episode(tmp_path, benchmark_script):
+    """benchmarks/replay_episode.py replays an eval.json episode keyframe for keyframe, with each
+    keyframe's executor outcome, joint motion and prop joints."""
+    replay = benchmark_script("replay_episode")
+    ckpt = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu"
+    out = replay.main(["--checkpoint", str(ckpt), "--task", "open_drawer", "--seed", "100000",
+                       "--eval-json", str(ckpt / "eval" / "eval.json"), "--out", str(tmp_path / "r.json")])
+    recorded = next(e for e in json.loads((ckpt / "eval" / "eval.json").read_text())["episodes"]
+                    if (e["task"], e["seed"]) == ("open_drawer", 100000))
+    assert out["differs_from_eval"] is None and out["outcome"] == recorded["outcome"] == "succeeded"
+    rows = out["keyframes"]
+    assert [r["step"] for r in rows] == list(range(recorded["steps"]))
+    assert all(r["state"] == "succeeded" and r["moved_rad"] == pytest.approx(r["planned_rad"], abs=0.05) for r in rows)
+    assert rows[-1]["props"] == pytest.approx(recorded["object_joints"], abs=1e-3)
+    assert json.loads((tmp_path / "r.json").read_text())["keyframes"] == json.loads(json.dumps(rows))
