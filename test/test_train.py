@@ -4,12 +4,14 @@ with, determinism with --seed, --resume, the task-uniform sampler, configs and o
 from __future__ import annotations
 
 import json
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning import train as T
 from rvt_ros.learning.metrics import sample_errors, summarize
 from rvt_ros.policy.mvt import MVTOutput
@@ -198,6 +200,9 @@ def test_config_presets_yaml_and_lr_scaling(tmp_path):
     assert c.batch_size == 12 and c.learning_rate == pytest.approx(1.2e-4) and c.augmentation_config.yaw_deg == 30
     assert c.model == {"attention_dim": 64, "attention_heads": 1}
     assert T.TrainConfig.from_dict(c.to_dict()) == c
+    # saved resolved: a run resumed under a later default keeps the augmentation it was trained with
+    saved = c.to_dict()["augmentation"]
+    assert saved == AugmentationConfig(yaw_deg=30).to_dict() and set(saved) == {f.name for f in fields(AugmentationConfig)}
     f.write_text("preset: cpu\nbatchsize: 12\n")
     with pytest.raises(ValueError, match="batchsize"):
         T.TrainConfig.load(str(f))
@@ -221,9 +226,11 @@ def test_low_cube_config_keeps_the_table_inside_under_every_z_shift():
 
 
 def changed_keys(config, reference) -> dict:
-    """The entries of config.to_dict() that differ from reference's."""
-    mine, theirs = config.to_dict(), reference.to_dict()
-    return {k: v for k, v in mine.items() if theirs[k] != v}
+    """The entries of config.to_dict() that differ from reference's (within the nested dicts too)."""
+    def diff(mine: dict, theirs: dict) -> dict:
+        return {k: diff(v, theirs.get(k, {})) if isinstance(v, dict) and isinstance(theirs.get(k), dict) else v
+                for k, v in mine.items() if theirs.get(k) != v}
+    return diff(config.to_dict(), reference.to_dict())
 
 
 def test_first_decisions_config_is_the_low_cube_run_but_for_its_sampling():
@@ -239,8 +246,8 @@ def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_dec
 
 @pytest.mark.parametrize("name, base, change", [
     ("train_cpu_drawer_words", "train_cpu_drawer_first_decisions", {"text_encoder": {"name": "minilm", "layers": [0, 6]}}),
-    ("train_cpu_drawer_no_yaw", "train_cpu_drawer_first_decisions", {"augmentation": {"yaw_deg": 0.0, "follow_held_yaw": False}}),
-    ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0, "follow_held_yaw": False}}),
+    ("train_cpu_drawer_no_yaw", "train_cpu_drawer_first_decisions", {"augmentation": {"yaw_deg": 0.0}}),
+    ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0}}),
     ("train_cpu_wide", "train_cpu_low_cube", {"steps": 40000, "model": {
         "attention_dim": 256, "attention_heads": 4, "image_channels": 32, "proprio_channels": 32,
         "decoder_channels": 32, "head_hidden": [128, 64]}}),

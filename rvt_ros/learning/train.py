@@ -76,9 +76,9 @@ class TrainConfig:
     lamb_clamp_value: float | None = 10.0
     grad_clip_norm: float | None = None
     precision: str = "bf16"  # "fp32" or "bf16" (autocast)
-    loss_weights: dict = field(default_factory=dict)  # LossWeights overrides
+    loss_weights: dict = field(default_factory=dict)  # LossWeights fields; unnamed ones take its defaults
     heatmap_sigma_px: float = 1.5
-    augmentation: dict = field(default_factory=dict)  # AugmentationConfig overrides
+    augmentation: dict = field(default_factory=dict)  # AugmentationConfig fields; unnamed ones take its defaults
     cameras: list | None = None  # None: every camera in the bags
     workspace_center: tuple[float, float, float] = (0.55, 0.0, 0.315)
     workspace_size_m: float = 0.65
@@ -110,8 +110,10 @@ class TrainConfig:
         if not 0 <= self.first_decision_share < 1:
             raise ValueError(f"first_decision_share must be in [0, 1), got {self.first_decision_share}")
         MVTConfig.preset(self.preset)  # raises on an unknown preset
-        AugmentationConfig(**self.augmentation)
-        LossWeights(**self.loss_weights)
+        # Resolved, so that a saved run (state.json, train_config.yaml) keeps its values when a later
+        # version changes a default; `model` stays overrides of its preset (checkpoints hold the whole model).
+        self.augmentation = AugmentationConfig(**self.augmentation).to_dict()
+        self.loss_weights = asdict(LossWeights(**self.loss_weights))
 
     @property
     def learning_rate(self) -> float:
