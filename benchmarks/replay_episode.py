@@ -34,9 +34,9 @@ POSITION_TOLERANCE_M = 0.002  # eval.json rounds positions to mm
 class KeyframeLog:
     """SimEnv hooks that collect, per action, the arm goals sent and the final executor status."""
 
-    def __init__(self):
+    def __init__(self, env):
         self.rows: list[dict] = []
-        self.env = None
+        self.env = env
 
     def hooks(self) -> SimEnvHooks:
         return SimEnvHooks(action=self.on_action, arm_goal=self.on_arm_goal, status=self.on_status)
@@ -121,8 +121,8 @@ def main(argv=None) -> dict:
     config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], command=args.command, baselines="none")
     agent, ckpt_config, _ = ev.load_agent(config)
     env = ev.make_env(config, ckpt_config, args.task, variation, args.seed)
-    log = KeyframeLog()
-    log.env, env.hooks = env, log.hooks()
+    log = KeyframeLog(env)
+    env.hooks = log.hooks()
     record = ev.run_policy_episode(env, agent, config, args.task, variation, args.seed, 0, 0)
     env.close()
 
