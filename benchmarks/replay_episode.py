@@ -9,9 +9,11 @@ shared EpisodeRunner), so a replay of a seed reproduces that seed's eval.json ke
 --eval-json the script checks that and says where they first differ.
 
 Per keyframe: the action (position m, yaw deg, gripper, collisions), the executor's final state and
-reason, the planned joint change (max |q_goal - q_start| over the joints, rad, from the last arm goal
-sent), the joint change that happened (rad), the controller rejections, and the props' joints after
-it (m or rad). Why: an eval row says only how an episode ended; this says which keyframe went wrong
+reason, the planned joint change (max |q_goal - q_start| over the joints, rad, from the first arm
+goal's start to the last one's end), the joint change made (rad), how far the hand ended from the
+target ("off", mm: the executor's remaining error; an arm held by a contact settles short and the
+action still succeeds, with reached false), controller rejections, and the props' joints after it
+(m or rad). Why: an eval row says only how an episode ended; this says which keyframe went wrong
 and whether the policy, the planner or the arm is to blame.
 """
 from __future__ import annotations
@@ -60,16 +62,18 @@ class KeyframeLog:
 
 def summarize(row: dict) -> dict:
     a, s = row["action"], row["status"] or {}
-    goal = row["goals"][-1] if row["goals"] else None
+    goals = row["goals"]  # a plan may send several (a retreat, then the move)
+    start, end = (goals[0][0], goals[-1][-1]) if goals else (None, None)
     return {
         "step": int(a["step"]), "position_m": [round(float(v), 3) for v in a["position"]],
         "yaw_deg": round(float(np.degrees(yaw_of(a["quaternion"]))), 1), "gripper_open": bool(a["gripper_open"]),
         "ignore_collisions": bool(a["ignore_collisions"]), "state": s.get("state"), "reason": s.get("reason", ""),
-        "planned_rad": None if goal is None else round(float(np.max(np.abs(goal[-1] - goal[0]))), 4),
+        "planned_rad": None if end is None else round(float(np.max(np.abs(end - start))), 4),
         "moved_rad": round(float(np.max(np.abs(row["q_after"] - row["q_before"]))), 4) if "q_after" in row else None,
-        "q_start": None if goal is None else np.round(goal[0], 3).tolist(),
-        "q_goal": None if goal is None else np.round(goal[-1], 3).tolist(),
-        "rejected": row.get("rejected", []), "props": row.get("props", {}),
+        "q_start": None if start is None else np.round(start, 3).tolist(),
+        "q_goal": None if end is None else np.round(end, 3).tolist(),
+        "arm_goals": len(goals),
+        "reached": s.get("reached"), "remaining_error": s.get("remaining_error"), "rejected": row.get("rejected", []), "props": row.get("props", {}),
     }
 
 
@@ -92,13 +96,14 @@ def recorded_episode(path: Path, task: str, seed: int) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["step  position (m)            yaw   open  state      planned  moved   props / reason"]
+    lines = ["step  position (m)            yaw   open  state      planned  moved  off(mm)  props / reason"]
     for r in rows:
         props = " ".join(f"{k.split('/')[-1]}={v:+.3f}" for k, v in r["props"].items())
         planned = "-" if r["planned_rad"] is None else f"{r['planned_rad']:.3f}"
         moved = "-" if r["moved_rad"] is None else f"{r['moved_rad']:.3f}"
+        off = "-" if not r["remaining_error"] else f"{1000 * r['remaining_error']['position_m']:.0f}"
         lines.append(f"{r['step']:>4}  {str(r['position_m']):<22} {r['yaw_deg']:>6.1f}  {str(r['gripper_open'])[0]}     "
-                     f"{str(r['state']):<10} {planned:>7}  {moved:>6}  {props}")
+                     f"{str(r['state']):<10} {planned:>7}  {moved:>6}  {off:>7}  {props}")
         if r["state"] != "succeeded":
             lines.append(f"      {r['reason']}" + (f"; rejected: {r['rejected']}" if r["rejected"] else ""))
     return "\n".join(lines)
