@@ -1,7 +1,7 @@
 # configs/train_cpu_low_cube.yaml (the first model's first sitting with the cube 13 cm lower) with 30 %
 # of each task's draws taken from the episodes' first decisions (step 0), about 3x their uniform
 # share. The first keyframe is the one decision only the command can settle (which drawer, which
-# colour). The shipped model took this share from step 19000 on, and its first decisions then
+# colour). The low-cube model took this share from step 19000 on, and its first decisions then
 # followed colour words but not drawer words (README, "What limits it"). Not run from the start yet:
 # compare its step 7000 with the lower cube's (14.5 %) and check benchmarks/language_probe.py's
 # step-0 shift.

@@ -4,8 +4,8 @@
 # augmentation moves the table top out of the cube in 38 % of the samples; here it stays inside
 # in all of them, and every augmented target (z <= 0.30 + 0.125 m) is still below the top face.
 # Compare its step 7000 with that run's step 7000 (10.5 %; README, "A lower cube, tested").
-# The shipped model (checkpoints/rvt_suite_cpu) is this run continued to step 38000 (README,
-# "The shipped model").
+# The low-cube model (checkpoints/archive/rvt_suite_cpu_low_cube) is this run continued to step 38000 (README,
+# "History: the low-cube cpu model").
 preset: cpu
 lr: 0.003
 warmup_steps: 300

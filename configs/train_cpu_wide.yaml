@@ -1,11 +1,11 @@
-# The shipped model's recipe (configs/train_cpu_low_cube.yaml: cpu preset, lr 3e-3, 300 warm-up steps,
+# The low-cube model's recipe (configs/train_cpu_low_cube.yaml: cpu preset, lr 3e-3, 300 warm-up steps,
 # seed 0, the lower cube) made wider: attention 256 in 4 heads of 64, 32-channel image, proprio and
 # decoder features. 4.8 M parameters; on 2 cores 8 training samples/s in `rvt-ros bench train --config`
 # (synthetic clouds), a median 8.9 on the suite's bags (its first 7000 steps). The 40000-step schedule
 # is fixed, so a run continues with --resume alone (add --first-decision-share 0.3 from step 19000 on,
-# as the shipped run did).
-# Its steps 7000 and 14000: 18 % and 25 % of 200 episodes; the shipped run's: 14.5 % and 24.5 %
-# (README, "A wider preset, started").
+# as the low-cube run did).
+# Its steps 7000, 14000 and 28000: 18 %, 25 % and 66 % of 200 episodes (the low-cube run's: 14.5 %,
+# 24.5 % and 35 %). Step 28000 is the shipped model (README, "The shipped model").
 preset: cpu
 model:
   attention_dim: 256
