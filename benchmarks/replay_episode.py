@@ -13,7 +13,7 @@ reason, the planned joint change (max |q_goal - q_start| over the joints, rad, f
 goal's start to the last one's end), the joint change made (rad), how far the hand ended from the
 target ("off", mm: the executor's remaining error; an arm held by a contact settles short and the
 action still succeeds, with reached false), controller rejections, and the props' joints after it
-(m or rad). Why: an eval row says only how an episode ended; this says which keyframe went wrong
+(m or rad); the JSON also has every body's position after it (m). Why: an eval row says only how an episode ended; this says which keyframe went wrong
 and whether the policy, the planner or the arm is to blame.
 """
 from __future__ import annotations
@@ -57,7 +57,9 @@ class KeyframeLog:
             row["status"] = message
             row["q_after"] = self.env.executor.q().copy()
             row["rejected"] = self.env.rejected[row["rejected_before"]:]
-            row["props"] = {k: round(float(v), 4) for k, v in self.env.scene.object_state().joints.items()}
+            state = self.env.scene.object_state()
+            row["props"] = {k: round(float(v), 4) for k, v in state.joints.items()}
+            row["bodies_m"] = {k: [round(float(c), 3) for c in pose[0]] for k, pose in state.poses.items()}
 
 
 def summarize(row: dict) -> dict:
@@ -74,6 +76,7 @@ def summarize(row: dict) -> dict:
         "q_goal": None if end is None else np.round(end, 3).tolist(),
         "arm_goals": len(goals),
         "reached": s.get("reached"), "remaining_error": s.get("remaining_error"), "rejected": row.get("rejected", []), "props": row.get("props", {}),
+        "bodies_m": row.get("bodies_m", {}),
     }
 
 
