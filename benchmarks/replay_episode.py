@@ -3,7 +3,7 @@
     python benchmarks/replay_episode.py --checkpoint checkpoints/rvt_suite_cpu --task turn_tap --seed 100003 \
         --eval-json checkpoints/rvt_suite_cpu/eval/eval.json --out /tmp/replay_turn_tap_100003.json
 
-The scene is the one `rvt-ros eval` runs for that seed (variation = seed mod the task's variations,
+The scene is the one `rvt-ros eval` runs for that seed (its variation by EvalConfig.variation_for,
 unless --variation is given) and the episode runs as one of its workers does (one torch thread, the
 shared EpisodeRunner), so a replay of a seed reproduces that seed's eval.json keyframes; with
 --eval-json the script checks that and says where they first differ.
@@ -13,8 +13,9 @@ reason, the planned joint change (max |q_goal - q_start| over the joints, rad, f
 goal's start to the last one's end), the joint change made (rad), how far the hand ended from the
 target ("off", mm: the executor's remaining error; an arm held by a contact settles short and the
 action still succeeds, with reached false), controller rejections, and the props' joints after it
-(m or rad); the JSON also has every body's position after it (m). Why: an eval row says only how an episode ended; this says which keyframe went wrong
-and whether the policy, the planner or the arm is to blame.
+(m or rad); the JSON also has every body's position after it (m). Why: an eval row says only how
+an episode ended; this says which keyframe went wrong and whether the policy, the planner or the
+arm is to blame.
 """
 from __future__ import annotations
 
@@ -27,7 +28,6 @@ import torch
 
 from rvt_ros.learning import evaluate as ev
 from rvt_ros.learning.sim_env import SimEnvHooks
-from rvt_ros.sim import tasks as registry
 from rvt_ros.sim.tasks.grasps import yaw_of
 
 POSITION_TOLERANCE_M = 0.002  # eval.json rounds positions to mm
@@ -74,9 +74,8 @@ def summarize(row: dict) -> dict:
         "moved_rad": round(float(np.max(np.abs(row["q_after"] - row["q_before"]))), 4) if "q_after" in row else None,
         "q_start": None if start is None else np.round(start, 3).tolist(),
         "q_goal": None if end is None else np.round(end, 3).tolist(),
-        "arm_goals": len(goals),
-        "reached": s.get("reached"), "remaining_error": s.get("remaining_error"), "rejected": row.get("rejected", []), "props": row.get("props", {}),
-        "bodies_m": row.get("bodies_m", {}),
+        "arm_goals": len(goals), "reached": s.get("reached"), "remaining_error": s.get("remaining_error"),
+        "rejected": row.get("rejected", []), "props": row.get("props", {}), "bodies_m": row.get("bodies_m", {}),
     }
 
 
@@ -124,9 +123,8 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     torch.set_num_threads(1)  # as an eval worker: the same arithmetic, the same keyframes
-    n_var = registry.get_task(args.task).num_variations()
-    variation = args.seed % n_var if args.variation is None else args.variation
     config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], command=args.command, baselines="none")
+    variation = config.variation_for(args.task, args.seed) if args.variation is None else args.variation
     agent, ckpt_config, _ = ev.load_agent(config)
     env = ev.make_env(config, ckpt_config, args.task, variation, args.seed)
     log = KeyframeLog(env)

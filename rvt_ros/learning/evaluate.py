@@ -86,15 +86,19 @@ class EvalConfig:
         n = tasks.get_task(task).num_variations()
         return list(range(n)) if not self.variations else [int(v) for v in self.variations]
 
+    def variation_for(self, task: str, seed: int) -> int:
+        """The variation a seed's scene is evaluated with (the module docstring's rule)."""
+        vs = self.variations_of(task)
+        return vs[seed % len(vs)]
+
     def scenes(self) -> list[tuple[str, int, int, int]]:
         """[(task, variation, seed, repeat)] in evaluation order."""
         out = []
         for t in self.tasks:
-            vs = self.variations_of(t)
             for r in range(self.repeats):
                 for k in range(self.episodes):
                     seed = self.seed_start + r * self.episodes + k
-                    out.append((t, vs[seed % len(vs)], seed, r))
+                    out.append((t, self.variation_for(t, seed), seed, r))
         return out
 
 
