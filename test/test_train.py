@@ -146,6 +146,34 @@ def test_resume_may_change_the_first_decision_share_and_records_it(bags, cache, 
     assert T.read_state(out / "state")["config"]["first_decision_share"] == 0.5  # a later --resume keeps it
 
 
+@pytest.mark.timeout(600)
+def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(bags, cache, tmp_path, capsys):
+    from safetensors.torch import load_file
+
+    first, tuned, other = tmp_path / "first", tmp_path / "tuned", tmp_path / "other"
+    _run(bags, cache, first, "--steps", 2, "--eval-every", 100, "--checkpoint-every", 100)
+    start = load_file(str(first / "checkpoint" / "model.safetensors"))
+    config = T.TrainConfig(batch_size=2, steps=3, init_from=str(first / "checkpoint"))
+    ds, tasks, _, _ = T.load_data([bags], config, cache)
+    model = T.Trainer(config, T.SampleSet(ds, tasks)).model.state_dict()
+    assert set(model) == set(start) and all(torch.equal(model[k], start[k]) for k in start)
+    fresh = T.Trainer(T.TrainConfig(batch_size=2, steps=3), T.SampleSet(ds, tasks)).model.state_dict()
+    assert not all(torch.equal(fresh[k], start[k]) for k in start)  # the seed alone would not give those weights
+
+    _run(bags, cache, tuned, "--steps", 1, "--init-from", first / "checkpoint", "--eval-every", 100)
+    assert json.loads((tuned / "checkpoint" / "config.json").read_text())["training"]["config"]["init_from"] == str(first / "checkpoint")
+    # another model, a missing folder: refused before anything is written
+    wider = tmp_path / "wider.yaml"
+    wider.write_text("preset: cpu\nmodel: {attention_dim: 64}\n")
+    argv = ["--data", str(bags), "--out", str(other), "--cache-dir", str(cache), "--threads", "1", "--batch-size", "4"]
+    capsys.readouterr()
+    assert T.main([*argv, "--config", str(wider), "--init-from", str(first / "checkpoint")]) == 2
+    assert "model.attention_dim: checkpoint 128, this run 64" in capsys.readouterr().err
+    assert T.main([*argv, "--init-from", str(tmp_path / "missing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not other.exists()
+
+
 def test_resume_without_state_is_an_error(tmp_path, bags):
     assert T.main(["--data", str(bags), "--out", str(tmp_path / "nothing"), "--resume"]) == 2
 

@@ -2,6 +2,7 @@
 
     rvt-ros train --data bags/ [more/...] --config cpu|paper|FILE.yaml --out runs/cpu \
         [--steps N] [--batch-size B] [--lr LR] [--seed S] [--heldout DIR...] [--resume] [--stop-at STEP]
+        [--init-from CHECKPOINT]   # fine-tune: start from a checkpoint's weights (fresh optimizer and schedule)
     torchrun --nproc_per_node 4 -m rvt_ros.learning.train --data ... --config paper --out runs/paper
 
 What a step does (paper section 3, "Training"):
@@ -49,6 +50,7 @@ from rvt_ros.learning.lamb import Lamb
 from rvt_ros.learning.schedule import WarmupCosine, scaled_lr
 from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
+from rvt_ros.policy.checkpoint import CheckpointError, read_config
 from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
 
@@ -89,6 +91,9 @@ class TrainConfig:
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
     # that only the command decides (README, "What limits it"); 0 = uniform.
     first_decision_share: float = 0.0
+    # A checkpoint folder whose weights start the run (fine-tuning; the optimizer and schedule start
+    # fresh); its model, views, text encoder and proprio must be the ones this config builds. None: random.
+    init_from: str | None = None
     seed: int = 0
     log_every: int = 10
     eval_every: int = 500
@@ -457,6 +462,8 @@ class Trainer:
 
         torch.manual_seed(config.seed)  # identical initial weights on every rank
         self.model = MVT(self.model_config).to(self.device).train()
+        if config.init_from:
+            self.model.load_state_dict(self._warm_start_weights(config.init_from))
         # different dropout streams per rank, reproducible per seed
         torch.manual_seed(config.seed * 1000 + 1 + self.dist.rank)
         self.ddp = None
@@ -470,6 +477,25 @@ class Trainer:
         self.step = 0  # optimizer steps taken
         self.history: list[dict] = []
         self._language: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def _warm_start_weights(self, path) -> dict:
+        """The state dict of checkpoint `path`, after checking it is the model this run trains;
+        CheckpointError says what differs."""
+        from rvt_ros.policy.checkpoint import load_checkpoint
+
+        ckpt = load_checkpoint(path)
+        ours = self.model_config.to_dict()
+        theirs = ckpt.model_config.to_dict()
+        diffs = [f"model.{k}: checkpoint {theirs[k]!r}, this run {ours[k]!r}" for k in ours if theirs.get(k) != ours[k]]
+        diffs += ckpt.views_config_differences(self.renderer.to_config())
+        if ckpt.text_encoder_config != self.text_encoder.to_config():
+            diffs.append(f"text encoder: checkpoint {ckpt.text_encoder_config}, this run {self.text_encoder.to_config()}")
+        if ckpt.proprio != self.proprio:
+            diffs.append(f"proprio: checkpoint {ckpt.proprio.to_config()}, this run {self.proprio.to_config()}")
+        if diffs:
+            raise CheckpointError(f"cannot start from {path}: it is not the model this config trains: " + "; ".join(diffs))
+        self.log(f"weights from {path} (step {ckpt.metadata.get('step', '?')} of its run)")
+        return ckpt.model.state_dict()
 
     # ---------------------------------------------------------------- batches
     def language(self, commands) -> tuple[torch.Tensor, torch.Tensor]:
@@ -735,6 +761,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int)
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--no-augmentation", action="store_true")
+    p.add_argument("--init-from", help="checkpoint folder whose weights start the run (fine-tuning; TrainConfig.init_from)")
     p.add_argument("--first-decision-share", type=float,
                    help="share of each task's draws from first decisions (TrainConfig.first_decision_share); may change on --resume")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
@@ -745,7 +772,7 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve_config(args) -> TrainConfig:
     config = TrainConfig.load(args.config)
     overrides = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "warmup_steps", "seed", "precision", "log_every",
-                                               "eval_every", "checkpoint_every", "first_decision_share") if getattr(args, k) is not None}
+                                               "eval_every", "checkpoint_every", "first_decision_share", "init_from") if getattr(args, k) is not None}
     if args.cameras:
         overrides["cameras"] = [c for c in args.cameras.split(",") if c]
     if args.no_augmentation:
@@ -795,6 +822,12 @@ def main(argv: list[str] | None = None) -> int:
         if (out / "state" / "state.json").exists():
             print(f"rvt-ros train: {out} already holds a run; use --resume to continue it or choose another --out", file=sys.stderr)
             return 2
+        if config.init_from:
+            try:  # before the data loads: a missing or broken checkpoint should not cost the cache build
+                read_config(config.init_from)
+            except CheckpointError as e:
+                print(f"rvt-ros train: --init-from: {e}", file=sys.stderr)
+                return 2
 
     cache_dir = Path(args.cache_dir) if args.cache_dir else out / "cache"
     if dist.enabled and not dist.main:
@@ -834,12 +867,17 @@ def main(argv: list[str] | None = None) -> int:
                  "skipped": ds.skipped}
     log(f"data: {len(train)} training samples over {len(task_counts)} tasks {task_counts}, "
         f"{data_info['heldout_samples']} held-out samples; cameras {cameras}")
+    try:
+        trainer = Trainer(config, train, heldout, out, device, dist, cameras=cameras, data_info=data_info, log=log)
+    except CheckpointError as e:
+        print(f"rvt-ros train: {e}", file=sys.stderr)
+        dist.close()
+        return 2
     if dist.main:
         import yaml
 
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
-    trainer = Trainer(config, train, heldout, out, device, dist, cameras=cameras, data_info=data_info, log=log)
     log(f"model: {config.preset} preset, {trainer.model.num_parameters() / 1e6:.2f} M parameters; batch {config.batch_size} "
         f"over {dist.world_size} process(es), lr {config.learning_rate:.3g}, {config.steps} steps, device {device}")
     if state is not None:
