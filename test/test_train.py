@@ -155,13 +155,19 @@ def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(b
     start = load_file(str(first / "checkpoint" / "model.safetensors"))
     config = T.TrainConfig(batch_size=2, steps=3, init_from=str(first / "checkpoint"))
     ds, tasks, _, _ = T.load_data([bags], config, cache)
-    model = T.Trainer(config, T.SampleSet(ds, tasks)).model.state_dict()
+    trainer = T.Trainer(config, T.SampleSet(ds, tasks))
+    assert not all(torch.equal(trainer.model.state_dict()[k], start[k]) for k in start)  # the seed alone does not give them
+    trainer.warm_start(config.init_from)
+    model = trainer.model.state_dict()
     assert set(model) == set(start) and all(torch.equal(model[k], start[k]) for k in start)
-    fresh = T.Trainer(T.TrainConfig(batch_size=2, steps=3), T.SampleSet(ds, tasks)).model.state_dict()
-    assert not all(torch.equal(fresh[k], start[k]) for k in start)  # the seed alone would not give those weights
 
-    _run(bags, cache, tuned, "--steps", 1, "--init-from", first / "checkpoint", "--eval-every", 100)
+    _run(bags, cache, tuned, "--steps", 2, "--stop-at", 1, "--init-from", first / "checkpoint", "--eval-every", 100)
     assert json.loads((tuned / "checkpoint" / "config.json").read_text())["training"]["config"]["init_from"] == str(first / "checkpoint")
+    # a resumed fine-tune continues its own weights and no longer needs the checkpoint it started from
+    (first / "checkpoint").rename(first / "moved")
+    assert T.main(["--data", str(bags), "--out", str(tuned), "--cache-dir", str(cache), "--resume", "--threads", "1"]) == 0
+    assert T.read_state(tuned / "state")["step"] == 2
+    (first / "moved").rename(first / "checkpoint")
     # another model, a missing folder: refused before anything is written
     wider = tmp_path / "wider.yaml"
     wider.write_text("preset: cpu\nmodel: {attention_dim: 64}\n")

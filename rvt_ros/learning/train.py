@@ -462,8 +462,6 @@ class Trainer:
 
         torch.manual_seed(config.seed)  # identical initial weights on every rank
         self.model = MVT(self.model_config).to(self.device).train()
-        if config.init_from:
-            self.model.load_state_dict(self._warm_start_weights(config.init_from))
         # different dropout streams per rank, reproducible per seed
         torch.manual_seed(config.seed * 1000 + 1 + self.dist.rank)
         self.ddp = None
@@ -478,9 +476,9 @@ class Trainer:
         self.history: list[dict] = []
         self._language: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
 
-    def _warm_start_weights(self, path) -> dict:
-        """The state dict of checkpoint `path`, after checking it is the model this run trains;
-        CheckpointError says what differs."""
+    def warm_start(self, path) -> None:
+        """Load checkpoint `path`'s weights into the model, after checking it is the model this run
+        trains (CheckpointError says what differs). The optimizer and schedule are untouched."""
         from rvt_ros.policy.checkpoint import load_checkpoint
 
         ckpt = load_checkpoint(path)
@@ -494,8 +492,8 @@ class Trainer:
             diffs.append(f"proprio: checkpoint {ckpt.proprio.to_config()}, this run {self.proprio.to_config()}")
         if diffs:
             raise CheckpointError(f"cannot start from {path}: it is not the model this config trains: " + "; ".join(diffs))
+        self.model.load_state_dict(ckpt.model.state_dict())
         self.log(f"weights from {path} (step {ckpt.metadata.get('step', '?')} of its run)")
-        return ckpt.model.state_dict()
 
     # ---------------------------------------------------------------- batches
     def language(self, commands) -> tuple[torch.Tensor, torch.Tensor]:
@@ -869,6 +867,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{data_info['heldout_samples']} held-out samples; cameras {cameras}")
     try:
         trainer = Trainer(config, train, heldout, out, device, dist, cameras=cameras, data_info=data_info, log=log)
+        if state is None and config.init_from:  # a resumed run has its own weights
+            trainer.warm_start(config.init_from)
     except CheckpointError as e:
         print(f"rvt-ros train: {e}", file=sys.stderr)
         dist.close()
