@@ -80,16 +80,11 @@ class EvalConfig:
     ros_timeout_s: float = 900.0
     workers: int = 1  # in-process episodes over this many processes, each with its own simulator
 
-    def variations_of(self, task: str) -> list[int]:
-        from rvt_ros.sim import tasks
-
-        n = tasks.get_task(task).num_variations()
-        return list(range(n)) if not self.variations else [int(v) for v in self.variations]
-
     def variation_for(self, task: str, seed: int) -> int:
         """The variation a seed's scene is evaluated with (the module docstring's rule)."""
-        vs = self.variations_of(task)
-        return vs[seed % len(vs)]
+        from rvt_ros.sim.tasks import variation_for_seed
+
+        return variation_for_seed(task, seed, self.variations)
 
     def scenes(self) -> list[tuple[str, int, int, int]]:
         """[(task, variation, seed, repeat)] in evaluation order."""
@@ -530,7 +525,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
 
     for t in config.tasks:
         registry.get_task(t)
-        for v in config.variations_of(t):
+        for v in config.variations or ():
             registry.get_task(t).check_variation(v)
     if config.command and len(config.tasks) != 1:
         raise ValueError("--command is a goal for one task: give exactly one --tasks (and its --variations)")

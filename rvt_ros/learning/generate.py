@@ -303,15 +303,10 @@ class GenerateConfig:
     def attempts_limit(self) -> int:
         return int(self.max_attempts) if self.max_attempts is not None else 2 * int(self.episodes) + 10
 
-    def variations_of(self, task: str) -> list[int]:
-        from rvt_ros.sim import tasks
-
-        n = tasks.get_task(task).num_variations()
-        return list(range(n)) if not self.variations else [int(v) for v in self.variations]
-
     def variation_for(self, task: str, seed: int) -> int:
-        vs = self.variations_of(task)
-        return vs[seed % len(vs)]
+        from rvt_ros.sim.tasks import variation_for_seed
+
+        return variation_for_seed(task, seed, self.variations)
 
     def env_config(self):
         from rvt_ros.learning.sim_env import SimEnvConfig
@@ -456,7 +451,7 @@ def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
 
     for t in config.tasks:
         task_registry.get_task(t)
-        for v in config.variations_of(t):
+        for v in config.variations or ():
             task_registry.get_task(t).check_variation(v)
     if config.seed_start < 0 or (config.seed_stop is not None and config.seed_stop <= config.seed_start):
         raise ValueError(f"bad seed range {config.seed_start}:{config.seed_stop}")

@@ -38,6 +38,13 @@ def get_task(name: str) -> Task:
         raise ValueError(f"unknown task {name!r}; known: {', '.join(_REGISTRY)}") from None
 
 
+def variation_for_seed(task: str, seed: int, variations=None) -> int:
+    """The variation of seed `seed`'s scene when a run cycles through `variations` (None: all of the
+    task's): variations[seed % len(variations)]. Generation and evaluation share this rule."""
+    vs = [int(v) for v in variations] if variations else list(range(get_task(task).num_variations()))
+    return vs[int(seed) % len(vs)]
+
+
 def scene_rng(seed: int, variation: int) -> np.random.Generator:
     """The only randomness a scene may use: a function of (seed, variation)."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(variation)]))
@@ -79,6 +86,6 @@ for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTr
     register(_cls)
 
 __all__ = [
-    "Body", "Keyframe", "ObjectState", "Task", "TaskScene", "register", "task_names", "get_task", "scene_rng",
+    "Body", "Keyframe", "ObjectState", "Task", "TaskScene", "register", "task_names", "get_task", "variation_for_seed", "scene_rng",
     "build_task", "read_state",
 ]
