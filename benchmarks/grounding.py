@@ -10,7 +10,9 @@ tasks whose variations name one of several identical parts:
   way it turned, against the variation's tap and direction.
 With --grasps it also rebuilds each drawer scene (the simulator, no rendering) and reports where
 the episode first closed the gripper: on the handle of which drawer (within GRASP_NEAR_M of it),
-or nowhere near one.
+or nowhere near one; and each slide_block_to_target scene, and which target the first keyframe
+set up a push towards: the colour of the target whose run-up point (where the expert's first
+keyframe goes, behind the block) lies nearest it, within RUN_UP_NEAR_M, or neither.
 Prints, per task, what was asked against what happened (confusion tables, successes in brackets),
 and writes the same numbers as JSON.
 """
@@ -23,9 +25,10 @@ from collections import defaultdict
 import numpy as np
 
 from rvt_ros.report import write_result
-from rvt_ros.sim.tasks import cabinet, open_drawer, turn_tap
+from rvt_ros.sim.tasks import cabinet, open_drawer, slide_block_to_target, turn_tap
 
 GRASP_NEAR_M = 0.03  # a first grasp this close to a handle counts as on it (handles are 13 cm apart)
+RUN_UP_NEAR_M = 0.05  # a first keyframe this close (in x, y) to a target's run-up point aims at that target
 
 
 def drawer_moved(variation: int, joints: dict) -> tuple[str, str]:
@@ -50,21 +53,24 @@ PARTS = {"open_drawer": cabinet.DRAWERS, "put_item_in_drawer": cabinet.DRAWERS,
          "turn_tap": tuple(f"{s} {d}" for s in turn_tap.SIDES for d in turn_tap.DIRECTIONS)}
 
 
-class HandleFinder:
-    """The three drawer handles of an episode's scene (rebuilt in a simulator without cameras)."""
+class Scenes:
+    """An episode's scene at its start, rebuilt in a simulator without cameras -> (TaskScene, ObjectState)."""
 
     def __init__(self):
         self.env = None
 
-    def __call__(self, task: str, variation: int, seed: int) -> np.ndarray:  # (3, 3) m, panda_link0
+    def __call__(self, task: str, variation: int, seed: int):
         from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig
 
         if self.env is None:
             self.env = SimEnv(task, variation, seed, SimEnvConfig(cameras=("front",), width=8, height=8))
         else:
             self.env.reset(task, variation, seed)
-        state = self.env.scene.object_state()
-        return np.array([cabinet.handle_position(state, k) for k in range(len(cabinet.DRAWERS))])
+        return self.env.scene.task, self.env.scene.object_state()
+
+
+def drawer_handles(state) -> np.ndarray:  # (3, 3) m, panda_link0
+    return np.array([cabinet.handle_position(state, k) for k in range(len(cabinet.DRAWERS))])
 
 
 def drawer_grasped(episode: dict, handles: np.ndarray) -> tuple[str, str]:
@@ -77,6 +83,25 @@ def drawer_grasped(episode: dict, handles: np.ndarray) -> tuple[str, str]:
     distance_m = np.linalg.norm(handles - np.asarray(closing[0]["position"]), axis=1)
     k = int(np.argmin(distance_m))
     return asked, (cabinet.DRAWERS[k] if distance_m[k] <= GRASP_NEAR_M else "no handle")
+
+
+def run_up_xy(state, target: str) -> np.ndarray:
+    """(2,) m: where the expert's first keyframe would go to push the block onto `target`."""
+    block = np.asarray(state.poses["block"][0][:2])
+    goal = np.asarray(state.poses[target][0][:2])
+    d = (goal - block) / np.linalg.norm(goal - block)
+    t = slide_block_to_target
+    return block - (t.BLOCK_M / 2 + t.FINGER_HALF_M + t.RUN_UP_M) * d
+
+
+def push_aimed(episode: dict, state, scene_colors: dict) -> tuple[str, str]:
+    """-> (the target colour asked for, the colour of the target whose run-up the first keyframe is
+    nearest, within RUN_UP_NEAR_M, or "neither")."""
+    asked = slide_block_to_target.TARGET_COLORS[int(episode["variation"])]
+    first = np.asarray(episode["keyframes"][0]["position"][:2])
+    distance_m = {name: float(np.linalg.norm(first - run_up_xy(state, name))) for name in scene_colors}
+    nearest = min(distance_m, key=distance_m.get)
+    return asked, (scene_colors[nearest] if distance_m[nearest] <= RUN_UP_NEAR_M else "neither")
 
 
 def confusion(title: str, rows, columns, counts: dict) -> dict:
@@ -100,15 +125,22 @@ def tally() -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("eval_json", help="an eval.json written by rvt-ros eval")
-    ap.add_argument("--grasps", action="store_true", help="also where each drawer episode first grasped (rebuilds the scenes)")
+    ap.add_argument("--grasps", action="store_true", help="also where each drawer episode first grasped and where each slide episode first aimed (rebuilds the scenes)")
     ap.add_argument("--out", default=None, help="JSON file")
     args = ap.parse_args(argv)
 
     episodes = json.load(open(args.eval_json))["episodes"]
     moved: dict = defaultdict(tally)  # task -> asked -> moved -> [episodes, successes]
     grasped: dict = defaultdict(tally)
-    handles = HandleFinder()
+    aimed: dict = defaultdict(tally)
+    scenes = Scenes()
     for e in episodes:
+        if args.grasps and e["task"] == "slide_block_to_target" and e["keyframes"]:
+            scene, state = scenes(e["task"], int(e["variation"]), int(e["seed"]))
+            colors = {b.name: b.attrs["color"] for b in scene.bodies if b.kind == "target"}
+            asked, where = push_aimed(e, state, colors)
+            aimed[e["task"]][asked][where][0] += 1
+            aimed[e["task"]][asked][where][1] += bool(e["success"])
         classify = CLASSIFIERS.get(e["task"])
         if classify is None or e.get("object_joints") is None:
             continue
@@ -116,17 +148,21 @@ def main(argv=None) -> dict:
         moved[e["task"]][asked][what][0] += 1
         moved[e["task"]][asked][what][1] += bool(e["success"])
         if args.grasps and e["task"] in ("open_drawer", "put_item_in_drawer"):
-            asked, where = drawer_grasped(e, handles(e["task"], int(e["variation"]), int(e["seed"])))
+            asked, where = drawer_grasped(e, drawer_handles(scenes(e["task"], int(e["variation"]), int(e["seed"]))[1]))
             grasped[e["task"]][asked][where][0] += 1
             grasped[e["task"]][asked][where][1] += bool(e["success"])
     if not moved:
         raise SystemExit(f"{args.eval_json}: no episode of {sorted(CLASSIFIERS)} with object_joints")
-    result = {"eval_json": args.eval_json, "moved": {}, "first_grasp": {}}
+    result = {"eval_json": args.eval_json, "moved": {}, "first_grasp": {}, "first_push": None}
     for task in sorted(moved):
         result["moved"][task] = confusion(f"{task}, what moved", PARTS[task], list(PARTS[task]) + ["none"], moved[task])
     for task in sorted(grasped):
         result["first_grasp"][task] = confusion(f"{task}, the handle of the first grasp", PARTS[task],
                                                 list(PARTS[task]) + ["no handle", "no grasp"], grasped[task])
+    for task in sorted(aimed):
+        colors = slide_block_to_target.TARGET_COLORS
+        result["first_push"] = confusion(f"{task}, the target the first keyframe set up a push towards", colors,
+                                         list(colors) + ["neither"], aimed[task])
     write_result(args.out, result)
     return result
 

@@ -167,6 +167,7 @@ def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success
     result = grounding.main([str(eval_json), "--out", str(tmp_path / "g.json")])
     episodes = json.loads(eval_json.read_text())["episodes"]
     assert set(result["moved"]) == {"open_drawer", "put_item_in_drawer", "turn_tap"} and result["first_grasp"] == {}
+    assert result["first_push"] is None  # without --grasps no scene is rebuilt
     for task, row in result["moved"].items():
         mine = [e for e in episodes if e["task"] == task]
         cells = [(asked, moved, c) for asked, r in row["table"].items() for moved, c in r.items()]
@@ -182,13 +183,41 @@ def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchm
     """--grasps rebuilds each drawer scene: a successful episode's first grasp is on the asked handle."""
     grounding = benchmark_script("grounding")
     eval_json = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
-    result = grounding.main([str(eval_json), "--grasps"])["first_grasp"]
+    result_all = grounding.main([str(eval_json), "--grasps"])
+    result = result_all["first_grasp"]
     episodes = json.loads(eval_json.read_text())["episodes"]
     for task in ("open_drawer", "put_item_in_drawer"):
         table = result[task]["table"]
         assert sum(c["episodes"] for r in table.values() for c in r.values()) == sum(e["task"] == task for e in episodes)
         on_asked = sum(table[d].get(d, {"successes": 0})["successes"] for d in table)
         assert on_asked >= 0.8 * sum(e["success"] for e in episodes if e["task"] == task)
+    slide = result_all["first_push"]["table"]
+    assert sum(c["episodes"] for r in slide.values() for c in r.values()) == sum(e["task"] == "slide_block_to_target" for e in episodes)
+
+
+@pytest.mark.timeout(300)
+def test_grounding_names_the_target_a_first_slide_keyframe_sets_up_a_push_towards(benchmark_script):
+    """The expert's own first keyframe aims at the asked target; one at the other target's run-up
+    point at that target; one over the block at neither (it is a run-up for no target)."""
+    import numpy as np
+
+    from rvt_ros.sim.tasks import get_task
+
+    grounding = benchmark_script("grounding")
+    for seed in (5, 6):
+        variation = seed % 4
+        scene, state = grounding.Scenes()("slide_block_to_target", variation, seed)
+        colors = {b.name: b.attrs["color"] for b in scene.bodies if b.kind == "target"}
+        asked, other = colors["target"], colors["distractor_target"]
+        expert_first = get_task("slide_block_to_target").expert(scene, state)[0].position
+
+        def aimed(xy):
+            episode = {"variation": variation, "keyframes": [{"position": [*xy, 0.12]}]}
+            return grounding.push_aimed(episode, state, colors)
+
+        assert aimed(expert_first[:2]) == (asked, asked)
+        assert aimed(grounding.run_up_xy(state, "distractor_target")) == (asked, other)
+        assert aimed(state.poses["block"][0][:2]) == (asked, "neither")
 
 
 @pytest.mark.timeout(300)
