@@ -12,8 +12,12 @@ def machine() -> dict:
 
     import torch
 
+    from rvt_ros.policy.precision import native_bf16
+
     return {
         "cpu": platform.processor() or platform.machine(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),  # AVX2, AVX512, ...: what torch's kernels use
+        "native_bf16": native_bf16("cpu"),
         "cores": os.cpu_count(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),

@@ -15,6 +15,7 @@ from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning import train as T
 from rvt_ros.learning.metrics import sample_errors, summarize
 from rvt_ros.policy.mvt import MVTOutput
+from rvt_ros.policy.precision import resolve_precision
 from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_to_bins
 
 from test_dataset import record_expert_bag
@@ -85,6 +86,7 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     config = json.loads((out / "checkpoint" / "config.json").read_text())
     meta = config["training"]
     assert meta["step"] == 4 and meta["samples_seen"] == 16 and meta["batch_size"] == 4
+    assert meta["config"]["precision"] == "auto" and meta["precision"] == resolve_precision("auto", "cpu")
     assert meta["data"]["tasks"] == {"stack_blocks": 4} and len(meta["data"]["heldout_bags"]) == 1
     # the trained episode's (task, seed), for evaluation to keep its seeds disjoint; not the held-out one
     (episode,) = meta["data"]["episodes"]
@@ -178,6 +180,20 @@ def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(b
     assert T.main([*argv, "--init-from", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert not other.exists()
+
+
+def test_precision_auto_is_bf16_only_where_the_device_runs_it_natively():
+    from rvt_ros.policy.precision import native_bf16
+
+    assert T.TrainConfig().precision == "auto" and T.TrainConfig.preset_config("cpu").precision == "auto"
+    assert resolve_precision("auto", "cpu") == ("bf16" if native_bf16("cpu") else "fp32")
+    if torch.backends.cpu.get_cpu_capability() in ("DEFAULT", "AVX2"):  # no AVX-512 at all: no AVX-512 BF16, no AMX
+        assert not native_bf16("cpu") and resolve_precision("auto", "cpu") == "fp32"
+    assert [resolve_precision(p, "cpu") for p in ("fp32", "bf16")] == ["fp32", "bf16"]  # asked for: kept
+    with pytest.raises(ValueError, match="precision"):
+        resolve_precision("fp16", "cpu")
+    with pytest.raises(ValueError, match="precision"):
+        T.TrainConfig(precision="fp16")
 
 
 def test_resume_without_state_is_an_error(tmp_path, bags):

@@ -66,7 +66,7 @@ def run(config, samples, tasks, steps: int, device: str = "cpu") -> dict:
     B = config.batch_size
     points = float(np.mean([len(samples[int(i)].points) for i in range(min(len(samples), 16))]))
     return {
-        "preset": config.preset, "precision": config.precision, "batch": B, "device": str(trainer.device),
+        "preset": config.preset, "precision": trainer.precision, "batch": B, "device": str(trainer.device),
         "threads": torch.get_num_threads(), "points_per_cloud": round(points), "params_M": round(trainer.model.num_parameters() / 1e6, 3),
         "samples_per_s": B * steps / sum(total_t), "best_step_samples_per_s": B / min(total_t),
         "data_ms_per_sample": 1000 * sum(data_t) / (B * steps), "model_ms_per_sample": 1000 * sum(model_t) / (B * steps),
@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from rvt_ros.learning.train import TrainConfig, load_data
+    from rvt_ros.policy.precision import native_bf16, resolve_precision
 
     torch.set_num_threads(args.threads)
     config = TrainConfig.load(args.config)
@@ -108,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         c = dataclasses.replace(config, precision=precision)
         rows.append(run(c, samples, tasks, args.steps, args.device))
     print_table(f"rvt-ros train step throughput ({source}; augmentation + rendering + LAMB step included)", rows)
+    print(f"CPU: {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16('cpu')} (precision auto: "
+          f"{resolve_precision('auto', args.device)})")
     path = write_json(Path(args.out) / "train.json", "train", rows, data=source, target_samples_per_s=15,
                       caveat="shared machine: timings are noisy; best_step is the least disturbed step")
     print(f"wrote {path}")

@@ -52,6 +52,7 @@ from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
 from rvt_ros.policy.checkpoint import CheckpointError, read_config
 from rvt_ros.policy.mvt import MVT, MVTConfig
+from rvt_ros.policy.precision import PRECISIONS, native_bf16, resolve_precision
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
 
 STATE_FORMAT = "rvt_ros.train_state"
@@ -77,7 +78,7 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     lamb_clamp_value: float | None = 10.0
     grad_clip_norm: float | None = None
-    precision: str = "bf16"  # "fp32" or "bf16" (autocast)
+    precision: str = "auto"  # "fp32", "bf16" (autocast) or "auto": bf16 where the device runs it natively
     loss_weights: dict = field(default_factory=dict)  # LossWeights fields; unnamed ones take its defaults
     heatmap_sigma_px: float = 1.5
     augmentation: dict = field(default_factory=dict)  # AugmentationConfig fields; unnamed ones take its defaults
@@ -103,8 +104,8 @@ class TrainConfig:
     def __post_init__(self):
         self.betas = tuple(float(b) for b in self.betas)
         self.workspace_center = tuple(float(c) for c in self.workspace_center)
-        if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision must be fp32 or bf16, got {self.precision!r}")
+        if self.precision not in ("auto", *PRECISIONS):
+            raise ValueError(f"precision must be auto, fp32 or bf16, got {self.precision!r}")
         for name in ("batch_size", "steps", "log_every", "eval_every", "checkpoint_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -442,6 +443,10 @@ class Trainer:
         self.device = torch.device(device)
         self.dist = dist or Distributed()
         self.log = log if self.dist.main else (lambda *a, **k: None)
+        self.precision = resolve_precision(config.precision, self.device)  # "fp32" or "bf16"
+        if self.precision == "bf16" and not native_bf16(self.device):
+            self.log(f"precision bf16 on {self.device}, which has no native bf16: expect it to be slower than fp32 "
+                     "(precision auto picks fp32 here)")
         self.cameras = list(cameras or [])
         self.data_info = dict(data_info or {})
         if config.batch_size % self.dist.world_size:
@@ -550,7 +555,7 @@ class Trainer:
         lr = self.schedule.apply(self.optimizer, self.step)
         model = self.ddp or self.model
         self.model.train()
-        out = model(batch.views, batch.proprio, batch.lang, batch.lang_mask, precision=self.config.precision)
+        out = model(batch.views, batch.proprio, batch.lang, batch.lang_mask, precision=self.precision)
         losses = rvt_losses(out, batch.targets, self.loss_weights)
         self.optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
@@ -581,7 +586,7 @@ class Trainer:
         chosen = np.linspace(0, len(data) - 1, n).round().astype(np.int64)  # spread over episodes, fixed
         per = max(1, self.config.batch_size // self.dist.world_size)
         batches = (self.make_batch(data, chosen[i : i + per], augmentation=False) for i in range(0, n, per))
-        return evaluate(self.model, batches, self.renderer, self.config.precision)
+        return evaluate(self.model, batches, self.renderer, self.precision)
 
     # ---------------------------------------------------------------- files
     def checkpoint_config(self, training: dict) -> dict:
@@ -596,7 +601,7 @@ class Trainer:
         return {
             "step": self.step, "steps": self.config.steps, "samples_seen": self.step * self.config.batch_size,
             "batch_size": self.config.batch_size, "lr": self.config.learning_rate, "seed": self.config.seed,
-            "world_size": self.dist.world_size, "losses": {k: last[k] for k in ("total", "translation", "rotation", "gripper", "collision") if k in last},
+            "world_size": self.dist.world_size, "precision": self.precision, "losses": {k: last[k] for k in ("total", "translation", "rotation", "gripper", "collision") if k in last},
             "metrics": evals, "config": self.config.to_dict(), "data": self.data_info,
             "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }
@@ -753,7 +758,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float)
     p.add_argument("--warmup-steps", type=int)
     p.add_argument("--seed", type=int)
-    p.add_argument("--precision", choices=("fp32", "bf16"))
+    p.add_argument("--precision", choices=("auto", *PRECISIONS), help="auto (default): bf16 where the device runs it natively")
     p.add_argument("--cameras", help="comma-separated camera names (default: every camera in the bags)")
     p.add_argument("--log-every", type=int)
     p.add_argument("--eval-every", type=int)
@@ -879,7 +884,7 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     log(f"model: {config.preset} preset, {trainer.model.num_parameters() / 1e6:.2f} M parameters; batch {config.batch_size} "
-        f"over {dist.world_size} process(es), lr {config.learning_rate:.3g}, {config.steps} steps, device {device}")
+        f"over {dist.world_size} process(es), lr {config.learning_rate:.3g}, {config.steps} steps, device {device}, {trainer.precision}")
     if state is not None:
         trainer.restore(state)
         _truncate_log(out / "log.jsonl", trainer.step)
