@@ -199,8 +199,6 @@ def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchm
 def test_grounding_names_the_target_a_first_slide_keyframe_sets_up_a_push_towards(benchmark_script):
     """The expert's own first keyframe aims at the asked target; one at the other target's run-up
     point at that target; one over the block at neither (it is a run-up for no target)."""
-    import numpy as np
-
     from rvt_ros.sim.tasks import get_task
 
     grounding = benchmark_script("grounding")
