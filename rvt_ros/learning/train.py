@@ -50,7 +50,7 @@ from rvt_ros.learning.lamb import Lamb
 from rvt_ros.learning.schedule import WarmupCosine, scaled_lr
 from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
-from rvt_ros.policy.checkpoint import CheckpointError, read_config
+from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, read_config
 from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.precision import PRECISIONS, native_bf16, resolve_precision
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
@@ -484,8 +484,6 @@ class Trainer:
     def warm_start(self, path) -> None:
         """Load checkpoint `path`'s weights into the model, after checking it is the model this run
         trains (CheckpointError says what differs). The optimizer and schedule are untouched."""
-        from rvt_ros.policy.checkpoint import load_checkpoint
-
         ckpt = load_checkpoint(path)
         ours = self.model_config.to_dict()
         theirs = ckpt.model_config.to_dict()
