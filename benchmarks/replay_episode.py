@@ -5,8 +5,9 @@
 
 The scene is the one `rvt-ros eval` runs for that seed (its variation by EvalConfig.variation_for,
 unless --variation is given) and the episode runs as one of its workers does (one torch thread, the
-shared EpisodeRunner), so a replay of a seed reproduces that seed's eval.json keyframes; with
---eval-json the script checks that and says where they first differ.
+shared EpisodeRunner), so a replay of a seed reproduces that seed's eval.json keyframes when both
+ran on the same kind of CPU (on another, other kernels can move a heatmap's peak by a pixel, about
+6 mm at 110 px); with --eval-json the script checks that and says where they first differ.
 
 Per keyframe: the action (position m, yaw deg, gripper, collisions), the executor's final state and
 reason, the planned joint change (max |q_goal - q_start| over the joints, rad, from the first arm

@@ -219,16 +219,22 @@ def test_grounding_names_the_target_a_first_slide_keyframe_sets_up_a_push_toward
 
 
 @pytest.mark.timeout(300)
-def test_replay_episode_reproduces_a_shipped_evaluation_episode(tmp_path, benchmark_script):
-    """benchmarks/replay_episode.py replays an eval.json episode keyframe for keyframe, with each
-    keyframe's executor outcome, joint motion and prop joints."""
+def test_replay_episode_reproduces_an_evaluation_episode(tmp_path, benchmark_script):
+    """benchmarks/replay_episode.py replays an eval.json episode of the shipped model keyframe for
+    keyframe, with each keyframe's executor outcome, joint motion and prop joints. The evaluation
+    runs here: on another CPU, other kernels can move a heatmap's peak by a pixel (about 6 mm)."""
     replay = benchmark_script("replay_episode")
     ckpt = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu"
+    assert E.main(["--checkpoint", str(ckpt), "--tasks", "open_drawer", "--episodes", "1", "--seeds", "100000",
+                   "--threads", "1", "--baselines", "none", "--no-progress", "--out", str(tmp_path / "e")]) == 0
+    eval_json = tmp_path / "e" / "eval.json"
     out = replay.main(["--checkpoint", str(ckpt), "--task", "open_drawer", "--seed", "100000",
-                       "--eval-json", str(ckpt / "eval" / "eval.json"), "--out", str(tmp_path / "r.json")])
-    recorded = next(e for e in json.loads((ckpt / "eval" / "eval.json").read_text())["episodes"]
-                    if (e["task"], e["seed"]) == ("open_drawer", 100000))
-    assert out["differs_from_eval"] is None and out["outcome"] == recorded["outcome"] == "succeeded"
+                       "--eval-json", str(eval_json), "--out", str(tmp_path / "r.json")])
+    (recorded,) = json.loads(eval_json.read_text())["episodes"]
+    assert out["differs_from_eval"] is None and out["outcome"] == recorded["outcome"]
+    shipped = next(e for e in json.loads((ckpt / "eval" / "eval.json").read_text())["episodes"]
+                   if (e["task"], e["seed"]) == ("open_drawer", 100000))
+    assert out["outcome"] == shipped["outcome"] == "succeeded" and len(out["keyframes"]) == shipped["steps"]
     rows = out["keyframes"]
     assert [r["step"] for r in rows] == list(range(recorded["steps"]))
     assert all(r["state"] == "succeeded" and r["moved_rad"] == pytest.approx(r["planned_rad"], abs=0.05) for r in rows)
