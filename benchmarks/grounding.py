@@ -132,15 +132,15 @@ def main(argv=None) -> dict:
     episodes = json.load(open(args.eval_json))["episodes"]
     moved: dict = defaultdict(tally)  # task -> asked -> moved -> [episodes, successes]
     grasped: dict = defaultdict(tally)
-    aimed: dict = defaultdict(tally)
+    aimed = tally()  # slide_block_to_target: asked colour -> aimed colour -> [episodes, successes]
     scenes = Scenes()
     for e in episodes:
         if args.grasps and e["task"] == "slide_block_to_target" and e["keyframes"]:
             scene, state = scenes(e["task"], int(e["variation"]), int(e["seed"]))
             colors = {b.name: b.attrs["color"] for b in scene.bodies if b.kind == "target"}
             asked, where = push_aimed(e, state, colors)
-            aimed[e["task"]][asked][where][0] += 1
-            aimed[e["task"]][asked][where][1] += bool(e["success"])
+            aimed[asked][where][0] += 1
+            aimed[asked][where][1] += bool(e["success"])
         classify = CLASSIFIERS.get(e["task"])
         if classify is None or e.get("object_joints") is None:
             continue
@@ -159,10 +159,10 @@ def main(argv=None) -> dict:
     for task in sorted(grasped):
         result["first_grasp"][task] = confusion(f"{task}, the handle of the first grasp", PARTS[task],
                                                 list(PARTS[task]) + ["no handle", "no grasp"], grasped[task])
-    for task in sorted(aimed):
+    if aimed:
         colors = slide_block_to_target.TARGET_COLORS
-        result["first_push"] = confusion(f"{task}, the target the first keyframe set up a push towards", colors,
-                                         list(colors) + ["neither"], aimed[task])
+        result["first_push"] = confusion("slide_block_to_target, the target the first keyframe set up a push towards",
+                                         colors, list(colors) + ["neither"], aimed)
     write_result(args.out, result)
     return result
 
