@@ -7,7 +7,7 @@
 # than it gives. Its step 7000: 15 % (30 of 200), the low-cube run's step 7000: 14.5 % (29); after
 # the second sitting (--resume --steps 16000, stopped after 14000) 27 % (54) against 24.5 % (49),
 # within the spread; at step 28000 (the low-cube run's third and fourth sittings) 32 % (64) against
-# 35 % (70), drawers still unread. No gain: the default keeps the yaw (README, "Drawer words: the yaw
+# 35 % (70), drawers still unread. No gain: the default keeps the yaw (docs/experiments.md, "Drawer words: the yaw
 # augmentation, tested").
 #   rvt-ros train --data /tmp/rvt_data/bags --config configs/train_cpu_no_yaw.yaml --out /tmp/rvt_data/no_yaw \
 #       --cache-dir /tmp/rvt_data/cache
@@ -19,6 +19,6 @@ eval_every: 1000
 checkpoint_every: 1000
 seed: 0
 workspace_center: [0.55, 0.0, 0.185]
-# follow_held_yaw false: every label yaw-canonicalized, the rule this recipe's runs used (README,
-# "Held turns keep their direction").
+# follow_held_yaw false: every label yaw-canonicalized, the rule this recipe's runs used
+# (docs/experiments.md, "Held turns keep their direction").
 augmentation: {yaw_deg: 0.0, follow_held_yaw: false}

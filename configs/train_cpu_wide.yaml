@@ -21,6 +21,6 @@ eval_every: 1000
 checkpoint_every: 1000
 seed: 0
 workspace_center: [0.55, 0.0, 0.185]
-# follow_held_yaw false: every label yaw-canonicalized, the rule this recipe's runs used (README,
-# "Held turns keep their direction").
+# follow_held_yaw false: every label yaw-canonicalized, the rule this recipe's runs used
+# (docs/experiments.md, "Held turns keep their direction").
 augmentation: {follow_held_yaw: false}
