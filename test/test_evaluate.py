@@ -240,3 +240,20 @@ def test_replay_episode_reproduces_an_evaluation_episode(tmp_path, benchmark_scr
     assert all(r["state"] == "succeeded" and r["moved_rad"] == pytest.approx(r["planned_rad"], abs=0.05) for r in rows)
     assert rows[-1]["props"] == pytest.approx(recorded["object_joints"], abs=1e-3)
     assert json.loads((tmp_path / "r.json").read_text())["keyframes"] == json.loads(json.dumps(rows))
+
+
+@pytest.mark.timeout(300)
+def test_expert_first_plays_the_experts_keyframes_then_the_policys(benchmark_script, one_torch_thread):
+    """benchmarks/expert_first.py: with K = all 4 of the slide expert's keyframes the episode is the
+    expert's and succeeds at its push (3 keyframes, before the retreat); with K = 1 it starts with
+    the same keyframe and the policy goes on."""
+    expert_first = benchmark_script("expert_first")
+    ckpt = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu"
+    out = expert_first.main(["--checkpoint", str(ckpt), "--task", "slide_block_to_target", "--episodes", "1",
+                             "--seeds", "100000", "--expert-keyframes", "4", "1"])
+    whole, first = out["episodes"]
+    assert (whole["expert_keyframes"], first["expert_keyframes"]) == (4, 1)
+    assert whole["success"] and whole["steps"] == 3 and out["success"]["4"] == 1.0
+    assert all(k["confidence"] is None for k in whole["keyframes"])  # the expert has no confidence
+    assert first["keyframes"][0] == whole["keyframes"][0]
+    assert first["steps"] >= 2 and first["keyframes"][1]["confidence"] is not None  # the policy's keyframe

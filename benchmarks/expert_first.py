@@ -1,0 +1,108 @@
+"""How much of a task's failure lies in its first decisions: the scripted expert plays the first K
+keyframes, then the policy takes over for the rest of the episode.
+
+    python benchmarks/expert_first.py --checkpoint checkpoints/rvt_suite_cpu --task slide_block_to_target \
+        --episodes 25 --seeds 100000 --expert-keyframes 1 --out /tmp/expert_first_slide_k1.json
+
+The scenes are those `rvt-ros eval` runs for these seeds (variation by EvalConfig.variation_for),
+the step cap is the evaluation's (25 keyframes, the expert's included), and each episode runs as
+an eval worker's does (one torch thread, the shared EpisodeRunner). K = 0 is the plain policy.
+Why: an evaluation says a task fails; this says whether a correct start would have saved it, e.g.
+slide_block_to_target, whose first keyframe alone picks the target (README, "What limits it").
+Prints the success per K and writes the episodes (who decided each keyframe, how it ended) as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from rvt_ros.learning import evaluate as ev
+from rvt_ros.learning.episode import AgentDecider, EpisodeRunner, ExpertDecider
+
+
+class ExpertFirst:
+    """A Decider: ExpertDecider for steps < expert_keyframes, then the policy's AgentDecider."""
+
+    source = "expert_first"
+
+    def __init__(self, agent, expert_keyframes: int):
+        self.policy, self.expert, self.expert_keyframes = AgentDecider(agent), ExpertDecider(), int(expert_keyframes)
+
+    @property
+    def max_steps(self) -> int:
+        return self.policy.max_steps
+
+    @property
+    def proprio(self):  # the checkpoint's step encoding, also during the expert's steps
+        return self.policy.proprio
+
+    def reset(self, command: str) -> None:
+        self.expert.reset(command)
+        self.policy.reset(command)
+
+    def decide(self, obs, command, proprio, step):
+        decider = self.expert if step < self.expert_keyframes else self.policy
+        return decider.decide(obs, command, proprio, step)
+
+
+def run_episode(env, agent, config: ev.EvalConfig, task: str, variation: int, seed: int, expert_keyframes: int) -> dict:
+    env.reset(task, variation, seed)
+    command = ev.episode_command(config, env, 0)
+    cap = ev.step_cap(config, agent.checkpoint.config)
+    holder = {}
+    runner = EpisodeRunner(env, ExpertFirst(agent, expert_keyframes), max_steps=int(agent.max_steps),
+                           should_stop=lambda: holder["r"].loop is not None and holder["r"].loop.step >= cap)
+    holder["r"] = runner
+    result = runner.run(command)
+    reason = result.reason
+    if result.outcome == "stopped" and len(result.steps) >= cap:
+        reason = f"max_steps: {cap} keyframes without success"
+    steps = [s.to_dict() for s in result.steps]
+    return {"task": task, "variation": variation, "seed": seed, "command": command, "expert_keyframes": expert_keyframes,
+            "success": bool(result.success), "reason": reason, "steps": len(steps), "keyframes": ev.keyframes(steps)}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--task", required=True)
+    ap.add_argument("--episodes", type=int, default=25)
+    ap.add_argument("--seeds", type=int, default=100000, help="first seed (as rvt-ros eval's --seeds)")
+    ap.add_argument("--expert-keyframes", type=int, nargs="+", default=[0, 1], help="K values to compare")
+    ap.add_argument("--out", type=Path, default=None, help="write the episodes here (JSON)")
+    args = ap.parse_args(argv)
+
+    torch.set_num_threads(1)  # as an eval worker
+    config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], baselines="none")
+    agent, ckpt_config, _ = ev.load_agent(config)
+    seeds = range(args.seeds, args.seeds + args.episodes)
+    env = ev.make_env(config, ckpt_config, args.task, config.variation_for(args.task, seeds[0]), seeds[0])
+    episodes = []
+    try:
+        for k in args.expert_keyframes:
+            for seed in tqdm(seeds, desc=f"{args.task}, expert keyframes {k}"):
+                episodes.append(run_episode(env, agent, config, args.task, config.variation_for(args.task, seed), seed, k))
+    finally:
+        env.close()
+
+    print(f"{args.task}, seeds {seeds[0]}-{seeds[-1]}: the expert's first K keyframes, then {args.checkpoint}")
+    print("| K | success | episodes |\n|---|---|---|")
+    rates = {}
+    for k in args.expert_keyframes:
+        mine = [e for e in episodes if e["expert_keyframes"] == k]
+        rates[k] = sum(e["success"] for e in mine) / len(mine)
+        print(f"| {k} | {100 * rates[k]:.0f} % | {len(mine)} |")
+    out = {"task": args.task, "checkpoint": args.checkpoint, "seeds": [seeds[0], seeds[-1]],
+           "success": {str(k): v for k, v in rates.items()}, "episodes": episodes}
+    if args.out is not None:
+        args.out.write_text(json.dumps(out, indent=1))
+        print(f"wrote {args.out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
