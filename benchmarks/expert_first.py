@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from rvt_ros.learning import evaluate as ev
-from rvt_ros.learning.episode import AgentDecider, EpisodeRunner, ExpertDecider
+from rvt_ros.learning.episode import AgentDecider, ExpertDecider
 
 
 class ExpertFirst:
@@ -49,23 +49,6 @@ class ExpertFirst:
         return decider.decide(obs, command, proprio, step)
 
 
-def run_episode(env, agent, config: ev.EvalConfig, task: str, variation: int, seed: int, expert_keyframes: int) -> dict:
-    env.reset(task, variation, seed)
-    command = ev.episode_command(config, env, 0)
-    cap = ev.step_cap(config, agent.checkpoint.config)
-    holder = {}
-    runner = EpisodeRunner(env, ExpertFirst(agent, expert_keyframes), max_steps=int(agent.max_steps),
-                           should_stop=lambda: holder["r"].loop is not None and holder["r"].loop.step >= cap)
-    holder["r"] = runner
-    result = runner.run(command)
-    reason = result.reason
-    if result.outcome == "stopped" and len(result.steps) >= cap:
-        reason = f"max_steps: {cap} keyframes without success"
-    steps = [s.to_dict() for s in result.steps]
-    return {"task": task, "variation": variation, "seed": seed, "command": command, "expert_keyframes": expert_keyframes,
-            "success": bool(result.success), "reason": reason, "steps": len(steps), "keyframes": ev.keyframes(steps)}
-
-
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
@@ -85,7 +68,9 @@ def main(argv=None) -> dict:
     try:
         for k in args.expert_keyframes:
             for seed in tqdm(seeds, desc=f"{args.task}, expert keyframes {k}"):
-                episodes.append(run_episode(env, agent, config, args.task, config.variation_for(args.task, seed), seed, k))
+                record = ev.run_policy_episode(env, agent, config, args.task, config.variation_for(args.task, seed), seed,
+                                               0, 0, decider=ExpertFirst(agent, k))
+                episodes.append({"expert_keyframes": k, **record})
     finally:
         env.close()
 

@@ -240,8 +240,10 @@ def keyframes(steps: list[dict]) -> list[dict]:
              "confidence": s["action"].get("confidence")} for s in steps]
 
 
-def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int, seed: int, repeat: int, index: int) -> dict:
-    """One in-process episode -> its record (JSON-able)."""
+def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int, seed: int, repeat: int, index: int,
+                       decider=None) -> dict:
+    """One in-process episode -> its record (JSON-able). decider: default AgentDecider(agent); another
+    Decider (e.g. one that hands over from the expert) runs under the same step cap and encoding."""
     from rvt_ros.learning.episode import AgentDecider, EpisodeRunner
 
     wall0 = time.perf_counter()
@@ -250,7 +252,7 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     cap = step_cap(config, agent.checkpoint.config)
     holder = {}
     # max_steps stays the checkpoint's (its proprio's step encoding); a smaller cap stops the loop
-    runner = EpisodeRunner(env, AgentDecider(agent), max_steps=int(agent.max_steps),
+    runner = EpisodeRunner(env, decider or AgentDecider(agent), max_steps=int(agent.max_steps),
                            should_stop=lambda: holder["r"].loop is not None and holder["r"].loop.step >= cap)
     holder["r"] = runner
     t0 = env.time_s
