@@ -33,10 +33,6 @@ class ExpertFirst:
         self.policy, self.expert, self.expert_keyframes = AgentDecider(agent), ExpertDecider(), int(expert_keyframes)
 
     @property
-    def max_steps(self) -> int:
-        return self.policy.max_steps
-
-    @property
     def proprio(self):  # the checkpoint's step encoding, also during the expert's steps
         return self.policy.proprio
 
