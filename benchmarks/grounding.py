@@ -10,9 +10,11 @@ tasks whose variations name one of several identical parts:
   way it turned, against the variation's tap and direction.
 With --grasps it also rebuilds each drawer scene (the simulator, no rendering) and reports where
 the episode first closed the gripper: on the handle of which drawer (within GRASP_NEAR_M of it),
-or nowhere near one; and each slide_block_to_target scene, and which target the first keyframe
-set up a push towards: the colour of the target whose run-up point (where the expert's first
-keyframe goes, behind the block) lies nearest it, within RUN_UP_NEAR_M, or neither.
+or nowhere near one; and each slide_block_to_target scene: which target the first keyframe stopped
+over (within ABOVE_NEAR_M of its centre, or neither), and which target the run-up keyframe (the
+one before the first descent to push height) set up a push towards: the colour of the target
+whose run-up point (where the expert goes, behind the block) lies nearest it, within
+RUN_UP_NEAR_M, or neither.
 Prints, per task, what was asked against what happened (confusion tables, successes in brackets),
 and writes the same numbers as JSON.
 """
@@ -28,7 +30,9 @@ from rvt_ros.report import write_result
 from rvt_ros.sim.tasks import cabinet, open_drawer, slide_block_to_target, turn_tap
 
 GRASP_NEAR_M = 0.03  # a first grasp this close to a handle counts as on it (handles are 13 cm apart)
-RUN_UP_NEAR_M = 0.05  # a first keyframe this close (in x, y) to a target's run-up point aims at that target
+RUN_UP_NEAR_M = 0.05  # a run-up keyframe this close (in x, y) to a target's run-up point aims at that target
+ABOVE_NEAR_M = slide_block_to_target.TARGET_M / 2  # a first keyframe this close (x, y) to a target's centre is over it
+PUSH_LOW_M = 0.06  # a slide keyframe below this height is down at the block (pushes at 2 cm, approaches at 12)
 
 
 def drawer_moved(variation: int, joints: dict) -> tuple[str, str]:
@@ -94,14 +98,34 @@ def run_up_xy(state, target: str) -> np.ndarray:
     return block - (t.BLOCK_M / 2 + t.FINGER_HALF_M + t.RUN_UP_M) * d
 
 
+def run_up_keyframe(episode: dict) -> dict:
+    """The keyframe before the first one below PUSH_LOW_M (the first keyframe if none goes down)."""
+    keyframes = episode["keyframes"]
+    low = next((i for i, k in enumerate(keyframes) if k["position"][2] < PUSH_LOW_M), 0)
+    return keyframes[max(low - 1, 0)]
+
+
 def push_aimed(episode: dict, state, scene_colors: dict) -> tuple[str, str]:
-    """-> (the target colour asked for, the colour of the target whose run-up the first keyframe is
-    nearest, within RUN_UP_NEAR_M, or "neither")."""
+    """-> (the target colour asked for, the colour of the target whose run-up point the run-up
+    keyframe is nearest, within RUN_UP_NEAR_M, or "neither")."""
     asked = slide_block_to_target.TARGET_COLORS[int(episode["variation"])]
-    first = np.asarray(episode["keyframes"][0]["position"][:2])
-    distance_m = {name: float(np.linalg.norm(first - run_up_xy(state, name))) for name in scene_colors}
+    points = {name: run_up_xy(state, name) for name in scene_colors}
+    return asked, nearest_color(run_up_keyframe(episode)["position"][:2], points, scene_colors, RUN_UP_NEAR_M)
+
+
+def first_stop_over(episode: dict, state, scene_colors: dict) -> tuple[str, str]:
+    """-> (the target colour asked for, the colour of the target the first keyframe is over,
+    within ABOVE_NEAR_M of its centre in x, y, or "neither")."""
+    asked = slide_block_to_target.TARGET_COLORS[int(episode["variation"])]
+    centres = {name: state.poses[name][0][:2] for name in scene_colors}
+    return asked, nearest_color(episode["keyframes"][0]["position"][:2], centres, scene_colors, ABOVE_NEAR_M)
+
+
+def nearest_color(xy, points: dict, scene_colors: dict, within_m: float) -> str:
+    """The colour of the target whose point (name -> (2,) m) is nearest xy, if within within_m, else "neither"."""
+    distance_m = {name: float(np.linalg.norm(np.asarray(xy) - np.asarray(p))) for name, p in points.items()}
     nearest = min(distance_m, key=distance_m.get)
-    return asked, (scene_colors[nearest] if distance_m[nearest] <= RUN_UP_NEAR_M else "neither")
+    return scene_colors[nearest] if distance_m[nearest] <= within_m else "neither"
 
 
 def confusion(title: str, rows, columns, counts: dict) -> dict:
@@ -133,14 +157,16 @@ def main(argv=None) -> dict:
     moved: dict = defaultdict(tally)  # task -> asked -> moved -> [episodes, successes]
     grasped: dict = defaultdict(tally)
     aimed = tally()  # slide_block_to_target: asked colour -> aimed colour -> [episodes, successes]
+    over = tally()  # slide_block_to_target: asked colour -> colour under the first keyframe -> [episodes, successes]
     scenes = Scenes()
     for e in episodes:
         if args.grasps and e["task"] == "slide_block_to_target" and e["keyframes"]:
             scene, state = scenes(e["task"], int(e["variation"]), int(e["seed"]))
             colors = {b.name: b.attrs["color"] for b in scene.bodies if b.kind == "target"}
-            asked, where = push_aimed(e, state, colors)
-            aimed[asked][where][0] += 1
-            aimed[asked][where][1] += bool(e["success"])
+            for table, judge in ((aimed, push_aimed), (over, first_stop_over)):
+                asked, where = judge(e, state, colors)
+                table[asked][where][0] += 1
+                table[asked][where][1] += bool(e["success"])
         classify = CLASSIFIERS.get(e["task"])
         if classify is None or e.get("object_joints") is None:
             continue
@@ -153,7 +179,7 @@ def main(argv=None) -> dict:
             grasped[e["task"]][asked][where][1] += bool(e["success"])
     if not moved:
         raise SystemExit(f"{args.eval_json}: no episode of {sorted(CLASSIFIERS)} with object_joints")
-    result = {"eval_json": args.eval_json, "moved": {}, "first_grasp": {}, "first_push": None}
+    result = {"eval_json": args.eval_json, "moved": {}, "first_grasp": {}, "first_push": None, "first_stop": None}
     for task in sorted(moved):
         result["moved"][task] = confusion(f"{task}, what moved", PARTS[task], list(PARTS[task]) + ["none"], moved[task])
     for task in sorted(grasped):
@@ -161,8 +187,10 @@ def main(argv=None) -> dict:
                                                 list(PARTS[task]) + ["no handle", "no grasp"], grasped[task])
     if aimed:
         colors = slide_block_to_target.TARGET_COLORS
-        result["first_push"] = confusion("slide_block_to_target, the target the first keyframe set up a push towards",
+        result["first_push"] = confusion("slide_block_to_target, the target the run-up keyframe set up a push towards",
                                          colors, list(colors) + ["neither"], aimed)
+        result["first_stop"] = confusion("slide_block_to_target, the target the first keyframe stopped over",
+                                         colors, list(colors) + ["neither"], over)
     write_result(args.out, result)
     return result
 

@@ -196,9 +196,11 @@ def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchm
 
 
 @pytest.mark.timeout(300)
-def test_grounding_names_the_target_a_first_slide_keyframe_sets_up_a_push_towards(benchmark_script):
-    """The expert's own first keyframe aims at the asked target; one at the other target's run-up
-    point at that target; one over the block at neither (it is a run-up for no target)."""
+def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards(benchmark_script):
+    """The expert's run-up (its first keyframe, before the descent) aims at the asked target and
+    stops over no target; a run-up at the other target's run-up point aims at that target; one
+    over the block at neither. A first stop over a target is over that target, and the run-up is
+    then the keyframe after it."""
     from rvt_ros.sim.tasks import get_task
 
     grounding = benchmark_script("grounding")
@@ -207,15 +209,22 @@ def test_grounding_names_the_target_a_first_slide_keyframe_sets_up_a_push_toward
         scene, state = grounding.Scenes()("slide_block_to_target", variation, seed)
         colors = {b.name: b.attrs["color"] for b in scene.bodies if b.kind == "target"}
         asked, other = colors["target"], colors["distractor_target"]
-        expert_first = get_task("slide_block_to_target").expert(scene, state)[0].position
+        keyframes = get_task("slide_block_to_target").expert(scene, state)
+        expert = {"variation": variation, "keyframes": [{"position": k.position.tolist()} for k in keyframes]}
+        assert grounding.run_up_keyframe(expert) is expert["keyframes"][0]
+        assert grounding.push_aimed(expert, state, colors) == (asked, asked)
+        assert grounding.first_stop_over(expert, state, colors) == (asked, "neither")
 
-        def aimed(xy):
-            episode = {"variation": variation, "keyframes": [{"position": [*xy, 0.12]}]}
-            return grounding.push_aimed(episode, state, colors)
+        def episode(*xys):  # stops 12 cm up, then down at the last one
+            return {"variation": variation,
+                    "keyframes": [{"position": [*xy, 0.12]} for xy in xys] + [{"position": [*xys[-1], 0.02]}]}
 
-        assert aimed(expert_first[:2]) == (asked, asked)
-        assert aimed(grounding.run_up_xy(state, "distractor_target")) == (asked, other)
-        assert aimed(state.poses["block"][0][:2]) == (asked, "neither")
+        assert grounding.push_aimed(episode(grounding.run_up_xy(state, "distractor_target")), state, colors) == (asked, other)
+        assert grounding.push_aimed(episode(state.poses["block"][0][:2]), state, colors) == (asked, "neither")
+        over_other = episode(state.poses["distractor_target"][0][:2], grounding.run_up_xy(state, "target"))
+        assert grounding.first_stop_over(over_other, state, colors) == (asked, other)
+        assert grounding.run_up_keyframe(over_other) is over_other["keyframes"][1]
+        assert grounding.push_aimed(over_other, state, colors) == (asked, asked)
 
 
 @pytest.mark.timeout(300)
