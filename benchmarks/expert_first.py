@@ -14,7 +14,6 @@ Prints the success per K and writes the episodes (who decided each keyframe, how
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
@@ -22,6 +21,7 @@ from tqdm import tqdm
 
 from rvt_ros.learning import evaluate as ev
 from rvt_ros.learning.episode import AgentDecider, ExpertDecider
+from rvt_ros.report import write_result
 
 
 class ExpertFirst:
@@ -79,9 +79,7 @@ def main(argv=None) -> dict:
         print(f"| {k} | {100 * rates[k]:.0f} % | {len(mine)} |")
     out = {"task": args.task, "checkpoint": args.checkpoint, "seeds": [seeds[0], seeds[-1]],
            "success": {str(k): v for k, v in rates.items()}, "episodes": episodes}
-    if args.out is not None:
-        args.out.write_text(json.dumps(out, indent=1))
-        print(f"wrote {args.out}")
+    write_result(args.out, out)
     return out
 
 

@@ -29,6 +29,7 @@ import torch
 
 from rvt_ros.learning import evaluate as ev
 from rvt_ros.learning.sim_env import SimEnvHooks
+from rvt_ros.report import write_result
 from rvt_ros.sim.tasks.grasps import yaw_of
 
 POSITION_TOLERANCE_M = 0.002  # eval.json rounds positions to mm
@@ -143,9 +144,7 @@ def main(argv=None) -> dict:
         recorded = recorded_episode(args.eval_json, args.task, args.seed)
         out["differs_from_eval"] = first_difference(rows, recorded["keyframes"])
         print("matches eval.json" if out["differs_from_eval"] is None else f"differs from eval.json: {out['differs_from_eval']}")
-    if args.out is not None:
-        args.out.write_text(json.dumps(out, indent=1))
-        print(f"wrote {args.out}")
+    write_result(args.out, out)
     return out
 
 
