@@ -143,6 +143,23 @@ def test_samples_pair_actions_to_their_observation_stamp(expert_bag, tmp_path):
     assert all(len(a.points) < len(ds[i].points) for i, a in enumerate(one))
 
 
+def test_a_linked_bag_shares_the_cache_and_names_its_own_path(expert_bag, tmp_path):
+    """A folder of links to bags (a training set made from others) reads the cached samples, and
+    the samples name the bag as listed, so training can map each sample to its bag."""
+    from rvt_ros.learning.train import TrainConfig, load_data
+
+    bag, _ = expert_bag
+    cfg = DatasetConfig(cameras=CAMERAS)
+    BagDataset([bag], cfg, cache_dir=tmp_path / "cache")
+    (tmp_path / "linked").mkdir()
+    (tmp_path / "linked" / bag.name).symlink_to(bag)
+    linked = BagDataset([tmp_path / "linked"], cfg, cache_dir=tmp_path / "cache", keep_bags=0)
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 1
+    assert linked[0].bag == str(tmp_path / "linked" / bag.name) == str(linked.bags[0])
+    ds, _, _, bag_of = load_data([tmp_path / "linked"], TrainConfig(cameras=list(CAMERAS)), tmp_path / "cache")
+    assert bag_of == [0] * len(ds)
+
+
 def test_heuristic_finds_every_action(expert_bag):
     bag, info = expert_bag
     samples = load_samples(bag, DatasetConfig(cameras=CAMERAS, keyframes="heuristic"))

@@ -450,10 +450,15 @@ def save_samples(path, samples: list[Sample], episode: dict | None = None) -> No
     tmp.replace(path)
 
 
-def read_cached(path, with_episode: bool = False):
-    """The samples of a save_samples() file; with_episode: (episode dict or None, samples)."""
+def read_cached(path, with_episode: bool = False, bag=None):
+    """The samples of a save_samples() file; with_episode: (episode dict or None, samples).
+
+    bag: the path the samples name as theirs (default: the one they were cached from). The key is
+    the resolved folder, so one bag reached through a link shares the file."""
     with np.load(path) as z:
         meta = json.loads(str(z["meta"]))
+        if bag is not None:
+            meta["bag"] = str(bag)
         samples = _cached_samples(z, meta)
     return (meta.get("episode"), samples) if with_episode else samples
 
@@ -504,7 +509,7 @@ class BagDataset:
                 return
         try:
             if cached is not None and cached.exists():
-                episode, samples = read_cached(cached, with_episode=True)
+                episode, samples = read_cached(cached, with_episode=True, bag=bag)
             else:
                 episode, samples = load_episode_samples(bag, self.config, report=self.log)
                 if cached is not None:
@@ -547,10 +552,11 @@ class BagDataset:
 
     def __getitem__(self, i: int) -> Sample:
         b, k = self._index[i]
-        if b not in self._memory:
-            self._remember(b, read_cached(self._files[b]))
-        self._memory.move_to_end(b)
-        return self._memory[b][k]
+        samples = self._memory.get(b)
+        if samples is None:  # evicted (or keep_bags=0): from its npz
+            samples = read_cached(self._files[b], bag=self.bags[b])
+        self._remember(b, samples)
+        return samples[k]
 
     def episode_samples(self, b: int) -> list[Sample]:
         return [self[i] for i, (bb, _) in enumerate(self._index) if bb == b]
