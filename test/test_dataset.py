@@ -157,7 +157,7 @@ def test_a_linked_bag_shares_the_cache_and_names_its_own_path(expert_bag, tmp_pa
     assert len(list((tmp_path / "cache").glob("*.npz"))) == 1
     assert linked[0].bag == str(tmp_path / "linked" / bag.name) == str(linked.bags[0])
     ds, _, _, bag_of = load_data([tmp_path / "linked"], TrainConfig(cameras=list(CAMERAS)), tmp_path / "cache")
-    assert bag_of == [0] * len(ds)
+    assert bag_of == [0] * len(ds) and len(list((tmp_path / "cache").glob("*.npz"))) == 1  # from the cache
 
 
 def test_heuristic_finds_every_action(expert_bag):
