@@ -14,7 +14,9 @@ or nowhere near one; and each slide_block_to_target scene: which target the firs
 over (within ABOVE_NEAR_M of its centre, or neither), and which target the run-up keyframe (the
 one before the first descent to push height) set up a push towards: the colour of the target
 whose run-up point (where the expert goes, behind the block) lies nearest it, within
-RUN_UP_NEAR_M, or neither.
+RUN_UP_NEAR_M, or neither; and how far the run-up keyframe's direction from the block turns away
+from the expert's push line (median, and within RUN_UP_TURN_DEG). An eval.json of slide episodes
+alone works with --grasps.
 Prints, per task, what was asked against what happened (confusion tables, successes in brackets),
 and writes the same numbers as JSON.
 """
@@ -32,6 +34,7 @@ from rvt_ros.sim.tasks import cabinet, open_drawer, slide_block_to_target, turn_
 GRASP_NEAR_M = 0.03  # a first grasp this close to a handle counts as on it (handles are 13 cm apart)
 RUN_UP_NEAR_M = 0.05  # a run-up keyframe this close (in x, y) to a target's run-up point aims at that target
 ABOVE_NEAR_M = slide_block_to_target.TARGET_M / 2  # a first keyframe this close (x, y) to a target's centre is over it
+RUN_UP_TURN_DEG = 15.0  # a run-up keyframe this close in angle (about the block) to the expert's line is counted as on it
 PUSH_LOW_M = 0.06  # a slide keyframe below this height is down at the block (pushes at 2 cm, approaches at 12)
 
 
@@ -113,6 +116,16 @@ def push_aimed(episode: dict, state, scene_colors: dict) -> tuple[str, str]:
     return asked, nearest_color(run_up_keyframe(episode)["position"][:2], points, scene_colors, RUN_UP_NEAR_M)
 
 
+def run_up_angle_deg(episode: dict, state) -> float:
+    """Degrees, anticlockwise, in (-180, 180]: the run-up keyframe's direction from the block's centre
+    against that of the asked target's run-up point (0: the push is set up along the expert's line)."""
+    block = np.asarray(state.poses["block"][0][:2])
+    got = np.asarray(run_up_keyframe(episode)["position"][:2]) - block
+    want = run_up_xy(state, "target") - block
+    turn = np.arctan2(want[0] * got[1] - want[1] * got[0], want @ got)
+    return float(np.degrees(turn))
+
+
 def first_stop_over(episode: dict, state, scene_colors: dict) -> tuple[str, str]:
     """-> (the target colour asked for, the colour of the target the first keyframe is over,
     within ABOVE_NEAR_M of its centre in x, y, or "neither")."""
@@ -158,6 +171,7 @@ def main(argv=None) -> dict:
     grasped: dict = defaultdict(tally)
     aimed = tally()  # slide_block_to_target: asked colour -> aimed colour -> [episodes, successes]
     over = tally()  # slide_block_to_target: asked colour -> colour under the first keyframe -> [episodes, successes]
+    angles_deg = []  # slide_block_to_target: run_up_angle_deg per episode
     scenes = Scenes()
     for e in episodes:
         if args.grasps and e["task"] == "slide_block_to_target" and e["keyframes"]:
@@ -167,6 +181,7 @@ def main(argv=None) -> dict:
                 asked, where = judge(e, state, colors)
                 table[asked][where][0] += 1
                 table[asked][where][1] += bool(e["success"])
+            angles_deg.append(run_up_angle_deg(e, state))
         classify = CLASSIFIERS.get(e["task"])
         if classify is None or e.get("object_joints") is None:
             continue
@@ -177,9 +192,11 @@ def main(argv=None) -> dict:
             asked, where = drawer_grasped(e, drawer_handles(scenes(e["task"], int(e["variation"]), int(e["seed"]))[1]))
             grasped[e["task"]][asked][where][0] += 1
             grasped[e["task"]][asked][where][1] += bool(e["success"])
-    if not moved:
-        raise SystemExit(f"{args.eval_json}: no episode of {sorted(CLASSIFIERS)} with object_joints")
-    result = {"eval_json": args.eval_json, "moved": {}, "first_grasp": {}, "first_push": None, "first_stop": None}
+    if not moved and not aimed:
+        raise SystemExit(f"{args.eval_json}: no episode of {sorted(CLASSIFIERS)} with object_joints"
+                         + ("" if args.grasps else " (slide_block_to_target needs --grasps)"))
+    result = {"eval_json": args.eval_json, "moved": {}, "first_grasp": {}, "first_push": None, "first_stop": None,
+              "run_up_angle": None}
     for task in sorted(moved):
         result["moved"][task] = confusion(f"{task}, what moved", PARTS[task], list(PARTS[task]) + ["none"], moved[task])
     for task in sorted(grasped):
@@ -191,6 +208,13 @@ def main(argv=None) -> dict:
                                          colors, list(colors) + ["neither"], aimed)
         result["first_stop"] = confusion("slide_block_to_target, the target the first keyframe stopped over",
                                          colors, list(colors) + ["neither"], over)
+        off_deg = np.abs(angles_deg)
+        result["run_up_angle"] = {"episodes": len(off_deg), "median_abs_deg": float(np.median(off_deg)),
+                                  f"within_{RUN_UP_TURN_DEG:.0f}_deg": int(np.sum(off_deg <= RUN_UP_TURN_DEG)),
+                                  "per_episode_deg": angles_deg}
+        print(f"\nslide_block_to_target, the run-up keyframe's direction from the block against the expert's line: "
+              f"median {result['run_up_angle']['median_abs_deg']:.0f} deg off, within {RUN_UP_TURN_DEG:.0f} deg in "
+              f"{int(np.sum(off_deg <= RUN_UP_TURN_DEG))} of {len(off_deg)} episodes")
     write_result(args.out, result)
     return result
 

@@ -6,6 +6,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rvt_ros.learning import evaluate as E
@@ -179,7 +180,7 @@ def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success
 
 
 @pytest.mark.timeout(300)
-def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchmark_script):
+def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchmark_script, tmp_path):
     """--grasps rebuilds each drawer scene: a successful episode's first grasp is on the asked handle."""
     grounding = benchmark_script("grounding")
     eval_json = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
@@ -192,7 +193,14 @@ def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchm
         on_asked = sum(table[d].get(d, {"successes": 0})["successes"] for d in table)
         assert on_asked >= 0.8 * sum(e["success"] for e in episodes if e["task"] == task)
     slide = result_all["first_push"]["table"]
-    assert sum(c["episodes"] for r in slide.values() for c in r.values()) == sum(e["task"] == "slide_block_to_target" for e in episodes)
+    slides = [e for e in episodes if e["task"] == "slide_block_to_target"]
+    assert sum(c["episodes"] for r in slide.values() for c in r.values()) == len(slides)
+    assert result_all["run_up_angle"]["episodes"] == len(slides)
+    # slide episodes alone: the slide tables, no drawer or tap ones
+    alone = tmp_path / "slide.json"
+    alone.write_text(json.dumps({"episodes": slides}))
+    only = grounding.main([str(alone), "--grasps"])
+    assert only["moved"] == {} and only["run_up_angle"] == result_all["run_up_angle"]
 
 
 @pytest.mark.timeout(300)
@@ -221,6 +229,11 @@ def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards(benchm
 
         assert grounding.push_aimed(episode(grounding.run_up_xy(state, "distractor_target")), state, colors) == (asked, other)
         assert grounding.push_aimed(episode(state.poses["block"][0][:2]), state, colors) == (asked, "neither")
+        assert grounding.run_up_angle_deg(expert, state) == pytest.approx(0.0, abs=1e-6)
+        block = np.asarray(state.poses["block"][0][:2])
+        c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+        turned = block + np.array([[c, -s], [s, c]]) @ (grounding.run_up_xy(state, "target") - block)
+        assert grounding.run_up_angle_deg(episode(turned), state) == pytest.approx(30.0, abs=1e-6)
         over_other = episode(state.poses["distractor_target"][0][:2], grounding.run_up_xy(state, "target"))
         assert grounding.first_stop_over(over_other, state, colors) == (asked, other)
         assert grounding.run_up_keyframe(over_other) is over_other["keyframes"][1]
