@@ -209,12 +209,11 @@ def main(argv=None) -> dict:
         result["first_stop"] = confusion("slide_block_to_target, the target the first keyframe stopped over",
                                          colors, list(colors) + ["neither"], over)
         off_deg = np.abs(angles_deg)
-        result["run_up_angle"] = {"episodes": len(off_deg), "median_abs_deg": float(np.median(off_deg)),
-                                  f"within_{RUN_UP_TURN_DEG:.0f}_deg": int(np.sum(off_deg <= RUN_UP_TURN_DEG)),
-                                  "per_episode_deg": angles_deg}
+        median_deg, within = float(np.median(off_deg)), int(np.sum(off_deg <= RUN_UP_TURN_DEG))
+        result["run_up_angle"] = {"episodes": len(off_deg), "median_abs_deg": median_deg,
+                                  f"within_{RUN_UP_TURN_DEG:.0f}_deg": within, "per_episode_deg": angles_deg}
         print(f"\nslide_block_to_target, the run-up keyframe's direction from the block against the expert's line: "
-              f"median {result['run_up_angle']['median_abs_deg']:.0f} deg off, within {RUN_UP_TURN_DEG:.0f} deg in "
-              f"{int(np.sum(off_deg <= RUN_UP_TURN_DEG))} of {len(off_deg)} episodes")
+              f"median {median_deg:.0f} deg off, within {RUN_UP_TURN_DEG:.0f} deg in {within} of {len(off_deg)} episodes")
     write_result(args.out, result)
     return result
 
