@@ -125,11 +125,18 @@ def ros_client(ros_env):
     node = rclpy.create_node(f"test_client_{os.getpid()}", context=context)
     executor = MultiThreadedExecutor(num_threads=2, context=context)
     executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
+    stop = threading.Event()
+
+    def spin():  # short waits, so teardown can stop it before shutdown destroys what the wait holds
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     yield node
+    stop.set()
+    thread.join(timeout=5.0)
     executor.shutdown()
-    thread.join(timeout=5.0)  # Executor.shutdown does not wait for the spin thread to leave its wait
     node.destroy_node()
     rclpy.shutdown(context=context)
 
