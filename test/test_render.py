@@ -299,3 +299,26 @@ def test_splat_matches_brute_force_reference(radius):
                     (_, depth), i = min(candidates)
                     assert float(out[v, 3, row, col]) == pytest.approx(depth, abs=1e-5)
                     assert torch.equal(out[v, 4:, row, col], p[i])
+
+
+@pytest.mark.parametrize("cells", [(4, 4, 4), (-4, -4, -4), (3, -2, 5)])
+def test_shifting_views_equals_rendering_the_moved_cloud(cells):
+    r = OrthoRenderer(WS, image_size=64, splat_radius_px=1)
+    rng = np.random.default_rng(1)
+    points = torch.tensor(np.asarray(WS.center) + rng.uniform(-0.25, 0.25, (6000, 3)) * WS.size, dtype=torch.float32)
+    colors = torch.tensor(rng.uniform(0, 1, (6000, 3)), dtype=torch.float32)
+    views = r.render(points, colors)
+    moved = points + torch.tensor(cells, dtype=torch.float32) * r.pixel_size_m
+    torch.testing.assert_close(r.shift(views, cells), r.render(moved, colors), atol=1e-5, rtol=0)
+    assert not torch.equal(r.shift(views, cells), views)
+
+
+def test_a_shift_drops_what_leaves_the_cube():
+    r = OrthoRenderer(WS, image_size=32)
+    d = r.pixel_size_m
+    # one point 1.5 cells below the top face: moved up 2 cells it leaves through the top view's near face
+    p = torch.tensor([[WS.center[0], WS.center[1], WS.upper[2] - 1.5 * d]], dtype=torch.float32)
+    moved = r.shift(r.render(p, torch.ones(1, 3)), (0, 0, 2))
+    assert background(moved).all()
+    # moved by a whole cube along x it leaves the views that see x (top, left, right) and those that look along it
+    assert background(r.shift(r.render(p, torch.ones(1, 3)), (32, 0, 0))).all()

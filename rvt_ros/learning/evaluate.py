@@ -43,7 +43,7 @@ import json
 import re
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +74,7 @@ class EvalConfig:
     baselines: str = "run"
     camera_size: int = 128
     precision: str = "fp32"
+    test_time_shifts: int = 1  # copies of the scene per decision (policy.shift_ensemble)
     out: str = "eval"
     ros: bool = False
     compare: bool = False
@@ -182,11 +183,11 @@ def load_agent(config: EvalConfig):
     from rvt_ros.policy.agent import Agent
 
     if config.checkpoint:
-        agent = Agent.from_checkpoint(config.checkpoint, precision=config.precision)
+        agent = Agent.from_checkpoint(config.checkpoint, precision=config.precision, test_time_shifts=config.test_time_shifts)
         return agent, agent.checkpoint.config, str(config.checkpoint)
     if not config.allow_untrained:
         raise ValueError("no --checkpoint (use --allow-untrained for an interface test with a random model)")
-    agent = Agent.untrained("cpu", precision=config.precision, seed=config.untrained_seed)
+    agent = Agent.untrained("cpu", precision=config.precision, seed=config.untrained_seed, test_time_shifts=config.test_time_shifts)
     return agent, agent.checkpoint.config, f"untrained (cpu preset, seed {config.untrained_seed})"
 
 
@@ -600,7 +601,8 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
     std_over = f"{config.repeats} repeats" if config.repeats > 1 else \
         f"{max(1, min(config.groups, config.episodes))} seed groups per task"
     rows = task_rows(main_records, baselines, config)
-    title = f"rvt-ros eval: {name} ({'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.., {cap} steps max)"
+    shifts = f", {config.test_time_shifts} shifted copies per decision" if config.test_time_shifts > 1 else ""
+    title = f"rvt-ros eval: {name} ({'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.., {cap} steps max{shifts})"
     summary = {
         "command": "rvt-ros eval",
         "config": asdict(config),
@@ -662,7 +664,8 @@ def finished_evaluation(config: EvalConfig) -> dict | None:
     if done.get("checkpoint") is None or Path(done["checkpoint"]).resolve() != Path(config.checkpoint).resolve():
         return None
     mine = asdict(config)
-    return summary if all(done.get(k) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
+    defaults = {f.name: f.default for f in fields(EvalConfig)}  # an older summary lacks a later field: it ran as its default
+    return summary if all(done.get(k, defaults[k]) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
 
 
 def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict:
@@ -737,6 +740,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baselines", default="run", help="'run' (expert + replay on the same scenes), 'none', or a baselines.json")
     p.add_argument("--camera-size", type=int, default=128, help="simulated camera width = height, px (default 128)")
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    p.add_argument("--test-time-shifts", type=int, default=1, metavar="K",
+                   help="decide from K copies of the scene moved over the patch grid (default 1: the views alone)")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     p.add_argument("--workers", type=int, default=1, help="processes for the in-process episodes and baselines, each with "
                    "its own simulator and 1 torch thread (default 1)")
@@ -764,7 +769,7 @@ def main(argv: list[str] | None = None) -> int:
     config = EvalConfig(checkpoint=a.checkpoint, tasks=names, episodes=a.episodes, seed_start=a.seeds, repeats=a.repeats, groups=a.groups,
                         max_steps=a.max_steps, variations=a.variations, command=a.command, paraphrases=a.paraphrases,
                         allow_untrained=a.allow_untrained, baselines=a.baselines, camera_size=a.camera_size, precision=a.precision,
-                        out=a.out, ros=a.ros, compare=a.compare, workers=a.workers)
+                        test_time_shifts=a.test_time_shifts, out=a.out, ros=a.ros, compare=a.compare, workers=a.workers)
     log = lambda m: print(m, flush=True)  # noqa: E731
     try:
         if a.curve:

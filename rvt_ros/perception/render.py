@@ -299,6 +299,44 @@ class OrthoRenderer:
         out[:, 3] = depth.view(B * V, S * S)
         return out.view(B, V, NUM_CHANNELS, S, S)
 
+    # ---------------------------------------------------------------- moving a rendered cloud
+    def view_pixel_shifts(self, cells) -> list[tuple[int, int]]:
+        """A move of the cloud by whole grid cells (3,) along world x, y, z -> per view the (d_col, d_row)
+        its image moves by, in pixels."""
+        return [(int(cells[v.col_axis]) * v.col_sign, int(cells[v.row_axis]) * v.row_sign) for v in self.views]
+
+    def shift_pixels(self, images: torch.Tensor, cells, fill) -> torch.Tensor:
+        """Per-view images (V, ..., S, S) moved as the views move when the cloud moves by `cells` (3,)
+        whole grid cells; pixels that nothing moves onto take `fill` (broadcast to one view's (..., S, S))."""
+        S = self.image_size
+        out = torch.empty_like(images)
+        out[...] = torch.as_tensor(fill, dtype=images.dtype, device=images.device)
+        for v, (dc, dr) in enumerate(self.view_pixel_shifts(cells)):
+            if abs(dc) < S and abs(dr) < S:
+                out[v, ..., max(dr, 0) : S + min(dr, 0), max(dc, 0) : S + min(dc, 0)] = \
+                    images[v, ..., max(-dr, 0) : S + min(-dr, 0), max(-dc, 0) : S + min(-dc, 0)]
+        return out
+
+    def shift(self, views: torch.Tensor, cells) -> torch.Tensor:
+        """(V, 7, S, S) views of a cloud -> the views of that cloud moved by `cells` (3,) whole grid
+        cells (pixel_size_m each) along world x, y, z: every pixel moves, its depth and xyz follow.
+
+        Equal to rendering the moved cloud, except that what the move would bring in from outside
+        the cube is not in the views, and a point that leaves through a view's near face leaves a hole
+        instead of uncovering the one behind it."""
+        cells = [int(c) for c in cells]
+        background = torch.tensor(_background_vector(), dtype=views.dtype, device=views.device)[:, None, None]  # (7, 1, 1)
+        moved = self.shift_pixels(views, cells, background)
+        d = self.pixel_size_m
+        for v, view in enumerate(self.views):
+            hit = moved[v, 3] >= 0  # (S, S)
+            moved[v, 3][hit] += view.depth_sign * cells[view.depth_axis] * d
+            for axis in range(3):
+                moved[v, 4 + axis][hit] += cells[axis] * d
+            gone = hit & ((moved[v, 3] < 0) | (moved[v, 3] > self.workspace.size))  # left through a near or far face
+            moved[v][:, gone] = background[:, :, 0]
+        return moved
+
 
 def pixel_index(uv) -> torch.Tensor:
     """Float (col, row) -> the integer pixel that `render` puts such a point in: floor(uv + 0.5)

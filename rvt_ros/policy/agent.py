@@ -19,6 +19,7 @@ from rvt_ros.policy.decode import decode_translation
 from rvt_ros.policy.mvt import MVT, MVTConfig, MVTOutput
 from rvt_ros.policy.proprio import ProprioSpec
 from rvt_ros.policy.rotation import bins_to_quat
+from rvt_ros.policy.shift_ensemble import combine, shift_pattern, shifted_copies
 from rvt_ros.policy.text import TextEncoder, make_text_encoder
 
 
@@ -62,9 +63,11 @@ def output_to_action(output: MVTOutput, renderer, index: int = 0) -> KeyframeAct
 
 
 class Agent:
-    """model + renderer + text encoder + proprio definition. precision: "fp32" or "bf16" (autocast)."""
+    """model + renderer + text encoder + proprio definition. precision: "fp32" or "bf16" (autocast).
+    test_time_shifts: copies of the scene per decision (policy.shift_ensemble; 1 = the views alone)."""
 
-    def __init__(self, model: MVT, renderer, text_encoder: TextEncoder, proprio: ProprioSpec, precision: str = "fp32", checkpoint: Checkpoint | None = None):
+    def __init__(self, model: MVT, renderer, text_encoder: TextEncoder, proprio: ProprioSpec, precision: str = "fp32",
+                 checkpoint: Checkpoint | None = None, test_time_shifts: int = 1):
         c = model.config
         if renderer.image_size != c.image_size or len(renderer.views) != c.num_views:
             raise CheckpointError(f"renderer {renderer} does not make the {c.num_views} views of {c.image_size} px the model expects")
@@ -80,6 +83,7 @@ class Agent:
         self.text_encoder = text_encoder
         self.proprio = proprio
         self.precision = precision
+        self.shift_moves = shift_pattern(test_time_shifts, c.patch_size)  # (K, 3) grid cells
         self.checkpoint = checkpoint
         self.device = next(model.parameters()).device
         self.last_output: MVTOutput | None = None  # for /rvt/heatmaps
@@ -90,13 +94,15 @@ class Agent:
         return self.proprio.max_steps
 
     @classmethod
-    def from_checkpoint(cls, path, precision: str = "fp32", device: str = "cpu", text_encoder: TextEncoder | None = None) -> "Agent":
+    def from_checkpoint(cls, path, precision: str = "fp32", device: str = "cpu", text_encoder: TextEncoder | None = None,
+                        test_time_shifts: int = 1) -> "Agent":
         ckpt = load_checkpoint(path, device=device)
         encoder = text_encoder or make_text_encoder(ckpt.text_encoder_config)
-        return cls(ckpt.model, ckpt.make_renderer(), encoder, ckpt.proprio, precision, ckpt)
+        return cls(ckpt.model, ckpt.make_renderer(), encoder, ckpt.proprio, precision, ckpt, test_time_shifts)
 
     @classmethod
-    def untrained(cls, preset: str = "cpu", renderer=None, text_encoder: TextEncoder | None = None, max_steps: int = 25, precision: str = "fp32", seed: int = 0) -> "Agent":
+    def untrained(cls, preset: str = "cpu", renderer=None, text_encoder: TextEncoder | None = None, max_steps: int = 25, precision: str = "fp32", seed: int = 0,
+                  test_time_shifts: int = 1) -> "Agent":
         """A randomly initialized agent (interface tests, `allow_untrained`). The model config follows the
         renderer (image size, workspace) and the text encoder (token width)."""
         from rvt_ros.perception.render import OrthoRenderer
@@ -113,7 +119,7 @@ class Agent:
         torch.manual_seed(seed)
         model = MVT(config)
         proprio = ProprioSpec(max_steps=max_steps)
-        agent = cls(model, renderer, encoder, proprio, precision)
+        agent = cls(model, renderer, encoder, proprio, precision, test_time_shifts=test_time_shifts)
         agent.checkpoint = Checkpoint(model, agent.checkpoint_config(preset=None), config, proprio)
         return agent
 
@@ -137,9 +143,14 @@ class Agent:
         if proprio.shape != (c.proprio_dim,) or not bool(torch.isfinite(proprio).all()):
             raise ValueError(f"proprio must be {c.proprio_dim} finite values ({', '.join(self.proprio.fields)}), got {proprio.tolist()}")
         language = self.text_encoder.encode(command)  # raises TextEncoderError on a bad command
+        K = len(self.shift_moves)
+        copies = shifted_copies(views, self.shift_moves, self.renderer) if K > 1 else views[None]  # (K, V, 7, S, S)
         with torch.no_grad():
             output = self.model(
-                views[None], proprio[None], language.tokens[None].to(self.device), language.mask[None].to(self.device), precision=self.precision
+                copies, proprio[None].expand(K, -1), language.tokens[None].to(self.device).expand(K, -1, -1),
+                language.mask[None].to(self.device).expand(K, -1), precision=self.precision,
             )
+        if K > 1:
+            output = combine(output, self.shift_moves, self.renderer)
         self.last_output, self.last_views = output, views
         return output_to_action(output, self.renderer)
