@@ -86,6 +86,8 @@ def test_inconsistent_config_is_a_clear_error(tmp_path, agent):
         (lambda c: c["text_encoder"].update(token_dim=512), "token_dim"),
         (lambda c: c.update(max_steps=99), "max_steps"),
         (lambda c: c["renderer"]["workspace"].update(size=1.0), "workspace"),
+        (lambda c: c.update(inference={"test_time_shifts": 0}), "test_time_shifts"),
+        (lambda c: c.update(inference={"test_time_shifts": "3"}), "test_time_shifts"),
     ]
     for mutate, message in cases:
         config = json.loads(json.dumps(good))
@@ -106,3 +108,13 @@ def test_save_refuses_a_config_of_another_model(tmp_path, agent):
     bad = make_config(agent.model.config, agent.renderer.to_config(), {"name": "minilm", "token_dim": 512, "max_tokens": 77}, ProprioSpec(), CAMERAS)
     with pytest.raises(CheckpointError, match="token_dim"):
         save_checkpoint(tmp_path / "y", agent.model, bad)
+
+
+def test_the_checkpoint_says_how_many_shifted_copies_to_decide_from(tmp_path, agent, encoder):
+    folder = save_checkpoint(tmp_path / "ckpt", agent.model, agent.checkpoint_config(CAMERAS))
+    assert load_checkpoint(folder).test_time_shifts == 1  # no inference section
+    assert len(Agent.from_checkpoint(folder, text_encoder=encoder).shift_moves) == 1
+    config = json.loads((folder / "config.json").read_text())
+    (folder / "config.json").write_text(json.dumps({**config, "inference": {"test_time_shifts": 3}}))
+    assert len(Agent.from_checkpoint(folder, text_encoder=encoder).shift_moves) == 3
+    assert len(Agent.from_checkpoint(folder, text_encoder=encoder, test_time_shifts=1).shift_moves) == 1

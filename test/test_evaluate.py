@@ -137,6 +137,15 @@ def test_curve_over_intermediate_checkpoints(tmp_path):
     sub = E.EvalConfig(**{**json.loads((out / "step_0000010" / "eval.json").read_text())["config"]})
     assert E.finished_evaluation(sub) is not None
     assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "seed_start": 3000})) is None
+    # the checkpoint decides from one copy: asking for that (or the checkpoint's) reuses it, 3 copies do not
+    assert sub.test_time_shifts == 1
+    assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "test_time_shifts": None})) is not None
+    assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "test_time_shifts": 3})) is None
+    # a summary written before the field existed ran with one copy
+    done = json.loads((out / "step_0000010" / "eval.json").read_text())
+    del done["config"]["test_time_shifts"]
+    (out / "step_0000010" / "eval.json").write_text(json.dumps(done))
+    assert E.finished_evaluation(sub) is not None
 
 
 def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on, tmp_path, monkeypatch):

@@ -43,7 +43,7 @@ import json
 import re
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +74,7 @@ class EvalConfig:
     baselines: str = "run"
     camera_size: int = 128
     precision: str = "fp32"
-    test_time_shifts: int = 1  # copies of the scene per decision (policy.shift_ensemble)
+    test_time_shifts: int | None = None  # copies of the scene per decision (policy.shift_ensemble); None: the checkpoint's
     out: str = "eval"
     ros: bool = False
     compare: bool = False
@@ -532,6 +532,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
             registry.get_task(t).check_variation(v)
     if config.command and len(config.tasks) != 1:
         raise ValueError("--command is a goal for one task: give exactly one --tasks (and its --variations)")
+    config = resolve_test_time_shifts(config)
     ckpt_config, name = checkpoint_info(config)
     trained, source = training_seeds(ckpt_config)
     if trained is not None:
@@ -650,6 +651,19 @@ def run_checkpoints(run_dir) -> list[Path]:
 _NOT_OUTCOME_FIELDS = ("checkpoint", "baselines", "out", "compare", "ros_timeout_s", "workers")
 
 
+#: How an evaluation ran before its summary recorded these fields.
+_RAN_BEFORE_THE_FIELD = {"test_time_shifts": 1}
+
+
+def resolve_test_time_shifts(config: EvalConfig) -> EvalConfig:
+    """config with test_time_shifts set: None becomes the checkpoint's (1 for an untrained model)."""
+    if config.test_time_shifts is not None:
+        return config
+    from rvt_ros.policy.checkpoint import read_config, test_time_shifts
+
+    return replace(config, test_time_shifts=test_time_shifts(read_config(config.checkpoint)) if config.checkpoint else 1)
+
+
 def finished_evaluation(config: EvalConfig) -> dict | None:
     """The summary in config.out/eval.json if it evaluated the same checkpoint (after symlinks) on the
     same scenes in the same way, else None; so that an interrupted or extended curve resumes."""
@@ -663,9 +677,8 @@ def finished_evaluation(config: EvalConfig) -> dict | None:
         return None
     if done.get("checkpoint") is None or Path(done["checkpoint"]).resolve() != Path(config.checkpoint).resolve():
         return None
-    mine = asdict(config)
-    defaults = {f.name: f.default for f in fields(EvalConfig)}  # an older summary lacks a later field: it ran as its default
-    return summary if all(done.get(k, defaults[k]) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
+    mine = asdict(resolve_test_time_shifts(config))
+    return summary if all(done.get(k, _RAN_BEFORE_THE_FIELD.get(k)) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
 
 
 def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict:
@@ -740,8 +753,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baselines", default="run", help="'run' (expert + replay on the same scenes), 'none', or a baselines.json")
     p.add_argument("--camera-size", type=int, default=128, help="simulated camera width = height, px (default 128)")
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
-    p.add_argument("--test-time-shifts", type=int, default=1, metavar="K",
-                   help="decide from K copies of the scene moved over the patch grid (default 1: the views alone)")
+    p.add_argument("--test-time-shifts", type=int, metavar="K",
+                   help="decide from K copies of the scene moved over the patch grid (default: the checkpoint's; 1 = the views alone)")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     p.add_argument("--workers", type=int, default=1, help="processes for the in-process episodes and baselines, each with "
                    "its own simulator and 1 torch thread (default 1)")
@@ -766,6 +779,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("give --checkpoint DIR, --curve RUN_DIR, or --allow-untrained")
     if a.episodes < 1 or a.repeats < 1 or a.groups < 1 or a.workers < 1 or not 1 <= a.max_steps <= MAX_STEPS or a.seeds < 0:
         p.error(f"--episodes, --repeats, --groups, --workers must be >= 1, --max-steps in 1..{MAX_STEPS}, --seeds >= 0")
+    if a.test_time_shifts is not None and a.test_time_shifts < 1:
+        p.error("--test-time-shifts must be >= 1")
     config = EvalConfig(checkpoint=a.checkpoint, tasks=names, episodes=a.episodes, seed_start=a.seeds, repeats=a.repeats, groups=a.groups,
                         max_steps=a.max_steps, variations=a.variations, command=a.command, paraphrases=a.paraphrases,
                         allow_untrained=a.allow_untrained, baselines=a.baselines, camera_size=a.camera_size, precision=a.precision,

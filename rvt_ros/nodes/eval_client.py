@@ -18,7 +18,8 @@ def ros_overrides(config: EvalConfig, checkpoint_config: dict, first) -> list[st
     cam_list = "[" + ",".join(cams) + "]"
     out = [f"sim_node.task:={task}", f"sim_node.variation:={variation}", f"sim_node.seed:={seed}",
            f"camera_node.cameras:={cam_list}", f"camera_node.width:={config.camera_size}", f"camera_node.height:={config.camera_size}",
-           f"fusion_node.cameras:={cam_list}", f"policy_node.precision:={config.precision}"]
+           f"fusion_node.cameras:={cam_list}", f"policy_node.precision:={config.precision}",
+           f"policy_node.test_time_shifts:={config.test_time_shifts or 0}"]
     if config.checkpoint:
         out += [f"fusion_node.checkpoint:={config.checkpoint}", f"policy_node.checkpoint:={config.checkpoint}"]
     else:

@@ -15,6 +15,7 @@ whose renderer config differs from the checkpoint's are refused with the differe
 
 Parameters: checkpoint (directory; required unless allow_untrained), allow_untrained (false; true:
 a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (1),
+test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
 plus rvt_ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service. A missing or bad
 checkpoint leaves the node up in state "error", refusing every command.
 """
@@ -36,14 +37,15 @@ from rvt_ros.perception.calibration import pose_matrix
 from rvt_ros.perception.render import config_differences, unstack_views
 
 
-def load_agent(checkpoint: str, allow_untrained: bool, precision: str):
-    """-> (Agent, name). Raises ValueError/RuntimeError with a reason a person can act on."""
+def load_agent(checkpoint: str, allow_untrained: bool, precision: str, test_time_shifts: int = 0):
+    """-> (Agent, name); test_time_shifts 0 = the checkpoint's. Raises ValueError/RuntimeError with a
+    reason a person can act on."""
     from rvt_ros.policy.agent import Agent
 
     if checkpoint:
-        return Agent.from_checkpoint(checkpoint, precision=precision), checkpoint
+        return Agent.from_checkpoint(checkpoint, precision=precision, test_time_shifts=test_time_shifts or None), checkpoint
     if allow_untrained:
-        return Agent.untrained("cpu", precision=precision), "untrained"
+        return Agent.untrained("cpu", precision=precision, test_time_shifts=test_time_shifts or 1), "untrained"
     raise ValueError("no checkpoint: set checkpoint:=DIR (or allow_untrained:=true for interface tests)")
 
 
@@ -64,6 +66,7 @@ class PolicyNode(EpisodeNode):
         self.declare_parameter("allow_untrained", False)
         self.declare_parameter("precision", "fp32")
         self.declare_parameter("torch_threads", 1)
+        self.declare_parameter("test_time_shifts", 0)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         if int(p("torch_threads")) > 0:
             torch.set_num_threads(int(p("torch_threads")))
@@ -72,7 +75,8 @@ class PolicyNode(EpisodeNode):
         self.views_config: dict | None = None
         self.views_config_problem: str | None = "no /rvt/virtual_views/config received yet"
         try:
-            self.agent, self.ckpt_name = load_agent(str(p("checkpoint")), bool(p("allow_untrained")), str(p("precision")))
+            self.agent, self.ckpt_name = load_agent(str(p("checkpoint")), bool(p("allow_untrained")), str(p("precision")),
+                                                    int(p("test_time_shifts")))
             self.expected_config = self.agent.renderer.to_config()
             c = self.agent.model.config
             self.view_shape = (c.num_views * c.image_size, c.image_size, c.in_channels)
@@ -85,7 +89,8 @@ class PolicyNode(EpisodeNode):
         self.create_subscription(Image, "/rvt/virtual_views", self.on_views, RELIABLE_SHALLOW, callback_group=self.obs_group)
         if self.agent is not None:
             self._warm_up()
-            self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}")
+            self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}, "
+                                   f"{len(self.agent.shift_moves)} shifted copies per decision")
         self.publish_status()
 
     def _warm_up(self) -> None:

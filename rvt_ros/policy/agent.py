@@ -95,10 +95,12 @@ class Agent:
 
     @classmethod
     def from_checkpoint(cls, path, precision: str = "fp32", device: str = "cpu", text_encoder: TextEncoder | None = None,
-                        test_time_shifts: int = 1) -> "Agent":
+                        test_time_shifts: int | None = None) -> "Agent":
+        """test_time_shifts: None = the checkpoint's (its config.json "inference" section, else 1)."""
         ckpt = load_checkpoint(path, device=device)
         encoder = text_encoder or make_text_encoder(ckpt.text_encoder_config)
-        return cls(ckpt.model, ckpt.make_renderer(), encoder, ckpt.proprio, precision, ckpt, test_time_shifts)
+        shifts = ckpt.test_time_shifts if test_time_shifts is None else test_time_shifts
+        return cls(ckpt.model, ckpt.make_renderer(), encoder, ckpt.proprio, precision, ckpt, shifts)
 
     @classmethod
     def untrained(cls, preset: str = "cpu", renderer=None, text_encoder: TextEncoder | None = None, max_steps: int = 25, precision: str = "fp32", seed: int = 0,

@@ -9,6 +9,8 @@
         "text_encoder": TextEncoder.to_config(),
         "proprio": ProprioSpec.to_config(),
         "max_steps": int,
+        "inference": {"test_time_shifts": K}  (optional, default 1: copies of the scene per
+                     decision, policy.shift_ensemble; the setting the model was evaluated with),
         "training": {...}  (free-form metadata: step, losses, data set)
     }
 
@@ -61,6 +63,10 @@ class Checkpoint:
     def max_steps(self) -> int:
         return int(self.config["max_steps"])
 
+    @property
+    def test_time_shifts(self) -> int:
+        return test_time_shifts(self.config)
+
     def make_renderer(self):
         from rvt_ros.perception.render import OrthoRenderer
 
@@ -72,6 +78,11 @@ class Checkpoint:
         from rvt_ros.perception.render import config_differences
 
         return config_differences(self.renderer_config, renderer_config)
+
+
+def test_time_shifts(config: dict) -> int:
+    """The copies of the scene a checkpoint config says to decide from (1 without an inference section)."""
+    return int((config.get("inference") or {}).get("test_time_shifts", 1))
 
 
 def consistency_errors(config: dict) -> list[str]:
@@ -105,6 +116,9 @@ def consistency_errors(config: dict) -> list[str]:
         errors.append(f"proprio has {proprio.dim} values, model expects {model.proprio_dim}")
     if int(config["max_steps"]) != proprio.max_steps:
         errors.append(f"max_steps {config['max_steps']} != proprio max_steps {proprio.max_steps}")
+    shifts = (config.get("inference") or {}).get("test_time_shifts", 1)
+    if not isinstance(shifts, int) or isinstance(shifts, bool) or shifts < 1:
+        errors.append(f"inference test_time_shifts must be a positive integer, got {shifts!r}")
     return errors
 
 
