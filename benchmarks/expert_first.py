@@ -48,6 +48,7 @@ class ExpertFirst:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--test-time-shifts", type=int, default=None, help="copies of the scene per decision (default: the checkpoint's)")
     ap.add_argument("--task", required=True)
     ap.add_argument("--episodes", type=int, default=25)
     ap.add_argument("--seeds", type=int, default=100000, help="first seed (as rvt-ros eval's --seeds)")
@@ -56,7 +57,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     torch.set_num_threads(1)  # as an eval worker
-    config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], baselines="none")
+    config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], baselines="none", test_time_shifts=args.test_time_shifts)
     agent, ckpt_config, _ = ev.load_agent(config)
     seeds = range(args.seeds, args.seeds + args.episodes)
     env = ev.make_env(config, ckpt_config, args.task, config.variation_for(args.task, seeds[0]), seeds[0])

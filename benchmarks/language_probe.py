@@ -66,13 +66,14 @@ def spread(n: int, k: int) -> list[int]:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--test-time-shifts", type=int, default=None, help="copies of the scene per decision (default: the checkpoint's)")
     ap.add_argument("--data", nargs="+", required=True, help="bag files or folders")
     ap.add_argument("--cache-dir", default=None)
     ap.add_argument("--bags-per-task", type=int, default=8)
     ap.add_argument("--out", default=None, help="JSON file")
     args = ap.parse_args(argv)
 
-    agent = Agent.from_checkpoint(args.checkpoint)
+    agent = Agent.from_checkpoint(args.checkpoint, test_time_shifts=args.test_time_shifts)
     ws = agent.renderer.workspace
     cameras = [c["name"] if isinstance(c, dict) else str(c) for c in agent.checkpoint.config.get("cameras") or []]
     config = DatasetConfig(cameras=tuple(cameras) or None, workspace_center=tuple(float(v) for v in ws.center),

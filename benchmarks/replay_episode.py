@@ -116,6 +116,7 @@ def table(rows: list[dict]) -> str:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--test-time-shifts", type=int, default=None, help="copies of the scene per decision (default: the checkpoint's)")
     ap.add_argument("--task", required=True)
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--variation", type=int, default=None, help="default: the one rvt-ros eval gives this seed")
@@ -125,7 +126,8 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     torch.set_num_threads(1)  # as an eval worker: the same arithmetic, the same keyframes
-    config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], command=args.command, baselines="none")
+    config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], command=args.command, baselines="none",
+                           test_time_shifts=args.test_time_shifts)
     variation = config.variation_for(args.task, args.seed) if args.variation is None else args.variation
     agent, ckpt_config, _ = ev.load_agent(config)
     env = ev.make_env(config, ckpt_config, args.task, variation, args.seed)

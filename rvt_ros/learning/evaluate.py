@@ -187,7 +187,7 @@ def load_agent(config: EvalConfig):
         return agent, agent.checkpoint.config, str(config.checkpoint)
     if not config.allow_untrained:
         raise ValueError("no --checkpoint (use --allow-untrained for an interface test with a random model)")
-    agent = Agent.untrained("cpu", precision=config.precision, seed=config.untrained_seed, test_time_shifts=config.test_time_shifts)
+    agent = Agent.untrained("cpu", precision=config.precision, seed=config.untrained_seed, test_time_shifts=config.test_time_shifts or 1)
     return agent, agent.checkpoint.config, f"untrained (cpu preset, seed {config.untrained_seed})"
 
 
