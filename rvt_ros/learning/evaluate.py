@@ -532,8 +532,8 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
             registry.get_task(t).check_variation(v)
     if config.command and len(config.tasks) != 1:
         raise ValueError("--command is a goal for one task: give exactly one --tasks (and its --variations)")
-    config = resolve_test_time_shifts(config)
     ckpt_config, name = checkpoint_info(config)
+    config = resolve_test_time_shifts(config, ckpt_config)
     trained, source = training_seeds(ckpt_config)
     if trained is not None:
         overlap = seed_overlap(config, trained)
@@ -655,13 +655,13 @@ _NOT_OUTCOME_FIELDS = ("checkpoint", "baselines", "out", "compare", "ros_timeout
 _RAN_BEFORE_THE_FIELD = {"test_time_shifts": 1}
 
 
-def resolve_test_time_shifts(config: EvalConfig) -> EvalConfig:
-    """config with test_time_shifts set: None becomes the checkpoint's (1 for an untrained model)."""
+def resolve_test_time_shifts(config: EvalConfig, checkpoint_config: dict) -> EvalConfig:
+    """config with test_time_shifts set: None becomes the checkpoint config's (1 for an untrained model)."""
     if config.test_time_shifts is not None:
         return config
-    from rvt_ros.policy.checkpoint import read_config, test_time_shifts
+    from rvt_ros.policy.checkpoint import test_time_shifts
 
-    return replace(config, test_time_shifts=test_time_shifts(read_config(config.checkpoint)) if config.checkpoint else 1)
+    return replace(config, test_time_shifts=test_time_shifts(checkpoint_config))
 
 
 def finished_evaluation(config: EvalConfig) -> dict | None:
@@ -677,7 +677,9 @@ def finished_evaluation(config: EvalConfig) -> dict | None:
         return None
     if done.get("checkpoint") is None or Path(done["checkpoint"]).resolve() != Path(config.checkpoint).resolve():
         return None
-    mine = asdict(resolve_test_time_shifts(config))
+    from rvt_ros.policy.checkpoint import read_config
+
+    mine = asdict(resolve_test_time_shifts(config, read_config(config.checkpoint)))
     return summary if all(done.get(k, _RAN_BEFORE_THE_FIELD.get(k)) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
 
 

@@ -146,7 +146,7 @@ class Agent:
             raise ValueError(f"proprio must be {c.proprio_dim} finite values ({', '.join(self.proprio.fields)}), got {proprio.tolist()}")
         language = self.text_encoder.encode(command)  # raises TextEncoderError on a bad command
         K = len(self.shift_moves)
-        copies = shifted_copies(views, self.shift_moves, self.renderer) if K > 1 else views[None]  # (K, V, 7, S, S)
+        copies = shifted_copies(views, self.shift_moves, self.renderer)  # (K, V, 7, S, S)
         with torch.no_grad():
             output = self.model(
                 copies, proprio[None].expand(K, -1), language.tokens[None].to(self.device).expand(K, -1, -1),

@@ -81,8 +81,9 @@ class Checkpoint:
 
 
 def test_time_shifts(config: dict) -> int:
-    """The copies of the scene a checkpoint config says to decide from (1 without an inference section)."""
-    return int((config.get("inference") or {}).get("test_time_shifts", 1))
+    """The copies of the scene a checkpoint config says to decide from (1 without an inference section;
+    read_config has checked it is a positive integer)."""
+    return (config.get("inference") or {}).get("test_time_shifts", 1)
 
 
 def consistency_errors(config: dict) -> list[str]:
@@ -116,7 +117,7 @@ def consistency_errors(config: dict) -> list[str]:
         errors.append(f"proprio has {proprio.dim} values, model expects {model.proprio_dim}")
     if int(config["max_steps"]) != proprio.max_steps:
         errors.append(f"max_steps {config['max_steps']} != proprio max_steps {proprio.max_steps}")
-    shifts = (config.get("inference") or {}).get("test_time_shifts", 1)
+    shifts = test_time_shifts(config)
     if not isinstance(shifts, int) or isinstance(shifts, bool) or shifts < 1:
         errors.append(f"inference test_time_shifts must be a positive integer, got {shifts!r}")
     return errors
