@@ -26,7 +26,7 @@ from collections import defaultdict
 import numpy as np
 import torch
 
-from rvt_ros.data.dataset import BagDataset, DatasetConfig
+from rvt_ros.data.dataset import BagDataset
 from rvt_ros.policy.agent import Agent
 from rvt_ros.report import write_result
 from rvt_ros.sim import tasks as registry
@@ -58,11 +58,6 @@ def hits_by_variation(errors_mm, variations) -> dict:
     return out
 
 
-def spread(n: int, k: int) -> list[int]:
-    """k indices spread evenly over range(n) (all of them if k >= n)."""
-    return list(range(n)) if k >= n else sorted({int(round(i * (n - 1) / max(k - 1, 1))) for i in range(k)})
-
-
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
@@ -74,16 +69,8 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     agent = Agent.from_checkpoint(args.checkpoint, test_time_shifts=args.test_time_shifts)
-    ws = agent.renderer.workspace
-    cameras = [c["name"] if isinstance(c, dict) else str(c) for c in agent.checkpoint.config.get("cameras") or []]
-    config = DatasetConfig(cameras=tuple(cameras) or None, workspace_center=tuple(float(v) for v in ws.center),
-                           workspace_size_m=float(ws.size), max_steps=agent.max_steps)
-    ds = BagDataset(args.data, config, cache_dir=args.cache_dir, log=lambda *a, **k: None, keep_bags=2)
-    bags_of = defaultdict(list)
-    for b, ep in enumerate(ds.episodes):
-        if ep and ep.get("task") in registry.task_names():
-            bags_of[ep["task"]].append(b)
-    chosen = {b for bags in bags_of.values() for b in (bags[i] for i in spread(len(bags), args.bags_per_task))}
+    ds = BagDataset(args.data, agent.dataset_config(), cache_dir=args.cache_dir, log=lambda *a, **k: None, keep_bags=2)
+    chosen = {b for task, bags in ds.bags_by_task(args.bags_per_task).items() if task in registry.task_names() for b in bags}
 
     rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": [], "token_cosine": [], "variation": []})  # (task, phase) -> lists
     for i in range(len(ds)):

@@ -385,6 +385,40 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
     assert json.loads((tmp_path / "deaf.json").read_text())["tasks"] == deaf["tasks"]
 
 
+@pytest.mark.timeout(600)
+def test_rotation_probe_groups_samples_by_the_demonstrated_turn(bags, cache, tmp_path, benchmark_script):
+    """benchmarks/rotation_probe.py: every sample lands in one group (the first decision, a kept yaw,
+    or a turn of more than CHANGE_DEG from the keyframe before), as the bags' own labels say; yaw
+    gaps are taken modulo the gripper's 180 degrees; and on a kept yaw, the prediction's distance to
+    the previous keyframe's yaw is within its error plus CHANGE_DEG."""
+    from rvt_ros.data.dataset import BagDataset
+    from rvt_ros.policy.agent import Agent
+    from rvt_ros.policy.checkpoint import save_checkpoint
+
+    probe = benchmark_script("rotation_probe")
+    assert probe.gripper_yaw_gap_deg(170.0, -5.0) == pytest.approx(5.0)
+    assert probe.gripper_yaw_gap_deg(-60.0, 60.0) == pytest.approx(60.0)
+    agent = Agent.untrained("cpu", seed=0)
+    ckpt = save_checkpoint(tmp_path / "untrained", agent.model, agent.checkpoint_config(cameras=["front", "wrist"], preset="cpu"))
+    result = probe.main(["--checkpoint", str(ckpt), "--data", str(bags), "--cache-dir", str(cache),
+                         "--bags-per-task", "2", "--out", str(tmp_path / "rotation.json")])
+    groups = result["tasks"]["stack_blocks"]
+    ds = BagDataset(bags, Agent.from_checkpoint(ckpt).dataset_config(), cache_dir=cache, log=lambda *a, **k: None)
+    want = {"step 0": 0, "kept": 0, "changed": 0}
+    for b in range(len(ds.bags)):
+        yaws = [probe.yaw_deg(s.quaternion) for s in ds.episode_samples(b)]
+        want["step 0"] += 1
+        for before, after in zip(yaws, yaws[1:]):
+            want["kept" if probe.gripper_yaw_gap_deg(after, before) <= probe.CHANGE_DEG else "changed"] += 1
+    assert {g: r["samples"] for g, r in groups.items()} == {g: n for g, n in want.items() if n}
+    assert groups["step 0"]["to_previous_median_deg"] is None
+    for r in groups.values():
+        assert 0 <= r["error_median_deg"] <= 90 and 0 <= r["within_share"] <= 1
+    if "kept" in groups:
+        assert groups["kept"]["to_previous_median_deg"] <= groups["kept"]["error_median_deg"] + probe.CHANGE_DEG
+    assert json.loads((tmp_path / "rotation.json").read_text())["tasks"] == result["tasks"]
+
+
 def test_held_orientations_run_from_the_grasp_to_the_sample():
     """The orientations a held move's label follows (augmentation.held_label): back to the grasp,
     within one episode, and none while the gripper is open."""

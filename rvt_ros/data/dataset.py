@@ -560,3 +560,19 @@ class BagDataset:
 
     def episode_samples(self, b: int) -> list[Sample]:
         return [self[i] for i, (bb, _) in enumerate(self._index) if bb == b]
+
+    def bags_by_task(self, per_task: int | None = None) -> dict[str, list[int]]:
+        """task -> the indices b of its bags (those whose /sim/episode names a task), in name order;
+        with per_task, that many of them spread evenly over the list (all if there are fewer)."""
+        bags: dict[str, list[int]] = {}
+        for b, episode in enumerate(self.episodes):
+            if episode and episode.get("task"):
+                bags.setdefault(episode["task"], []).append(b)
+        if per_task is None:
+            return bags
+        return {task: [found[i] for i in spread(len(found), per_task)] for task, found in bags.items()}
+
+
+def spread(n: int, k: int) -> list[int]:
+    """k indices spread evenly over range(n), first and last included (all of them if k >= n)."""
+    return list(range(n)) if k >= n else sorted({int(round(i * (n - 1) / max(k - 1, 1))) for i in range(k)})

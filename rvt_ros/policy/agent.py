@@ -125,6 +125,17 @@ class Agent:
         agent.checkpoint = Checkpoint(model, agent.checkpoint_config(preset=None), config, proprio)
         return agent
 
+    def dataset_config(self):
+        """The rvt_ros.data.DatasetConfig whose samples this agent reads: its checkpoint's cameras,
+        its workspace cube and its episode length."""
+        from rvt_ros.data.dataset import DatasetConfig
+
+        ws = self.renderer.workspace
+        cameras = [c["name"] if isinstance(c, dict) else str(c) for c in (self.checkpoint.config.get("cameras") or [])
+                   ] if self.checkpoint is not None else []
+        return DatasetConfig(cameras=tuple(cameras) or None, workspace_center=tuple(float(v) for v in ws.center),
+                             workspace_size_m=float(ws.size), max_steps=self.max_steps)
+
     def checkpoint_config(self, cameras: list = (), preset: str | None = None, training: dict | None = None) -> dict:
         """The config.json that save_checkpoint needs for this agent's model."""
         return make_config(self.model.config, self.renderer.to_config(), self.text_encoder.to_config(), self.proprio, list(cameras), preset, training)
