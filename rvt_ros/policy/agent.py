@@ -131,8 +131,8 @@ class Agent:
         from rvt_ros.data.dataset import DatasetConfig
 
         ws = self.renderer.workspace
-        cameras = [c["name"] if isinstance(c, dict) else str(c) for c in (self.checkpoint.config.get("cameras") or [])
-                   ] if self.checkpoint is not None else []
+        listed = (self.checkpoint.config.get("cameras") or []) if self.checkpoint is not None else []
+        cameras = [c["name"] if isinstance(c, dict) else str(c) for c in listed]
         return DatasetConfig(cameras=tuple(cameras) or None, workspace_center=tuple(float(v) for v in ws.center),
                              workspace_size_m=float(ws.size), max_steps=self.max_steps)
 
