@@ -192,12 +192,11 @@ def load_agent(config: EvalConfig):
 
 
 def camera_names(checkpoint_config: dict) -> tuple[str, ...]:
+    """The checkpoint's cameras, or the simulator's if it lists none."""
+    from rvt_ros.policy import checkpoint
     from rvt_ros.sim.camera import CAMERA_NAMES
 
-    names = []
-    for c in checkpoint_config.get("cameras") or []:
-        names.append(c["name"] if isinstance(c, dict) else str(c))
-    return tuple(names) or tuple(CAMERA_NAMES)
+    return checkpoint.camera_names(checkpoint_config) or tuple(CAMERA_NAMES)
 
 
 def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: int, seed: int):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from rvt_ros.policy.checkpoint import Checkpoint, CheckpointError, load_checkpoint, make_config
+from rvt_ros.policy.checkpoint import Checkpoint, CheckpointError, camera_names, load_checkpoint, make_config
 from rvt_ros.policy.decode import decode_translation
 from rvt_ros.policy.mvt import MVT, MVTConfig, MVTOutput
 from rvt_ros.policy.proprio import ProprioSpec
@@ -131,9 +131,8 @@ class Agent:
         from rvt_ros.data.dataset import DatasetConfig
 
         ws = self.renderer.workspace
-        listed = (self.checkpoint.config.get("cameras") or []) if self.checkpoint is not None else []
-        cameras = [c["name"] if isinstance(c, dict) else str(c) for c in listed]
-        return DatasetConfig(cameras=tuple(cameras) or None, workspace_center=tuple(float(v) for v in ws.center),
+        cameras = camera_names(self.checkpoint.config) if self.checkpoint is not None else ()
+        return DatasetConfig(cameras=cameras or None, workspace_center=tuple(float(v) for v in ws.center),
                              workspace_size_m=float(ws.size), max_steps=self.max_steps)
 
     def checkpoint_config(self, cameras: list = (), preset: str | None = None, training: dict | None = None) -> dict:

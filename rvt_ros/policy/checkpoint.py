@@ -80,6 +80,11 @@ class Checkpoint:
         return config_differences(self.renderer_config, renderer_config)
 
 
+def camera_names(config: dict) -> tuple[str, ...]:
+    """The cameras a checkpoint config lists, by name (entries are names or {"name": ...} dicts); () if none."""
+    return tuple(c["name"] if isinstance(c, dict) else str(c) for c in config.get("cameras") or [])
+
+
 def test_time_shifts(config: dict) -> int:
     """The copies of the scene a checkpoint config says to decide from (1 without an inference section;
     read_config has checked it is a positive integer)."""
