@@ -168,3 +168,28 @@ def test_push_buttons_success_needs_the_commanded_order():
         assert w.episode()["info"]["pressed_order"] == targets
     finally:
         w.close()
+
+
+def test_slide_perturbed_expert_turns_only_its_run_up_about_the_block(client):
+    from rvt_ros.sim.tasks.slide_block_to_target import RUN_UP_ERROR_DEG
+
+    t = tasks.get_task("slide_block_to_target")
+    scene = tasks.build_task(client, t.name, 0, 3)
+    state = tasks.read_state(client, scene)
+    clean = t.expert(scene, state)
+    b = np.asarray(state.poses["block"][0])[:2]
+    turns = []
+    for seed in range(20):
+        plan = t.perturbed_expert(scene, state, np.random.default_rng(seed))
+        assert [k.perturbed for k in plan] == [True, True] + [False] * (len(clean) - 2)
+        for k, c in zip(plan[2:], clean[2:]):  # the push and the retreat are the expert's
+            np.testing.assert_array_equal(k.position, c.position)
+        for k, c in zip(plan[:2], clean[:2]):  # same height, same distance from the block, turned
+            assert k.position[2] == c.position[2]
+            assert np.linalg.norm(k.position[:2] - b) == pytest.approx(np.linalg.norm(c.position[:2] - b))
+        u, v = plan[0].position[:2] - b, clean[0].position[:2] - b
+        turns.append(np.rad2deg(np.arctan2(v[0] * u[1] - v[1] * u[0], v @ u)))
+    assert all(RUN_UP_ERROR_DEG[0] - 1e-6 <= abs(a) <= RUN_UP_ERROR_DEG[1] + 1e-6 for a in turns)
+    assert min(turns) < 0 < max(turns)  # either way
+    with pytest.raises(NotImplementedError, match="no perturbed expert"):
+        tasks.get_task("stack_blocks").perturbed_expert(scene, state, np.random.default_rng(0))

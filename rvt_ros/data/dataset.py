@@ -16,7 +16,8 @@ A Sample is one keyframe decision:
     observation_stamp s, step k, bag, source ("action" | "heuristic").
 
 Keyframes come from /rvt/action (JSON, msg_schemas/keyframe_action.schema.json) when the bag has it,
-each paired with the frame set stamped `observation_stamp` (header stamps, never receive time).
+each paired with the frame set stamped `observation_stamp` (header stamps, never receive time);
+actions marked "perturbed" (recovery demonstrations) are no samples.
 Without /rvt/action (or keyframes="heuristic") they come from rvt_ros.data.keyframes.discover over
 /joint_states and /panda_hand_controller/joint_trajectory; keyframe k's observation is then the first
 frame set stamped at or after keyframe k-1 (the episode's first frame set for k = 0), its target the
@@ -369,7 +370,9 @@ def _targets(ep: Episode, config: DatasetConfig) -> list[dict]:
                         "step": k, "action": a, "source": "action"})
         for k, o in enumerate(out):  # proprio: the gripper as last commanded, i.e. by the previous action
             o["proprio_open"] = out[k - 1]["gripper_open"] if k else _commanded_open(ep, o["obs"], True)
-        return out
+        # A perturbed action (a recovery demonstration's mistake) was executed, so it counts in
+        # the steps and the gripper state after it, but it is no target.
+        return [o for o in out if not o["action"].get("perturbed")]
     from rvt_ros.control.ik import PandaIK
 
     finger_v = ep.joint_dq[:, 7:9]

@@ -126,29 +126,46 @@ class AgentDecider:
 class ExpertDecider:
     """The task's scripted expert, one keyframe per step. The plan is made from the true state of
     the first observation (obs.task_scene, obs.object_state) and replayed step by step: each
-    keyframe is still decided at (and stamped with) a fresh observation, as the policy's are."""
+    keyframe is still decided at (and stamped with) a fresh observation, as the policy's are.
+
+    recovery_seed: a recovery demonstration instead (generate --recovery). The first plan is
+    Task.perturbed_expert's, drawn with this seed; when a plan is done and the task is not solved
+    (the runner ends an episode on success), the expert plans again from the state it left, up to
+    `plans` plans in all. A perturbed keyframe carries "perturbed": true into its action."""
 
     source = "expert"
     max_steps = DEFAULT_MAX_STEPS
 
-    def __init__(self):
+    def __init__(self, recovery_seed: int | None = None, plans: int = 3):
+        self.recovery_seed, self.plans = recovery_seed, int(plans)
         self.plan: list | None = None
+        self.made = 0  # plans made this episode
 
     def reset(self, command: str) -> None:
-        self.plan = None
+        self.plan, self.made = None, 0
 
-    def decide(self, obs: Observation, command: str, proprio: np.ndarray, step: int) -> Decision:
+    def _make_plan(self, obs: Observation) -> list:
         from rvt_ros.sim import tasks
 
+        if obs.task_scene is None or obs.object_state is None:
+            raise ValueError("the expert needs the true scene and state (a simulated episode)")
+        task = tasks.get_task(obs.task_scene.task)
+        self.made += 1
+        if self.recovery_seed is not None and self.made == 1:
+            return task.perturbed_expert(obs.task_scene, obs.object_state, np.random.default_rng(self.recovery_seed))
+        return task.expert(obs.task_scene, obs.object_state)
+
+    def decide(self, obs: Observation, command: str, proprio: np.ndarray, step: int) -> Decision:
         if self.plan is None:
-            if obs.task_scene is None or obs.object_state is None:
-                raise ValueError("the expert needs the true scene and state (a simulated episode)")
-            self.plan = tasks.get_task(obs.task_scene.task).expert(obs.task_scene, obs.object_state)
+            self.plan = self._make_plan(obs)
+        if step >= len(self.plan) and self.recovery_seed is not None and self.made < self.plans:
+            self.plan = self.plan + self._make_plan(obs)
         if step >= len(self.plan):
             raise DeciderDone(f"the expert's {len(self.plan)} keyframes are done")
         k = self.plan[step]
+        extra = {"name": k.name} | ({"perturbed": True} if k.perturbed else {})
         return Decision(np.asarray(k.position, float), np.asarray(k.quaternion, float), bool(k.gripper_open),
-                        bool(k.ignore_collisions), {"name": k.name})
+                        bool(k.ignore_collisions), extra)
 
 
 @dataclass

@@ -4,6 +4,8 @@
         [--seeds 0 | --seeds 0:200] [--cameras front wrist] [--size 128] [--capture-every K] [--workers W]
     rvt-ros generate --task all --episodes 100 --seeds 0 --out bags/train     # 100 per registered task
     rvt-ros generate --task all --episodes 25 --seeds 100000 --out bags/heldout   # a disjoint seed range
+    rvt-ros generate --task slide_block_to_target --episodes 100 --seeds 1000:2000 --recovery --out bags/train
+        # recovery demonstrations: a deliberate miss first (Task.perturbed_expert), then the expert again
 
 Each attempt is one episode of the shared episode logic (rvt_ros.learning.episode.EpisodeRunner
 with ExpertDecider) over the in-process SimEnv (the sim World, its cameras, fusion and the real
@@ -284,7 +286,9 @@ class GenerateConfig:
     seed range per task; max_attempts: per task (None: 2 * episodes + 10); cameras, size (px):
     the camera set and resolution; capture_every: also capture a frame set every K control steps
     while executing (0: only at decisions); compression: rvt_ros.data.bag.COMPRESSION; workers:
-    processes; action_timeout_s: sim time an action may take (SimEnvConfig)."""
+    processes; action_timeout_s: sim time an action may take (SimEnvConfig); recovery: every
+    episode is a recovery demonstration (ExpertDecider's recovery_seed = the episode's seed: the
+    task's perturbed expert first, then the expert again until it is solved)."""
 
     tasks: list
     episodes: int
@@ -299,6 +303,7 @@ class GenerateConfig:
     compression: str = "storage"
     workers: int = 1
     action_timeout_s: float = 30.0
+    recovery: bool = False
 
     def attempts_limit(self) -> int:
         return int(self.max_attempts) if self.max_attempts is not None else 2 * int(self.episodes) + 10
@@ -378,7 +383,8 @@ def run_attempt(env, config: GenerateConfig, task: str, seed: int, states: State
             att.reason = f"scene: {e}"
             return att
         t0 = env.time_s
-        result = EpisodeRunner(env, ExpertDecider(), max_steps=MAX_STEPS).run()
+        decider = ExpertDecider(recovery_seed=seed if config.recovery else None)
+        result = EpisodeRunner(env, decider, max_steps=MAX_STEPS).run()
         att.keyframes = len(result.steps)
         att.sim_s = env.time_s - t0
         att.frame_sets = rec.frame_sets
@@ -643,6 +649,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also capture a frame set every K control steps (120 Hz) while executing; 0 = at decisions only")
     p.add_argument("--compression", default="storage", choices=sorted(COMPRESSION))
     p.add_argument("--workers", type=int, default=1, help="processes, each with its own simulator (default 1)")
+    p.add_argument("--recovery", action="store_true",
+                   help="recovery demonstrations: the expert starts with a deliberate mistake (marked perturbed, "
+                        "never a training target), then solves the task from where it left it")
     p.add_argument("--report", help="summary JSON path (default <out>/generate_<time>.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -662,6 +671,10 @@ def main(argv: list[str] | None = None) -> int:
                 task_registry.get_task(n).check_variation(v)
     except ValueError as e:
         p.error(str(e))
+    if a.recovery:
+        lacking = [n for n in names if type(task_registry.get_task(n)).perturbed_expert is task_registry.Task.perturbed_expert]
+        if lacking:
+            p.error(f"--recovery: no perturbed expert for {lacking}")
     bad = [c for c in a.cameras if c not in CAMERA_NAMES]
     if bad:
         p.error(f"unknown camera(s) {bad}; choose from {list(CAMERA_NAMES)}")
@@ -672,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"bad --seeds range {start}:{stop}")
     config = GenerateConfig(tasks=names, episodes=a.episodes, out=a.out, variations=a.variations, seed_start=start, seed_stop=stop,
                             max_attempts=a.max_attempts, cameras=tuple(a.cameras), size=a.size, capture_every=a.capture_every,
-                            compression=a.compression, workers=a.workers)
+                            compression=a.compression, workers=a.workers, recovery=a.recovery)
     summary = generate(config, log=lambda m: print(m, flush=True), progress=not a.no_progress)
     from rvt_ros.report import print_table
 

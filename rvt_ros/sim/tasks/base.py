@@ -76,13 +76,15 @@ class Keyframe:
     """One scripted-expert action, with the field names of the policy's KeyframeAction:
     move the tool frame (panda_grasptarget) to `position` (3,) m / `quaternion` (4,) x,y,z,w in
     panda_link0, then set the gripper (`gripper_open`). `ignore_collisions`: the motion may touch
-    the scene (RVT's flag: approaching and placing). `name` says what it is, for logs."""
+    the scene (RVT's flag: approaching and placing). `name` says what it is, for logs.
+    `perturbed`: an error put in on purpose (Task.perturbed_expert), executed but not to be learned."""
 
     position: np.ndarray
     quaternion: np.ndarray
     gripper_open: bool
     ignore_collisions: bool = False
     name: str = ""
+    perturbed: bool = False
 
     def to_dict(self) -> dict:
         return {
@@ -121,6 +123,13 @@ class Task(ABC):
         """Scripted demonstration from the true `state`: keyframes that solve the task when
         executed in order. Tasks without one raise NotImplementedError."""
         raise NotImplementedError(f"task {self.name} has no scripted expert")
+
+    def perturbed_expert(self, scene: TaskScene, state: ObjectState, rng: np.random.Generator) -> list[Keyframe]:
+        """The expert with a mistake of the kind a policy makes, its wrong keyframes marked
+        `perturbed`. A demonstration starts with it and then recovers (the expert plans again from
+        the state it left), so that the data shows what to do after a miss. Tasks without one
+        raise NotImplementedError."""
+        raise NotImplementedError(f"task {self.name} has no perturbed expert")
 
     def on_physics_step(self, client: int, scene: TaskScene) -> None:
         """Called by the World after every physics step. For goals about the order of events, which

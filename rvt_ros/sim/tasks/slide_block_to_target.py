@@ -9,6 +9,8 @@ SUCCESS_M (per axis, in the target's frame) of the goal target's centre and on t
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pybullet as pb
 
@@ -26,6 +28,8 @@ PUSH_Z_M = 0.02
 RUN_UP_M = 0.035
 FINGER_HALF_M = 0.01
 APPROACH_M = 0.10
+#: perturbed_expert: how far its run-up is turned about the block, either way, deg.
+RUN_UP_ERROR_DEG = (25.0, 60.0)
 
 
 def flat_square(client: int, size_m: float, xy, yaw_rad: float, rgb, thick_m: float = TARGET_THICK_M) -> int:
@@ -122,3 +126,19 @@ class SlideBlockToTarget(Task):
             Keyframe(end, q, False, True, "push the block onto the target"),
             Keyframe(end + up, q, False, False, "retreat"),
         ]
+
+    def perturbed_expert(self, scene: TaskScene, state: ObjectState, rng: np.random.Generator) -> list[Keyframe]:
+        """The expert with its run-up turned about the block by RUN_UP_ERROR_DEG either way, the
+        policy's commonest miss: the push then meets the block off its line. The two run-up
+        keyframes are marked perturbed; the push and the retreat are the expert's."""
+        plan = self.expert(scene, state)
+        b = np.asarray(state.poses["block"][0])[:2]
+        a = np.deg2rad(rng.uniform(*RUN_UP_ERROR_DEG)) * rng.choice([-1.0, 1.0])
+        turn = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+        def turned(k: Keyframe) -> Keyframe:
+            p = np.array(k.position, float)
+            p[:2] = b + turn @ (p[:2] - b)
+            return replace(k, position=p, name=f"{k.name} (turned {np.rad2deg(a):+.0f} deg)", perturbed=True)
+
+        return [turned(k) for k in plan[:2]] + plan[2:]
