@@ -6,6 +6,7 @@ per seed: the block (5 cm, yaw in [-45, 45] deg) at x in [0.42, 0.55] m, y in [-
 the goal target at 0.12..0.20 m from it in any direction that keeps it in the prop area; targets
 are flat visual squares (no collision) of TARGET_M. Success: the block's centre lies within
 SUCCESS_M (per axis, in the target's frame) of the goal target's centre and on the table.
+Perturbed expert (generate --recovery): the run-up turned about the block, so the push misses.
 """
 from __future__ import annotations
 
