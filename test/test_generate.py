@@ -190,10 +190,10 @@ def test_paired_scenes_show_one_scene_under_every_command(tmp_path, benchmark_sc
     assert other.points.shape != first[0].points.shape or not np.array_equal(other.points, first[0].points)
 
 
-def test_a_recovery_demonstration_misses_then_recovers_and_its_miss_is_no_sample(tmp_path, capsys):
+def test_a_recovery_demonstration_misses_then_recovers_and_its_misses_are_no_samples(tmp_path, capsys):
     out = tmp_path / "bags"
-    # seed 1000: the turned run-up's push leaves the block off the target (then one more plan)
-    rc = G.main(["--task", "slide_block_to_target", "--episodes", "1", "--seeds", "1000:1001", "--recovery", "--out", str(out),
+    # seed 1016: three plans with a turned run-up, each pushing the block off the target, then the expert's
+    rc = G.main(["--task", "slide_block_to_target", "--episodes", "1", "--seeds", "1016:1017", "--recovery", "--out", str(out),
                  "--cameras", *CAMERAS, "--size", "64", "--report", str(tmp_path / "r.json"), "--no-progress"])
     assert rc == 0
     ds = BagDataset([out], DatasetConfig(cameras=CAMERAS), log=lambda *_: None)
@@ -201,13 +201,15 @@ def test_a_recovery_demonstration_misses_then_recovers_and_its_miss_is_no_sample
     with open_reader(bag) as r:
         actions = [json.loads(r.deserialize(raw, c.msgtype).data)
                    for c, _, raw in r.messages(connections=[c for c in r.connections if c.topic == "/rvt/action"])]
-    assert [bool(a.get("perturbed")) for a in actions[:3]] == [True, True, False]
-    assert not any(a.get("perturbed") for a in actions[3:])
-    assert len(actions) > 4 and "turned" in actions[0]["name"]  # the expert's own plan has 4 keyframes
+    perturbed = [bool(a.get("perturbed")) for a in actions]
+    assert perturbed == [True, True, False, False] * 3 + [False] * (len(actions) - 12)
+    assert all("turned" in a["name"] for a, p in zip(actions, perturbed) if p)
     samples = ds.episode_samples(0)
-    assert [s.step for s in samples] == list(range(2, len(actions)))  # the miss is executed, counted, not learned
-    np.testing.assert_allclose(samples[0].position, actions[2]["position"], atol=1e-6)
-    # its proprio is that of step 2, after the gripper state the miss left
+    kept = [k for k, p in enumerate(perturbed) if not p]
+    assert [s.step for s in samples] == kept  # the misses are executed and counted, not learned
+    for s in samples:
+        np.testing.assert_allclose(s.position, actions[s.step]["position"], atol=1e-6)
+    # the push after a miss: its proprio is that of its step, after the gripper state the miss left
     from rvt_ros.policy.proprio import step_feature
 
     assert samples[0].proprio[0] == float(actions[1]["gripper_open"])

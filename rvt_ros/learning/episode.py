@@ -128,21 +128,23 @@ class ExpertDecider:
     the first observation (obs.task_scene, obs.object_state) and replayed step by step: each
     keyframe is still decided at (and stamped with) a fresh observation, as the policy's are.
 
-    recovery_seed: a recovery demonstration instead (generate --recovery). The first plan is
-    Task.perturbed_expert's, drawn with this seed; when a plan is done and the task is not solved
-    (the runner ends an episode on success), the expert plans again from the state it left, up to
-    `plans` plans in all. A perturbed keyframe carries "perturbed": true into its action."""
+    recovery_seed: a recovery demonstration instead (generate --recovery). When a plan is done and
+    the task is not solved (the runner ends an episode on success), the expert plans again from the
+    state it left, up to `plans` plans in all. Each plan but the last is Task.perturbed_expert's
+    with probability `miss_share` (drawn with this seed), so misses come at any point of an
+    episode, not at one step. A perturbed keyframe carries "perturbed": true into its action."""
 
     source = "expert"
     max_steps = DEFAULT_MAX_STEPS
 
-    def __init__(self, recovery_seed: int | None = None, plans: int = 3):
-        self.recovery_seed, self.plans = recovery_seed, int(plans)
-        self.plan: list | None = None
-        self.made = 0  # plans made this episode
+    def __init__(self, recovery_seed: int | None = None, plans: int = 4, miss_share: float = 0.75):
+        self.recovery_seed, self.plans, self.miss_share = recovery_seed, int(plans), float(miss_share)
+        self.reset("")
 
     def reset(self, command: str) -> None:
-        self.plan, self.made = None, 0
+        self.plan: list | None = None
+        self.made = 0  # plans made this episode
+        self.rng = np.random.default_rng(self.recovery_seed) if self.recovery_seed is not None else None
 
     def _make_plan(self, obs: Observation) -> list:
         from rvt_ros.sim import tasks
@@ -151,8 +153,8 @@ class ExpertDecider:
             raise ValueError("the expert needs the true scene and state (a simulated episode)")
         task = tasks.get_task(obs.task_scene.task)
         self.made += 1
-        if self.recovery_seed is not None and self.made == 1:
-            return task.perturbed_expert(obs.task_scene, obs.object_state, np.random.default_rng(self.recovery_seed))
+        if self.recovery_seed is not None and self.made < self.plans and self.rng.random() < self.miss_share:
+            return task.perturbed_expert(obs.task_scene, obs.object_state, self.rng)
         return task.expert(obs.task_scene, obs.object_state)
 
     def decide(self, obs: Observation, command: str, proprio: np.ndarray, step: int) -> Decision:

@@ -5,7 +5,7 @@
     rvt-ros generate --task all --episodes 100 --seeds 0 --out bags/train     # 100 per registered task
     rvt-ros generate --task all --episodes 25 --seeds 100000 --out bags/heldout   # a disjoint seed range
     rvt-ros generate --task slide_block_to_target --episodes 100 --seeds 1000:2000 --recovery --out bags/train
-        # recovery demonstrations: a deliberate miss first (Task.perturbed_expert), then the expert again
+        # recovery demonstrations: deliberate misses (Task.perturbed_expert), each followed by the expert again
 
 Each attempt is one episode of the shared episode logic (rvt_ros.learning.episode.EpisodeRunner
 with ExpertDecider) over the in-process SimEnv (the sim World, its cameras, fusion and the real
@@ -288,7 +288,7 @@ class GenerateConfig:
     while executing (0: only at decisions); compression: rvt_ros.data.bag.COMPRESSION; workers:
     processes; action_timeout_s: sim time an action may take (SimEnvConfig); recovery: every
     episode is a recovery demonstration (ExpertDecider's recovery_seed = the episode's seed: the
-    task's perturbed expert first, then the expert again until it is solved)."""
+    expert plans again until the task is solved, and its plans may be deliberate misses)."""
 
     tasks: list
     episodes: int
@@ -650,8 +650,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compression", default="storage", choices=sorted(COMPRESSION))
     p.add_argument("--workers", type=int, default=1, help="processes, each with its own simulator (default 1)")
     p.add_argument("--recovery", action="store_true",
-                   help="recovery demonstrations: the expert starts with a deliberate mistake (marked perturbed, "
-                        "never a training target), then solves the task from where it left it")
+                   help="recovery demonstrations: the expert plans again until solved, and its plans may be deliberate "
+                        "mistakes (marked perturbed, never a training target)")
     p.add_argument("--report", help="summary JSON path (default <out>/generate_<time>.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p

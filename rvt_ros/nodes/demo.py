@@ -50,6 +50,8 @@ DEFAULT_TASK, DEFAULT_VARIATION, DEFAULT_SEED = "turn_tap", 1, 100001
 PROFILE = "sim_demo"
 FINAL = ("succeeded", "failed", "stopped", "error")
 _VIEW_NAMES = ("top", "front", "back", "left", "right")
+#: Views not (yet) decided from are kept for this much of their stamps' time, s.
+VIEWS_KEPT_S = 30.0
 
 
 SHIPPED_CHECKPOINTS = ("sim_demo", "rvt_suite_cpu")  # looked for first, in this order
@@ -150,13 +152,13 @@ class DemoClient:
         from rvt_ros.nodes.common import image_to_numpy, stamp_ns
 
         # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
-        # the step pictures; of the others the newest 64 (~13 s at 5 Hz), so a decision's views are
-        # still here when its heatmaps arrive.
+        # the step pictures; the others for VIEWS_KEPT_S of stamps, so that a decision's views are
+        # still here when its heatmaps arrive, even after a decision of seconds on a loaded machine.
         rgb = (np.clip(image_to_numpy(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
+        stamp = stamp_ns(msg.header.stamp)
         with self.lock:
-            self.views[stamp_ns(msg.header.stamp)] = rgb
-            undecided = sorted(k for k in self.views if k not in self.heatmaps)
-            for k in undecided[:-64]:
+            self.views[stamp] = rgb
+            for k in [k for k in self.views if k not in self.heatmaps and k < stamp - VIEWS_KEPT_S * 1e9]:
                 self.views.pop(k)
 
     def _on_heatmaps(self, msg) -> None:

@@ -126,9 +126,9 @@ class Task(ABC):
 
     def perturbed_expert(self, scene: TaskScene, state: ObjectState, rng: np.random.Generator) -> list[Keyframe]:
         """The expert with a mistake of the kind a policy makes, its wrong keyframes marked
-        `perturbed`. A demonstration starts with it and then recovers (the expert plans again from
-        the state it left), so that the data shows what to do after a miss. Tasks without one
-        raise NotImplementedError."""
+        `perturbed`. A recovery demonstration (learning.episode.ExpertDecider) plans again after
+        it from the state it left, so that the data shows what to do after a miss. Tasks without
+        one raise NotImplementedError."""
         raise NotImplementedError(f"task {self.name} has no perturbed expert")
 
     def on_physics_step(self, client: int, scene: TaskScene) -> None:
