@@ -132,7 +132,8 @@ class ExpertDecider:
     the task is not solved (the runner ends an episode on success), the expert plans again from the
     state it left, up to `plans` plans in all. Each plan but the last is Task.perturbed_expert's
     with probability `miss_share` (drawn with this seed), so an episode may miss several times
-    in a row and the recoveries do not all start at one step. A perturbed keyframe carries "perturbed": true into its action."""
+    in a row and the recoveries do not all start at one step. A perturbed keyframe carries
+    "perturbed": true into its action."""
 
     source = "expert"
     max_steps = DEFAULT_MAX_STEPS
