@@ -24,10 +24,9 @@ import argparse
 from collections import defaultdict
 
 import numpy as np
+import probe_data  # benchmarks/probe_data.py, beside this script
 import torch
 
-from rvt_ros.data.dataset import BagDataset
-from rvt_ros.policy.agent import Agent
 from rvt_ros.report import write_result
 from rvt_ros.sim import tasks as registry
 
@@ -60,17 +59,11 @@ def hits_by_variation(errors_mm, variations) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--test-time-shifts", type=int, default=None, help="copies of the scene per decision (default: the checkpoint's)")
-    ap.add_argument("--data", nargs="+", required=True, help="bag files or folders")
-    ap.add_argument("--cache-dir", default=None)
-    ap.add_argument("--bags-per-task", type=int, default=8)
-    ap.add_argument("--out", default=None, help="JSON file")
+    probe_data.add_arguments(ap, bags_per_task=8)
     args = ap.parse_args(argv)
 
-    agent = Agent.from_checkpoint(args.checkpoint, test_time_shifts=args.test_time_shifts)
-    ds = BagDataset(args.data, agent.dataset_config(), cache_dir=args.cache_dir, log=lambda *a, **k: None, keep_bags=2)
-    chosen = {b for task, bags in ds.bags_by_task(args.bags_per_task).items() if task in registry.task_names() for b in bags}
+    agent, ds, bags_of = probe_data.load(args)
+    chosen = {b for bags in bags_of.values() for b in bags}
 
     rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": [], "token_cosine": [], "variation": []})  # (task, phase) -> lists
     for i in range(len(ds)):

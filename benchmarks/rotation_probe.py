@@ -23,12 +23,10 @@ import argparse
 from collections import defaultdict
 
 import numpy as np
+import probe_data  # benchmarks/probe_data.py, beside this script
 
-from rvt_ros.data.dataset import BagDataset
-from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.rotation import quat_to_euler_deg
 from rvt_ros.report import write_result
-from rvt_ros.sim import tasks as registry
 
 CHANGE_DEG = 10.0  # a demonstrated turn larger than this from the keyframe before counts as a change
 GROUPS = ("step 0", "kept", "changed")
@@ -55,17 +53,10 @@ def summary(rows: list[tuple[float, float]]) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--test-time-shifts", type=int, default=None, help="copies of the scene per decision (default: the checkpoint's)")
-    ap.add_argument("--data", nargs="+", required=True, help="bag files or folders")
-    ap.add_argument("--cache-dir", default=None)
-    ap.add_argument("--bags-per-task", type=int, default=6)
-    ap.add_argument("--out", default=None, help="JSON file")
+    probe_data.add_arguments(ap, bags_per_task=6)
     args = ap.parse_args(argv)
 
-    agent = Agent.from_checkpoint(args.checkpoint, test_time_shifts=args.test_time_shifts)
-    ds = BagDataset(args.data, agent.dataset_config(), cache_dir=args.cache_dir, log=lambda *a, **k: None, keep_bags=2)
-    bags_of = {task: bags for task, bags in ds.bags_by_task(args.bags_per_task).items() if task in registry.task_names()}
+    agent, ds, bags_of = probe_data.load(args)
     rows = defaultdict(list)  # (task, group) -> [(error_deg, to_previous_deg)]
     for task, bags in bags_of.items():
         for b in bags:

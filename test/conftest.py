@@ -55,11 +55,17 @@ class NodeProcess:
 
 @pytest.fixture
 def benchmark_script():
-    """load(name) -> benchmarks/<name>.py as a module (the scripts are run by path, not a package)."""
+    """load(name) -> benchmarks/<name>.py as a module (the scripts are run by path, not a package;
+    benchmarks/ goes on sys.path, as it does for a script run by path, for the modules they share)."""
     import importlib.util
+    import sys
+
+    folder = Path(__file__).parents[1] / "benchmarks"
+    if str(folder) not in sys.path:
+        sys.path.append(str(folder))
 
     def load(name: str):
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "benchmarks" / f"{name}.py")
+        spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         return module
