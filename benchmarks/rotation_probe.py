@@ -11,6 +11,8 @@ in three groups:
 - "kept": later decisions whose demonstrated yaw is within CHANGE_DEG of the keyframe before it,
   which is where the gripper stands when the observation is taken;
 - "changed": later decisions that turn the gripper by more than CHANGE_DEG.
+A sample after a recovery demonstration's perturbed keyframe (no sample itself) is left out: the
+yaw it turned from is not known.
 A model that reads the scene is as good on "changed" as on "kept". One that keeps its gripper's
 yaw is right on "kept" and, on "changed", stays near the previous keyframe's yaw ("to_previous").
 
@@ -42,6 +44,16 @@ def gripper_yaw_gap_deg(a_deg: float, b_deg: float) -> float:
     return float(min(d, 180.0 - d))
 
 
+def group_of(step: int, want_deg: float, previous_deg: float | None) -> str | None:
+    """The sample's group; None when the keyframe before it is no sample (a recovery
+    demonstration's perturbed one), so the yaw it turned from is unknown."""
+    if step == 0:
+        return "step 0"
+    if previous_deg is None:
+        return None
+    return "kept" if gripper_yaw_gap_deg(want_deg, previous_deg) <= CHANGE_DEG else "changed"
+
+
 def summary(rows: list[tuple[float, float]]) -> dict:
     """rows: (error_deg, to_previous_deg or nan) -> the group's numbers."""
     error = np.array([e for e, _ in rows])
@@ -63,13 +75,12 @@ def main(argv=None) -> dict:
             samples = ds.episode_samples(b)
             demonstrated = {s.step: yaw_deg(s.quaternion) for s in samples}
             for s in samples:
-                predicted = yaw_deg(agent.act(s.points, s.colors, s.command, s.proprio).quaternion)
                 want, previous = demonstrated[s.step], demonstrated.get(s.step - 1)
-                if previous is None:
-                    group, to_previous = "step 0", float("nan")
-                else:
-                    group = "kept" if gripper_yaw_gap_deg(want, previous) <= CHANGE_DEG else "changed"
-                    to_previous = gripper_yaw_gap_deg(predicted, previous)
+                group = group_of(s.step, want, previous)
+                if group is None:
+                    continue
+                predicted = yaw_deg(agent.act(s.points, s.colors, s.command, s.proprio).quaternion)
+                to_previous = float("nan") if previous is None else gripper_yaw_gap_deg(predicted, previous)
                 rows[(task, group)].append((gripper_yaw_gap_deg(predicted, want), to_previous))
 
     result = {"checkpoint": args.checkpoint, "change_deg": CHANGE_DEG, "tasks": defaultdict(dict)}

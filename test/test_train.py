@@ -398,6 +398,9 @@ def test_rotation_probe_groups_samples_by_the_demonstrated_turn(bags, cache, tmp
     probe = benchmark_script("rotation_probe")
     assert probe.gripper_yaw_gap_deg(170.0, -5.0) == pytest.approx(5.0)
     assert probe.gripper_yaw_gap_deg(-60.0, 60.0) == pytest.approx(60.0)
+    # after a recovery demonstration's perturbed keyframe (no sample) the turned-from yaw is unknown
+    assert probe.group_of(2, 30.0, None) is None and probe.group_of(0, 30.0, None) == "step 0"
+    assert probe.group_of(3, 30.0, 25.0) == "kept" and probe.group_of(3, 30.0, 60.0) == "changed"
     agent = Agent.untrained("cpu", seed=0)
     ckpt = save_checkpoint(tmp_path / "untrained", agent.model, agent.checkpoint_config(cameras=["front", "wrist"], preset="cpu"))
     result = probe.main(["--checkpoint", str(ckpt), "--data", str(bags), "--cache-dir", str(cache),
