@@ -231,6 +231,34 @@ def test_sampler_draws_the_first_decisions_at_the_configured_share():
         T.TrainConfig(first_decision_share=1.0)
 
 
+def test_sampler_draws_tasks_in_proportion_to_their_weights():
+    tasks = ["drawer"] * 60 + ["stack"] * 40 + ["slide"] * 10
+    uniform = T.TaskBalancedSampler(tasks, seed=0)
+    same = T.TaskBalancedSampler(tasks, seed=0, weights={"slide": 1.0})  # weight 1 = not named: old batches
+    np.testing.assert_array_equal(same.batch(7, 24), uniform.batch(7, 24))
+    s = T.TaskBalancedSampler(tasks, seed=0, weights={"slide": 3.0, "stack": 0.0})
+    idx = np.concatenate([s.batch(k, 24) for k in range(300)])
+    share = {t: np.mean([tasks[i] == t for i in idx]) for t in set(tasks)}
+    assert share.get("stack", 0) == 0 and abs(share["slide"] - 0.75) < 0.03, share
+    np.testing.assert_array_equal(s.batch(5, 24), s.batch(5, 24))
+    with pytest.raises(ValueError, match="no training samples.*'peg'"):
+        T.TaskBalancedSampler(tasks, weights={"peg": 2.0})
+    with pytest.raises(ValueError, match="no task to sample"):
+        T.TaskBalancedSampler(tasks, weights={"drawer": 0, "stack": 0, "slide": 0})
+    with pytest.raises(ValueError, match="task_weights"):
+        T.TrainConfig(task_weights={"slide": -1})
+
+
+def test_task_weights_come_from_the_command_line_and_yaml(tmp_path):
+    (tmp_path / "c.yaml").write_text("preset: cpu\ntask_weights: {stack: 2}\n")
+    args = T.build_parser().parse_args(["--data", "d", "--out", "o", "--config", str(tmp_path / "c.yaml"),
+                                        "--task-weight", "slide=4", "--task-weight", "stack=0.5"])
+    assert T.resolve_config(args).task_weights == {"stack": 0.5, "slide": 4.0}
+    for bad in ("slide", "slide=x", "=2"):
+        with pytest.raises(ValueError, match="TASK=WEIGHT"):
+            T.parse_task_weights([bad])
+
+
 def test_heldout_split_keeps_whole_episodes():
     train, held = T.split_heldout(list(range(20)), 0.1, seed=0)
     assert len(held) == 2 and not set(train) & set(held) and sorted(train + held) == list(range(20))

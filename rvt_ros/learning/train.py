@@ -92,6 +92,8 @@ class TrainConfig:
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
     # that only the command decides (README, "What limits it"); 0 = uniform.
     first_decision_share: float = 0.0
+    # Relative sampling weight of a task, by name; unnamed tasks weigh 1. {} = uniform over tasks.
+    task_weights: dict = field(default_factory=dict)
     # A checkpoint folder whose weights start the run (fine-tuning; the optimizer and schedule start
     # fresh); its model, views, text encoder and proprio must be the ones this config builds. None: random.
     init_from: str | None = None
@@ -115,6 +117,10 @@ class TrainConfig:
             raise ValueError(f"heldout_fraction must be in [0, 1), got {self.heldout_fraction}")
         if not 0 <= self.first_decision_share < 1:
             raise ValueError(f"first_decision_share must be in [0, 1), got {self.first_decision_share}")
+        self.task_weights = {str(k): float(v) for k, v in (self.task_weights or {}).items()}
+        bad = {k: v for k, v in self.task_weights.items() if not (np.isfinite(v) and v >= 0)}
+        if bad:
+            raise ValueError(f"task_weights must be finite and >= 0, got {bad}")
         MVTConfig.preset(self.preset)  # raises on an unknown preset
         # Resolved, so that a saved run (state.json, train_config.yaml) keeps its values when a later
         # version changes a default; `model` stays overrides of its preset (checkpoints hold the whole model).
@@ -203,25 +209,39 @@ def bag_metadata(bag) -> dict:
 
 
 class TaskBalancedSampler:
-    """Global batches drawn uniformly over tasks, then uniformly over the chosen task's samples.
+    """Global batches drawn over tasks (uniformly, or in proportion to `weights`), then uniformly over
+    the chosen task's samples.
 
     tasks: the task name of every sample. batch(step, size) -> (size,) int64 sample indices, a pure
     function of (seed, step); shard(indices, rank, world) is that rank's slice. With first_share > 0,
-    that share of each task's draws comes from its samples flagged in `first` (the first decisions)."""
+    that share of each task's draws comes from its samples flagged in `first` (the first decisions).
+    weights: {task: relative weight}; tasks not named weigh 1; a name with no samples is an error."""
 
-    def __init__(self, tasks: list[str], seed: int = 0, first=None, first_share: float = 0.0):
+    def __init__(self, tasks: list[str], seed: int = 0, first=None, first_share: float = 0.0, weights: dict | None = None):
         if not tasks:
             raise ValueError("no training samples")
         self.seed = int(seed)
         self.first_share = float(first_share)
         self.task_names = sorted(set(tasks))
         self.by_task = [np.array([i for i, t in enumerate(tasks) if t == name], dtype=np.int64) for name in self.task_names]
+        weights = dict(weights or {})
+        unknown = sorted(set(weights) - set(self.task_names))
+        if unknown:
+            raise ValueError(f"task_weights name tasks with no training samples: {unknown} (tasks: {self.task_names})")
+        w = np.array([float(weights.get(name, 1.0)) for name in self.task_names])
+        if not w.sum() > 0:
+            raise ValueError(f"task_weights leave no task to sample: {weights}")
+        # None when uniform, so that batches stay those of runs made before this option
+        self.task_p = None if np.all(w == w[0]) else w / w.sum()
         first = np.zeros(len(tasks), dtype=bool) if first is None else np.asarray(first, dtype=bool)
         self.first_by_task = [ids[first[ids]] for ids in self.by_task]
 
     def batch(self, step: int, size: int) -> np.ndarray:
         rng = np.random.default_rng([self.seed, int(step), 0])
-        chosen = rng.integers(0, len(self.by_task), size)
+        if self.task_p is None:
+            chosen = rng.integers(0, len(self.by_task), size)
+        else:
+            chosen = rng.choice(len(self.by_task), size, p=self.task_p)
         out = []
         for t in chosen:
             pool = self.by_task[t]
@@ -462,7 +482,7 @@ class Trainer:
         self.augmentation = config.augmentation_config
         self.loss_weights = LossWeights(**config.loss_weights)
         first = [train[i].step == 0 for i in range(len(train))] if config.first_decision_share > 0 else None
-        self.sampler = TaskBalancedSampler(train.tasks, config.seed, first, config.first_decision_share)
+        self.sampler = TaskBalancedSampler(train.tasks, config.seed, first, config.first_decision_share, config.task_weights)
         self.schedule = WarmupCosine(config.learning_rate, config.warmup_steps, config.steps, config.final_lr)
 
         torch.manual_seed(config.seed)  # identical initial weights on every rank
@@ -765,15 +785,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-from", help="checkpoint folder whose weights start the run (fine-tuning; TrainConfig.init_from)")
     p.add_argument("--first-decision-share", type=float,
                    help="share of each task's draws from first decisions (TrainConfig.first_decision_share); may change on --resume")
+    p.add_argument("--task-weight", action="append", metavar="TASK=W",
+                   help="sample TASK W times as often as a task not named (TrainConfig.task_weights); repeatable")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, help="torch CPU threads per process")
     return p
+
+
+def parse_task_weights(items: list[str]) -> dict:
+    """["slide_block_to_target=3", ...] -> {"slide_block_to_target": 3.0}; ValueError on a malformed item."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ValueError(f"--task-weight wants TASK=WEIGHT, got {item!r}")
+    return out
 
 
 def resolve_config(args) -> TrainConfig:
     config = TrainConfig.load(args.config)
     overrides = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "warmup_steps", "seed", "precision", "log_every",
                                                "eval_every", "checkpoint_every", "first_decision_share", "init_from") if getattr(args, k) is not None}
+    if args.task_weight:
+        overrides["task_weights"] = {**config.task_weights, **parse_task_weights(args.task_weight)}
     if args.cameras:
         overrides["cameras"] = [c for c in args.cameras.split(",") if c]
     if args.no_augmentation:
