@@ -130,7 +130,9 @@ def test_seed_determinism_and_resume(bags, cache, tmp_path):
     from safetensors.torch import load_file
 
     pa, pb = load_file(str(straight / "checkpoint" / "model.safetensors")), load_file(str(split / "checkpoint" / "model.safetensors"))
-    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+    # the losses are equal to the bit; the weights to float rounding, since a CPU's BLAS may pick other
+    # kernels for the resumed process's tensors (seen on an Intel Xeon: 58 of 70 tensors off by <= 3e-7)
+    assert all(torch.allclose(pa[k], pb[k], rtol=0, atol=1e-5) for k in pa)
     _run(bags, cache, other, *("--steps", 2, "--seed", 8, "--eval-every", 100, "--checkpoint-every", 100))
     assert _train_losses(other)[0][1] != a[0][1]  # another seed: other data order, augmentation and init
 
@@ -154,6 +156,9 @@ def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(b
 
     first, tuned, other = tmp_path / "first", tmp_path / "tuned", tmp_path / "other"
     _run(bags, cache, first, "--steps", 2, "--eval-every", 100, "--checkpoint-every", 100)
+    assert "inference" not in json.loads((first / "checkpoint" / "config.json").read_text())
+    saved = json.loads((first / "checkpoint" / "config.json").read_text())
+    (first / "checkpoint" / "config.json").write_text(json.dumps({**saved, "inference": {"test_time_shifts": 3}}))
     start = load_file(str(first / "checkpoint" / "model.safetensors"))
     config = T.TrainConfig(batch_size=2, steps=3, init_from=str(first / "checkpoint"))
     ds, tasks, _, _ = T.load_data([bags], config, cache)
@@ -169,6 +174,8 @@ def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(b
     (first / "checkpoint").rename(first / "moved")
     assert T.main(["--data", str(bags), "--out", str(tuned), "--cache-dir", str(cache), "--resume", "--threads", "1"]) == 0
     assert T.read_state(tuned / "state")["step"] == 2
+    # it decides as the model it started from, also after the resume
+    assert json.loads((tuned / "checkpoint" / "config.json").read_text())["inference"] == {"test_time_shifts": 3}
     (first / "moved").rename(first / "checkpoint")
     # another model, a missing folder: refused before anything is written
     wider = tmp_path / "wider.yaml"
@@ -411,6 +418,30 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
     for result in (hearing, deaf):  # the commands differ (another count or colour): the encoder sees it
         assert all(0 < r["token_cosine_median"] < 0.999 for r in result["tasks"]["stack_blocks"].values())
     assert json.loads((tmp_path / "deaf.json").read_text())["tasks"] == deaf["tasks"]
+
+
+@pytest.mark.timeout(600)
+def test_first_decision_probe_scores_step_zero_and_the_slide_run_up(bags, cache, tmp_path, benchmark_script):
+    """benchmarks/first_decision_probe.py: one first decision per bag, scored against the bag's own
+    label; for slide, the prediction is placed against both targets' run-up points."""
+    from rvt_ros.learning.generate import GenerateConfig, generate
+    from rvt_ros.policy.agent import Agent
+    from rvt_ros.policy.checkpoint import save_checkpoint
+
+    probe = benchmark_script("first_decision_probe")
+    slide = tmp_path / "slide"
+    generate(GenerateConfig(tasks=["slide_block_to_target"], episodes=1, out=str(slide), cameras=("front", "wrist"), size=64),
+             log=lambda *a, **k: None, progress=False)
+    agent = Agent.untrained("cpu", seed=0)
+    ckpt = save_checkpoint(tmp_path / "untrained", agent.model, agent.checkpoint_config(cameras=["front", "wrist"], preset="cpu"))
+    result = probe.main(["--checkpoint", str(ckpt), "--test-time-shifts", "1", "--data", str(bags), str(slide),
+                         "--cache-dir", str(cache), "--out", str(tmp_path / "first.json")])
+    stack, push = result["tasks"]["stack_blocks"], result["tasks"]["slide_block_to_target"]
+    assert stack["samples"] == 2 and push["samples"] == 1
+    assert stack["nearer_asked_run_up"] is None and push["nearer_asked_run_up"] in (0, 1)
+    for r in (stack, push):
+        assert r["position_error_median_mm"] > 0 and 0 <= r["within_share"] <= 1 and 0 <= r["yaw_error_median_deg"] <= 90
+    assert json.loads((tmp_path / "first.json").read_text())["tasks"] == result["tasks"]
 
 
 @pytest.mark.timeout(600)

@@ -498,6 +498,9 @@ class Trainer:
         self.optimizer = Lamb(self.model.parameters(), lr=self.schedule.lr(0), betas=config.betas,
                               weight_decay=config.weight_decay, clamp_value=config.lamb_clamp_value)
         self.step = 0  # optimizer steps taken
+        # how the --init-from checkpoint decides (its config.json "inference", e.g. test-time shifts),
+        # carried into this run's checkpoints: a fine-tune decides as the model it started from
+        self.inference: dict | None = None
         self.history: list[dict] = []
         self._language: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
 
@@ -516,7 +519,9 @@ class Trainer:
         if diffs:
             raise CheckpointError(f"cannot start from {path}: it is not the model this config trains: " + "; ".join(diffs))
         self.model.load_state_dict(ckpt.model.state_dict())
-        self.log(f"weights from {path} (step {ckpt.metadata.get('step', '?')} of its run)")
+        self.inference = ckpt.config.get("inference")
+        self.log(f"weights from {path} (step {ckpt.metadata.get('step', '?')} of its run)"
+                 + (f"; its inference settings {self.inference} go into this run's checkpoints" if self.inference else ""))
 
     # ---------------------------------------------------------------- batches
     def language(self, commands) -> tuple[torch.Tensor, torch.Tensor]:
@@ -610,8 +615,11 @@ class Trainer:
     def checkpoint_config(self, training: dict) -> dict:
         from rvt_ros.policy.checkpoint import make_config
 
-        return make_config(self.model_config, self.renderer.to_config(), self.text_encoder.to_config(), self.proprio,
-                           self.cameras, self.config.preset, training)
+        config = make_config(self.model_config, self.renderer.to_config(), self.text_encoder.to_config(), self.proprio,
+                             self.cameras, self.config.preset, training)
+        if self.inference:
+            config["inference"] = dict(self.inference)
+        return config
 
     def training_metadata(self) -> dict:
         last = next((r for r in reversed(self.history) if r.get("kind") == "train"), {})
@@ -633,12 +641,14 @@ class Trainer:
         save_checkpoint(self.out / "checkpoint", self.model, config)
         if intermediate:
             save_checkpoint(self.out / "checkpoints" / f"step_{self.step:07d}", self.model, config)
-        save_state(self.out / "state", self.model, self.optimizer, self.step, self.config, {"cameras": self.cameras, "data": self.data_info})
+        save_state(self.out / "state", self.model, self.optimizer, self.step, self.config, {"cameras": self.cameras, "data": self.data_info,
+                                                                                       "inference": self.inference})
 
     def restore(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
+        self.inference = state.get("inference")
         torch.set_rng_state(state["rng"]["torch"])
         if torch.cuda.is_available():
             cuda = [state["rng"][k] for k in sorted(k for k in state["rng"] if k.startswith("cuda"))]

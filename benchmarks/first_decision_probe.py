@@ -1,0 +1,73 @@
+"""Has the policy fitted its first decisions? It predicts the first keyframe of its own demonstrations.
+
+    python benchmarks/first_decision_probe.py --checkpoint checkpoints/rvt_suite_cpu \
+        --data /tmp/rvt_data/bags/slide_block_to_target_* --cache-dir /tmp/rvt_data/cache [--bags-per-task 100]
+
+For `bags-per-task` demonstrations per task, the agent predicts from the observation of step 0,
+where only the command and the scene decide, and the keyframe is compared with the demonstration's:
+position error (mm), the share within NEAR_MM, and the yaw error modulo 180 deg.
+For slide_block_to_target it also rebuilds each scene and asks which run-up point (the expert's
+first keyframe for the asked target, or for the other one) the prediction is nearer.
+Why: a first decision that is wrong on the training demonstrations is a fitting problem, not one
+of new scenes (docs/experiments.md, "slide_block_to_target: slide sampled four times as often").
+--data takes bag folders as well as single bags; name only the tasks wanted, since every bag named
+is read.
+"""
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+
+import numpy as np
+import probe_data  # benchmarks/probe_data.py, beside this script
+from grounding import Scenes, run_up_xy
+from rotation_probe import gripper_yaw_gap_deg, yaw_deg
+
+from rvt_ros.report import write_result
+
+NEAR_MM = 20.0
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    probe_data.add_arguments(ap, bags_per_task=100)
+    args = ap.parse_args(argv)
+
+    agent, ds, bags_of = probe_data.load(args)
+    scenes = Scenes()
+    rows = defaultdict(list)  # task -> [(position_error_mm, yaw_error_deg, nearer_asked_run_up or None)]
+    for task, bags in bags_of.items():
+        for b in bags:
+            first = next(s for s in ds.episode_samples(b) if s.step == 0)
+            action = agent.act(first.points, first.colors, first.command, first.proprio)
+            error_mm = 1000 * float(np.linalg.norm(np.asarray(action.position) - np.asarray(first.position)))
+            yaw_error = gripper_yaw_gap_deg(yaw_deg(action.quaternion), yaw_deg(first.quaternion))
+            nearer = None
+            if task == "slide_block_to_target":
+                episode = ds.episodes[b]  # the bag's /sim/episode: the scene to rebuild
+                _, state = scenes(task, int(episode["variation"]), int(episode["seed"]))
+                xy = np.asarray(action.position)[:2]
+                nearer = bool(np.linalg.norm(xy - run_up_xy(state, "target")) < np.linalg.norm(xy - run_up_xy(state, "distractor_target")))
+            rows[task].append((error_mm, yaw_error, nearer))
+
+    result = {"checkpoint": args.checkpoint, "near_mm": NEAR_MM, "tasks": {}}
+    print(f"| task | first decisions | position error median (mm) | within {NEAR_MM:.0f} mm | yaw error median (deg) | nearer the asked run-up |")
+    print("|---|---|---|---|---|---|")
+    for task in sorted(rows):
+        error = np.array([r[0] for r in rows[task]])
+        nearer = [r[2] for r in rows[task] if r[2] is not None]
+        r = result["tasks"][task] = {
+            "samples": len(error), "position_error_median_mm": float(np.median(error)),
+            "within_share": float(np.mean(error <= NEAR_MM)),
+            "yaw_error_median_deg": float(np.median([r[1] for r in rows[task]])),
+            "nearer_asked_run_up": int(sum(nearer)) if nearer else None,
+        }
+        shown = "-" if r["nearer_asked_run_up"] is None else f"{r['nearer_asked_run_up']} of {len(nearer)}"
+        print(f"| {task} | {r['samples']} | {r['position_error_median_mm']:.0f} | {100 * r['within_share']:.0f} % | "
+              f"{r['yaw_error_median_deg']:.0f} | {shown} |")
+    write_result(args.out, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
