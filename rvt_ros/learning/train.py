@@ -6,7 +6,7 @@
     torchrun --nproc_per_node 4 -m rvt_ros.learning.train --data ... --config paper --out runs/paper
 
 What a step does (paper section 3, "Training"):
-    sample a global batch, uniform over tasks (then uniform over a task's keyframes) -> this rank's shard
+    sample a global batch, uniform over tasks or by task_weights (then uniform over a task's keyframes) -> this rank's shard
     -> SE(3) augmentation of cloud + action (rvt_ros.data.augmentation) -> OrthoRenderer.render_batch
     -> MVT -> the paper's losses (rvt_ros.policy.losses) -> LAMB step, lr = warm-up + cosine schedule.
 The batch of step k and its augmentation are a pure function of (seed, k), the same for any number of
@@ -641,8 +641,8 @@ class Trainer:
         save_checkpoint(self.out / "checkpoint", self.model, config)
         if intermediate:
             save_checkpoint(self.out / "checkpoints" / f"step_{self.step:07d}", self.model, config)
-        save_state(self.out / "state", self.model, self.optimizer, self.step, self.config, {"cameras": self.cameras, "data": self.data_info,
-                                                                                       "inference": self.inference})
+        extra = {"cameras": self.cameras, "data": self.data_info, "inference": self.inference}
+        save_state(self.out / "state", self.model, self.optimizer, self.step, self.config, extra)
 
     def restore(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
@@ -806,12 +806,12 @@ def parse_task_weights(items: list[str]) -> dict:
     """["slide_block_to_target=3", ...] -> {"slide_block_to_target": 3.0}; ValueError on a malformed item."""
     out = {}
     for item in items:
-        name, sep, value = item.partition("=")
+        name, _, value = (part.strip() for part in item.partition("="))
         try:
-            out[name.strip()] = float(value)
+            out[name] = float(value)
         except ValueError:
-            sep = ""
-        if not sep or not name.strip():
+            name = ""
+        if not name:
             raise ValueError(f"--task-weight wants TASK=WEIGHT, got {item!r}")
     return out
 
