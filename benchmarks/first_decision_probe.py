@@ -54,12 +54,12 @@ def main(argv=None) -> dict:
     print(f"| task | first decisions | position error median (mm) | within {NEAR_MM:.0f} mm | yaw error median (deg) | nearer the asked run-up |")
     print("|---|---|---|---|---|---|")
     for task in sorted(rows):
-        error = np.array([r[0] for r in rows[task]])
-        nearer = [r[2] for r in rows[task] if r[2] is not None]
+        error_mm, yaw_error, nearer = zip(*rows[task])
+        error_mm, nearer = np.array(error_mm), [n for n in nearer if n is not None]
         r = result["tasks"][task] = {
-            "samples": len(error), "position_error_median_mm": float(np.median(error)),
-            "within_share": float(np.mean(error <= NEAR_MM)),
-            "yaw_error_median_deg": float(np.median([r[1] for r in rows[task]])),
+            "samples": len(error_mm), "position_error_median_mm": float(np.median(error_mm)),
+            "within_share": float(np.mean(error_mm <= NEAR_MM)),
+            "yaw_error_median_deg": float(np.median(yaw_error)),
             "nearer_asked_run_up": int(sum(nearer)) if nearer else None,
         }
         shown = "-" if r["nearer_asked_run_up"] is None else f"{r['nearer_asked_run_up']} of {len(nearer)}"

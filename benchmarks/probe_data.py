@@ -1,5 +1,6 @@
-"""What the probes of a checkpoint's own demonstrations share (language_probe.py, rotation_probe.py):
-their command-line options, and the agent, the dataset and the bags per task those options name.
+"""What the probes of a checkpoint's own demonstrations share (language_probe.py, rotation_probe.py,
+first_decision_probe.py): their command-line options, and the agent, the dataset and the bags per
+task those options name.
 
     ap = argparse.ArgumentParser(); add_arguments(ap, bags_per_task=6); args = ap.parse_args()
     agent, ds, bags_of = load(args)    # bags_of: task -> bag indices into ds, registered tasks only

@@ -156,8 +156,8 @@ def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(b
 
     first, tuned, other = tmp_path / "first", tmp_path / "tuned", tmp_path / "other"
     _run(bags, cache, first, "--steps", 2, "--eval-every", 100, "--checkpoint-every", 100)
-    assert "inference" not in json.loads((first / "checkpoint" / "config.json").read_text())
     saved = json.loads((first / "checkpoint" / "config.json").read_text())
+    assert "inference" not in saved
     (first / "checkpoint" / "config.json").write_text(json.dumps({**saved, "inference": {"test_time_shifts": 3}}))
     start = load_file(str(first / "checkpoint" / "model.safetensors"))
     config = T.TrainConfig(batch_size=2, steps=3, init_from=str(first / "checkpoint"))
