@@ -214,10 +214,9 @@ def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchm
 
 @pytest.mark.timeout(300)
 def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards(benchmark_script):
-    """The expert's run-up (its first keyframe, before the descent) aims at the asked target and
-    stops over no target; a run-up at the other target's run-up point aims at that target; one
-    over the block at neither. A first stop over a target is over that target, and the run-up is
-    then the keyframe after it."""
+    """The expert's first keyframe stops over the asked target, and its run-up (the keyframe after,
+    before the descent) aims at it; a run-up at the other target's run-up point aims at that
+    target; one over the block at neither; a first keyframe at a run-up point stops over no target."""
     from rvt_ros.sim.tasks import get_task
 
     grounding = benchmark_script("grounding")
@@ -228,9 +227,9 @@ def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards(benchm
         asked, other = colors["target"], colors["distractor_target"]
         keyframes = get_task("slide_block_to_target").expert(scene, state)
         expert = {"variation": variation, "keyframes": [{"position": k.position.tolist()} for k in keyframes]}
-        assert grounding.run_up_keyframe(expert) is expert["keyframes"][0]
+        assert grounding.run_up_keyframe(expert) is expert["keyframes"][1]
         assert grounding.push_aimed(expert, state, colors) == (asked, asked)
-        assert grounding.first_stop_over(expert, state, colors) == (asked, "neither")
+        assert grounding.first_stop_over(expert, state, colors) == (asked, asked)
 
         def episode(*xys):  # stops 12 cm up, then down at the last one
             return {"variation": variation,
@@ -243,6 +242,7 @@ def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards(benchm
         c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
         turned = block + np.array([[c, -s], [s, c]]) @ (grounding.run_up_xy(state, "target") - block)
         assert grounding.run_up_angle_deg(episode(turned), state) == pytest.approx(30.0, abs=1e-6)
+        assert grounding.first_stop_over(episode(turned), state, colors) == (asked, "neither")
         over_other = episode(state.poses["distractor_target"][0][:2], grounding.run_up_xy(state, "target"))
         assert grounding.first_stop_over(over_other, state, colors) == (asked, other)
         assert grounding.run_up_keyframe(over_other) is over_other["keyframes"][1]
@@ -275,16 +275,16 @@ def test_replay_episode_reproduces_an_evaluation_episode(tmp_path, benchmark_scr
 
 @pytest.mark.timeout(300)
 def test_expert_first_plays_the_experts_keyframes_then_the_policys(benchmark_script, one_torch_thread):
-    """benchmarks/expert_first.py: with K = all 4 of the slide expert's keyframes the episode is the
-    expert's and succeeds at its push (3 keyframes, before the retreat); with K = 1 it starts with
+    """benchmarks/expert_first.py: with K = all 5 of the slide expert's keyframes the episode is the
+    expert's and succeeds at its push (4 keyframes, before the retreat); with K = 1 it starts with
     the same keyframe and the policy goes on."""
     expert_first = benchmark_script("expert_first")
     ckpt = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu"
     out = expert_first.main(["--checkpoint", str(ckpt), "--task", "slide_block_to_target", "--episodes", "1",
-                             "--seeds", "100000", "--expert-keyframes", "4", "1"])
+                             "--seeds", "100000", "--expert-keyframes", "5", "1"])
     whole, first = out["episodes"]
-    assert (whole["expert_keyframes"], first["expert_keyframes"]) == (4, 1)
-    assert whole["success"] and whole["steps"] == 3 and out["success"]["4"] == 1.0
+    assert (whole["expert_keyframes"], first["expert_keyframes"]) == (5, 1)
+    assert whole["success"] and whole["steps"] == 4 and out["success"]["5"] == 1.0
     assert all(k["confidence"] is None for k in whole["keyframes"])  # the expert has no confidence
     assert first["keyframes"][0] == whole["keyframes"][0]
     assert first["steps"] >= 2 and first["keyframes"][1]["confidence"] is not None  # the policy's keyframe

@@ -202,7 +202,8 @@ def test_a_recovery_demonstration_misses_then_recovers_and_its_misses_are_no_sam
         actions = [json.loads(r.deserialize(raw, c.msgtype).data)
                    for c, _, raw in r.messages(connections=[c for c in r.connections if c.topic == "/rvt/action"])]
     perturbed = [bool(a.get("perturbed")) for a in actions]
-    assert perturbed == [True, True, False, False] * 3 + [False] * (len(actions) - 12)
+    # each plan: the stop over the target, the turned run-up (2 keyframes), the push, the retreat
+    assert perturbed == [False, True, True, False, False] * 3 + [False] * (len(actions) - 15)
     assert all("turned" in a["name"] for a, p in zip(actions, perturbed) if p)
     samples = ds.episode_samples(0)
     kept = [k for k, p in enumerate(perturbed) if not p]
@@ -212,8 +213,9 @@ def test_a_recovery_demonstration_misses_then_recovers_and_its_misses_are_no_sam
     # the push after a miss: its proprio is that of its step, after the gripper state the miss left
     from rvt_ros.policy.proprio import step_feature
 
-    assert samples[0].proprio[0] == float(actions[1]["gripper_open"])
-    assert samples[0].proprio[3] == pytest.approx(step_feature(2, DatasetConfig().max_steps))
+    push = samples[1]
+    assert push.step == 3 and push.proprio[0] == float(actions[2]["gripper_open"])
+    assert push.proprio[3] == pytest.approx(step_feature(3, DatasetConfig().max_steps))
     # a task without a perturbed expert is refused before anything runs
     with pytest.raises(SystemExit) as e:
         G.main(["--task", "stack_blocks", "--episodes", "1", "--recovery", "--out", str(tmp_path / "x")])

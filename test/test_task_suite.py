@@ -181,13 +181,13 @@ def test_slide_perturbed_expert_turns_only_its_run_up_about_the_block(client):
     turns = []
     for seed in range(20):
         plan = t.perturbed_expert(scene, state, np.random.default_rng(seed))
-        assert [k.perturbed for k in plan] == [True, True] + [False] * (len(clean) - 2)
-        for k, c in zip(plan[2:], clean[2:]):  # the push and the retreat are the expert's
+        assert [k.perturbed for k in plan] == [False, True, True] + [False] * (len(clean) - 3)
+        for k, c in zip(plan[:1] + plan[3:], clean[:1] + clean[3:]):  # the stop, the push and the retreat are the expert's
             np.testing.assert_array_equal(k.position, c.position)
-        for k, c in zip(plan[:2], clean[:2]):  # same height, same distance from the block, turned
+        for k, c in zip(plan[1:3], clean[1:3]):  # same height, same distance from the block, turned
             assert k.position[2] == c.position[2]
             assert np.linalg.norm(k.position[:2] - b) == pytest.approx(np.linalg.norm(c.position[:2] - b))
-        u, v = plan[0].position[:2] - b, clean[0].position[:2] - b
+        u, v = plan[1].position[:2] - b, clean[1].position[:2] - b
         turns.append(np.rad2deg(np.arctan2(v[0] * u[1] - v[1] * u[0], v @ u)))
     assert all(RUN_UP_ERROR_DEG[0] - 1e-6 <= abs(a) <= RUN_UP_ERROR_DEG[1] + 1e-6 for a in turns)
     assert min(turns) < 0 < max(turns)  # either way

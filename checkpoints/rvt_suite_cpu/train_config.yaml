@@ -1,5 +1,6 @@
-# The wide run (configs/train_cpu_wide.yaml) at step 28000 of its 40000-step schedule; steps 0-19000 ran with
-# first_decision_share 0 (the config's), steps 19000-28000 with 0.3 (--first-decision-share 0.3). README, "The shipped model".
+# A fine-tune of the wide run's step 28000 (checkpoints/archive/rvt_suite_cpu_28000, shipped here until
+# 2026-12-22, then at checkpoints/rvt_suite_cpu) on the 800 bags with the slide expert's first stop.
+# README, "The shipped model".
 preset: cpu
 model:
   attention_dim: 256
@@ -11,9 +12,9 @@ model:
   - 128
   - 64
 batch_size: 8
-lr: 0.003
-steps: 40000
-warmup_steps: 300
+lr: 0.001
+steps: 2000
+warmup_steps: 50
 final_lr: 0.0
 weight_decay: 1.0e-06
 betas:
@@ -21,10 +22,18 @@ betas:
 - 0.999
 lamb_clamp_value: 10.0
 grad_clip_norm: null
-precision: bf16
-loss_weights: {}
+precision: fp32
+loss_weights:
+  translation: 1.0
+  rotation: 1.0
+  gripper: 1.0
+  collision: 1.0
 heatmap_sigma_px: 1.5
 augmentation:
+  translation_m: 0.125
+  yaw_deg: 45.0
+  margin_m: 0.0
+  max_tries: 10
   follow_held_yaw: false
 cameras: null
 workspace_center:
@@ -37,8 +46,10 @@ max_steps: 25
 text_encoder: minilm
 heldout_fraction: 0.1
 first_decision_share: 0.3
+task_weights: {}
+init_from: checkpoints/archive/rvt_suite_cpu_28000
 seed: 0
 log_every: 10
-eval_every: 1000
+eval_every: 500
 eval_samples: 64
-checkpoint_every: 1000
+checkpoint_every: 500

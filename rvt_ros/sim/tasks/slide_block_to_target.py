@@ -6,6 +6,8 @@ per seed: the block (5 cm, yaw in [-45, 45] deg) at x in [0.42, 0.55] m, y in [-
 the goal target at 0.12..0.20 m from it in any direction that keeps it in the prop area; targets
 are flat visual squares (no collision) of TARGET_M. Success: the block's centre lies within
 SUCCESS_M (per axis, in the target's frame) of the goal target's centre and on the table.
+Expert: a stop above the asked target first, so that the colour word decides a keyframe on one
+object; then the run-up behind the block, the push and the retreat.
 Perturbed expert (generate --recovery): the run-up turned about the block, so the push misses.
 """
 from __future__ import annotations
@@ -29,6 +31,10 @@ PUSH_Z_M = 0.02
 RUN_UP_M = 0.035
 FINGER_HALF_M = 0.01
 APPROACH_M = 0.10
+#: Expert: the yaw of its stop over the asked target, that of franka.Q_READY's tool, rad. A yaw
+#: that is the same in every scene: the policy keeps a yaw well and reads an object's poorly
+#: (docs/experiments.md, "Orientations: read off the gripper, not the scene").
+STOP_YAW_RAD = 0.0
 #: perturbed_expert: how far its run-up is turned about the block, either way, deg.
 RUN_UP_ERROR_DEG = (25.0, 60.0)
 
@@ -110,8 +116,8 @@ class SlideBlockToTarget(Task):
         return bool(np.all(np.abs(local) <= SUCCESS_M) and bp[2] < BLOCK_M)
 
     def expert(self, scene: TaskScene, state: ObjectState) -> list[Keyframe]:
-        """Closed fingers behind the block, then one straight push that ends with the block's
-        centre on the target's, then up."""
+        """Closed fingers above the asked target at the ready pose's yaw; then behind the block,
+        one straight push that ends with the block's centre on the target's, and up."""
         b = np.asarray(state.poses["block"][0])
         t = np.asarray(state.poses["target"][0])
         d = (t[:2] - b[:2]) / np.linalg.norm(t[:2] - b[:2])
@@ -122,7 +128,9 @@ class SlideBlockToTarget(Task):
         end = np.array([*(t[:2] - reach * d), PUSH_Z_M])
         up = np.array([0, 0, APPROACH_M])
         return [
-            Keyframe(start + up, q, False, False, "above the run-up, fingers closed"),
+            Keyframe(np.array([*t[:2], PUSH_Z_M]) + up, top_down_quaternion(STOP_YAW_RAD), False, False,
+                     "above the asked target, fingers closed"),
+            Keyframe(start + up, q, False, False, "above the run-up"),
             Keyframe(start, q, False, True, "down behind the block"),
             Keyframe(end, q, False, True, "push the block onto the target"),
             Keyframe(end + up, q, False, False, "retreat"),
@@ -131,7 +139,7 @@ class SlideBlockToTarget(Task):
     def perturbed_expert(self, scene: TaskScene, state: ObjectState, rng: np.random.Generator) -> list[Keyframe]:
         """The expert with its run-up turned about the block by RUN_UP_ERROR_DEG either way, the
         policy's commonest miss: the push then meets the block off its line. The two run-up
-        keyframes are marked perturbed; the push and the retreat are the expert's."""
+        keyframes are marked perturbed; the stop, the push and the retreat are the expert's."""
         plan = self.expert(scene, state)
         b = np.asarray(state.poses["block"][0])[:2]
         a = np.deg2rad(rng.uniform(*RUN_UP_ERROR_DEG)) * rng.choice([-1.0, 1.0])
@@ -142,4 +150,4 @@ class SlideBlockToTarget(Task):
             p[:2] = b + turn @ (p[:2] - b)
             return replace(k, position=p, name=f"{k.name} (turned {np.rad2deg(a):+.0f} deg)", perturbed=True)
 
-        return [turned(k) for k in plan[:2]] + plan[2:]
+        return plan[:1] + [turned(k) for k in plan[1:3]] + plan[3:]
