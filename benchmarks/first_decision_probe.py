@@ -8,8 +8,8 @@ For `bags-per-task` demonstrations per task, the agent predicts from the observa
 with the demonstration's: position error (mm), the share within NEAR_MM, and the yaw error modulo
 180 deg. Demonstrations shorter than that are left out.
 For a slide_block_to_target decision whose demonstrated keyframe lies at the run-up point (the
-expert's, for the asked target, within RUN_UP_MM in x and y: above it, or down behind the block) it also asks which run-up point, the asked
-target's or the other one's, the prediction is nearer.
+expert's, for the asked target, within RUN_UP_MM in x and y: above it, or down behind the block),
+it also asks which run-up point, the asked target's or the other one's, the prediction is nearer.
 Why: a first decision that is wrong on the training demonstrations is a fitting problem, not one
 of new scenes (docs/experiments.md, "slide_block_to_target: slide sampled four times as often").
 --data takes bag folders as well as single bags; name only the tasks wanted, since every bag named
