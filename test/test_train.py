@@ -421,10 +421,10 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
 
 
 @pytest.mark.timeout(600)
-def test_first_decision_probe_scores_step_zero_and_the_slide_run_up(bags, cache, tmp_path, benchmark_script):
-    """benchmarks/first_decision_probe.py: one first decision per bag, scored against the bag's own
-    label; for slide, the prediction is placed against both targets' run-up points; --step probes a
-    later decision."""
+def test_first_decision_probe_scores_a_step_and_the_slide_run_up(bags, cache, tmp_path, benchmark_script):
+    """benchmarks/first_decision_probe.py: one decision per bag (the first, or --step's), scored
+    against the bag's own label; for slide's run-up, the prediction is placed against both targets'
+    run-up points."""
     from rvt_ros.learning.generate import GenerateConfig, generate
     from rvt_ros.policy.agent import Agent
     from rvt_ros.policy.checkpoint import save_checkpoint
@@ -439,15 +439,17 @@ def test_first_decision_probe_scores_step_zero_and_the_slide_run_up(bags, cache,
                          "--cache-dir", str(cache), "--out", str(tmp_path / "first.json")])
     stack, push = result["tasks"]["stack_blocks"], result["tasks"]["slide_block_to_target"]
     assert stack["samples"] == 2 and push["samples"] == 1
-    assert stack["nearer_asked_run_up"] is None and push["nearer_asked_run_up"] in (0, 1)
+    # slide's first keyframe is its stop above the target: no run-up to compare with
+    assert stack["nearer_asked_run_up"] is None and push["nearer_asked_run_up"] is None
     for r in (stack, push):
         assert r["position_error_median_mm"] > 0 and 0 <= r["within_share"] <= 1 and 0 <= r["yaw_error_median_deg"] <= 90
     assert json.loads((tmp_path / "first.json").read_text())["tasks"] == result["tasks"]
-    # step 2, the push: scored against its own label, no run-up asked of it; a step past the demonstration: no sample
-    later = probe.main(["--checkpoint", str(ckpt), "--test-time-shifts", "1", "--data", str(slide), "--step", "2",
-                        "--cache-dir", str(cache)])["tasks"]["slide_block_to_target"]
-    assert later["samples"] == 1 and later["nearer_asked_run_up"] is None
-    assert later["position_error_median_mm"] != push["position_error_median_mm"]
+    # step 1, the run-up: scored against its own label and placed against both run-up points;
+    # a step past the demonstration: no sample
+    run_up = probe.main(["--checkpoint", str(ckpt), "--test-time-shifts", "1", "--data", str(slide), "--step", "1",
+                         "--cache-dir", str(cache)])["tasks"]["slide_block_to_target"]
+    assert run_up["samples"] == 1 and run_up["nearer_asked_run_up"] in (0, 1)
+    assert run_up["position_error_median_mm"] != push["position_error_median_mm"]
     assert probe.main(["--checkpoint", str(ckpt), "--data", str(slide), "--step", "9", "--cache-dir", str(cache)])["tasks"] == {}
 
 
