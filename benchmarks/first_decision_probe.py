@@ -1,4 +1,4 @@
-"""Has the policy fitted its first decisions? It predicts the first keyframe of its own demonstrations.
+"""Has the policy fitted its first decisions? It predicts the first keyframe (or --step's) of its own demonstrations.
 
     python benchmarks/first_decision_probe.py --checkpoint checkpoints/rvt_suite_cpu \
         --data /tmp/rvt_data/bags/slide_block_to_target_* --cache-dir /tmp/rvt_data/cache [--bags-per-task 100] [--step 0]
