@@ -3,6 +3,7 @@ dispatches (imports are lazy, so `rvt-ros say` does not load torch)."""
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
 
 #: command -> ("module:function", help). The function takes argv (list of str) and returns an exit code.
@@ -41,7 +42,19 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+_stopped_by: list[int] = []
+
+
+def _interrupt(signum, frame) -> None:
+    """SIGINT and SIGTERM end a tool the same way, as KeyboardInterrupt, so its cleanup runs."""
+    _stopped_by.append(signum)
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Dispatch to the command's function. A command stopped by SIGINT or SIGTERM exits quietly:
+    0 when that is its normal end (record, echo, play, launch handle it themselves), else 128 + the
+    signal's number (130 for Ctrl-C, 143 for SIGTERM)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
@@ -51,7 +64,12 @@ def main(argv: list[str] | None = None) -> int:
         if len(argv) >= words and name in COMMANDS:
             target = COMMANDS[name][0]
             module, function = target.split(":")
-            return int(getattr(importlib.import_module(module), function)(argv[words:]) or 0)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, _interrupt)
+            try:
+                return int(getattr(importlib.import_module(module), function)(argv[words:]) or 0)
+            except KeyboardInterrupt:
+                return 128 + (_stopped_by[-1] if _stopped_by else signal.SIGINT)
     print(f"rvt-ros: unknown command {' '.join(argv[:2])!r}\n\n{_usage()}", file=sys.stderr)
     return 2
 

@@ -184,3 +184,27 @@ def test_bag_info_prints_topics_counts_and_episode(tmp_path, capsys):
     assert "/img" in out and " 7  sensor_msgs/msg/Image" in out
     assert "stack_blocks variation 0 seed 4" in out and "duration:    0.700 s" in out
     assert "broken" in err and "bag repair" in err
+
+
+def test_bag_info_and_repair_take_several_bags_as_a_shell_glob_gives_them(tmp_path, capsys):
+    rng = np.random.default_rng(6)
+    for seed in (1, 2):
+        rec = EpisodeRecorder(RecorderConfig(out_dir=str(tmp_path / "bags")), log=lambda *_: None)
+        rec.add_topic("/sim/episode", "std_msgs/msg/String", latched=True)
+        rec.add_topic("/img", "sensor_msgs/msg/Image")
+        rec.write("/sim/episode", 0, episode_cdr(seed=seed))
+        for i in range(3 + seed):
+            rec.write("/img", 100_000_000 * (i + 1), typestore().serialize_cdr(image(i, rng), "sensor_msgs/msg/Image"))
+        rec.close()
+    bags = [str(b) for b in sorted((tmp_path / "bags").iterdir())]  # what `bags/*` expands to
+    assert len(bags) == 2
+    assert cli(["bag", "info", *bags]) == 0
+    out = capsys.readouterr().out
+    assert out.count("bag:         ") == 2 and "seed 1" in out and "seed 2" in out
+    assert "total: 2 bag(s) readable, 0 not; 11 messages" in out and "2 episode(s)" in out
+    assert cli(["bag", "info", bags[0], bags[0], str(tmp_path / "bags")]) == 0  # each bag once
+    assert capsys.readouterr().out.count("bag:         ") == 2
+    assert cli(["bag", "info", bags[0], str(tmp_path / "missing")]) == 1
+    assert "no such bag or folder" in capsys.readouterr().err
+    assert cli(["bag", "repair", *bags]) == 0
+    assert capsys.readouterr().out.count("bag is readable") == 2

@@ -72,9 +72,39 @@ def test_say_reaches_a_subscriber(ros_env, ros_client):
     ros_client.create_subscription(String, "/rvt/command", lambda m: got.append(m.data), RELIABLE)
     out = rvt_ros("say", "stack", "the red block on the green one", env=ros_env)
     assert out.returncode == 0, out.stderr
-    assert "sent 'stack the red block on the green one' on /rvt/command (1 subscriber(s))" in out.stdout
+    assert "sent 'stack the red block on the green one' on /rvt/command: received by 1 subscriber(s)" in out.stdout
     wait_for(lambda: got, 10, what="the command")
     assert got == ["stack the red block on the green one"]
+
+
+def test_say_waits_only_for_subscribers_it_can_match(ros_env, ros_client):
+    """A transient-local reader can never match say's volatile writer: say does not wait for it,
+    and delivers to the reader beside it that can."""
+    from std_msgs.msg import String
+
+    from rvt_ros.nodes.common import LATCHED, RELIABLE
+
+    got = []
+    ros_client.create_subscription(String, "/rvt/command", lambda m: got.append(m.data), RELIABLE)
+    ros_client.create_subscription(String, "/rvt/command", lambda m: got.append(m.data), LATCHED)
+    out = rvt_ros("say", "--timeout", "10", "hello", env=ros_env)
+    assert out.returncode == 0 and "received by 1 subscriber(s)" in out.stdout, out.stderr
+    wait_for(lambda: got, 10, what="the command")
+
+
+def test_tools_stop_quietly_on_sigint_and_sigterm(ros_env):
+    import signal
+    import time
+
+    for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
+        for args in (["say", "--timeout", "60", "hi"], ["echo", "/nobody_publishes", "--discovery", "60"]):
+            proc = subprocess.Popen([sys.executable, "-m", "rvt_ros.cli", *args], env=ros_env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+            time.sleep(3.0)
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=30)
+            assert proc.returncode == code, (args, sig, err)
+            assert "Traceback" not in err and "Warning" not in err, err
 
 
 def test_say_without_subscriber_fails_clearly(ros_env):

@@ -73,7 +73,10 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     from rvt_ros.policy.agent import Agent
 
     out = tmp_path / "run"
-    _run(bags, cache, out, "--steps", 4, "--eval-every", 2, "--checkpoint-every", 2)
+    argv = ["--data", str(bags / "stack_blocks_s3"), "--heldout", str(bags / "stack_blocks_s4"), "--out", str(out),
+            "--cache-dir", str(cache), "--config", "cpu", "--batch-size", "4", "--threads", "1", "--log-every", "1",
+            "--steps", "4", "--eval-every", "2", "--checkpoint-every", "2"]
+    assert T.main(argv) == 0
     assert [s for s, _ in _train_losses(out)] == [1, 2, 3, 4]
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_0000002", "step_0000004"]
     assert (out / "loss_curve.png").stat().st_size > 1000
@@ -90,8 +93,8 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     assert meta["data"]["tasks"] == {"stack_blocks": 4} and len(meta["data"]["heldout_bags"]) == 1
     # the trained episode's (task, seed), for evaluation to keep its seeds disjoint; not the held-out one
     (episode,) = meta["data"]["episodes"]
-    assert episode["task"] == "stack_blocks" and episode["seed"] in (3, 4)
-    assert not meta["data"]["heldout_bags"][0].endswith(episode["bag"])
+    assert episode["task"] == "stack_blocks" and episode["seed"] == 3
+    assert meta["data"]["heldout_bags"][0].endswith("stack_blocks_s4")
     from rvt_ros.learning.evaluate import training_seeds
 
     assert training_seeds(config)[0] == {("stack_blocks", episode["seed"])}
@@ -269,8 +272,18 @@ def test_task_weights_come_from_the_command_line_and_yaml(tmp_path):
 def test_heldout_split_keeps_whole_episodes():
     train, held = T.split_heldout(list(range(20)), 0.1, seed=0)
     assert len(held) == 2 and not set(train) & set(held) and sorted(train + held) == list(range(20))
+    assert len(T.split_heldout(list(range(10)), 0.01, 0)[1]) == 1  # at least one episode, from ten on
     assert T.split_heldout([0], 0.1, 0) == ([0], [])
-    assert T.split_heldout([0, 1, 2], 0.0, 0) == ([0, 1, 2], [])
+    assert T.split_heldout(list(range(9)), 0.5, 0) == (list(range(9)), [])  # too few episodes: all train
+    assert T.split_heldout(list(range(20)), 0.0, 0) == (list(range(20)), [])
+
+
+def test_few_episodes_train_on_all_and_say_so(bags, cache, tmp_path, capsys):
+    _run(bags, cache, tmp_path / "run", "--steps", 1, "--eval-every", 100, "--checkpoint-every", 100)
+    out = capsys.readouterr().out
+    assert "warning: all 2 episodes are trained on and no held-out error will be reported" in out
+    data = json.loads((tmp_path / "run" / "checkpoint" / "config.json").read_text())["training"]["data"]
+    assert data["heldout_bags"] == [] and data["heldout_samples"] == 0 and data["train_samples"] == 8
 
 
 def test_config_presets_yaml_and_lr_scaling(tmp_path):

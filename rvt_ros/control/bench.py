@@ -170,7 +170,7 @@ def bench_ros_latency(n: int) -> dict:
 
     from rvt_ros.launcher import Launcher
     from rvt_ros.nodes.common import RELIABLE, latched
-    from rvt_ros.nodes.tools import ros_client
+    from rvt_ros.nodes.tools import AllSubscribersMatched, ros_client
 
     def wait(pred, timeout):
         end = time.monotonic() + timeout
@@ -190,7 +190,8 @@ def bench_ros_latency(n: int) -> dict:
         node.create_subscription(String, "/executor/status", lambda m: statuses.append(json.loads(m.data)), latched(50))
         pub = node.create_publisher(String, "/rvt/action", RELIABLE)
         threading.Thread(target=ex.spin, daemon=True).start()
-        if not wait(lambda: any("ready" in s["reason"] for s in statuses) and pub.get_subscription_count() > 0, 120):
+        matched = AllSubscribersMatched(node, pub)
+        if not wait(lambda: any("ready" in s["reason"] for s in statuses) and matched(), 120):
             raise RuntimeError(f"sim/executor did not come up; logs in {launch.log_dir}")
         down = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat().tolist()
         goals = [[0.45, -0.15, 0.2], [0.5, 0.15, 0.25]]

@@ -1,6 +1,6 @@
-"""`rvt-ros bag info DIR` and `rvt-ros bag repair DIR`, and the MCAP salvage behind repair. No ROS here.
+"""`rvt-ros bag info PATH...` and `rvt-ros bag repair PATH...`, and the MCAP salvage behind repair. No ROS here.
 
-info: per bag folder (DIR itself or every bag under it): duration, size, compression, per-topic
+info: per bag folder (each PATH itself or every bag under it), then a total over all of them: duration, size, compression, per-topic
 message counts and types, and the episode (task, variation, seed, description, success) from
 metadata.yaml's custom_data or the bag's /sim/episode messages.
 
@@ -286,19 +286,40 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def find_all_bags(paths: list[str], prog: str) -> list[Path] | None:
+    """The bag folders at or under each path, in order, each once; None after printing why when a
+    path does not exist or none holds a bag."""
+    bags: list[Path] = []
+    for path in paths:
+        try:
+            found = find_bags(path)
+        except FileNotFoundError as e:
+            print(f"{prog}: {e}", file=sys.stderr)
+            return None
+        if not found:
+            print(f"{prog}: no bags under {path}", file=sys.stderr)
+            return None
+        bags += [b for b in found if b not in bags]
+    return bags
+
+
+def format_total(summaries: list[dict], unreadable: int) -> str:
+    """One line over several bags: how many read, their messages, duration, size and episodes."""
+    episodes = [s for s in summaries if s.get("episode")]
+    succeeded = sum(bool(s.get("success")) for s in episodes)
+    return (f"total: {len(summaries)} bag(s) readable, {unreadable} not; {sum(s['messages'] for s in summaries)} messages, "
+            f"{sum(s['duration_s'] for s in summaries):.1f} s, {sum(s['size_mb'] for s in summaries):.1f} MB; "
+            f"{len(episodes)} episode(s), {succeeded} succeeded")
+
+
 def info(argv: list[str] | None = None) -> int:
-    """`rvt-ros bag info DIR [--json]`: 0 when every bag reads, 1 otherwise."""
+    """`rvt-ros bag info PATH... [--json]`: one block per bag, then a total; 0 when every bag reads, 1 otherwise."""
     ap = argparse.ArgumentParser(prog="rvt-ros bag info", description="topics, counts, duration and episode metadata of bags")
-    ap.add_argument("path", help="a bag folder, or a folder of bag folders")
-    ap.add_argument("--json", action="store_true", help="print JSON instead of text")
+    ap.add_argument("paths", nargs="+", metavar="PATH", help="bag folders, or folders of bag folders")
+    ap.add_argument("--json", action="store_true", help="print JSON (a list, one object per bag) instead of text")
     args = ap.parse_args(argv)
-    try:
-        bags = find_bags(args.path)
-    except FileNotFoundError as e:
-        print(f"rvt-ros bag info: {e}", file=sys.stderr)
-        return 1
-    if not bags:
-        print(f"rvt-ros bag info: no bags under {args.path}", file=sys.stderr)
+    bags = find_all_bags(args.paths, "rvt-ros bag info")
+    if bags is None:
         return 1
     bad = 0
     summaries = []
@@ -315,21 +336,19 @@ def info(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(summaries, indent=2))
     elif len(bags) > 1:
-        print(f"{len(summaries)} bag(s) readable, {bad} not")
+        print(format_total(summaries, bad))
     return 1 if bad else 0
 
 
 def repair(argv: list[str] | None = None) -> int:
-    """`rvt-ros bag repair DIR [--keep-original] [--force]`: 0 when every bag is readable afterwards."""
+    """`rvt-ros bag repair PATH... [--keep-original] [--force]`: 0 when every bag is readable afterwards."""
     ap = argparse.ArgumentParser(prog="rvt-ros bag repair", description="repair bags whose recorder was killed")
-    ap.add_argument("path", help="a bag folder, or a folder of bag folders")
+    ap.add_argument("paths", nargs="+", metavar="PATH", help="bag folders, or folders of bag folders")
     ap.add_argument("--keep-original", action="store_true", help="keep the torn file as <name>.mcap.killed")
     ap.add_argument("--force", action="store_true", help="rewrite bags that read fine too")
     args = ap.parse_args(argv)
-    try:
-        bags = find_bags(args.path)
-    except FileNotFoundError as e:
-        print(f"rvt-ros bag repair: {e}", file=sys.stderr)
+    bags = find_all_bags(args.paths, "rvt-ros bag repair")
+    if bags is None:
         return 1
     failed = 0
     for bag in bags:

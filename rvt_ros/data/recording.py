@@ -12,7 +12,7 @@ bag's closes that bag and opens `<out_dir>/<task>_v<variation>_s<seed>_t<start_s
 _2 ... when it exists). Re-sent episode messages of the same episode (success changes) stay in the bag.
 The newest message of every latched topic (camera_info, pose, /sim/episode) is written again at the
 start of each new bag, so every bag carries its calibration and workspace. Messages that come before
-any /sim/episode wait (up to `episode_wait_s` of log time) for it; without one (a real robot) they go
+any /sim/episode wait (up to `episode_wait_s` of log time, counted from the first message after log time 0) for it; without one (a real robot) they go
 to one bag named `recording_<wall time>` that is never split.
 """
 from __future__ import annotations
@@ -103,8 +103,12 @@ class EpisodeRecorder:
                     self._open(ep, timestamp_ns, skip_latched=topic)
         if self.bag is None:
             self.pending.append((topic, timestamp_ns, bytes(data)))
-            self.first_pending_ns = timestamp_ns if self.first_pending_ns is None else self.first_pending_ns
-            if (timestamp_ns - self.first_pending_ns) * 1e-9 > self.config.episode_wait_s or len(self.pending) > 100_000:
+            if self.first_pending_ns is None and timestamp_ns > 0:
+                # log time 0 is "before the first /clock" under sim time: its jump to the sim's time
+                # is not waiting, so the wait starts at the first real stamp
+                self.first_pending_ns = timestamp_ns
+            waited = self.first_pending_ns is not None and (timestamp_ns - self.first_pending_ns) * 1e-9 > self.config.episode_wait_s
+            if waited or len(self.pending) > 100_000:
                 self._open(None, timestamp_ns)
             return
         self._write(topic, timestamp_ns, data)

@@ -88,7 +88,7 @@ class TrainConfig:
     splat_radius_px: int = 1
     max_steps: int = 25  # proprio's episode length (keyframes)
     text_encoder: str | dict = "minilm"  # a name, or make_text_encoder's dict, e.g. {name: minilm, layers: [0, 6]}
-    heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given
+    heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given (and >= 10 episodes)
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
     # that only the command decides (README, "What limits it"); 0 = uniform.
     first_decision_share: float = 0.0
@@ -279,11 +279,18 @@ class Batch:
         return len(self.indices)
 
 
+#: Fewer episodes than this are all trained on when no --heldout is given: holding one out would
+#: take a large share of the data (one of two is half) for a held-out error of one episode.
+MIN_EPISODES_TO_HOLD_OUT = 10
+
+
 def split_heldout(bags: list, fraction: float, seed: int) -> tuple[list[int], list[int]]:
-    """Bag indices -> (train, heldout): whole episodes are held out (never keyframes of a training episode)."""
+    """Bag indices -> (train, heldout): whole episodes are held out (never keyframes of a training
+    episode), at least one when `fraction` > 0; none with fewer than MIN_EPISODES_TO_HOLD_OUT bags."""
     n = len(bags)
-    k = int(round(fraction * n)) if n >= 2 else 0
-    k = max(1, k) if fraction > 0 and n >= 2 else k
+    if n < MIN_EPISODES_TO_HOLD_OUT or fraction <= 0:
+        return list(range(n)), []
+    k = max(1, int(round(fraction * n)))
     order = np.random.default_rng([seed, 1]).permutation(n)
     held = sorted(int(i) for i in order[:k])
     return [i for i in range(n) if i not in held], held
@@ -901,6 +908,11 @@ def main(argv: list[str] | None = None) -> int:
         train_bags = list(range(len(ds.bags)))
     else:
         train_bags, held = split_heldout(ds.bags, config.heldout_fraction, config.seed)
+        if held:
+            log(f"held out {len(held)} of {len(ds.bags)} episodes (heldout_fraction {config.heldout_fraction:g}; --heldout names others)")
+        else:
+            log(f"warning: all {len(ds.bags)} episodes are trained on and no held-out error will be reported "
+                f"(fewer than {MIN_EPISODES_TO_HOLD_OUT} episodes, or heldout_fraction 0); --heldout BAG... names held-out bags")
         tr = [i for i in range(len(ds)) if bag_of[i] in set(train_bags)]
         he = [i for i in range(len(ds)) if bag_of[i] in set(held)]
         train = SampleSet(_Subset(ds, tr), [tasks[i] for i in tr])

@@ -155,6 +155,10 @@ def run(node_factory, args=None, threads: int = 2) -> None:
         pool = getattr(executor, "_executor", None)  # MultiThreadedExecutor only
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
+        # A callback made ready but never run is an rclpy Task around a coroutine never started;
+        # cancel() closes it, else Python warns "coroutine ... was never awaited" at exit.
+        for task, *_ in list(getattr(executor, "_tasks", [])):
+            task.cancel()
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:

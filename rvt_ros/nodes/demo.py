@@ -336,6 +336,9 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
         return None
 
     # 1. the graph comes up: the scene, the executor, the views config, a policy ready for commands
+    from rvt_ros.nodes.tools import AllSubscribersMatched
+
+    matched = AllSubscribersMatched(client.node, client.pub_command)
     while True:
         st = client.last_status()
         if st is not None and st["state"] == "error":
@@ -344,7 +347,7 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
         with client.lock:
             # views already arriving here too, so the first decision's views are in the pictures
             ready = client.episode is not None and client.executor_status is not None and client.views_config is not None and bool(client.views)
-        if ready and st is not None and st["state"] == "idle" and client.pub_command.get_subscription_count() > 0:
+        if ready and st is not None and st["state"] == "idle" and matched():
             break
         problem = dead()
         if problem:

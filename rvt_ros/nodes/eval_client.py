@@ -68,13 +68,14 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
         node.create_subscription(String, "/sim/episode", lambda m: got["episode"].append(json.loads(m.data)), status_qos)
         pub = node.create_publisher(String, "/rvt/command", data_qos)
         stop = node.create_client(Trigger, "/rvt/stop")
+        matched = tools.AllSubscribersMatched(node, pub)
 
         def last_status() -> dict | None:
             return got["status"][-1] if got["status"] else None
 
         def ready() -> bool:
             st = last_status()
-            return st is not None and st["state"] != "error" and pub.get_subscription_count() > 0 and bool(got["episode"])
+            return st is not None and st["state"] != "error" and matched() and bool(got["episode"])
         if not tools.spin_until(ex, ready, 300.0):
             raise RuntimeError(f"the policy graph did not come up (logs in {launch.log_dir}): {last_status() or 'no /rvt/status'}")
         # sim_node starts on the first scene, so its startup episode has the first scene's key: only an

@@ -30,7 +30,7 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
     from rvt_ros import schemas
     from rvt_ros.launcher import Launcher
     from rvt_ros.nodes.common import RELIABLE, latched
-    from rvt_ros.nodes.tools import ros_client
+    from rvt_ros.nodes.tools import AllSubscribersMatched, ros_client
 
     rows: list[dict] = []
     with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("policy_bench") as (node, executor):
@@ -51,7 +51,8 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
                     raise TimeoutError(f"policy_bench: timed out (logs in {launch.log_dir})")
                 executor.spin_once(timeout_sec=0.05)
 
-        spin_until(lambda: any(s["state"] == "idle" for s in statuses) and pub.get_subscription_count() > 0)
+        matched = AllSubscribersMatched(node, pub)
+        spin_until(lambda: any(s["state"] == "idle" for s in statuses) and matched())
         while len(rows) < samples:
             n = len(statuses)
             pub.publish(String(data=command))

@@ -49,6 +49,9 @@ DEFAULT_TOPICS = [
 ]
 #: Always recorded, whatever `topics` says.
 ALWAYS_TOPICS = ["/cameras/*/camera_info", "/cameras/*/pose", EPISODE_TOPIC]
+#: Topics that clients publish to, by hand or once (`rvt-ros say`, teleoperation): subscribed at start
+#: with their contract's type, before any node announces them, so the first message finds us matched.
+CLIENT_TOPICS = {"/rvt/command": "std_msgs/msg/String", "/rvt/action": "std_msgs/msg/String"}
 STATUS_TOPIC = "/recorder/status"
 _QUEUE_DEPTH = 200  # per subscription: a writer hiccup of seconds never overwrites messages
 
@@ -89,7 +92,7 @@ class RecorderNode(Node):
         )
         self.recorder = EpisodeRecorder(self.config, log=self.get_logger().info)
         self.queue: queue.Queue = queue.Queue()
-        self.subscribed: dict[str, str] = {}
+        self.subscribed: dict = {}  # topic -> its subscription, None when it cannot be recorded
         self.status_lock = threading.Lock()
         self.last_status: dict = self.recorder.status()
         self.sub_group = ReentrantCallbackGroup()
@@ -98,6 +101,9 @@ class RecorderNode(Node):
         self.running = True
         self.writer = threading.Thread(target=self.write_loop, name="bag_writer", daemon=True)
         self.writer.start()
+        for topic, msgtype in CLIENT_TOPICS.items():
+            if self.wanted(topic):
+                self.subscribed[topic] = self._subscribe(topic, msgtype, [])
         self.discover()
         # Discovery and status run on the steady clock: under use_sim_time a timer made before the
         # first /clock would wait for a sim that may start later (or never, on a real robot).
@@ -112,37 +118,61 @@ class RecorderNode(Node):
 
     def discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self.subscribed or not self.wanted(topic):
+            if not self.wanted(topic):
                 continue
             msgtype = types[0]
+            infos = self.get_publishers_info_by_topic(topic)
+            if topic in self.subscribed:
+                self._requalify(topic, msgtype, infos)
+                continue
             if len(types) > 1:
                 self.get_logger().warning(f"{topic} has several types {types}; recording {msgtype}")
             if msgtype not in typestore().fielddefs:
                 self.get_logger().error(f"{topic}: type {msgtype} is unknown to rosbags; not recorded")
-                self.subscribed[topic] = msgtype
+                self.subscribed[topic] = None
                 continue
-            infos = self.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue
-            latched = any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-            best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=_QUEUE_DEPTH,
-                reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-            )
+            if not infos and any(fnmatch.fnmatchcase(topic, pat) for pat in ALWAYS_TOPICS):
+                continue  # latched: wait for the publisher, whose durability the reader must match
             try:
-                cls = message_class(msgtype)
+                self.subscribed[topic] = self._subscribe(topic, msgtype, infos)
             except (ImportError, AttributeError, ValueError) as e:
                 self.get_logger().error(f"{topic}: cannot import {msgtype}: {e}; not recorded")
-                self.subscribed[topic] = msgtype
-                continue
-            self.queue.put(("topic", topic, msgtype, latched))
-            self.create_subscription(
-                cls, topic, lambda data, t=topic: self.on_message(t, data), qos, raw=True, callback_group=self.sub_group
-            )
-            self.subscribed[topic] = msgtype
-            self.get_logger().info(f"subscribed {topic} [{msgtype}]{' latched' if latched else ''}")
+                self.subscribed[topic] = None
+
+    @staticmethod
+    def _qos(infos) -> tuple[QoSProfile, bool]:
+        """The reader QoS that matches every publisher in `infos` (reliable, volatile when none), and latched."""
+        latched = any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=_QUEUE_DEPTH,
+            reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
+        return qos, latched
+
+    def _subscribe(self, topic: str, msgtype: str, infos):
+        """A raw subscription of `topic` with the QoS its publishers need. A topic that only has
+        subscribers so far (/rvt/command before `rvt-ros say`) is subscribed at once, reliable and
+        volatile, so that a one-shot publisher finds the recorder already matched."""
+        cls = message_class(msgtype)
+        qos, latched = self._qos(infos)
+        self.queue.put(("topic", topic, msgtype, latched))
+        sub = self.create_subscription(
+            cls, topic, lambda data, t=topic: self.on_message(t, data), qos, raw=True, callback_group=self.sub_group
+        )
+        self.get_logger().info(f"subscribed {topic} [{msgtype}]{' latched' if latched else ''}"
+                               + ("" if infos else " (no publisher yet)"))
+        return sub
+
+    def _requalify(self, topic: str, msgtype: str, infos) -> None:
+        """Re-subscribe a topic subscribed before any publisher when one needs another QoS
+        (best effort, or latched) than the reliable, volatile reader it got."""
+        sub = self.subscribed[topic]
+        if sub is None or not infos or sub.qos_profile == self._qos(infos)[0]:
+            return
+        self.destroy_subscription(sub)
+        self.subscribed[topic] = self._subscribe(topic, msgtype, infos)
 
     # --- data path ------------------------------------------------------------------------------
     def on_message(self, topic: str, data: bytes) -> None:

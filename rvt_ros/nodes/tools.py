@@ -86,9 +86,72 @@ def resolve_type(type_name: str):
     return getattr(importlib.import_module(package.replace("/", ".")), name)
 
 
+# ------------------------------------------------------------------------------- publishing once
+class AllSubscribersMatched:
+    """A predicate: every subscription the graph reports on `pub`'s topic (those whose QoS can match
+    it) has matched `pub`, at least one; `discovery_s` have passed since it was made; and neither
+    those counts nor the graph's nodes have changed for the last `settle_s`.
+
+    A reliable, volatile message reaches only the readers matched when it is sent, and discovery
+    finds the other participants one at a time: publishing once the first has matched loses the
+    message for the rest (a recorder beside the expert). On a loaded 2-core machine the whole graph
+    took 2-4 s to appear to a new participant, in bursts up to 2 s apart, hence the defaults (Fast DDS
+    re-announces a participant every 3 s). Call it repeatedly while spinning."""
+
+    def __init__(self, node, pub, discovery_s: float = 3.0, settle_s: float = 1.0):
+        self.node, self.pub, self.discovery_s, self.settle_s = node, pub, discovery_s, settle_s
+        self.start = self.since = time.monotonic()
+        self.counts: tuple = ()
+
+    def expected(self) -> int:
+        """Subscriptions on the topic in the graph that the publisher's QoS can match: a reliable
+        reader needs a reliable writer, a transient-local one a transient-local writer. (rclpy's
+        qos_check_compatible reads the graph's "infinite" deadline as one set, and refuses all.)"""
+        qos = self.pub.qos_profile
+        return sum(
+            not (i.qos_profile.reliability == ReliabilityPolicy.RELIABLE and qos.reliability == ReliabilityPolicy.BEST_EFFORT)
+            and not (i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.durability == DurabilityPolicy.VOLATILE)
+            for i in self.node.get_subscriptions_info_by_topic(self.pub.topic_name)
+        )
+
+    def matched(self) -> int:
+        return self.pub.get_subscription_count()
+
+    def __call__(self) -> bool:
+        counts = (self.matched(), self.expected(), len(self.node.get_node_names_and_namespaces()))
+        now = time.monotonic()
+        if counts != self.counts:
+            self.counts, self.since = counts, now
+        settled = now - self.start >= self.discovery_s and now - self.since >= self.settle_s
+        return settled and counts[0] > 0 and counts[0] >= counts[1]
+
+    def describe(self) -> str:
+        """Who subscribes, for an error message: 'k of n matched (node_a, node_b)'."""
+        names = sorted({i.node_name for i in self.node.get_subscriptions_info_by_topic(self.pub.topic_name)})
+        return f"{self.matched()} of {self.expected()} subscriber(s) matched ({', '.join(names) or 'none in the graph'})"
+
+
+def publish_to_all(node, executor, pub, msg, timeout: float) -> int:
+    """Publish `msg` once, after every subscriber in the graph has matched (AllSubscribersMatched),
+    and wait until each has acknowledged it; the whole takes at most `timeout` seconds.
+    Returns how many subscribers received it. Raises TimeoutError, saying why, when nobody or not
+    everybody matched (nothing is sent then) or when not everybody acknowledged."""
+    deadline = time.monotonic() + timeout
+    ready = AllSubscribersMatched(node, pub)
+    if not spin_until(executor, ready, timeout):
+        if ready.matched() == 0 and ready.expected() == 0:
+            raise TimeoutError(f"nobody subscribes to {pub.topic_name} after {timeout:g} s (ROS_DOMAIN_ID={_domain()})")
+        raise TimeoutError(f"{pub.topic_name}: {ready.describe()} after {timeout:g} s; nothing sent")
+    pub.publish(msg)
+    receivers = ready.matched()
+    if not pub.wait_for_all_acked(Duration(nanoseconds=int(max(0.0, deadline - time.monotonic()) * 1e9))):
+        raise TimeoutError(f"{pub.topic_name}: sent, but not every one of {receivers} subscriber(s) acknowledged within {timeout:g} s")
+    return receivers
+
+
 # ---------------------------------------------------------------------------------------------- say
 def say(argv: list[str]) -> int:
-    """Publish a language command (std_msgs/String) once a subscriber has matched."""
+    """Publish a language command (std_msgs/String) to every subscriber of the topic."""
     from std_msgs.msg import String
 
     from rvt_ros.nodes.common import RELIABLE
@@ -96,21 +159,18 @@ def say(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="rvt-ros say", description="Publish a language command on /rvt/command.")
     parser.add_argument("text", nargs="+", help="the command, e.g. \"stack the red block on the green one\"")
     parser.add_argument("--topic", default=COMMAND_TOPIC, help=f"topic (default {COMMAND_TOPIC})")
-    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a subscriber (default 10)")
+    parser.add_argument("--timeout", type=float, default=10.0,
+                        help="seconds for the whole: every subscriber matched, the message sent and acknowledged (default 10)")
     args = parser.parse_args(argv)
     text = " ".join(args.text)
     with ros_client("say") as (node, executor):
         pub = node.create_publisher(String, args.topic, RELIABLE)
-        # The publisher's count is of *matched* readers, so the message cannot be sent into the void.
-        if not spin_until(executor, lambda: pub.get_subscription_count() > 0, args.timeout):
-            return _err(
-                f"nobody subscribes to {args.topic} after {args.timeout:g} s (ROS_DOMAIN_ID={_domain()}); "
-                "start policy_node or expert_node first"
-            )
-        pub.publish(String(data=text))
-        if not pub.wait_for_all_acked(Duration(seconds=args.timeout)):
-            return _err(f"{args.topic}: the subscriber did not acknowledge within {args.timeout:g} s")
-        print(f"sent {text!r} on {args.topic} ({pub.get_subscription_count()} subscriber(s))")
+        try:
+            receivers = publish_to_all(node, executor, pub, String(data=text), args.timeout)
+        except TimeoutError as e:
+            hint = "; start policy_node or expert_node first" if str(e).startswith("nobody") else ""
+            return _err(f"{e}{hint}")
+        print(f"sent {text!r} on {args.topic}: received by {receivers} subscriber(s)")
     return 0
 
 
