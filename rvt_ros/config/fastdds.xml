@@ -22,6 +22,18 @@
         <transport_id>rvt_udp</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <!-- Announce a participant every 0.5 s (default 3 s), 10 times at 50 ms when it starts (default
+           5 at 100 ms). With the graph's nodes busy on 2 cores, a new participant (`rvt-ros say`)
+           saw the whole graph after 2-4 s with the defaults and after at most 1.4 s with these. -->
+      <builtin>
+        <discovery_config>
+          <initialAnnouncements>
+            <count>10</count>
+            <period><sec>0</sec><nanosec>50000000</nanosec></period>
+          </initialAnnouncements>
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
     </rtps>
   </participant>
 </profiles>

@@ -94,11 +94,12 @@ class AllSubscribersMatched:
 
     A reliable, volatile message reaches only the readers matched when it is sent, and discovery
     finds the other participants one at a time: publishing once the first has matched loses the
-    message for the rest (a recorder beside the expert). On a loaded 2-core machine the whole graph
-    took 2-4 s to appear to a new participant, in bursts up to 2 s apart, hence the defaults (Fast DDS
-    re-announces a participant every 3 s). Call it repeatedly while spinning."""
+    message for the rest (a recorder beside the expert). With the shipped Fast DDS profile (a
+    participant announced every 0.5 s) the expert_demo graph and a recorder appeared to a new
+    participant within 1.4 s on a loaded 2-core machine, hence the defaults (rvt_ros/config/fastdds.xml
+    has the measurement). Call it repeatedly while spinning."""
 
-    def __init__(self, node, pub, discovery_s: float = 3.0, settle_s: float = 1.0):
+    def __init__(self, node, pub, discovery_s: float = 2.0, settle_s: float = 0.5):
         self.node, self.pub, self.discovery_s, self.settle_s = node, pub, discovery_s, settle_s
         self.start = self.since = time.monotonic()
         self.counts: tuple = ()
