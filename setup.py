@@ -56,7 +56,7 @@ setup(
     extras_require={
         # CLIP RN50 (the paper's encoder) from a local weights file; brings its own torchvision.
         "clip": ["open_clip_torch"],
-        "test": ["pytest>=8", "pytest-timeout>=2.3", "catkin_pkg>=1.0", "colcon-common-extensions>=0.3"],
+        "test": ["pytest>=8", "pytest-timeout>=2.3", "catkin_pkg>=1.0", "colcon-common-extensions>=0.3", "import-linter>=2.1"],
     },
     entry_points={
         "console_scripts": [f"{n} = {PACKAGE}.nodes.{n}:main" for n in NODES]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from rvt_ros.data.dataset import BagDataset
+from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.policy.agent import Agent
 from rvt_ros.sim import tasks as registry
 
@@ -27,6 +27,6 @@ def load(args) -> tuple[Agent, BagDataset, dict[str, list[int]]]:
     """-> the checkpoint's agent, the samples of --data as it reads them, and per registered task
     --bags-per-task of its bags, spread over them in name order."""
     agent = Agent.from_checkpoint(args.checkpoint, test_time_shifts=args.test_time_shifts)
-    ds = BagDataset(args.data, agent.dataset_config(), cache_dir=args.cache_dir, log=lambda *a, **k: None, keep_bags=2)
+    ds = BagDataset(args.data, DatasetConfig.for_agent(agent), cache_dir=args.cache_dir, log=lambda *a, **k: None, keep_bags=2)
     bags_of = {task: bags for task, bags in ds.bags_by_task(args.bags_per_task).items() if task in registry.task_names()}
     return agent, ds, bags_of

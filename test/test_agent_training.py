@@ -3,8 +3,8 @@ the target after fitting one scene (catches any convention mismatch between the 
 import numpy as np
 import torch
 
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer
-from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.losses import make_targets, rvt_losses
 from rvt_ros.policy.mvt import MVT, MVTConfig

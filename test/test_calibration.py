@@ -4,11 +4,19 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.control import franka
 from rvt_ros.control.ik import PandaIK
+from rvt_ros.core import franka
 from rvt_ros.perception.calibration import (
-    CameraExtrinsic, JointHistory, invert, load_calibration, pose_matrix, save_calibration, sim_calibration,
-    solve_hand_eye, transform_distance, wrist_camera_pose,
+    CameraExtrinsic,
+    JointHistory,
+    invert,
+    load_calibration,
+    pose_matrix,
+    save_calibration,
+    sim_calibration,
+    solve_hand_eye,
+    transform_distance,
+    wrist_camera_pose,
 )
 
 

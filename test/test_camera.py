@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 from rvt_ros.perception import depth_to_points
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, look_at, render_frames
 from rvt_ros.sim.mirror import Mirror

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.control import franka, gripper, path, safety
+from rvt_ros.control import gripper, path, safety
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.control.planner import MotionPlanner, PlanError
 from rvt_ros.control.trajectory import Limits, joint_move, stopping, time_parameterize
+from rvt_ros.core import franka
 
 DOWN = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat()
 

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer
-from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy import decode
 
 

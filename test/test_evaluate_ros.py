@@ -6,9 +6,9 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from rvt_ros.learning import evaluate as E
 from test_evaluate import make_checkpoint
+
+from rvt_ros.nodes import eval_client
 
 
 @pytest.mark.slow
@@ -18,7 +18,7 @@ def test_ros_and_in_process_agree_on_the_first_action(ros_env, tmp_path):
     ckpt = make_checkpoint(tmp_path / "checkpoint", cameras=["front"])
     out = tmp_path / "eval"
     # two scenes: the second goes through sim_node's parameters + /sim/reset in the running graph
-    rc = E.main(["--checkpoint", str(ckpt), "--tasks", "stack_blocks", "--variations", "0", "--episodes", "2", "--seeds", "1000",
+    rc = eval_client.main(["--checkpoint", str(ckpt), "--tasks", "stack_blocks", "--variations", "0", "--episodes", "2", "--seeds", "1000",
                  "--max-steps", "1", "--baselines", "none", "--ros", "--compare", "--out", str(out), "--threads", "1", "--no-progress"])
     assert rc == 0
     s = json.loads((out / "eval.json").read_text())

@@ -9,10 +9,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rvt_ros import schemas
-from rvt_ros.control import franka
-from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
+from rvt_ros.control.executor import (
+    ArmGoal,
+    Executor,
+    ExecutorConfig,
+    HandGoal,
+    PathMarker,
+    Status,
+)
 from rvt_ros.control.safety import SafetyConfig
+from rvt_ros.core import franka, schemas
 from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController
 
 DOWN = Rotation.from_euler("xyz", [180, 0, 0], degrees=True).as_quat().tolist()

@@ -18,10 +18,9 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker
 
-from rvt_ros import schemas
-from rvt_ros.control import franka
 from rvt_ros.control.collision import ObstacleCloud
 from rvt_ros.control.ik import PandaIK
+from rvt_ros.core import franka, schemas
 from rvt_ros.nodes.common import RELIABLE, stamp_to_sec
 
 STARTUP_S = 90.0  # generous: the machine is shared

@@ -3,14 +3,13 @@ A stack_blocks demonstration succeeds, each action decided from a frame set stam
 previous action settled, exactly like policy_node's actions."""
 from __future__ import annotations
 
-
 import pytest
 from conftest import Rec, wait_for
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from rvt_ros import schemas
+from rvt_ros.core import schemas
 from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 STARTUP_S = 120.0

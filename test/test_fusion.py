@@ -4,11 +4,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from fusion_scenes import TABLE, Box, camera_frames, intrinsics, look_at
-from rvt_ros.perception.fusion import CameraFrame, FrameSetAssembler, depth_is_empty, fuse
+
+from rvt_ros.core.workspace import VIEWS, Workspace
+from rvt_ros.perception.fusion import (
+    CameraFrame,
+    FrameSetAssembler,
+    depth_is_empty,
+    fuse,
+)
 from rvt_ros.perception.render import OrthoRenderer, pixel_index
-from rvt_ros.perception.workspace import VIEWS, Workspace
 
 WS = Workspace.sim_table()
 RED = Box((0.6, 0.1, 0.025), (0.025, 0.025, 0.025), (230, 20, 20))

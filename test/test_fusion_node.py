@@ -7,17 +7,24 @@ import time
 
 import numpy as np
 import torch
+from conftest import Rec, wait_for
+from fusion_scenes import TABLE, Box, camera_frames
 from geometry_msgs.msg import PoseStamped
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import String
 
-from conftest import Rec, wait_for
-from fusion_scenes import TABLE, Box, camera_frames
-from rvt_ros.nodes.common import LATCHED, RELIABLE, image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.core.workspace import Workspace
+from rvt_ros.nodes.common import (
+    LATCHED,
+    RELIABLE,
+    image_to_numpy,
+    numpy_to_image,
+    sec_to_stamp,
+    stamp_to_sec,
+)
 from rvt_ros.nodes.pointcloud import cloud_to_points
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
-from rvt_ros.perception.workspace import Workspace
 
 RED = Box((0.6, 0.1, 0.025), (0.025, 0.025, 0.025), (230, 20, 20))
 

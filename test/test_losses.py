@@ -1,7 +1,12 @@
 import pytest
 import torch
 
-from rvt_ros.policy.losses import LossWeights, gaussian_heatmap_targets, heatmap_cross_entropy, rvt_losses
+from rvt_ros.policy.losses import (
+    LossWeights,
+    gaussian_heatmap_targets,
+    heatmap_cross_entropy,
+    rvt_losses,
+)
 
 
 def test_gaussian_targets_are_truncated_distributions():
@@ -61,8 +66,8 @@ def test_rvt_losses_values_and_gradients():
 def test_make_targets_from_keyframes():
     import numpy as np
 
+    from rvt_ros.core.workspace import Workspace
     from rvt_ros.perception.render import OrthoRenderer
-    from rvt_ros.perception.workspace import Workspace
     from rvt_ros.policy.decode import heatmaps_to_point
     from rvt_ros.policy.losses import make_targets
     from rvt_ros.policy.rotation import euler_deg_to_quat

@@ -172,9 +172,9 @@ def test_config_yaml_round_trip(tmp_path):
 
 
 def test_official_style_computation_gives_the_same_outputs():
-    """bench.py times the official-style computation (einsum attention, conv at full resolution) of the
+    """rvt_ros.benchmarks.model times the official-style computation (einsum attention, conv at full resolution) of the
     same weights; it must compute the same function as ours."""
-    from rvt_ros.policy.bench import use_reference_computation
+    from rvt_ros.benchmarks.model import use_reference_computation
 
     c = tiny("conv")
     m = MVT(c).eval()

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from rvt_ros.core.workspace import VIEWS, Workspace
 from rvt_ros.perception.render import (
     BACKGROUND_DEPTH,
     BACKGROUND_RGB,
@@ -19,7 +20,6 @@ from rvt_ros.perception.render import (
     stack_views,
     unstack_views,
 )
-from rvt_ros.perception.workspace import VIEWS, Workspace
 
 WS = Workspace.sim_table()
 

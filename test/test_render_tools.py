@@ -8,12 +8,12 @@ import sys
 import imageio.v3 as iio
 import numpy as np
 import torch
-
 from fusion_scenes import TABLE, Box, camera_frames
+
+from rvt_ros.core.workspace import Workspace
+from rvt_ros.nodes.views_tool import views_from_bag, write_png
 from rvt_ros.perception.fusion import fuse
 from rvt_ros.perception.render import OrthoRenderer, stack_views
-from rvt_ros.perception.views_tool import views_from_bag, write_png
-from rvt_ros.perception.workspace import Workspace
 
 WS = Workspace.sim_table()
 RED = Box((0.6, 0.1, 0.025), (0.025, 0.025, 0.025), (230, 20, 20))

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer
-from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.agent import Agent, output_to_action
 from rvt_ros.policy.decode import decode_translation
 from rvt_ros.policy.mvt import MVTOutput

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController, TrajectoryError
 
 Q0 = franka.Q_READY

@@ -1,7 +1,6 @@
 """sim_node as a real process: state topics, /sim/episode, the trajectory controllers, /sim/reset."""
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Duration
@@ -15,8 +14,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from rvt_ros import schemas
-from rvt_ros.control import franka
+from rvt_ros.core import franka, schemas
 from rvt_ros.nodes.common import LATCHED, RELIABLE, stamp_to_sec
 
 STARTUP_S = 60.0  # generous: the machine is shared

@@ -5,7 +5,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.world import PHYSICS_HZ, World, build_scene
 

@@ -7,8 +7,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.learning.experts import MAX_STEPS, run_episode
-from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.rotation import canonicalize_yaw, geodesic_deg, quat_to_euler_deg
 from rvt_ros.sim import tasks
 

@@ -110,7 +110,7 @@ class KeyframeRunner:
         pb.disconnect(self.ik_client)
 
     def ik(self, position, quaternion, seed):
-        from rvt_ros.control import franka
+        from rvt_ros.core import franka
 
         p = self.ik_panda
         tool = p.link_index[franka.TOOL_FRAME]
@@ -132,7 +132,7 @@ class KeyframeRunner:
     def run(self, keyframe):
         from scipy.spatial.transform import Rotation, Slerp
 
-        from rvt_ros.control import franka
+        from rvt_ros.core import franka
         from rvt_ros.sim.world import PHYSICS_HZ
 
         w = self.world

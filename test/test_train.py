@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_dataset import record_expert_bag
 
 from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning import train as T
@@ -17,8 +18,6 @@ from rvt_ros.learning.metrics import sample_errors, summarize
 from rvt_ros.policy.mvt import MVTOutput
 from rvt_ros.policy.precision import resolve_precision
 from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_to_bins
-
-from test_dataset import record_expert_bag
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 
@@ -370,8 +369,8 @@ def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, 
 
 
 def test_offline_metrics_of_a_perfect_and_a_flipped_prediction():
+    from rvt_ros.core.workspace import Workspace
     from rvt_ros.perception.render import OrthoRenderer
-    from rvt_ros.perception.workspace import Workspace
     from rvt_ros.policy.losses import gaussian_heatmap_targets
 
     r = OrthoRenderer(Workspace.sim_table(), image_size=110)
@@ -393,7 +392,7 @@ def test_offline_metrics_of_a_perfect_and_a_flipped_prediction():
 
 
 def test_bench_train_runs_the_trainer_step_and_writes_json(tmp_path):
-    from rvt_ros.learning import bench_train
+    from rvt_ros.benchmarks import train as bench_train
 
     assert bench_train.main(["--steps", "1", "--batch-size", "2", "--points", "2000", "--threads", "1", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "train.json").read_text())
@@ -472,7 +471,7 @@ def test_rotation_probe_groups_samples_by_the_demonstrated_turn(bags, cache, tmp
     or a turn of more than CHANGE_DEG from the keyframe before), as the bags' own labels say; yaw
     gaps are taken modulo the gripper's 180 degrees; and on a kept yaw, the prediction's distance to
     the previous keyframe's yaw is within its error plus CHANGE_DEG."""
-    from rvt_ros.data.dataset import BagDataset
+    from rvt_ros.data.dataset import BagDataset, DatasetConfig
     from rvt_ros.policy.agent import Agent
     from rvt_ros.policy.checkpoint import save_checkpoint
 
@@ -487,7 +486,7 @@ def test_rotation_probe_groups_samples_by_the_demonstrated_turn(bags, cache, tmp
     result = probe.main(["--checkpoint", str(ckpt), "--data", str(bags), "--cache-dir", str(cache),
                          "--bags-per-task", "2", "--out", str(tmp_path / "rotation.json")])
     groups = result["tasks"]["stack_blocks"]
-    ds = BagDataset(bags, Agent.from_checkpoint(ckpt).dataset_config(), cache_dir=cache, log=lambda *a, **k: None)
+    ds = BagDataset(bags, DatasetConfig.for_agent(Agent.from_checkpoint(ckpt)), cache_dir=cache, log=lambda *a, **k: None)
     want = {"step 0": 0, "kept": 0, "changed": 0}
     for b in range(len(ds.bags)):
         yaws = [probe.yaw_deg(s.quaternion) for s in ds.episode_samples(b)]

@@ -1,11 +1,11 @@
 """Robot control for the Panda, without ROS (executor_node adapts it):
 
-- franka: the datasheet limits, joint names, frames (shared facts).
 - ik: PandaIK (Pinocchio damped least squares, seeded restarts, nearest-to-seed) and IKError.
 - collision: the capsule model of the arm, self-collision, obstacle clouds.
 - path: straight tool lines by dense IK with a continuity check.
 - trajectory: toppra and Ruckig time parameterization, the jerk-limited stop.
 - planner: MotionPlanner (line first, joint move fallback, collision-checked approach/detour).
 - safety: action and trajectory validation. gripper: hand goals and grasp detection.
-- executor: the keyframe executor state machine. bench: `rvt-ros bench control`.
+- executor: the keyframe executor state machine.
+The robot's limits, joints and frames are rvt_ros.core.franka.
 """

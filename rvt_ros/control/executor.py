@@ -20,11 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rvt_ros import schemas
-from rvt_ros.control import franka, gripper, safety
+from rvt_ros.control import gripper, safety
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.control.planner import MotionPlanner, Plan, PlanError, PlannerConfig
 from rvt_ros.control.trajectory import TrajectoryError, stopping
+from rvt_ros.core import franka, schemas
 
 
 @dataclass

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 
 
 @dataclass

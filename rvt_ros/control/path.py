@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from rvt_ros.control import franka
 from rvt_ros.control.ik import IKError, PandaIK
+from rvt_ros.core import franka
 
 
 class PathError(RuntimeError):

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.control import franka
-from rvt_ros.perception.workspace import Workspace
+from rvt_ros.core import franka
+from rvt_ros.core.workspace import Workspace
 
 
 class SafetyError(ValueError):

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 
 
 class TrajectoryError(RuntimeError):

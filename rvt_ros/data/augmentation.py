@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from rvt_ros.perception.workspace import Workspace
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.policy.rotation import canonicalize_yaw, flip_about_tool_z, geodesic_deg
 
 

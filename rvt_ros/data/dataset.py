@@ -39,11 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.bag import BagError, find_bags, open_reader
 from rvt_ros.data.keyframes import KeyframeConfig, command_open, discover
 from rvt_ros.perception.fusion import CameraFrame, fuse
-from rvt_ros.perception.workspace import Workspace
 from rvt_ros.policy.proprio import make_proprio
 
 ACTION_TOPIC = "/rvt/action"
@@ -84,6 +84,17 @@ class DatasetConfig:
             raise ValueError(f"keyframes must be auto, actions or heuristic, not {self.keyframes!r}")
         if self.cameras is not None:
             object.__setattr__(self, "cameras", tuple(self.cameras))
+
+    @classmethod
+    def for_agent(cls, agent) -> "DatasetConfig":
+        """The config whose samples a policy Agent reads: its checkpoint's cameras, its workspace
+        cube and its episode length."""
+        from rvt_ros.policy.checkpoint import camera_names
+
+        ws = agent.renderer.workspace
+        cameras = camera_names(agent.checkpoint.config) if agent.checkpoint is not None else ()
+        return cls(cameras=cameras or None, workspace_center=tuple(float(v) for v in ws.center),
+                   workspace_size_m=float(ws.size), max_steps=agent.max_steps)
 
     @property
     def workspace(self) -> Workspace:
@@ -181,7 +192,7 @@ def _sorted_names(names) -> dict:
 
 def read_episode(bag, config: DatasetConfig) -> Episode:
     """Pass 1 over a bag: everything but the image pixels. Raises BagError / MissingTopicError."""
-    from rvt_ros import schemas
+    from rvt_ros.core import schemas
 
     bag = Path(bag)
     with open_reader(bag) as reader:

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rvt_ros.control import franka
 from rvt_ros.control.executor import ExecutorConfig
 from rvt_ros.control.gripper import GripperConfig
+from rvt_ros.core import franka
 
 
 @dataclass(frozen=True)

@@ -145,9 +145,9 @@ def write_frames(bag: BagWriter, frames: dict, t_ns: int | None = None) -> int:
 
 
 def write_json(bag: BagWriter, topic: str, message: dict, t_ns: int, schema: str | None = None) -> None:
-    """A JSON std_msgs/String; with schema, validated first (rvt_ros.schemas)."""
+    """A JSON std_msgs/String; with schema, validated first (rvt_ros.core.schemas)."""
     if schema is not None:
-        from rvt_ros import schemas
+        from rvt_ros.core import schemas
 
         text = schemas.dumps(schema, message)
     else:

@@ -519,8 +519,12 @@ def agreement(a: list[dict], b: list[dict]) -> dict:
 # A run
 
 
-def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
-    """Run the evaluation of `config`; writes eval.json / eval.md / eval.png into config.out; returns the summary."""
+def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=None) -> dict:
+    """Run the evaluation of `config`; writes eval.json / eval.md / eval.png into config.out; returns the summary.
+    ros_episodes: the ROS layer's runner of scenes through the node graph, needed for config.ros
+    (rvt_ros.nodes.eval_client.run_ros_episodes; the ROS layer passes it, this layer never imports it)."""
+    if config.ros and ros_episodes is None:
+        raise ValueError("--ros runs the node graph: use `rvt-ros eval` (rvt_ros.nodes.eval_client.main), not this module")
     import torch
 
     from rvt_ros.sim import tasks as registry
@@ -583,9 +587,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True) -> dict:
                 bar.close()
         if config.ros:
             torch.set_num_threads(1)
-            from rvt_ros.nodes.eval_client import run_ros_episodes  # the only part that needs ROS
-
-            ros_records = run_ros_episodes(config, ckpt_config, scenes, cap, log=log)
+            ros_records = ros_episodes(config, ckpt_config, scenes, cap, log=log)
         baselines = None
         if config.baselines == "run":
             baselines = run_baselines(config, env, scenes, out / "baselines.json", log=log, pool=pool)
@@ -766,7 +768,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, ros_episodes=None) -> int:
+    """`rvt-ros eval` in process; ros_episodes (see evaluate()) comes from the ROS layer's entry point."""
     from rvt_ros.sim import tasks as registry
 
     p = build_parser()
@@ -794,7 +797,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"step {pt['step']}: {pt['samples_seen']} samples: success {pt['success']:.2f} ± {pt['std'] or 0:.2f}")
             print(f"curve: {Path(a.out) / 'curve.png'}, {Path(a.out) / 'curve.json'}")
             return 0
-        summary = evaluate(config, log=log, progress=not a.no_progress)
+        summary = evaluate(config, log=log, progress=not a.no_progress, ros_episodes=ros_episodes)
     except SeedOverlapError as e:
         print(f"rvt-ros eval: {e}", file=sys.stderr)
         return 2

@@ -180,7 +180,7 @@ class EpisodeBag:
         self._add(topic, t_ns, typestore().serialize_cdr(message, message.__msgtype__))
 
     def _json(self, topic: str, t_ns: int, message: dict, schema: str | None = None) -> None:
-        from rvt_ros import schemas
+        from rvt_ros.core import schemas
         from rvt_ros.data import messages as M
 
         self._msg(topic, t_ns, M.string(schemas.dumps(schema, message) if schema else json.dumps(message)))

@@ -14,7 +14,7 @@ Per parameter tensor w (one "layer") with gradient g, at step t = 1, 2, ...:
     w = w - lr * trust * u
 
 Written here because timm's Lamb needs torchvision, which does not import beside our CPU torch
-(ARCHITECTURE.md, "Other libraries"). Optimizer state per parameter: "step" (int), "exp_avg",
+(the PyPI torchvision wheel fails with "operator torchvision::nms does not exist"). Optimizer state per parameter: "step" (int), "exp_avg",
 "exp_avg_sq" (tensors like w); `state_dict()` is torch's, plain tensors and numbers only.
 """
 from __future__ import annotations

@@ -24,11 +24,18 @@ from typing import Callable
 
 import numpy as np
 
-from rvt_ros.control import franka
-from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
+from rvt_ros.control.executor import (
+    ArmGoal,
+    Executor,
+    ExecutorConfig,
+    HandGoal,
+    PathMarker,
+    Status,
+)
+from rvt_ros.core import franka
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.learning.episode import Observation
 from rvt_ros.perception.fusion import CameraFrame, fuse
-from rvt_ros.perception.workspace import Workspace
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
 from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.world import World

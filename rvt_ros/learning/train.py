@@ -45,12 +45,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.augmentation import AugmentationConfig, augment, label
 from rvt_ros.learning.lamb import Lamb
 from rvt_ros.learning.schedule import WarmupCosine, scaled_lr
-from rvt_ros.perception.workspace import Workspace
-from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
 from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, read_config
+from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
 from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.precision import PRECISIONS, native_bf16, resolve_precision
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS

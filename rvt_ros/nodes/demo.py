@@ -168,7 +168,7 @@ class DemoClient:
             self.heatmaps[stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
 
     def _on_joints(self, msg) -> None:
-        from rvt_ros.control import franka
+        from rvt_ros.core import franka
 
         now = time.monotonic()
         with self.lock:

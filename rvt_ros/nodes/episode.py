@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 from rvt_ros.learning.episode import EpisodeLoop, Observation
 from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg, parse_json_msg
 from rvt_ros.nodes.observation import ObservationWaiter

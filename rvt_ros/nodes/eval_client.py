@@ -10,7 +10,14 @@ import copy
 import json
 import time
 
+from rvt_ros.learning import evaluate
 from rvt_ros.learning.evaluate import EvalConfig, camera_names, first_action
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`rvt-ros eval`: rvt_ros.learning.evaluate's command, with the node graph for --ros."""
+    return evaluate.main(argv, ros_episodes=run_ros_episodes)
+
 
 def ros_overrides(config: EvalConfig, checkpoint_config: dict, first) -> list[str]:
     task, variation, seed, _ = first
@@ -55,7 +62,7 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
-    from rvt_ros import schemas
+    from rvt_ros.core import schemas
     from rvt_ros.nodes import tools
     from rvt_ros.nodes.common import latched, reliable
 

@@ -33,13 +33,20 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker
 
-from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
-from rvt_ros.control.franka import BASE_FRAME
+from rvt_ros.control.executor import (
+    ArmGoal,
+    Executor,
+    ExecutorConfig,
+    HandGoal,
+    PathMarker,
+    Status,
+)
 from rvt_ros.control.planner import PlannerConfig
 from rvt_ros.control.safety import SafetyConfig
 from rvt_ros.control.trajectory import Limits
+from rvt_ros.core.franka import BASE_FRAME
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, json_msg, run
-from rvt_ros.perception.workspace import Workspace
 
 BACKENDS = {
     "sim": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from sensor_msgs.msg import Image
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 from rvt_ros.learning.episode import ExpertDecider, Observation
 from rvt_ros.nodes.common import RELIABLE_SHALLOW, run, stamp_ns
 from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected

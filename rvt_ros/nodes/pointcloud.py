@@ -5,7 +5,6 @@ bits are the uint32 0x00RRGGBB (the PCL / RViz convention). Dense (no NaN points
 """
 from __future__ import annotations
 
-
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.depth import depth_in_metres, depth_to_points
-from rvt_ros.perception.workspace import Workspace
 
 
 @dataclass

@@ -8,7 +8,7 @@ Output of `OrthoRenderer.render`: (V, 7, S, S) float32, V = 5 views in `VIEWS` o
   quantized to size / 2**30 or finer: under a nanometre);
 - x, y, z: the winning point's world (panda_link0) coordinates in metres (RVT's correspondence channels).
 
-Pixel geometry follows `rvt_ros.perception.workspace` exactly: integer (col, row) is a pixel centre,
+Pixel geometry follows `rvt_ros.core.workspace` exactly: integer (col, row) is a pixel centre,
 pixel k along an axis covers [lo + k*d, lo + (k+1)*d) with d = size / S (mirrored for a flipped axis).
 A point belongs to the pixel whose centre is nearest (`pixel_index`: floor(uv + 0.5)); the nearest
 point (smallest depth) wins. With splat_radius_px = r > 0, holes are filled: a pixel no point hits
@@ -23,10 +23,11 @@ code runs on CPU and GPU.
 from __future__ import annotations
 
 import math
+
 import numpy as np
 import torch
 
-from rvt_ros.perception.workspace import VIEW_NAMES, VIEWS, Workspace
+from rvt_ros.core.workspace import VIEW_NAMES, VIEWS, Workspace
 
 #: Channel order of every rendered view.
 CHANNELS = ("r", "g", "b", "depth", "x", "y", "z")

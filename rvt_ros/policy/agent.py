@@ -14,7 +14,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from rvt_ros.policy.checkpoint import Checkpoint, CheckpointError, camera_names, load_checkpoint, make_config
+from rvt_ros.policy.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    load_checkpoint,
+    make_config,
+)
 from rvt_ros.policy.decode import decode_translation
 from rvt_ros.policy.mvt import MVT, MVTConfig, MVTOutput
 from rvt_ros.policy.proprio import ProprioSpec
@@ -107,8 +112,8 @@ class Agent:
                   test_time_shifts: int = 1) -> "Agent":
         """A randomly initialized agent (interface tests, `allow_untrained`). The model config follows the
         renderer (image size, workspace) and the text encoder (token width)."""
+        from rvt_ros.core.workspace import Workspace
         from rvt_ros.perception.render import OrthoRenderer
-        from rvt_ros.perception.workspace import Workspace
 
         base = MVTConfig.preset(preset)
         renderer = renderer or OrthoRenderer(Workspace.sim_table(), image_size=base.image_size)
@@ -124,16 +129,6 @@ class Agent:
         agent = cls(model, renderer, encoder, proprio, precision, test_time_shifts=test_time_shifts)
         agent.checkpoint = Checkpoint(model, agent.checkpoint_config(preset=None), config, proprio)
         return agent
-
-    def dataset_config(self):
-        """The rvt_ros.data.DatasetConfig whose samples this agent reads: its checkpoint's cameras,
-        its workspace cube and its episode length."""
-        from rvt_ros.data.dataset import DatasetConfig
-
-        ws = self.renderer.workspace
-        cameras = camera_names(self.checkpoint.config) if self.checkpoint is not None else ()
-        return DatasetConfig(cameras=cameras or None, workspace_center=tuple(float(v) for v in ws.center),
-                             workspace_size_m=float(ws.size), max_steps=self.max_steps)
 
     def checkpoint_config(self, cameras: list = (), preset: str | None = None, training: dict | None = None) -> dict:
         """The config.json that save_checkpoint needs for this agent's model."""

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import torch
 
-from rvt_ros.perception.workspace import VIEWS, View, Workspace
+from rvt_ros.core.workspace import VIEWS, View, Workspace
 
 _AXIS_PAIRS = ((1, 2), (0, 2), (0, 1))  # yz, xz, xy: the order of the sum above
 _BLOCK_COLUMNS = 2048  # (i, j) columns scored per block: 2048 * S floats = 1.8 MB at S = 220
@@ -56,7 +56,7 @@ def project_to_pixels(points: torch.Tensor, workspace: Workspace, image_size: in
     """(N, 3) world points, metres -> (V, N, 2) float pixel (col, row); integer = pixel centre.
 
     Pixel k along an image axis covers [lo + k*d, lo + (k+1)*d) of the world axis (d = size/S),
-    mirrored when the view's sign for that axis is -1 (perception.workspace)."""
+    mirrored when the view's sign for that axis is -1 (core.workspace)."""
     points = torch.as_tensor(points, dtype=torch.float64)
     lower = torch.as_tensor(workspace.lower, dtype=torch.float64)
     cell = (points - lower) / (workspace.size / image_size)  # (N, 3) continuous cell coordinate

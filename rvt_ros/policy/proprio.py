@@ -1,4 +1,4 @@
-"""The proprioceptive input of the policy: its one definition (ARCHITECTURE.md, "Proprio").
+"""The proprioceptive input of the policy: its one definition (docs/architecture.md, "Proprio").
 
 proprio = [gripper_open, finger_1_m, finger_2_m, step]
   gripper_open: 1.0 if the last *commanded* gripper state is open, else 0.0 (not the measured width,

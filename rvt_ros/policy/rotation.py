@@ -1,6 +1,6 @@
 """Rotation coding: quaternions (x, y, z, w) <-> extrinsic xyz Euler angles <-> 72 bins per angle.
 
-Convention (ARCHITECTURE.md): extrinsic ``xyz`` Euler angles as scipy defines them
+Convention (docs/architecture.md, "Rotation"): extrinsic ``xyz`` Euler angles as scipy defines them
 (R = Rz(yaw) @ Ry(pitch) @ Rx(roll)), in degrees, each coded as
 ``bin = round((angle + 180) / 5) mod 72`` so that +-180 degrees is one bin centre (bin 0) and
 bin b decodes to ``b * 5 - 180`` degrees.

@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pybullet as pb
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 
 CAMERA_NAMES = ("front", "left_shoulder", "right_shoulder", "wrist")
 
@@ -90,7 +90,7 @@ def _nested(T: np.ndarray) -> tuple:
 #: robot's shoulders, and one on the hand looking past the fingertips.
 DEFAULT_CAMERAS: dict[str, CameraSpec] = {
     # Placed so that about half of each image falls inside Workspace.sim_table() and together
-    # they see 98% of its table area (the rest is under props): `python -m rvt_ros.sim.bench`.
+    # they see 98% of its table area (the rest is under props): `rvt-ros bench sim`.
     "front": CameraSpec("front", fov_deg=45.0, fixed_pose=_nested(look_at((1.25, 0.0, 0.75), (0.55, 0.0, 0.15)))),
     "left_shoulder": CameraSpec(
         "left_shoulder", fov_deg=45.0, fixed_pose=_nested(look_at((0.1, 0.5, 0.8), (0.55, 0.0, 0.15)))

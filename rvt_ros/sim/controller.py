@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 
 
 class TrajectoryError(ValueError):

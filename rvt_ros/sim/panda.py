@@ -2,7 +2,7 @@
 
 The robot base (panda_link0) sits at the world origin, fixed, on the table top (z = 0).
 All joint values are SI (rad, m); the arm's limits are the real Franka ones from
-rvt_ros.control.franka, not the looser ones in pybullet_data's URDF.
+rvt_ros.core.franka, not the looser ones in pybullet_data's URDF.
 """
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 
 #: Every joint /joint_states reports, in this order: the 7 arm joints, then the 2 fingers.
 JOINT_NAMES = franka.ARM_JOINTS + franka.FINGER_JOINTS

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from rvt_ros.control import franka
+from rvt_ros.core import franka
 from rvt_ros.sim import tasks
 from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController
 from rvt_ros.sim.panda import JOINT_NAMES, Panda

@@ -16,7 +16,7 @@ import numpy as np
 
 
 def bench_physics(seconds: float) -> list[dict]:
-    from rvt_ros.control import franka
+    from rvt_ros.core import franka
     from rvt_ros.sim.world import PHYSICS_HZ, World
 
     w = World()
@@ -54,8 +54,8 @@ def bench_render(repeats: int) -> list[dict]:
 def bench_coverage() -> list[dict]:
     """How well the default rig sees Workspace.sim_table(): per camera, the fraction of pixels whose
     point lies in the cube and of the cube's table area (40x40 grid) it sees unoccluded; and the union."""
+    from rvt_ros.core.workspace import Workspace
     from rvt_ros.perception import depth_to_points
-    from rvt_ros.perception.workspace import Workspace
     from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
     from rvt_ros.sim.world import World
 

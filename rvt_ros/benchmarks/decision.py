@@ -1,6 +1,6 @@
 """policy_node decision latency in a live graph: settled (or command) -> /rvt/action published.
 
-    python -m rvt_ros.nodes.policy_bench [--samples 6] [--profile policy_untrained] [--json out.json]
+    python -m rvt_ros.benchmarks.decision [--samples 6] [--profile policy_untrained] [--json out.json]
     decision_latency(samples=6) -> list[dict]   (for `rvt-ros bench model`)
 
 Starts the profile (sim_node + camera_node + fusion_node + executor_node + policy_node, untrained
@@ -27,13 +27,13 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
     "decide_ms" (None: not reported), "executor"}."""
     from std_msgs.msg import String
 
-    from rvt_ros import schemas
+    from rvt_ros.core import schemas
     from rvt_ros.launcher import Launcher
     from rvt_ros.nodes.common import RELIABLE, latched
     from rvt_ros.nodes.tools import AllSubscribersMatched, ros_client
 
     rows: list[dict] = []
-    with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("policy_bench") as (node, executor):
+    with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("bench_decision") as (node, executor):
         statuses, lock = [], threading.Lock()
 
         def on_status(m):
@@ -48,7 +48,7 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
         def spin_until(pred):
             while not pred():
                 if time.monotonic() > deadline:
-                    raise TimeoutError(f"policy_bench: timed out (logs in {launch.log_dir})")
+                    raise TimeoutError(f"bench decision: timed out (logs in {launch.log_dir})")
                 executor.spin_once(timeout_sec=0.05)
 
         matched = AllSubscribersMatched(node, pub)

@@ -27,9 +27,9 @@ import numpy as np
 import torch
 
 from rvt_ros import report
+from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.fusion import CameraFrame, fuse
 from rvt_ros.perception.render import OrthoRenderer
-from rvt_ros.perception.workspace import Workspace
 
 TARGET_RENDER_MS = 10.0
 TARGET_TOTAL_MS = 20.0

@@ -90,8 +90,8 @@ def _forward_job(preset: str, precision: str, reference: bool, repeats: int, thr
 def _train_job(batch: int, points_per_cloud: int, steps: int, threads: int, precision: str) -> dict:
     import torch
 
+    from rvt_ros.core.workspace import Workspace
     from rvt_ros.perception.render import OrthoRenderer
-    from rvt_ros.perception.workspace import Workspace
     from rvt_ros.policy.losses import gaussian_heatmap_targets, rvt_losses
     from rvt_ros.policy.mvt import MVT, MVTConfig
 
@@ -179,8 +179,8 @@ def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
 def _decode_job(threads: int, repeats: int) -> list[dict]:
     import torch
 
+    from rvt_ros.core.workspace import Workspace
     from rvt_ros.perception.render import OrthoRenderer
-    from rvt_ros.perception.workspace import Workspace
     from rvt_ros.policy.decode import heatmaps_to_point
 
     torch.set_num_threads(threads)

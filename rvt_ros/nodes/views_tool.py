@@ -5,7 +5,7 @@
     rvt-ros views --bag BAG_DIR [--index N] [--out views.png]
 
 Each panel is titled with its view name and the world axes that point right and down in it, so the
-orientation can be checked against rvt_ros.perception.workspace.VIEWS at a glance. Depth: near =
+orientation can be checked against rvt_ros.core.workspace.VIEWS at a glance. Depth: near =
 bright; background black.
 """
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rvt_ros.core.workspace import VIEWS
 from rvt_ros.perception.render import depth_mosaic, rgb_mosaic, unstack_views
-from rvt_ros.perception.workspace import VIEWS
 
 _AXIS = "xyz"
 

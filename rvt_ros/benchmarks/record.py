@@ -33,7 +33,7 @@ CAMERAS4 = ("front", "left_shoulder", "right_shoulder", "wrist")
 
 def render_frame_sets(cameras, width: int, height: int, n: int = 6) -> list[dict]:
     """n distinct frame sets of the stack_blocks scene with the arm at different poses."""
-    from rvt_ros.control import franka
+    from rvt_ros.core import franka
     from rvt_ros.sim.camera import camera_specs
     from rvt_ros.sim.world import World
 
@@ -60,7 +60,7 @@ def write_source(path: Path, scenario: str, duration_s: float) -> dict[str, int]
     else:
         raise ValueError(f"unknown scenario {scenario!r}")
     sets = render_frame_sets(cams, w, h)
-    from rvt_ros.control import franka
+    from rvt_ros.core import franka
 
     names = list(franka.ARM_JOINTS) + list(franka.FINGER_JOINTS)
     events = []

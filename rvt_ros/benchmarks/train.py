@@ -24,8 +24,8 @@ from rvt_ros.report import print_table, write_json
 
 def synthetic_samples(n: int, points: int, seed: int = 0, workspace=None) -> list:
     """n Samples with random tabletop-like clouds (points (points, 3) in the lower half of the cube)."""
+    from rvt_ros.core.workspace import Workspace
     from rvt_ros.data.dataset import Sample
-    from rvt_ros.perception.workspace import Workspace
     from rvt_ros.policy.proprio import make_proprio
     from rvt_ros.policy.rotation import euler_deg_to_quat
 

@@ -26,8 +26,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from rvt_ros import report
-from rvt_ros.control import franka
 from rvt_ros.control.ik import IKError, PandaIK
+from rvt_ros.core import franka
 
 POS_TOL_M, ROT_TOL_DEG = 1e-3, 1.0
 
