@@ -8,12 +8,7 @@ import torch
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.agent import Agent
-from rvt_ros.policy.checkpoint import (
-    CheckpointError,
-    load_checkpoint,
-    make_config,
-    save_checkpoint,
-)
+from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, make_config, save_checkpoint
 from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.proprio import ProprioSpec, make_proprio
 from rvt_ros.policy.text import MiniLMEncoder

@@ -11,12 +11,7 @@ from scipy.spatial.transform import Rotation
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.augmentation import AugmentationConfig, augment, transform_points
 from rvt_ros.perception.render import OrthoRenderer
-from rvt_ros.policy.rotation import (
-    euler_deg_to_quat,
-    flip_about_tool_z,
-    geodesic_deg,
-    quat_to_euler_deg,
-)
+from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, geodesic_deg, quat_to_euler_deg
 
 WS = Workspace.sim_table()
 

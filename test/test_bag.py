@@ -10,16 +10,7 @@ from rosbags.highlevel import AnyReader
 
 from rvt_ros.cli import main as cli
 from rvt_ros.data import bag_tools
-from rvt_ros.data.bag import (
-    EPISODE_KEY,
-    BagError,
-    BagWriter,
-    find_bags,
-    header,
-    msg,
-    open_reader,
-    typestore,
-)
+from rvt_ros.data.bag import EPISODE_KEY, BagError, BagWriter, find_bags, header, msg, open_reader, typestore
 from rvt_ros.data.recording import EpisodeRecorder, RecorderConfig
 
 

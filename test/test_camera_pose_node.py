@@ -14,11 +14,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import franka
 from rvt_ros.nodes.common import LATCHED, RELIABLE, stamp_to_sec
-from rvt_ros.perception.calibration import (
-    save_calibration,
-    sim_calibration,
-    transform_distance,
-)
+from rvt_ros.perception.calibration import save_calibration, sim_calibration, transform_distance
 
 
 def pose_matrix(msg: PoseStamped) -> np.ndarray:

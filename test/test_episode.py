@@ -4,13 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rvt_ros.core import schemas
+from rvt_ros import schemas
 from rvt_ros.learning.episode import (
-    Decision,
-    EpisodeLoop,
-    EpisodeRunner,
-    ExpertDecider,
-    Observation,
+    Decision, EpisodeLoop, EpisodeRunner, ExpertDecider, Observation,
 )
 from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
 

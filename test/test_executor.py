@@ -9,14 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.control.executor import (
-    ArmGoal,
-    Executor,
-    ExecutorConfig,
-    HandGoal,
-    PathMarker,
-    Status,
-)
+from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
 from rvt_ros.control.safety import SafetyConfig
 from rvt_ros.core import franka, schemas
 from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController

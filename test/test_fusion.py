@@ -7,12 +7,7 @@ import torch
 from fusion_scenes import TABLE, Box, camera_frames, intrinsics, look_at
 
 from rvt_ros.core.workspace import VIEWS, Workspace
-from rvt_ros.perception.fusion import (
-    CameraFrame,
-    FrameSetAssembler,
-    depth_is_empty,
-    fuse,
-)
+from rvt_ros.perception.fusion import CameraFrame, FrameSetAssembler, depth_is_empty, fuse
 from rvt_ros.perception.render import OrthoRenderer, pixel_index
 
 WS = Workspace.sim_table()

@@ -8,13 +8,13 @@ import threading
 import numpy as np
 import pytest
 import torch
-from conftest import wait_for
 from geometry_msgs.msg import PoseArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
+from conftest import wait_for
 from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
 

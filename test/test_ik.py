@@ -7,8 +7,9 @@ import pybullet as pb
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.control import collision, franka
+from rvt_ros.control import collision
 from rvt_ros.control.ik import IKError, PandaIK
+from rvt_ros.core import franka
 
 
 @pytest.fixture(scope="module")

@@ -15,14 +15,7 @@ import yaml
 from conftest import REPO, wait_for
 
 from rvt_ros import launcher as launcher_mod
-from rvt_ros.launcher import (
-    Launcher,
-    Profile,
-    fastdds_shm_files,
-    fastdds_shm_owners,
-    parse_override,
-    shipped_profiles,
-)
+from rvt_ros.launcher import Launcher, Profile, fastdds_shm_files, fastdds_shm_owners, parse_override, shipped_profiles
 from rvt_ros.nodes import tools
 
 ONE_CAMERA = ["camera_node.cameras:=[front]"]  # one camera renders cheaply on a loaded machine

@@ -1,12 +1,7 @@
 import pytest
 import torch
 
-from rvt_ros.policy.losses import (
-    LossWeights,
-    gaussian_heatmap_targets,
-    heatmap_cross_entropy,
-    rvt_losses,
-)
+from rvt_ros.policy.losses import LossWeights, gaussian_heatmap_targets, heatmap_cross_entropy, rvt_losses
 
 
 def test_gaussian_targets_are_truncated_distributions():

@@ -12,7 +12,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.control import collision, franka
+from rvt_ros.control import collision
+from rvt_ros.core import franka
 
 
 class IKError(RuntimeError):

@@ -18,16 +18,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.control import collision, franka
+from rvt_ros.control import collision
 from rvt_ros.control.ik import IKError, PandaIK
 from rvt_ros.control.path import PathError, cartesian_line, tool_positions
-from rvt_ros.control.trajectory import (
-    JointTrajectory,
-    Limits,
-    TrajectoryError,
-    joint_move,
-    time_parameterize,
-)
+from rvt_ros.control.trajectory import JointTrajectory, Limits, TrajectoryError, joint_move, time_parameterize
+from rvt_ros.core import franka
 
 
 class PlanError(RuntimeError):

@@ -19,14 +19,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rvt_ros.data.bag import (
-    EPISODE_KEY,
-    SIDECAR,
-    BagError,
-    BagWriter,
-    find_bags,
-    open_reader,
-)
+from rvt_ros.data.bag import EPISODE_KEY, SIDECAR, BagError, BagWriter, find_bags, open_reader
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F

@@ -16,12 +16,7 @@ import numpy as np
 import torch
 
 from rvt_ros.policy.decode import decode_translation
-from rvt_ros.policy.rotation import (
-    bins_to_quat,
-    flip_about_tool_z,
-    geodesic_deg,
-    quat_to_bins,
-)
+from rvt_ros.policy.rotation import bins_to_quat, flip_about_tool_z, geodesic_deg, quat_to_bins
 
 
 def sample_errors(output, renderer, positions, quaternions, gripper_open, ignore_collisions) -> dict[str, np.ndarray]:

@@ -24,14 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from rvt_ros.control.executor import (
-    ArmGoal,
-    Executor,
-    ExecutorConfig,
-    HandGoal,
-    PathMarker,
-    Status,
-)
+from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
 from rvt_ros.core import franka
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.learning.episode import Observation

@@ -34,13 +34,7 @@ from sensor_msgs.msg import Image, JointState
 
 from rvt_ros.core import franka
 from rvt_ros.nodes.common import LATCHED, pose_stamped, reliable, run, stamp_to_sec
-from rvt_ros.perception.calibration import (
-    CameraExtrinsic,
-    JointHistory,
-    load_calibration,
-    pose_matrix,
-    wrist_camera_pose,
-)
+from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, pose_matrix, wrist_camera_pose
 
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: /joint_states: every sample is interpolated between, so a busy node must queue rather than drop

@@ -33,14 +33,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker
 
-from rvt_ros.control.executor import (
-    ArmGoal,
-    Executor,
-    ExecutorConfig,
-    HandGoal,
-    PathMarker,
-    Status,
-)
+from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
 from rvt_ros.control.planner import PlannerConfig
 from rvt_ros.control.safety import SafetyConfig
 from rvt_ros.control.trajectory import Limits

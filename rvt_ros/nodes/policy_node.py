@@ -31,16 +31,7 @@ from std_msgs.msg import String
 
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.learning.episode import AgentDecider, Observation
-from rvt_ros.nodes.common import (
-    LATCHED,
-    RELIABLE_SHALLOW,
-    image_to_numpy,
-    numpy_to_image,
-    pose_stamped,
-    run,
-    sec_to_stamp,
-    stamp_to_sec,
-)
+from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.perception.calibration import pose_matrix
 from rvt_ros.perception.render import config_differences, unstack_views

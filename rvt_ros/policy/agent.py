@@ -14,12 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from rvt_ros.policy.checkpoint import (
-    Checkpoint,
-    CheckpointError,
-    load_checkpoint,
-    make_config,
-)
+from rvt_ros.policy.checkpoint import Checkpoint, CheckpointError, load_checkpoint, make_config
 from rvt_ros.policy.decode import decode_translation
 from rvt_ros.policy.mvt import MVT, MVTConfig, MVTOutput
 from rvt_ros.policy.proprio import ProprioSpec

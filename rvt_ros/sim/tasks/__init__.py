@@ -73,14 +73,14 @@ def read_state(client: int, scene: TaskScene, fingers_m=(0.0, 0.0)) -> ObjectSta
 
 
 # The suite. Import order is registry order.
-from rvt_ros.sim.tasks.insert_peg import InsertPeg  # noqa: E402
-from rvt_ros.sim.tasks.open_drawer import OpenDrawer  # noqa: E402
-from rvt_ros.sim.tasks.place_in_tray import PlaceInTray  # noqa: E402
-from rvt_ros.sim.tasks.push_buttons import PushButtons  # noqa: E402
-from rvt_ros.sim.tasks.put_item_in_drawer import PutItemInDrawer  # noqa: E402
-from rvt_ros.sim.tasks.slide_block_to_target import SlideBlockToTarget  # noqa: E402
 from rvt_ros.sim.tasks.stack_blocks import StackBlocks  # noqa: E402
+from rvt_ros.sim.tasks.open_drawer import OpenDrawer  # noqa: E402
+from rvt_ros.sim.tasks.slide_block_to_target import SlideBlockToTarget  # noqa: E402
+from rvt_ros.sim.tasks.push_buttons import PushButtons  # noqa: E402
+from rvt_ros.sim.tasks.place_in_tray import PlaceInTray  # noqa: E402
+from rvt_ros.sim.tasks.put_item_in_drawer import PutItemInDrawer  # noqa: E402
 from rvt_ros.sim.tasks.turn_tap import TurnTap  # noqa: E402
+from rvt_ros.sim.tasks.insert_peg import InsertPeg  # noqa: E402
 
 for _cls in (StackBlocks, OpenDrawer, SlideBlockToTarget, PushButtons, PlaceInTray, PutItemInDrawer, TurnTap, InsertPeg):
     register(_cls)

@@ -14,12 +14,7 @@ import numpy as np
 
 from rvt_ros.sim.tasks import cabinet as cab
 from rvt_ros.sim.tasks.base import Body, Keyframe, ObjectState, Task, TaskScene
-from rvt_ros.sim.tasks.open_drawer import (
-    PULL_M,
-    open_keyframes,
-    place_cabinet,
-    side_blocks,
-)
+from rvt_ros.sim.tasks.open_drawer import PULL_M, open_keyframes, place_cabinet, side_blocks
 from rvt_ros.sim.tasks.place_in_tray import pick_and_place
 from rvt_ros.sim.tasks.props import COLOR_NAMES, in_frame
 

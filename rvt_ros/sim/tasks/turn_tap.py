@@ -17,15 +17,7 @@ import pybullet as pb
 
 from rvt_ros.sim.tasks.base import Body, Keyframe, ObjectState, Task, TaskScene
 from rvt_ros.sim.tasks.grasps import top_down_quaternion, yaw_of
-from rvt_ros.sim.tasks.props import (
-    COLOR_NAMES,
-    COLORS,
-    Link,
-    articulated,
-    box,
-    in_frame,
-    sample_positions,
-)
+from rvt_ros.sim.tasks.props import COLOR_NAMES, COLORS, Link, articulated, box, in_frame, sample_positions
 
 SIDES = ("left", "right")
 DIRECTIONS = ("anticlockwise", "clockwise")
