@@ -12,8 +12,9 @@ bag's closes that bag and opens `<out_dir>/<task>_v<variation>_s<seed>_t<start_s
 _2 ... when it exists). Re-sent episode messages of the same episode (success changes) stay in the bag.
 The newest message of every latched topic (camera_info, pose, /sim/episode) is written again at the
 start of each new bag, so every bag carries its calibration and workspace. Messages that come before
-any /sim/episode wait (up to `episode_wait_s` of log time, counted from the first message after log time 0) for it; without one (a real robot) they go
-to one bag named `recording_<wall time>` that is never split.
+any /sim/episode wait for it, up to `episode_wait_s` of log time counted from the first message
+stamped after 0 (under sim time, 0 is "before the first /clock"); without one (a real robot) they
+go to one bag named `recording_<wall time>` that is never split.
 """
 from __future__ import annotations
 

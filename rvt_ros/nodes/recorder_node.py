@@ -93,6 +93,7 @@ class RecorderNode(Node):
         self.recorder = EpisodeRecorder(self.config, log=self.get_logger().info)
         self.queue: queue.Queue = queue.Queue()
         self.subscribed: dict = {}  # topic -> its subscription, None when it cannot be recorded
+        self.unpublished: set[str] = set()  # subscribed before any publisher: QoS still to check
         self.status_lock = threading.Lock()
         self.last_status: dict = self.recorder.status()
         self.sub_group = ReentrantCallbackGroup()
@@ -121,10 +122,11 @@ class RecorderNode(Node):
             if not self.wanted(topic):
                 continue
             msgtype = types[0]
-            infos = self.get_publishers_info_by_topic(topic)
             if topic in self.subscribed:
-                self._requalify(topic, msgtype, infos)
+                if topic in self.unpublished:
+                    self._requalify(topic, msgtype)
                 continue
+            infos = self.get_publishers_info_by_topic(topic)
             if len(types) > 1:
                 self.get_logger().warning(f"{topic} has several types {types}; recording {msgtype}")
             if msgtype not in typestore().fielddefs:
@@ -161,18 +163,24 @@ class RecorderNode(Node):
         sub = self.create_subscription(
             cls, topic, lambda data, t=topic: self.on_message(t, data), qos, raw=True, callback_group=self.sub_group
         )
+        if infos:
+            self.unpublished.discard(topic)
+        else:
+            self.unpublished.add(topic)
         self.get_logger().info(f"subscribed {topic} [{msgtype}]{' latched' if latched else ''}"
                                + ("" if infos else " (no publisher yet)"))
         return sub
 
-    def _requalify(self, topic: str, msgtype: str, infos) -> None:
-        """Re-subscribe a topic subscribed before any publisher when one needs another QoS
-        (best effort, or latched) than the reliable, volatile reader it got."""
-        sub = self.subscribed[topic]
-        if sub is None or not infos or sub.qos_profile == self._qos(infos)[0]:
+    def _requalify(self, topic: str, msgtype: str) -> None:
+        """A topic subscribed before any publisher, once its first publishers appear: re-subscribe
+        it if they need another QoS (best effort, or latched) than the reliable, volatile reader it got."""
+        infos = self.get_publishers_info_by_topic(topic)
+        if not infos:
             return
-        self.destroy_subscription(sub)
-        self.subscribed[topic] = self._subscribe(topic, msgtype, infos)
+        self.unpublished.discard(topic)
+        if self.subscribed[topic].qos_profile != self._qos(infos)[0]:
+            self.destroy_subscription(self.subscribed[topic])
+            self.subscribed[topic] = self._subscribe(topic, msgtype, infos)
 
     # --- data path ------------------------------------------------------------------------------
     def on_message(self, topic: str, data: bytes) -> None:
