@@ -19,8 +19,8 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from rvt_ros.episode.deciders import AgentDecider, ExpertDecider
 from rvt_ros.learning import evaluate as ev
-from rvt_ros.learning.episode import AgentDecider, ExpertDecider
 from rvt_ros.report import write_result
 
 

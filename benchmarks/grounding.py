@@ -67,7 +67,7 @@ class Scenes:
         self.env = None
 
     def __call__(self, task: str, variation: int, seed: int):
-        from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig
+        from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
 
         if self.env is None:
             self.env = SimEnv(task, variation, seed, SimEnvConfig(cameras=("front",), width=8, height=8))

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rvt_ros.episode.sim_env import SimEnvHooks
 from rvt_ros.learning import evaluate as ev
-from rvt_ros.learning.sim_env import SimEnvHooks
 from rvt_ros.report import write_result
 from rvt_ros.sim.tasks.grasps import yaw_of
 

@@ -5,10 +5,9 @@ import numpy as np
 import pytest
 
 from rvt_ros import schemas
-from rvt_ros.learning.episode import (
-    Decision, EpisodeLoop, EpisodeRunner, ExpertDecider, Observation,
-)
-from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
+from rvt_ros.episode.deciders import ExpertDecider
+from rvt_ros.episode.loop import Decision, EpisodeLoop, EpisodeRunner, Observation
+from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
 
 SMALL = SimEnvConfig(cameras=("front", "wrist"), width=64, height=64)
 
@@ -126,7 +125,7 @@ def test_loop_refuses_old_observations_and_builds_proprio():
 
 
 def test_untrained_agent_acts_in_process(env):
-    from rvt_ros.learning.episode import AgentDecider
+    from rvt_ros.episode.deciders import AgentDecider
     from rvt_ros.policy.agent import Agent
 
     agent = Agent.untrained("cpu")

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rvt_ros.episode.loop import failure_kind
 from rvt_ros.learning import evaluate as E
-from rvt_ros.learning.episode import failure_kind
 
 CAMERAS = ["front"]
 

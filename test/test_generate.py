@@ -113,7 +113,7 @@ def test_cli_refuses_an_impossible_variation(tmp_path, capsys):
 
 
 def test_an_unbuildable_scene_is_a_counted_failure(tmp_path):
-    from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig
+    from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
 
     cfg = G.GenerateConfig(tasks=["stack_blocks"], episodes=1, out=str(tmp_path), cameras=("front",), size=32)
     env = SimEnv("stack_blocks", 0, 0, SimEnvConfig(cameras=("front",), width=32, height=32))

@@ -200,7 +200,7 @@ def camera_names(checkpoint_config: dict) -> tuple[str, ...]:
 
 
 def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: int, seed: int):
-    from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig
+    from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
     from rvt_ros.perception.render import OrthoRenderer
 
     workspace = OrthoRenderer.from_config(checkpoint_config["renderer"]).workspace  # the cube the model sees
@@ -244,7 +244,8 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
                        decider=None) -> dict:
     """One in-process episode -> its record (JSON-able). decider: default AgentDecider(agent); another
     Decider (e.g. one that hands over from the expert) runs under the same step cap and encoding."""
-    from rvt_ros.learning.episode import AgentDecider, EpisodeRunner
+    from rvt_ros.episode.deciders import AgentDecider
+    from rvt_ros.episode.loop import EpisodeRunner
 
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
@@ -426,7 +427,7 @@ def task_rows(records: list[dict], baselines: dict | None, config: EvalConfig) -
 def failure_rows(records: list[dict]) -> list[dict]:
     """The failed episodes grouped by the kind of their end reason (episode.failure_kind), most
     frequent first: [{"reason", "episodes", "tasks": {task: count}}]."""
-    from rvt_ros.learning.episode import failure_kind
+    from rvt_ros.episode.loop import failure_kind
 
     groups: dict[str, dict[str, int]] = {}
     for r in records:

@@ -1,5 +1,5 @@
 """The expert success table: every task's scripted expert run through the shared episode logic
-(learning.episode.EpisodeRunner over learning.sim_env.SimEnv: the sim World, its cameras, fusion
+(episode.loop.EpisodeRunner over episode.sim_env.SimEnv: the sim World, its cameras, fusion
 and the real control.Executor in one process), over many seeds, beside a non-learning baseline.
 
     rvt-ros bench experts --seeds 50 --out experts.json          # all tasks
@@ -23,9 +23,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: Episodes never take more keyframes than the policy may (its max_steps).
-MAX_STEPS = 25
-
 
 @dataclass
 class EpisodeOutcome:
@@ -39,28 +36,6 @@ class EpisodeOutcome:
     wall_s: float
     reason: str = ""
     failures: list = field(default_factory=list)
-
-
-class ReplayDecider:
-    """Replays a fixed keyframe list (rvt_ros.sim.tasks.Keyframe), ignoring every observation."""
-
-    source = "replay"
-    max_steps = MAX_STEPS
-
-    def __init__(self, keyframes):
-        self.keyframes = list(keyframes)
-
-    def reset(self, command: str) -> None:
-        pass
-
-    def decide(self, obs, command, proprio, step):
-        from rvt_ros.learning.episode import DeciderDone, Decision
-
-        if step >= len(self.keyframes):
-            raise DeciderDone(f"the replayed {len(self.keyframes)} keyframes are done")
-        k = self.keyframes[step]
-        return Decision(np.asarray(k.position, float), np.asarray(k.quaternion, float), bool(k.gripper_open),
-                        bool(k.ignore_collisions), {"name": k.name})
 
 
 def expert_keyframes(task: str, variation: int, seed: int) -> list:
@@ -79,7 +54,7 @@ def expert_keyframes(task: str, variation: int, seed: int) -> list:
 
 def make_env(task: str = "stack_blocks", variation: int = 0, seed: int = 0, cameras=None, size: int | None = None):
     """A SimEnv; cameras / size default to SimEnvConfig's (generate's and eval's)."""
-    from rvt_ros.learning.sim_env import SimEnv, SimEnvConfig
+    from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
 
     cfg = SimEnvConfig()
     if cameras:
@@ -92,7 +67,8 @@ def make_env(task: str = "stack_blocks", variation: int = 0, seed: int = 0, came
 def run_episode(task: str, variation: int, seed: int, replay_seed: int | None = None, env=None) -> EpisodeOutcome:
     """One episode of `task` (variation, seed) with the expert (or, with replay_seed, the replay
     baseline of that seed's expert keyframes). env: a SimEnv to reuse (reset here), else a new one."""
-    from rvt_ros.learning.episode import EpisodeRunner, ExpertDecider
+    from rvt_ros.episode.deciders import ExpertDecider, ReplayDecider
+    from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner
 
     wall0 = time.perf_counter()
     own = env is None
@@ -103,7 +79,7 @@ def run_episode(task: str, variation: int, seed: int, replay_seed: int | None = 
     try:
         decider = ExpertDecider() if replay_seed is None else ReplayDecider(expert_keyframes(task, variation, replay_seed))
         t0 = env.time_s
-        r = EpisodeRunner(env, decider, max_steps=MAX_STEPS).run()
+        r = EpisodeRunner(env, decider, max_steps=DEFAULT_MAX_STEPS).run()
         failures = [f"{s.step} {s.action.get('name', '')}: {s.result.get('reason', '')}"
                     for s in r.steps if s.result is not None and s.result.get("state") != "succeeded"]
         return EpisodeOutcome(task, variation, seed, bool(r.success), len(r.steps), len(failures), env.time_s - t0,

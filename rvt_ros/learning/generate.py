@@ -7,7 +7,7 @@
     rvt-ros generate --task slide_block_to_target --episodes 100 --seeds 1000:2000 --recovery --out bags/train
         # recovery demonstrations: deliberate misses (Task.perturbed_expert), each followed by the expert again
 
-Each attempt is one episode of the shared episode logic (rvt_ros.learning.episode.EpisodeRunner
+Each attempt is one episode of the shared episode logic (rvt_ros.episode.loop.EpisodeRunner
 with ExpertDecider) over the in-process SimEnv (the sim World, its cameras, fusion and the real
 keyframe Executor), stepping physics as fast as it goes. Attempt (task, variation, seed):
     seeds: consecutive from --seeds START (at most STOP, exclusive, with START:STOP), per task;
@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rvt_ros.learning.episode import failure_kind
+from rvt_ros.episode.loop import failure_kind
 
 #: Keyframes at most per episode (the policy's max_steps).
 MAX_STEPS = 25
@@ -160,7 +160,7 @@ class EpisodeBag:
         self.frame_sets = 0
 
     def hooks(self):
-        from rvt_ros.learning.sim_env import SimEnvHooks
+        from rvt_ros.episode.sim_env import SimEnvHooks
 
         return SimEnvHooks(state=self.on_state, frames=self.on_frames, arm_goal=self.on_arm_goal, hand_goal=self.on_hand_goal,
                            status=self.on_status, action=self.on_action)
@@ -314,7 +314,7 @@ class GenerateConfig:
         return variation_for_seed(task, seed, self.variations)
 
     def env_config(self):
-        from rvt_ros.learning.sim_env import SimEnvConfig
+        from rvt_ros.episode.sim_env import SimEnvConfig
 
         return SimEnvConfig(cameras=tuple(self.cameras), width=int(self.size), height=int(self.size),
                             frame_every_steps=int(self.capture_every), action_timeout_s=float(self.action_timeout_s))
@@ -357,7 +357,7 @@ def existing_bags(out, task: str) -> dict[int, Path]:
 
 
 def make_env(config: GenerateConfig):
-    from rvt_ros.learning.sim_env import SimEnv
+    from rvt_ros.episode.sim_env import SimEnv
 
     env = SimEnv(config.tasks[0], config.variation_for(config.tasks[0], config.seed_start), config.seed_start, config.env_config())
     env.executor.warm_up()
@@ -369,7 +369,8 @@ def run_attempt(env, config: GenerateConfig, task: str, seed: int, states: State
     """One expert episode of (task, variation_for(seed), seed) in `env` (a SimEnv, reset here);
     on success its bag is written into config.out (with write)."""
     from rvt_ros.data.recording import episode_name
-    from rvt_ros.learning.episode import EpisodeRunner, ExpertDecider
+    from rvt_ros.episode.deciders import ExpertDecider
+    from rvt_ros.episode.loop import EpisodeRunner
 
     wall0 = time.perf_counter()
     variation = config.variation_for(task, seed)
@@ -409,7 +410,7 @@ def run_attempt(env, config: GenerateConfig, task: str, seed: int, states: State
         att.ok, att.reason = False, f"error: {type(e).__name__}: {e}"
         return att
     finally:
-        from rvt_ros.learning.sim_env import SimEnvHooks
+        from rvt_ros.episode.sim_env import SimEnvHooks
 
         env.hooks = SimEnvHooks()
         att.wall_s = time.perf_counter() - wall0

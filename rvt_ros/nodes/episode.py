@@ -1,4 +1,4 @@
-"""The ROS side of rvt_ros.learning.episode.EpisodeLoop, shared by policy_node and expert_node.
+"""The ROS side of rvt_ros.episode.loop.EpisodeLoop, shared by policy_node and expert_node.
 
 Subscribes /rvt/command (std_msgs/String), /sim/episode (latched), /joint_states, /executor/status
 (via ObservationWaiter); publishes /rvt/action (schema keyframe_action) and /rvt/status (latched,
@@ -26,7 +26,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rvt_ros.core import franka
-from rvt_ros.learning.episode import EpisodeLoop, Observation
+from rvt_ros.episode.loop import EpisodeLoop, Observation
 from rvt_ros.nodes.common import LATCHED, RELIABLE, json_msg, parse_json_msg
 from rvt_ros.nodes.observation import ObservationWaiter
 from rvt_ros.policy.text import TextEncoderError, validate_command

@@ -7,7 +7,7 @@ for one), rebuild the true state at exactly that stamp (/joint_states + /sim/obj
 (rvt_ros.sim.mirror.Mirror: the scene is a pure function of the episode's task, variation, seed),
 and publish the expert's next keyframe on /rvt/action (schema keyframe_action, source "expert",
 observation_stamp = the frame set's stamp). One keyframe per executor success; the plan is made
-from the first observation's true state (rvt_ros.learning.episode.ExpertDecider). Ends on success
+from the first observation's true state (rvt_ros.episode.deciders.ExpertDecider). Ends on success
 (/sim/episode), max_steps, /rvt/stop, an executor failure, or when the plan is exhausted.
 /rvt/status (latched, schema policy_status) at each transition.
 
@@ -22,7 +22,8 @@ import numpy as np
 from sensor_msgs.msg import Image
 
 from rvt_ros.core import franka
-from rvt_ros.learning.episode import ExpertDecider, Observation
+from rvt_ros.episode.deciders import ExpertDecider
+from rvt_ros.episode.loop import Observation
 from rvt_ros.nodes.common import RELIABLE_SHALLOW, run, stamp_ns
 from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.nodes.sim_state import SimStateListener

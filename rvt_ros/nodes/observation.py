@@ -9,7 +9,7 @@ for the previous action (or after the command arrived, for the first one). This 
   exists; a real camera simply streams);
 - answers whether a frame-set stamp may be used (`offer(stamp_s)`: True once, for the first stamp
   after the armed one).
-The loop logic itself is rvt_ros.learning.episode.EpisodeLoop; this is only its ROS side.
+The loop logic itself is rvt_ros.episode.loop.EpisodeLoop; this is only its ROS side.
 """
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """policy_node: the RVT policy server. One keyframe per step, with the episode loop shared with
-in-process evaluation (rvt_ros.learning.episode.EpisodeLoop via rvt_ros.nodes.episode).
+in-process evaluation (rvt_ros.episode.loop.EpisodeLoop via rvt_ros.nodes.episode).
 
 On a /rvt/command (std_msgs/String): wait for /rvt/virtual_views stamped after the executor's
 settled_stamp (asking /cameras/capture for a fresh frame set), act, publish /rvt/action (schema
@@ -30,7 +30,8 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from rvt_ros.core.franka import BASE_FRAME
-from rvt_ros.learning.episode import AgentDecider, Observation
+from rvt_ros.episode.deciders import AgentDecider
+from rvt_ros.episode.loop import Observation
 from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.perception.calibration import pose_matrix

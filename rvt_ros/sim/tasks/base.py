@@ -126,7 +126,7 @@ class Task(ABC):
 
     def perturbed_expert(self, scene: TaskScene, state: ObjectState, rng: np.random.Generator) -> list[Keyframe]:
         """The expert with a mistake of the kind a policy makes, its wrong keyframes marked
-        `perturbed`. A recovery demonstration (learning.episode.ExpertDecider) plans again after
+        `perturbed`. A recovery demonstration (rvt_ros.episode.deciders.ExpertDecider) plans again after
         it from the state it left, so that the data shows what to do after a miss. Tasks without
         one raise NotImplementedError."""
         raise NotImplementedError(f"task {self.name} has no perturbed expert")

@@ -1,7 +1,7 @@
 """One episode of keyframe control: observe, decide, execute, repeat (no ROS).
 
 The loop logic is one state machine, `EpisodeLoop`, shared by the in-process runner
-(`EpisodeRunner`, used by `rvt-ros generate` / `rvt-ros eval` over `rvt_ros.learning.sim_env.SimEnv`)
+(`EpisodeRunner`, used by `rvt-ros generate` / `rvt-ros eval` over `rvt_ros.episode.sim_env.SimEnv`)
 and by the ROS nodes (policy_node, expert_node), which feed it events as messages arrive:
 
     loop = EpisodeLoop(decider, command, max_steps=25, start_s=now)
@@ -19,8 +19,8 @@ In one process:
     result = EpisodeRunner(env, AgentDecider(agent)).run("stack 2 red blocks")
     result.success, result.outcome, result.reason, [r.to_dict() for r in result.steps]
 
-Deciders are pluggable: `AgentDecider` (the RVT policy: rvt_ros.policy.agent.Agent) and
-`ExpertDecider` (the task's scripted expert: one keyframe of Task.expert(...) per step, planned from
+Deciders are pluggable (rvt_ros.episode.deciders): `AgentDecider` (the RVT policy:
+rvt_ros.policy.agent.Agent) and `ExpertDecider` (the task's scripted expert: one keyframe of Task.expert(...) per step, planned from
 the true state of the first observation). Proprio follows rvt_ros.policy.proprio: gripper open =
 the last *commanded* state (open at the start), the two finger positions, and k keyframes executed.
 """
@@ -87,88 +87,6 @@ class Decider(Protocol):
     def reset(self, command: str) -> None: ...
 
     def decide(self, obs: Observation, command: str, proprio: np.ndarray, step: int) -> Decision: ...
-
-
-class AgentDecider:
-    """The RVT policy: rvt_ros.policy.agent.Agent. Acts on obs.views when given, else on the cloud."""
-
-    source = "policy"
-
-    def __init__(self, agent):
-        self.agent = agent
-
-    @property
-    def max_steps(self) -> int:
-        return int(self.agent.max_steps)
-
-    @property
-    def proprio(self) -> ProprioSpec:
-        """The checkpoint's proprio definition: the step encoding must match training, whatever
-        step cap an evaluation sets."""
-        return self.agent.proprio
-
-    def reset(self, command: str) -> None:
-        pass
-
-    def decide(self, obs: Observation, command: str, proprio: np.ndarray, step: int) -> Decision:
-        if obs.views is not None:
-            a = self.agent.act_views(obs.views, command, proprio)
-        else:
-            if obs.points is None or len(obs.points) == 0:
-                raise ValueError("the observation has no points inside the workspace")
-            a = self.agent.act(obs.points, obs.colors, command, proprio)
-        return Decision(
-            np.asarray(a.position, dtype=float), np.asarray(a.quaternion, dtype=float), bool(a.gripper_open),
-            bool(a.ignore_collisions), {"confidence": float(a.confidence)},
-        )
-
-
-class ExpertDecider:
-    """The task's scripted expert, one keyframe per step. The plan is made from the true state of
-    the first observation (obs.task_scene, obs.object_state) and replayed step by step: each
-    keyframe is still decided at (and stamped with) a fresh observation, as the policy's are.
-
-    recovery_seed: a recovery demonstration instead (generate --recovery). When a plan is done and
-    the task is not solved (the runner ends an episode on success), the expert plans again from the
-    state it left, up to `plans` plans in all. Each plan but the last is Task.perturbed_expert's
-    with probability `miss_share` (drawn with this seed), so an episode may miss several times
-    in a row and the recoveries do not all start at one step. A perturbed keyframe carries
-    "perturbed": true into its action."""
-
-    source = "expert"
-    max_steps = DEFAULT_MAX_STEPS
-
-    def __init__(self, recovery_seed: int | None = None, plans: int = 4, miss_share: float = 0.75):
-        self.recovery_seed, self.plans, self.miss_share = recovery_seed, int(plans), float(miss_share)
-        self.reset("")
-
-    def reset(self, command: str) -> None:
-        self.plan: list | None = None
-        self.made = 0  # plans made this episode
-        self.rng = np.random.default_rng(self.recovery_seed) if self.recovery_seed is not None else None
-
-    def _make_plan(self, obs: Observation) -> list:
-        from rvt_ros.sim import tasks
-
-        if obs.task_scene is None or obs.object_state is None:
-            raise ValueError("the expert needs the true scene and state (a simulated episode)")
-        task = tasks.get_task(obs.task_scene.task)
-        self.made += 1
-        if self.recovery_seed is not None and self.made < self.plans and self.rng.random() < self.miss_share:
-            return task.perturbed_expert(obs.task_scene, obs.object_state, self.rng)
-        return task.expert(obs.task_scene, obs.object_state)
-
-    def decide(self, obs: Observation, command: str, proprio: np.ndarray, step: int) -> Decision:
-        if self.plan is None:
-            self.plan = self._make_plan(obs)
-        if step >= len(self.plan) and self.recovery_seed is not None and self.made < self.plans:
-            self.plan = self.plan + self._make_plan(obs)
-        if step >= len(self.plan):
-            raise DeciderDone(f"the expert's {len(self.plan)} keyframes are done")
-        k = self.plan[step]
-        extra = {"name": k.name} | ({"perturbed": True} if k.perturbed else {})
-        return Decision(np.asarray(k.position, float), np.asarray(k.quaternion, float), bool(k.gripper_open),
-                        bool(k.ignore_collisions), extra)
 
 
 @dataclass
@@ -336,7 +254,7 @@ def failure_kind(reason: str) -> str:
 
 
 class Environment(Protocol):
-    """What EpisodeRunner drives (rvt_ros.learning.sim_env.SimEnv is one)."""
+    """What EpisodeRunner drives (rvt_ros.episode.sim_env.SimEnv is one)."""
 
     @property
     def time_s(self) -> float: ...
@@ -392,6 +310,6 @@ class EpisodeRunner:
 
 
 __all__ = [
-    "AgentDecider", "Decider", "DeciderDone", "Decision", "EpisodeLoop", "EpisodeResult", "EpisodeRunner",
-    "Environment", "ExpertDecider", "Observation", "StepRecord", "FINAL_STATES", "RUNNING_STATES", "failure_kind",
+    "Decider", "DeciderDone", "Decision", "EpisodeLoop", "EpisodeResult", "EpisodeRunner", "Environment",
+    "Observation", "StepRecord", "DEFAULT_MAX_STEPS", "FINAL_STATES", "RUNNING_STATES", "failure_kind",
 ]

@@ -27,7 +27,7 @@ import numpy as np
 from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal, PathMarker, Status
 from rvt_ros.core import franka
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.learning.episode import Observation
+from rvt_ros.episode.loop import Observation
 from rvt_ros.perception.fusion import CameraFrame, fuse
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
 from rvt_ros.sim.controller import TrajectoryError
