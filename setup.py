@@ -59,7 +59,7 @@ setup(
         "test": ["pytest>=8", "pytest-timeout>=2.3", "catkin_pkg>=1.0", "colcon-common-extensions>=0.3", "import-linter>=2.1"],
     },
     entry_points={
-        "console_scripts": [f"{n} = {PACKAGE}.nodes.{n}:main" for n in NODES]
+        "console_scripts": [f"{n} = {PACKAGE}.ros.nodes.{n}:main" for n in NODES]
         + ["rvt-ros = rvt_ros.cli:main"],
     },
     zip_safe=False,

@@ -10,17 +10,17 @@ from pathlib import Path
 
 import pytest
 
-from rvt_ros.rosenv import claim_domain_id, node_env
+from rvt_ros.ros.env import claim_domain_id, node_env
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 REPO = Path(__file__).resolve().parents[1]
 
 
 class NodeProcess:
-    """An rvt_ros node started as `python -m rvt_ros.nodes.<name> --ros-args -p k:=v ...`."""
+    """An rvt_ros node started as `python -m rvt_ros.ros.nodes.<name> --ros-args -p k:=v ...`."""
 
     def __init__(self, name: str, env: dict, params: dict | None = None, log_dir: Path | None = None):
-        args = [sys.executable, "-m", f"rvt_ros.nodes.{name}", "--ros-args"]
+        args = [sys.executable, "-m", f"rvt_ros.ros.nodes.{name}", "--ros-args"]
         for k, v in (params or {}).items():
             value = str(v).lower() if isinstance(v, bool) else str(v)
             args += ["-p", f"{k}:={value}"]
@@ -38,7 +38,7 @@ class NodeProcess:
     def stop(self, timeout: float = 10.0) -> int:
         """SIGINT (then SIGKILL), then remove the Fast DDS /dev/shm files the node held, which
         Fast DDS 2.14 can leave behind even after a clean exit. Returns the exit code."""
-        from rvt_ros.launcher import fastdds_shm_owners, remove_stale_fastdds_files
+        from rvt_ros.ros.launcher import fastdds_shm_owners, remove_stale_fastdds_files
 
         held = [base for base, pid in fastdds_shm_owners().items() if pid == self.proc.pid]
         if self.alive():
@@ -154,7 +154,7 @@ class Rec:
     def __init__(self, node, msg_type, topic, qos=None, parse=None):
         import threading
 
-        from rvt_ros.nodes.common import reliable
+        from rvt_ros.ros.common import reliable
 
         self._stamped, self.lock, self.parse = [], threading.Lock(), parse
         # default: a deep reader queue, so a busy test process still gets every message

@@ -21,17 +21,18 @@ def lint_imports(root: Path) -> subprocess.CompletedProcess:
 def test_imports_follow_the_layers():
     out = lint_imports(REPO)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "2 kept, 0 broken" in out.stdout
+    assert "3 kept, 0 broken" in out.stdout
 
 
 def test_an_upward_import_breaks_the_contract(tmp_path):
     shutil.copytree(REPO / "rvt_ros", tmp_path / "rvt_ros", ignore=shutil.ignore_patterns("__pycache__"))
     franka = tmp_path / "rvt_ros" / "core" / "franka.py"
-    franka.write_text(franka.read_text() + "\n\ndef _late():\n    from rvt_ros.nodes import tools  # noqa: F401\n")
+    franka.write_text(franka.read_text() + "\n\ndef _late():\n    from rvt_ros.ros import tools  # noqa: F401\n")
     out = lint_imports(tmp_path)
     assert out.returncode != 0
-    assert "rvt_ros.core.franka -> rvt_ros.nodes.tools" in out.stdout, out.stdout
-    assert "2 broken" in out.stdout  # an upward import, and rclpy below the ROS layer
+    assert "rvt_ros.core.franka -> rvt_ros.ros.tools" in out.stdout, out.stdout
+    assert "rvt_ros layers import only downwards BROKEN" in out.stdout  # an upward import
+    assert "only the ROS layer imports rclpy BROKEN" in out.stdout  # and rclpy, through it, below the ROS layer
 
 
 def test_moved_modules_keep_their_old_paths():

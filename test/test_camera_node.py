@@ -13,7 +13,7 @@ from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import franka
-from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, reliable, stamp_to_sec
+from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, reliable, stamp_to_sec
 from rvt_ros.perception import depth_to_points
 from rvt_ros.sim.camera import CAMERA_NAMES, DEFAULT_CAMERAS
 

@@ -13,7 +13,7 @@ from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import franka
-from rvt_ros.nodes.common import LATCHED, RELIABLE, stamp_to_sec
+from rvt_ros.ros.common import LATCHED, RELIABLE, stamp_to_sec
 from rvt_ros.perception.calibration import save_calibration, sim_calibration, transform_distance
 
 

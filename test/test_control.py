@@ -227,7 +227,7 @@ def test_held_object_is_carried_around_obstacles(ik, planner):
 def test_bench_control_writes_its_table(tmp_path):
     import json
 
-    from rvt_ros.benchmarks import control as bench
+    from rvt_ros.ros.benchmarks import control as bench
 
     assert bench.main(["--out", str(tmp_path), "--poses", "20", "--grasps", "10", "--plans", "3", "--actions", "2", "--no-ros"]) == 0
     data = json.loads((tmp_path / "control.json").read_text())

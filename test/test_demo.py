@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rvt_ros.nodes.demo import DEFAULT_SEED, DEFAULT_TASK, DEFAULT_VARIATION, find_checkpoint
+from rvt_ros.ros.demo import DEFAULT_SEED, DEFAULT_TASK, DEFAULT_VARIATION, find_checkpoint
 
 
 def run_demo(ros_env, out, *extra, timeout=900):

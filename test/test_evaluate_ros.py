@@ -8,7 +8,7 @@ import json
 import pytest
 from test_evaluate import make_checkpoint
 
-from rvt_ros.nodes import eval_client
+from rvt_ros.ros import eval_client
 
 
 @pytest.mark.slow

@@ -15,7 +15,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from conftest import wait_for
-from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
+from rvt_ros.ros.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
 
 TOLERANCE_M = 0.005

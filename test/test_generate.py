@@ -10,6 +10,7 @@ import pytest
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter, open_reader, typestore
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
+from rvt_ros.data.episode_bag import StateSerializer
 from rvt_ros.learning import generate as G
 
 CAMERAS = ("front", "wrist")
@@ -131,7 +132,7 @@ def test_fast_state_messages_equal_the_reference_serialization(task, tmp_path):
     from rvt_ros.sim.world import World
 
     world = World(task, 0, 1)
-    ser = G.StateSerializer()
+    ser = StateSerializer()
     try:
         for k in range(3):
             world.step(37)

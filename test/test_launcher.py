@@ -14,9 +14,9 @@ import pytest
 import yaml
 from conftest import REPO, wait_for
 
-from rvt_ros import launcher as launcher_mod
-from rvt_ros.launcher import Launcher, Profile, fastdds_shm_files, fastdds_shm_owners, parse_override, shipped_profiles
-from rvt_ros.nodes import tools
+from rvt_ros.ros import launcher as launcher_mod
+from rvt_ros.ros.launcher import Launcher, Profile, fastdds_shm_files, fastdds_shm_owners, parse_override, shipped_profiles
+from rvt_ros.ros import tools
 
 ONE_CAMERA = ["camera_node.cameras:=[front]"]  # one camera renders cheaply on a loaded machine
 
@@ -100,7 +100,7 @@ def test_shipped_sim_cameras_profile_and_overrides(tmp_path):
 
     launch = Launcher(profile, log_dir=tmp_path)
     command = launch.command("camera_node")
-    assert command[:3] == [sys.executable, "-m", "rvt_ros.nodes.camera_node"]
+    assert command[:3] == [sys.executable, "-m", "rvt_ros.ros.nodes.camera_node"]
     assert command[3:7] == ["--ros-args", "-r", "__node:=camera_node", "--params-file"]
     params = yaml.safe_load(Path(command[7]).read_text())["/**"]["ros__parameters"]
     assert params["use_sim_time"] is True and params["cameras"] == ["front", "wrist"] and params["rate_hz"] == 5.0
@@ -117,12 +117,12 @@ def test_profile_errors_are_clear(tmp_path):
         Profile.from_dict({"nodes": [{"name": "sim_node", "respwan": True}]}, name="t")
     with pytest.raises(ValueError, match="duplicate"):
         Profile.from_dict({"nodes": ["sim_node", "sim_node"]}, name="t")
-    with pytest.raises(ValueError, match="no module rvt_ros.nodes.warp_node"):
+    with pytest.raises(ValueError, match="no module rvt_ros.ros.nodes.warp_node"):
         Launcher({"nodes": ["warp_node"]})
     path = tmp_path / "mine.yaml"
     path.write_text("use_sim_time: false\nnodes:\n  - name: cam\n    executable: camera_node\n")
     mine = Profile.load(str(path))
-    assert mine.name == "mine" and mine.node("cam").module == "rvt_ros.nodes.camera_node"
+    assert mine.name == "mine" and mine.node("cam").module == "rvt_ros.ros.nodes.camera_node"
     assert "use_sim_time" not in mine.node_parameters(mine.node("cam"))
     # The CLI reports the same errors as usage errors, without a traceback.
     out = subprocess.run([sys.executable, "-m", "rvt_ros.cli", "launch", "no_such_profile"], capture_output=True, text=True)
@@ -232,7 +232,7 @@ def test_cli_list_and_print(tmp_path):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
-    assert len(lines) == 2 and "-m rvt_ros.nodes.sim_node" in lines[0] and "__node:=camera_node" in lines[1]
+    assert len(lines) == 2 and "-m rvt_ros.ros.nodes.sim_node" in lines[0] and "__node:=camera_node" in lines[1]
     assert yaml.safe_load((tmp_path / "sim_node.params.yaml").read_text())["/**"]["ros__parameters"]["seed"] == 7
 
 
@@ -272,7 +272,7 @@ def test_a_required_node_that_exits_stops_the_launch(ros_env, tmp_path):
 
 
 def test_claims_a_free_domain_and_gives_children_the_node_env(tmp_path):
-    from rvt_ros.rosenv import fastdds_profile
+    from rvt_ros.ros.env import fastdds_profile
 
     env = {k: v for k, v in os.environ.items() if k not in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE")}
     profile = {"nodes": [{"name": "cam", "executable": "camera_node", "parameters": {"cameras": ["front"]}}]}

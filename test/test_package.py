@@ -24,8 +24,8 @@ def setup_kwargs(monkeypatch) -> dict:
 
 
 def node_modules() -> list[str]:
-    """The node modules that exist: rvt_ros/nodes/<name>_node.py."""
-    return sorted(p.stem for p in (REPO / "rvt_ros" / "nodes").glob("*_node.py"))
+    """The node modules that exist: rvt_ros/ros/nodes/<name>_node.py."""
+    return sorted(p.stem for p in (REPO / "rvt_ros" / "ros" / "nodes").glob("*_node.py"))
 
 
 def test_package_xml_is_valid_format_3_ament_python():
@@ -50,12 +50,12 @@ def test_setup_py_has_a_console_script_per_node(monkeypatch):
     nodes = node_modules()
     assert {"sim_node", "camera_node"} <= set(nodes)
     for node in nodes:
-        assert scripts.get(node) == f"rvt_ros.nodes.{node}:main", f"setup.py has no console script for {node}"
+        assert scripts.get(node) == f"rvt_ros.ros.nodes.{node}:main", f"setup.py has no console script for {node}"
 
 
 def test_every_node_module_has_main_and_runs_as_a_module():
     for node in node_modules():
-        tree = ast.parse((REPO / "rvt_ros" / "nodes" / f"{node}.py").read_text())
+        tree = ast.parse((REPO / "rvt_ros" / "ros" / "nodes" / f"{node}.py").read_text())
         functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
         assert "main" in functions, f"{node} has no main()"
         guards = [n for n in tree.body if isinstance(n, ast.If) and "__main__" in ast.unparse(n.test)]

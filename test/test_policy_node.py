@@ -17,7 +17,7 @@ from std_srvs.srv import Trigger
 
 from rvt_ros.core import schemas
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.nodes.common import LATCHED, RELIABLE, image_to_numpy, json_msg, numpy_to_image, sec_to_stamp
+from rvt_ros.ros.common import LATCHED, RELIABLE, image_to_numpy, json_msg, numpy_to_image, sec_to_stamp
 from rvt_ros.perception.render import OrthoRenderer, stack_views
 
 STARTUP_S = 120.0  # loading torch + the text encoder on a shared machine
@@ -275,7 +275,7 @@ def test_no_checkpoint_and_no_allow_untrained_is_an_error(launch_node, ros_clien
 @pytest.mark.slow
 def test_untrained_policy_in_the_full_graph(ros_domain, ros_client, tmp_path):
     """The policy_untrained profile: sim + camera + fusion + executor + policy, real processes."""
-    from rvt_ros.launcher import Launcher
+    from rvt_ros.ros.launcher import Launcher
 
     g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE))
     execs = Rec(ros_client, String, "/executor/status", STATUS_QOS, lambda m: schemas.parse("executor_status", m.data))

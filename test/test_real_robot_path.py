@@ -20,7 +20,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker
 
 from rvt_ros.core import franka, schemas
-from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
 from rvt_ros.perception import Workspace, depth_to_points
 from rvt_ros.perception.calibration import matrix_pose, sim_calibration
 
@@ -164,7 +164,7 @@ def test_dry_run_end_to_end_plans_publishes_and_nothing_moves(launch_node, ros_c
 
 @pytest.mark.parametrize("name", ["real_single_camera", "real_panda", "sim_demo"])
 def test_shipped_profiles_name_real_nodes_and_real_ones_start_in_dry_run(name):
-    from rvt_ros.launcher import Launcher
+    from rvt_ros.ros.launcher import Launcher
 
     launch = Launcher(name, output="log")  # checks every node's module exists; starts nothing
     nodes = {n.name: n for n in launch.profile.nodes}

@@ -11,7 +11,7 @@ import torch
 from fusion_scenes import TABLE, Box, camera_frames
 
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.nodes.views_tool import views_from_bag, write_png
+from rvt_ros.ros.views_tool import views_from_bag, write_png
 from rvt_ros.perception.fusion import fuse
 from rvt_ros.perception.render import OrthoRenderer, stack_views
 

@@ -15,7 +15,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rvt_ros.core import franka, schemas
-from rvt_ros.nodes.common import LATCHED, RELIABLE, stamp_to_sec
+from rvt_ros.ros.common import LATCHED, RELIABLE, stamp_to_sec
 
 STARTUP_S = 60.0  # generous: the machine is shared
 

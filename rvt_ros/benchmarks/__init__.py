@@ -1,3 +1,2 @@
-"""`rvt-ros bench ...`: each module measures one part (sim, render, control, model, train, record)
-or the launched graph (decision), prints a table and writes JSON (rvt_ros.report). Benchmarks sit
-above every library layer and may import any of them; nothing imports a benchmark."""
+"""The `rvt-ros bench` subcommands that need no ROS graph (model, render, train), and the probes
+(`probes`): each prints a table and/or writes JSON (rvt_ros.report). Nothing imports a benchmark."""

@@ -24,7 +24,7 @@ Outputs in --out: eval.json (every episode, per-task rows, agreement), eval.md (
 same scenes, each with its std). Success std: over repeats when R > 1, else over --groups seed groups.
 baselines.json caches the expert/replay episodes (they do not depend on the checkpoint).
 
---ros: the same episodes through the node graph (rvt_ros.launcher.Launcher: sim_node, camera_node,
+--ros: the same episodes through the node graph (rvt_ros.ros.launcher.Launcher: sim_node, camera_node,
 fusion_node and policy_node with the checkpoint, executor_node): per episode sim_node's task,
 variation and seed are set and /sim/reset called, the command sent on /rvt/command, the outcome read
 from /rvt/status and /sim/episode. --compare also runs them in process and reports how far the two
@@ -523,9 +523,9 @@ def agreement(a: list[dict], b: list[dict]) -> dict:
 def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=None) -> dict:
     """Run the evaluation of `config`; writes eval.json / eval.md / eval.png into config.out; returns the summary.
     ros_episodes: the ROS layer's runner of scenes through the node graph, needed for config.ros
-    (rvt_ros.nodes.eval_client.run_ros_episodes; the ROS layer passes it, this layer never imports it)."""
+    (rvt_ros.ros.eval_client.run_ros_episodes; the ROS layer passes it, this layer never imports it)."""
     if config.ros and ros_episodes is None:
-        raise ValueError("--ros runs the node graph: use `rvt-ros eval` (rvt_ros.nodes.eval_client.main), not this module")
+        raise ValueError("--ros runs the node graph: use `rvt-ros eval` (rvt_ros.ros.eval_client.main), not this module")
     import torch
 
     from rvt_ros.sim import tasks as registry

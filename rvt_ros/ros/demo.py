@@ -41,8 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rvt_ros.launcher import Launcher, NodeSpec, Profile
-from rvt_ros.rosenv import node_env
+from rvt_ros.ros.launcher import Launcher, NodeSpec, Profile
+from rvt_ros.ros.env import node_env
 
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 # a held-out scene (training used seeds 0..103) that the shipped checkpoint solves, in process and through ROS
@@ -61,7 +61,7 @@ def find_checkpoint() -> Path | None:
     """The shipped checkpoint: checkpoints/sim_demo, else checkpoints/rvt_suite_cpu, else the first
     checkpoints/*/config.json (checkpoints/archive/ is not looked in), in the working directory,
     then beside the package (a source checkout)."""
-    roots = [Path.cwd() / "checkpoints", Path(__file__).resolve().parents[2] / "checkpoints"]
+    roots = [Path.cwd() / "checkpoints", Path(__file__).resolve().parents[3] / "checkpoints"]
     for root in roots:
         for name in SHIPPED_CHECKPOINTS:
             if (root / name / "config.json").is_file():
@@ -82,7 +82,7 @@ class DemoClient:
         from sensor_msgs.msg import Image, JointState
         from std_msgs.msg import String
 
-        from rvt_ros.nodes.common import LATCHED, RELIABLE, RELIABLE_SHALLOW
+        from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
         os.environ.update(node_env(domain_id))
         self.context = rclpy.Context()
@@ -149,7 +149,7 @@ class DemoClient:
             self.views_config = json.loads(msg.data)
 
     def _on_views(self, msg) -> None:
-        from rvt_ros.nodes.common import image_to_numpy, stamp_ns
+        from rvt_ros.ros.common import image_to_numpy, stamp_ns
 
         # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
         # the step pictures; the others for VIEWS_KEPT_S of stamps, so that a decision's views are
@@ -162,7 +162,7 @@ class DemoClient:
                 self.views.pop(k)
 
     def _on_heatmaps(self, msg) -> None:
-        from rvt_ros.nodes.common import image_to_numpy, stamp_ns
+        from rvt_ros.ros.common import image_to_numpy, stamp_ns
 
         with self.lock:
             self.heatmaps[stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
@@ -181,7 +181,7 @@ class DemoClient:
                 return
 
     def _on_image(self, camera: str, kind: str, msg) -> None:
-        from rvt_ros.nodes.common import image_to_numpy, stamp_ns
+        from rvt_ros.ros.common import image_to_numpy, stamp_ns
 
         key = stamp_ns(msg.header.stamp)
         with self.lock:
@@ -336,7 +336,7 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
         return None
 
     # 1. the graph comes up: the scene, the executor, the views config, a policy ready for commands
-    from rvt_ros.nodes.tools import AllSubscribersMatched
+    from rvt_ros.ros.tools import AllSubscribersMatched
 
     matched = AllSubscribersMatched(client.node, client.pub_command)
     while True:

@@ -3,7 +3,7 @@
 On a /rvt/command with a task on /sim/episode: wait for a camera frame set stamped after the
 executor's settled_stamp (the stamp of /cameras/<camera>/depth/image_raw, asking /cameras/capture
 for one), rebuild the true state at exactly that stamp (/joint_states + /sim/object_poses +
-/sim/object_joints share it: rvt_ros.nodes.sim_state pairs them) in a render-free mirror of the scene
+/sim/object_joints share it: rvt_ros.ros.nodes.sim_state pairs them) in a render-free mirror of the scene
 (rvt_ros.sim.mirror.Mirror: the scene is a pure function of the episode's task, variation, seed),
 and publish the expert's next keyframe on /rvt/action (schema keyframe_action, source "expert",
 observation_stamp = the frame set's stamp). One keyframe per executor success; the plan is made
@@ -14,7 +14,7 @@ from the first observation's true state (rvt_ros.episode.deciders.ExpertDecider)
 So demonstrations recorded through ROS look exactly like policy runs.
 
 Parameters: camera ("front": whose frame stamps mark frame sets), max_steps (25), plus
-rvt_ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service.
+rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service.
 """
 from __future__ import annotations
 
@@ -24,9 +24,9 @@ from sensor_msgs.msg import Image
 from rvt_ros.core import franka
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import Observation
-from rvt_ros.nodes.common import RELIABLE_SHALLOW, run, stamp_ns
-from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
-from rvt_ros.nodes.sim_state import SimStateListener
+from rvt_ros.ros.common import RELIABLE_SHALLOW, run, stamp_ns
+from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
+from rvt_ros.ros.nodes.sim_state import SimStateListener
 from rvt_ros.sim import tasks
 from rvt_ros.sim.mirror import Mirror
 

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             image, stamp = views_from_bag(args.bag, args.topic, args.index)
             source = f"{args.bag} {args.topic}[{args.index}]"
         else:
-            from rvt_ros.nodes.views_client import receive_views
+            from rvt_ros.ros.views_client import receive_views
 
             image, stamp, _ = receive_views(args.topic, args.timeout)
             source = args.topic

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from rvt_ros.data.bag import BagError, is_latched, open_reader
-from rvt_ros.nodes.common import LATCHED, RELIABLE, reliable
+from rvt_ros.ros.common import LATCHED, RELIABLE, reliable
 
 
 def _qos(connection):
@@ -47,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rosgraph_msgs.msg import Clock
 
-    from rvt_ros.nodes.common import sec_to_stamp
-    from rvt_ros.nodes.recorder_node import message_class
+    from rvt_ros.ros.common import sec_to_stamp
+    from rvt_ros.ros.nodes.recorder_node import message_class
 
     try:
         reader = open_reader(Path(args.bag))

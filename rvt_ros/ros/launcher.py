@@ -8,7 +8,7 @@ A profile is YAML (shipped ones live in rvt_ros/profiles/<name>.yaml)::
     use_sim_time: auto       # auto (default): true on every node but sim_node when a sim_node runs
     nodes:
       - name: sim_node       # ROS node name (remapped with __node:=); unique in the profile
-        executable: sim_node # rvt_ros.nodes.<executable>, or a dotted module path; default: name
+        executable: sim_node # rvt_ros.ros.nodes.<executable>, or a dotted module path; default: name
         parameters:          # ROS parameters, any YAML types; written to a params file
           task: stack_blocks
         respawn: true        # restart the node when it dies (default false)
@@ -21,7 +21,7 @@ Library use (tests, `make demo`)::
     with Launcher("sim_cameras", ["sim_node.task:=stack_blocks"]) as launch:
         launch.domain_id, launch.pid("sim_node"), launch.alive("camera_node"), launch.log("sim_node")
 
-Each node runs in its own process group, with rvt_ros.rosenv.node_env() (Fast DDS profile, ament
+Each node runs in its own process group, with rvt_ros.ros.env.node_env() (Fast DDS profile, ament
 prefix, the launch's ROS_DOMAIN_ID). Its stdout/stderr go to `<log_dir>/<name>.log` and, with
 output="screen", to our stdout prefixed with `[name]`. Stopping sends SIGINT, then SIGTERM, then
 SIGKILL, each after a timeout (a second Ctrl-C skips the waits), and then removes the Fast DDS
@@ -48,7 +48,7 @@ from pathlib import Path
 
 import yaml
 
-from rvt_ros.rosenv import claim_domain_id, node_env
+from rvt_ros.ros.env import claim_domain_id, node_env
 
 SIM_EXECUTABLE = "sim_node"
 _NODE_KEYS = {"name", "executable", "parameters", "respawn", "respawn_delay", "required", "args"}
@@ -73,8 +73,8 @@ class NodeSpec:
 
     @property
     def module(self) -> str:
-        """The Python module run with `python -m`: rvt_ros.nodes.<executable>, or a dotted path as is."""
-        return self.executable if "." in self.executable else f"rvt_ros.nodes.{self.executable}"
+        """The Python module run with `python -m`: rvt_ros.ros.nodes.<executable>, or a dotted path as is."""
+        return self.executable if "." in self.executable else f"rvt_ros.ros.nodes.{self.executable}"
 
 
 @dataclasses.dataclass

@@ -168,9 +168,9 @@ def bench_ros_latency(n: int) -> dict:
     from std_msgs.msg import String
     from trajectory_msgs.msg import JointTrajectory
 
-    from rvt_ros.launcher import Launcher
-    from rvt_ros.nodes.common import RELIABLE, latched
-    from rvt_ros.nodes.tools import AllSubscribersMatched, ros_client
+    from rvt_ros.ros.launcher import Launcher
+    from rvt_ros.ros.common import RELIABLE, latched
+    from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
 
     def wait(pred, timeout):
         end = time.monotonic() + timeout

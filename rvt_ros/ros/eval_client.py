@@ -49,7 +49,7 @@ ROS_PROFILE = {
 def run_ros_episodes(config: EvalConfig, checkpoint_config: dict, scenes, cap: int, log=print, stop_after_first: bool = False) -> list[dict]:
     """The scenes through the node graph -> episode records, in the same format as the in-process
     ones (rvt_ros.learning.evaluate)."""
-    from rvt_ros.launcher import Launcher
+    from rvt_ros.ros.launcher import Launcher
 
     profile = copy.deepcopy(ROS_PROFILE)
     with Launcher(profile, ros_overrides(config, checkpoint_config, scenes[0]), output="log") as launch, launch.joined():
@@ -63,8 +63,8 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
     from std_srvs.srv import Trigger
 
     from rvt_ros.core import schemas
-    from rvt_ros.nodes import tools
-    from rvt_ros.nodes.common import latched, reliable
+    from rvt_ros.ros import tools
+    from rvt_ros.ros.common import latched, reliable
 
     status_qos, data_qos = latched(10), reliable(50)
     records = []

@@ -33,7 +33,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
 from rvt_ros.core import franka
-from rvt_ros.nodes.common import LATCHED, pose_stamped, reliable, run, stamp_to_sec
+from rvt_ros.ros.common import LATCHED, pose_stamped, reliable, run, stamp_to_sec
 from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, pose_matrix, wrist_camera_pose
 
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)

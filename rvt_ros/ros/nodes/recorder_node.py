@@ -32,7 +32,7 @@ from std_msgs.msg import String
 
 from rvt_ros.data.bag import typestore
 from rvt_ros.data.recording import EPISODE_TOPIC, EpisodeRecorder, RecorderConfig
-from rvt_ros.nodes.common import LATCHED, json_msg, run
+from rvt_ros.ros.common import LATCHED, json_msg, run
 
 #: Recorded by default: everything a demonstration needs to become training samples, and to replay.
 DEFAULT_TOPICS = [

@@ -22,7 +22,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from rvt_ros.rosenv import node_env
+from rvt_ros.ros.env import node_env
 
 COMMAND_TOPIC = "/rvt/command"
 RESET_SERVICE = "/sim/reset"
@@ -155,7 +155,7 @@ def say(argv: list[str]) -> int:
     """Publish a language command (std_msgs/String) to every subscriber of the topic."""
     from std_msgs.msg import String
 
-    from rvt_ros.nodes.common import RELIABLE
+    from rvt_ros.ros.common import RELIABLE
 
     parser = argparse.ArgumentParser(prog="rvt-ros say", description="Publish a language command on /rvt/command.")
     parser.add_argument("text", nargs="+", help="the command, e.g. \"stack the red block on the green one\"")
@@ -227,7 +227,7 @@ def summarize_array(a: np.ndarray) -> str:
 
 
 def _format_image(msg, indent: str) -> list[str]:
-    from rvt_ros.nodes.common import image_to_numpy
+    from rvt_ros.ros.common import image_to_numpy
 
     lines = [f"{indent}header: stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} frame {msg.header.frame_id!r}"]
     try:

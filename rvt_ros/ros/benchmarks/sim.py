@@ -91,9 +91,9 @@ def bench_nodes(seconds: float) -> list[dict]:
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image, JointState
 
-    from rvt_ros.launcher import Launcher
-    from rvt_ros.nodes.common import RELIABLE, RELIABLE_SHALLOW, stamp_to_sec
-    from rvt_ros.nodes.tools import ros_client
+    from rvt_ros.ros.launcher import Launcher
+    from rvt_ros.ros.common import RELIABLE, RELIABLE_SHALLOW, stamp_to_sec
+    from rvt_ros.ros.tools import ros_client
 
     graph = {"nodes": [{"name": "sim_node"}, {"name": "camera_node"}]}  # the nodes' default parameters
     lk = threading.Lock()

@@ -1,6 +1,6 @@
 """policy_node decision latency in a live graph: settled (or command) -> /rvt/action published.
 
-    python -m rvt_ros.benchmarks.decision [--samples 6] [--profile policy_untrained] [--json out.json]
+    python -m rvt_ros.ros.benchmarks.decision [--samples 6] [--profile policy_untrained] [--json out.json]
     decision_latency(samples=6) -> list[dict]   (for `rvt-ros bench model`)
 
 Starts the profile (sim_node + camera_node + fusion_node + executor_node + policy_node, untrained
@@ -28,9 +28,9 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
     from std_msgs.msg import String
 
     from rvt_ros.core import schemas
-    from rvt_ros.launcher import Launcher
-    from rvt_ros.nodes.common import RELIABLE, latched
-    from rvt_ros.nodes.tools import AllSubscribersMatched, ros_client
+    from rvt_ros.ros.launcher import Launcher
+    from rvt_ros.ros.common import RELIABLE, latched
+    from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
 
     rows: list[dict] = []
     with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("bench_decision") as (node, executor):

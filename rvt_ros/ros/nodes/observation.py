@@ -21,7 +21,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros.nodes.common import LATCHED, parse_json_msg
+from rvt_ros.ros.common import LATCHED, parse_json_msg
 
 FINAL = ("succeeded", "failed", "stopped")
 

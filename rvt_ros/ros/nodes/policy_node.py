@@ -1,5 +1,5 @@
 """policy_node: the RVT policy server. One keyframe per step, with the episode loop shared with
-in-process evaluation (rvt_ros.episode.loop.EpisodeLoop via rvt_ros.nodes.episode).
+in-process evaluation (rvt_ros.episode.loop.EpisodeLoop via rvt_ros.ros.nodes.episode).
 
 On a /rvt/command (std_msgs/String): wait for /rvt/virtual_views stamped after the executor's
 settled_stamp (asking /cameras/capture for a fresh frame set), act, publish /rvt/action (schema
@@ -16,7 +16,7 @@ whose renderer config differs from the checkpoint's are refused with the differe
 Parameters: checkpoint (directory; required unless allow_untrained), allow_untrained (false; true:
 a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (1),
 test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
-plus rvt_ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service. A missing or bad
+plus rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service. A missing or bad
 checkpoint leaves the node up in state "error", refusing every command.
 """
 from __future__ import annotations
@@ -32,8 +32,8 @@ from std_msgs.msg import String
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import Observation
-from rvt_ros.nodes.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
-from rvt_ros.nodes.episode import EpisodeNode, ObservationRejected
+from rvt_ros.ros.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.perception.calibration import pose_matrix
 from rvt_ros.perception.render import config_differences, unstack_views
 

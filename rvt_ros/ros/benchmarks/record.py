@@ -93,7 +93,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def run_scenario(out: Path, scenario: str, duration_s: float, compression: str) -> dict:
-    from rvt_ros.rosenv import claim_domain_id, node_env
+    from rvt_ros.ros.env import claim_domain_id, node_env
 
     src = out / f"src_{scenario}"
     rec_dir = out / f"rec_{scenario}"
@@ -107,11 +107,11 @@ def run_scenario(out: Path, scenario: str, duration_s: float, compression: str) 
     env = node_env(domain)
     py = sys.executable
     log_rec = open(out / f"recorder_{scenario}.log", "w")
-    rec = subprocess.Popen([py, "-m", "rvt_ros.nodes.recorder_node", "--ros-args", "-p", f"out_dir:={rec_dir}",
+    rec = subprocess.Popen([py, "-m", "rvt_ros.ros.nodes.recorder_node", "--ros-args", "-p", f"out_dir:={rec_dir}",
                             "-p", f"compression:={compression}", "-p", "topics:=[/joint_states,/cameras/*/color/image_raw,/cameras/*/depth/image_raw]"],
                            env=env, stdout=log_rec, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        play = subprocess.run([py, "-m", "rvt_ros.nodes.player", str(src), "--wait-subscribers", "30", "--linger", "2"],
+        play = subprocess.run([py, "-m", "rvt_ros.ros.player", str(src), "--wait-subscribers", "30", "--linger", "2"],
                               env=env, capture_output=True, text=True, timeout=duration_s * 3 + 120)
         time.sleep(2.0)
         cpu = _cpu_s(rec.pid)
