@@ -2,17 +2,16 @@
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
 
 
 def machine() -> dict:
-    import os
+    import torch  # lazy: torch only to describe the machine; light tools import report
 
-    import torch
-
-    from rvt_ros.policy.precision import native_bf16
+    from rvt_ros.policy.precision import native_bf16  # lazy: loads torch, as above
 
     return {
         "cpu": platform.processor() or platform.machine(),

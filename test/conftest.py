@@ -54,26 +54,6 @@ class NodeProcess:
 
 
 @pytest.fixture
-def benchmark_script():
-    """load(name) -> benchmarks/<name>.py as a module (the scripts are run by path, not a package;
-    benchmarks/ goes on sys.path, as it does for a script run by path, for the modules they share)."""
-    import importlib.util
-    import sys
-
-    folder = Path(__file__).parents[1] / "benchmarks"
-    if str(folder) not in sys.path:
-        sys.path.append(str(folder))
-
-    def load(name: str):
-        spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module
-
-    return load
-
-
-@pytest.fixture
 def one_torch_thread():
     """One torch thread: on the shared, oversubscribed machine two threads run several times slower."""
     import torch
@@ -154,7 +134,7 @@ class Rec:
     def __init__(self, node, msg_type, topic, qos=None, parse=None):
         import threading
 
-        from rvt_ros.ros.common import reliable
+        from rvt_ros.ros.qos import reliable
 
         self._stamped, self.lock, self.parse = [], threading.Lock(), parse
         # default: a deep reader queue, so a busy test process still gets every message

@@ -1,8 +1,11 @@
 """The layers of docs/architecture.md hold: import-linter checks the contracts in .importlinter
-(every import, at the top of a module or inside a function), and a violation does fail it. The
-moved modules' old paths still serve the public API names."""
+(every import, at the top of a module or inside a function), and a violation does fail it. No
+module imports itself through others, no two packages import each other, and the few imports
+left inside functions say why. The moved modules' old paths still serve the public API names."""
 from __future__ import annotations
 
+import ast
+import re
 import shutil
 import subprocess
 import sys
@@ -47,3 +50,128 @@ def test_moved_modules_keep_their_old_paths():
     assert Workspace is workspace.Workspace is old_workspace.Workspace and old_workspace.VIEWS is workspace.VIEWS
     assert schemas.parse is core_schemas.parse and schemas.SchemaError is core_schemas.SchemaError
     assert OrthoRenderer.__module__ == "rvt_ros.perception.render"
+
+
+# ------------------------------------------------------------------------------------------------
+# The module graph, read from the source: every import, at the top of a module or inside a function.
+
+PACKAGE = REPO / "rvt_ros"
+MAX_IMPORTS_IN_FUNCTIONS = 60
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(REPO).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def modules() -> dict[str, Path]:
+    return {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def imports_of(path: Path, known: set[str]) -> list[tuple[str, ast.stmt, bool]]:
+    """[(imported rvt_ros module, statement, inside a function)] of one file; `from pkg import sub`
+    counts as an import of pkg.sub when that is a module."""
+    tree = ast.parse(path.read_text())
+    inside: set[int] = set()
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            inside.update(id(n) for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom)))
+    out = []
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Import):
+            targets = [a.name for a in n.names]
+        elif isinstance(n, ast.ImportFrom) and n.module:
+            targets = [f"{n.module}.{a.name}" if f"{n.module}.{a.name}" in known else n.module for a in n.names]
+        else:
+            continue
+        for t in targets:
+            if t.split(".")[0] == "rvt_ros":
+                out.append((t, n, id(n) in inside))
+        if not any(t.split(".")[0] == "rvt_ros" for t in targets):
+            out.append(("", n, id(n) in inside))  # an outside package: only counted
+    return out
+
+
+def graph() -> dict[str, set[str]]:
+    mods = modules()
+    return {m: {t for t, _, _ in imports_of(p, set(mods)) if t and t != m} for m, p in mods.items()}
+
+
+def cycles(g: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in g.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(g):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_cycles_between_modules():
+    assert cycles(graph()) == []
+
+
+def test_cycles_are_found():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_no_two_packages_import_each_other():
+    pkgs = {module_name(p.parent / "__init__.py") for p in PACKAGE.rglob("__init__.py")}
+
+    def package(m: str) -> str:
+        return m if m in pkgs else m.rpartition(".")[0]
+
+    edges = {(package(a), package(b)) for a, targets in graph().items() for b in targets}
+    edges = {(a, b) for a, b in edges if a != b and not b.startswith(a + ".") and not a.startswith(b + ".")}
+    assert sorted((a, b) for a, b in edges if (b, a) in edges and a < b) == []
+
+
+def test_imports_inside_functions_are_few_and_say_why():
+    """An import inside a function defers a heavy or optional dependency, and its line says which
+    (`# lazy: why`); everything else is imported at the top, where the layers can see it."""
+    mods = modules()
+    lazy = []
+    for m, p in mods.items():
+        lines = p.read_text().splitlines()
+        seen = set()
+        for _, stmt, inside in imports_of(p, set(mods)):
+            if inside and stmt.lineno not in seen:
+                seen.add(stmt.lineno)
+                lazy.append((f"{p.relative_to(REPO)}:{stmt.lineno}", lines[stmt.lineno - 1]))
+    unexplained = [where for where, line in lazy if not re.search(r"# lazy: \S", line)]
+    assert unexplained == []
+    assert 0 < len(lazy) <= MAX_IMPORTS_IN_FUNCTIONS
+
+
+def test_every_module_imports():
+    """Every module of the package imports (a probe or a command that nothing else imports would
+    otherwise break unnoticed)."""
+    names = sorted(m for m in modules() if m != "rvt_ros.cli")
+    code = "import importlib, sys\nfor m in sys.argv[1:]:\n    importlib.import_module(m)\n"
+    out = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0, out.stderr[-3000:]

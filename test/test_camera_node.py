@@ -13,8 +13,9 @@ from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import franka
-from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, reliable, stamp_to_sec
 from rvt_ros.perception import depth_to_points
+from rvt_ros.ros.common import image_to_numpy, stamp_to_sec
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW, reliable
 from rvt_ros.sim.camera import CAMERA_NAMES, DEFAULT_CAMERAS
 
 BLOCK_M = 0.05

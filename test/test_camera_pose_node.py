@@ -13,8 +13,9 @@ from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import franka
-from rvt_ros.ros.common import LATCHED, RELIABLE, stamp_to_sec
 from rvt_ros.perception.calibration import save_calibration, sim_calibration, transform_distance
+from rvt_ros.ros.common import stamp_to_sec
+from rvt_ros.ros.qos import LATCHED, RELIABLE
 
 
 def pose_matrix(msg: PoseStamped) -> np.ndarray:

@@ -129,7 +129,7 @@ def test_camera_node_from_install_answers_the_installed_tool(colcon_ws, ros_env,
 def test_sim_node_from_install_publishes_clock(colcon_ws, ros_env, ros_client, tmp_path):
     from rosgraph_msgs.msg import Clock
 
-    from rvt_ros.ros.common import RELIABLE
+    from rvt_ros.ros.qos import RELIABLE
 
     ws, extra = colcon_ws
     env = dict(ros_env, **extra)

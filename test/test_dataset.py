@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter
 from rvt_ros.data.dataset import BagDataset, DatasetConfig, MissingTopicError, load_samples
@@ -206,8 +205,8 @@ def test_truncated_bag_is_skipped_with_a_report(expert_bag, tmp_path):
 
 def test_bag_reads_like_a_live_recording(expert_bag):
     """The in-process bag carries the types and QoS a live recording has (latched calibration)."""
-    from rvt_ros.data.bag_tools import bag_summary
     from rvt_ros.data.bag import open_reader
+    from rvt_ros.data.bag_tools import bag_summary
 
     bag, _ = expert_bag
     s = bag_summary(bag)

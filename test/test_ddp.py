@@ -12,10 +12,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_dataset import record_expert_bag
 
 from rvt_ros.learning import train as T
-
-from test_dataset import record_expert_bag
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rvt_ros.benchmarks.probes import expert_first, grounding, replay_episode
 from rvt_ros.episode.loop import failure_kind
 from rvt_ros.learning import evaluate as E
 
@@ -169,10 +170,9 @@ def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on,
         json.loads((tmp_path / "one" / "baselines.json").read_text())["episodes"].keys()
 
 
-def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success(tmp_path, benchmark_script):
-    """benchmarks/grounding.py on the shipped eval.json: every success moved the asked part (the
+def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success(tmp_path):
+    """rvt_ros.benchmarks.probes.grounding on the shipped eval.json: every success moved the asked part (the
     tasks' predicates demand it), every episode lands in one cell, and the JSON matches."""
-    grounding = benchmark_script("grounding")
     eval_json = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
     result = grounding.main([str(eval_json), "--out", str(tmp_path / "g.json")])
     episodes = json.loads(eval_json.read_text())["episodes"]
@@ -189,9 +189,8 @@ def test_grounding_table_of_the_shipped_evaluation_agrees_with_the_tasks_success
 
 
 @pytest.mark.timeout(300)
-def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchmark_script, tmp_path):
+def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(tmp_path):
     """--grasps rebuilds each drawer scene: a successful episode's first grasp is on the asked handle."""
-    grounding = benchmark_script("grounding")
     eval_json = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu" / "eval" / "eval.json"
     result_all = grounding.main([str(eval_json), "--grasps"])
     result = result_all["first_grasp"]
@@ -213,13 +212,12 @@ def test_grounding_first_grasps_of_the_shipped_evaluation_land_on_handles(benchm
 
 
 @pytest.mark.timeout(300)
-def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards(benchmark_script):
+def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards():
     """The expert's first keyframe stops over the asked target, and its run-up (the keyframe after,
     before the descent) aims at it; a run-up at the other target's run-up point aims at that
     target; one over the block at neither; a first keyframe at a run-up point stops over no target."""
     from rvt_ros.sim.tasks import get_task
 
-    grounding = benchmark_script("grounding")
     for seed in (5, 6):
         variation = seed % 4
         scene, state = grounding.Scenes()("slide_block_to_target", variation, seed)
@@ -250,11 +248,11 @@ def test_grounding_names_the_target_a_slide_run_up_sets_up_a_push_towards(benchm
 
 
 @pytest.mark.timeout(300)
-def test_replay_episode_reproduces_an_evaluation_episode(tmp_path, benchmark_script):
-    """benchmarks/replay_episode.py replays an eval.json episode of the shipped model keyframe for
+def test_replay_episode_reproduces_an_evaluation_episode(tmp_path):
+    """rvt_ros.benchmarks.probes.replay_episode replays an eval.json episode of the shipped model keyframe for
     keyframe, with each keyframe's executor outcome, joint motion and prop joints. The evaluation
     runs here: on another CPU, other kernels can move a heatmap's peak by a pixel (about 6 mm)."""
-    replay = benchmark_script("replay_episode")
+    replay = replay_episode
     ckpt = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu"
     assert E.main(["--checkpoint", str(ckpt), "--tasks", "open_drawer", "--episodes", "1", "--seeds", "100000",
                    "--threads", "1", "--baselines", "none", "--no-progress", "--out", str(tmp_path / "e")]) == 0
@@ -274,11 +272,10 @@ def test_replay_episode_reproduces_an_evaluation_episode(tmp_path, benchmark_scr
 
 
 @pytest.mark.timeout(300)
-def test_expert_first_plays_the_experts_keyframes_then_the_policys(benchmark_script, one_torch_thread):
-    """benchmarks/expert_first.py: with K = all 5 of the slide expert's keyframes the episode is the
+def test_expert_first_plays_the_experts_keyframes_then_the_policys(one_torch_thread):
+    """rvt_ros.benchmarks.probes.expert_first: with K = all 5 of the slide expert's keyframes the episode is the
     expert's and succeeds at its push (4 keyframes, before the retreat); with K = 1 it starts with
     the same keyframe and the policy goes on."""
-    expert_first = benchmark_script("expert_first")
     ckpt = Path(__file__).parents[1] / "checkpoints" / "rvt_suite_cpu"
     out = expert_first.main(["--checkpoint", str(ckpt), "--task", "slide_block_to_target", "--episodes", "1",
                              "--seeds", "100000", "--expert-keyframes", "5", "1"])

@@ -21,7 +21,8 @@ from visualization_msgs.msg import Marker
 from rvt_ros.control.collision import ObstacleCloud
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.core import franka, schemas
-from rvt_ros.ros.common import RELIABLE, stamp_to_sec
+from rvt_ros.ros.common import stamp_to_sec
+from rvt_ros.ros.qos import RELIABLE
 
 STARTUP_S = 90.0  # generous: the machine is shared
 MOVE_S = 90.0

@@ -10,7 +10,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from rvt_ros.core import schemas
-from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 STARTUP_S = 120.0
 HISTORY = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

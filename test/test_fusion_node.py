@@ -15,9 +15,10 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import String
 
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.ros.common import LATCHED, RELIABLE, image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
-from rvt_ros.ros.nodes.pointcloud import cloud_to_points
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
+from rvt_ros.ros.common import image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.nodes.pointcloud import cloud_to_points
+from rvt_ros.ros.qos import LATCHED, RELIABLE
 
 RED = Box((0.6, 0.1, 0.025), (0.025, 0.025, 0.025), (230, 20, 20))
 

@@ -8,15 +8,16 @@ import threading
 import numpy as np
 import pytest
 import torch
+from conftest import wait_for
 from geometry_msgs.msg import PoseArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from conftest import wait_for
-from rvt_ros.ros.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
+from rvt_ros.ros.common import image_to_numpy, stamp_to_sec
+from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
 TOLERANCE_M = 0.005
 

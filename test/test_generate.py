@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from rvt_ros.benchmarks.probes import paired_scenes
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter, open_reader, typestore
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
@@ -168,10 +169,10 @@ def test_parallel_workers_keep_the_first_successful_seeds(tmp_path):
     assert len(ds.bags) == 2 and not ds.skipped and len(ds) >= 12
 
 
-def test_paired_scenes_show_one_scene_under_every_command(tmp_path, benchmark_script):
-    """benchmarks/paired_scenes.py: the variations of a seed start from the same point cloud and go
+def test_paired_scenes_show_one_scene_under_every_command(tmp_path):
+    """rvt_ros.benchmarks.probes.paired_scenes: the variations of a seed start from the same point cloud and go
     to different drawers; plain generate gives each variation its own layout."""
-    paired = benchmark_script("paired_scenes")
+    paired = paired_scenes
     out = tmp_path / "paired"
     summaries = paired.main(["--task", "open_drawer", "--seeds", "0:1", "--out", str(out), "--cameras", "front", "--size", "64",
                              "--no-progress"])

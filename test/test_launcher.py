@@ -15,8 +15,8 @@ import yaml
 from conftest import REPO, wait_for
 
 from rvt_ros.ros import launcher as launcher_mod
-from rvt_ros.ros.launcher import Launcher, Profile, fastdds_shm_files, fastdds_shm_owners, parse_override, shipped_profiles
 from rvt_ros.ros import tools
+from rvt_ros.ros.launcher import Launcher, Profile, fastdds_shm_files, fastdds_shm_owners, parse_override, shipped_profiles
 
 ONE_CAMERA = ["camera_node.cameras:=[front]"]  # one camera renders cheaply on a loaded machine
 

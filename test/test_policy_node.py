@@ -17,8 +17,9 @@ from std_srvs.srv import Trigger
 
 from rvt_ros.core import schemas
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.ros.common import LATCHED, RELIABLE, image_to_numpy, json_msg, numpy_to_image, sec_to_stamp
 from rvt_ros.perception.render import OrthoRenderer, stack_views
+from rvt_ros.ros.common import image_to_numpy, json_msg, numpy_to_image, sec_to_stamp
+from rvt_ros.ros.qos import LATCHED, RELIABLE
 
 STARTUP_S = 120.0  # loading torch + the text encoder on a shared machine
 STATUS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -20,9 +20,10 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker
 
 from rvt_ros.core import franka, schemas
-from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
 from rvt_ros.perception import Workspace, depth_to_points
 from rvt_ros.perception.calibration import matrix_pose, sim_calibration
+from rvt_ros.ros.common import image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 STARTUP_S = 120.0
 HISTORY = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

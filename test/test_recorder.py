@@ -21,7 +21,7 @@ class StatusWatch:
     def __init__(self, client):
         from std_msgs.msg import String
 
-        from rvt_ros.ros.common import LATCHED
+        from rvt_ros.ros.qos import LATCHED
 
         self.last: dict | None = None
         client.create_subscription(String, "/recorder/status", self.on, LATCHED)
@@ -66,7 +66,7 @@ def test_recorder_writes_one_bag_per_episode_with_calibration(launch_node, ros_c
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
-    from rvt_ros.ros.common import RELIABLE
+    from rvt_ros.ros.qos import RELIABLE
 
     out = tmp_path / "bags"
     launch_node("sim_node", seed=0)
@@ -142,7 +142,7 @@ def test_play_a_bag_into_a_recorder_with_clock(ros_env, launch_node, ros_client,
 
     from rvt_ros.data import messages as M
     from rvt_ros.data.bag import BagWriter
-    from rvt_ros.ros.common import RELIABLE
+    from rvt_ros.ros.qos import RELIABLE
 
     src = tmp_path / "src"
     rng = np.random.default_rng(0)

@@ -8,18 +8,7 @@ import pytest
 import torch
 
 from rvt_ros.core.workspace import VIEWS, Workspace
-from rvt_ros.perception.render import (
-    BACKGROUND_DEPTH,
-    BACKGROUND_RGB,
-    BACKGROUND_XYZ,
-    CHANNELS,
-    OrthoRenderer,
-    config_differences,
-    pixel_index,
-    rgb_mosaic,
-    stack_views,
-    unstack_views,
-)
+from rvt_ros.perception.render import BACKGROUND_DEPTH, BACKGROUND_RGB, BACKGROUND_XYZ, CHANNELS, OrthoRenderer, config_differences, pixel_index, rgb_mosaic, stack_views, unstack_views
 
 WS = Workspace.sim_table()
 

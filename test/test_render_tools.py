@@ -11,9 +11,9 @@ import torch
 from fusion_scenes import TABLE, Box, camera_frames
 
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.ros.views_tool import views_from_bag, write_png
 from rvt_ros.perception.fusion import fuse
 from rvt_ros.perception.render import OrthoRenderer, stack_views
+from rvt_ros.ros.views_tool import views_from_bag, write_png
 
 WS = Workspace.sim_table()
 RED = Box((0.6, 0.1, 0.025), (0.025, 0.025, 0.025), (230, 20, 20))

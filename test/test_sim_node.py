@@ -15,7 +15,8 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rvt_ros.core import franka, schemas
-from rvt_ros.ros.common import LATCHED, RELIABLE, stamp_to_sec
+from rvt_ros.ros.common import stamp_to_sec
+from rvt_ros.ros.qos import LATCHED, RELIABLE
 
 STARTUP_S = 60.0  # generous: the machine is shared
 

@@ -4,14 +4,7 @@ import importlib.util
 import pytest
 import torch
 
-from rvt_ros.policy.text import (
-    ClipRN50Encoder,
-    MiniLMEncoder,
-    TextEncoderError,
-    make_text_encoder,
-    minilm_model_dir,
-    validate_command,
-)
+from rvt_ros.policy.text import ClipRN50Encoder, MiniLMEncoder, TextEncoderError, make_text_encoder, minilm_model_dir, validate_command
 
 
 @pytest.fixture(scope="module")

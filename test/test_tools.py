@@ -66,7 +66,7 @@ def test_format_message_summarizes_images_and_long_arrays():
 def test_say_reaches_a_subscriber(ros_env, ros_client):
     from std_msgs.msg import String
 
-    from rvt_ros.ros.common import RELIABLE
+    from rvt_ros.ros.qos import RELIABLE
 
     got = []
     ros_client.create_subscription(String, "/rvt/command", lambda m: got.append(m.data), RELIABLE)
@@ -82,7 +82,7 @@ def test_say_waits_only_for_subscribers_it_can_match(ros_env, ros_client):
     and delivers to the reader beside it that can."""
     from std_msgs.msg import String
 
-    from rvt_ros.ros.common import LATCHED, RELIABLE
+    from rvt_ros.ros.qos import LATCHED, RELIABLE
 
     got = []
     ros_client.create_subscription(String, "/rvt/command", lambda m: got.append(m.data), RELIABLE)
@@ -170,7 +170,8 @@ def test_topics_and_echo_on_a_real_sim_node(ros_env, launch_node):
 def test_echo_summarizes_an_image_topic(ros_env, ros_client):
     from sensor_msgs.msg import Image
 
-    from rvt_ros.ros.common import RELIABLE_SHALLOW, numpy_to_image, sec_to_stamp
+    from rvt_ros.ros.common import numpy_to_image, sec_to_stamp
+    from rvt_ros.ros.qos import RELIABLE_SHALLOW
 
     depth = np.linspace(0.5, 2.0, 128 * 128, dtype=np.float32).reshape(128, 128)
     depth[:10] = np.nan

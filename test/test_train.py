@@ -12,6 +12,7 @@ import pytest
 import torch
 from test_dataset import record_expert_bag
 
+from rvt_ros.benchmarks.probes import augmentation_coverage, first_decision_probe, language_probe, rotation_probe
 from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning import train as T
 from rvt_ros.learning.metrics import sample_errors, summarize
@@ -356,8 +357,8 @@ def test_each_derived_config_changes_only_what_its_comment_says_of_its_base(name
 
 
 @pytest.mark.timeout(600)
-def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, tmp_path, benchmark_script):
-    coverage = benchmark_script("augmentation_coverage")
+def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, tmp_path):
+    coverage = augmentation_coverage
     args = ["--data", str(bags), "--cache-dir", str(cache), "--repeats", "20"]
     default = coverage.main([*args, "--out", str(tmp_path / "default.json")])["tasks"]["all"]
     low = coverage.main([*args, "--config", str(CONFIGS / "train_cpu_low_cube.yaml")])["tasks"]["all"]
@@ -402,13 +403,13 @@ def test_bench_train_runs_the_trainer_step_and_writes_json(tmp_path):
 
 
 @pytest.mark.timeout(600)
-def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, tmp_path, benchmark_script):
-    """benchmarks/language_probe.py: the target moves under another variation's command for a random
+def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, tmp_path):
+    """rvt_ros.benchmarks.probes.language_probe: the target moves under another variation's command for a random
     model, and not at all once the language projection is zeroed (every command then looks alike)."""
     from rvt_ros.policy.agent import Agent
     from rvt_ros.policy.checkpoint import save_checkpoint
 
-    probe = benchmark_script("language_probe")
+    probe = language_probe
     agent = Agent.untrained("cpu", seed=0)
     config = agent.checkpoint_config(cameras=["front", "wrist"], preset="cpu")
     args = ["--data", str(bags), "--cache-dir", str(cache), "--bags-per-task", "2"]
@@ -433,15 +434,15 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
 
 
 @pytest.mark.timeout(600)
-def test_first_decision_probe_scores_a_step_and_the_slide_run_up(bags, cache, tmp_path, benchmark_script):
-    """benchmarks/first_decision_probe.py: one decision per bag (the first, or --step's), scored
+def test_first_decision_probe_scores_a_step_and_the_slide_run_up(bags, cache, tmp_path):
+    """rvt_ros.benchmarks.probes.first_decision_probe: one decision per bag (the first, or --step's), scored
     against the bag's own label; for slide's run-up, the prediction is placed against both targets'
     run-up points."""
     from rvt_ros.learning.generate import GenerateConfig, generate
     from rvt_ros.policy.agent import Agent
     from rvt_ros.policy.checkpoint import save_checkpoint
 
-    probe = benchmark_script("first_decision_probe")
+    probe = first_decision_probe
     slide = tmp_path / "slide"
     generate(GenerateConfig(tasks=["slide_block_to_target"], episodes=1, out=str(slide), cameras=("front", "wrist"), size=64),
              log=lambda *a, **k: None, progress=False)
@@ -466,8 +467,8 @@ def test_first_decision_probe_scores_a_step_and_the_slide_run_up(bags, cache, tm
 
 
 @pytest.mark.timeout(600)
-def test_rotation_probe_groups_samples_by_the_demonstrated_turn(bags, cache, tmp_path, benchmark_script):
-    """benchmarks/rotation_probe.py: every sample lands in one group (the first decision, a kept yaw,
+def test_rotation_probe_groups_samples_by_the_demonstrated_turn(bags, cache, tmp_path):
+    """rvt_ros.benchmarks.probes.rotation_probe: every sample lands in one group (the first decision, a kept yaw,
     or a turn of more than CHANGE_DEG from the keyframe before), as the bags' own labels say; yaw
     gaps are taken modulo the gripper's 180 degrees; and on a kept yaw, the prediction's distance to
     the previous keyframe's yaw is within its error plus CHANGE_DEG."""
@@ -475,7 +476,7 @@ def test_rotation_probe_groups_samples_by_the_demonstrated_turn(bags, cache, tmp
     from rvt_ros.policy.agent import Agent
     from rvt_ros.policy.checkpoint import save_checkpoint
 
-    probe = benchmark_script("rotation_probe")
+    probe = rotation_probe
     assert probe.gripper_yaw_gap_deg(170.0, -5.0) == pytest.approx(5.0)
     assert probe.gripper_yaw_gap_deg(-60.0, 60.0) == pytest.approx(60.0)
     # after a recovery demonstration's perturbed keyframe (no sample) the turned-from yaw is unknown

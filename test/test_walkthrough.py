@@ -69,7 +69,7 @@ def say_and_finish(env, statuses: Rec, launch: Background, recorder: Background)
 def test_record_walkthrough(recorder_first, ros_env, ros_client, tmp_path):
     from std_msgs.msg import String
 
-    from rvt_ros.ros.common import latched
+    from rvt_ros.ros.qos import latched
 
     statuses = Rec(ros_client, String, "/rvt/status", latched(50), parse=lambda m: json.loads(m.data))
     recording = Rec(ros_client, String, "/recorder/status", latched(1), parse=lambda m: json.loads(m.data))

@@ -18,8 +18,21 @@ import argparse
 import multiprocessing
 import statistics
 import time
+import types
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from rvt_ros.core.workspace import Workspace
+from rvt_ros.perception.render import OrthoRenderer
+from rvt_ros.policy.agent import Agent
+from rvt_ros.policy.decode import heatmaps_to_point
+from rvt_ros.policy.losses import gaussian_heatmap_targets, rvt_losses
+from rvt_ros.policy.mvt import MVT, Attention, MVTConfig, UpsampleConv
+from rvt_ros.policy.proprio import make_proprio
 from rvt_ros.report import print_table, write_json
 
 
@@ -32,9 +45,6 @@ def _memory_mb(field: str) -> float:
 
 def _reference_attention(self, x, key_mask=None):
     """Attention as the official code computes it: einsum, explicit softmax, dropout on the matrix."""
-    import torch
-    import torch.nn.functional as F
-
     B, N, _ = x.shape
     q, k, v = self.qkv(self.norm(x)).view(B, N, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
     sim = torch.einsum("bhid,bhjd->bhij", q, k) * self.head_dim**-0.5
@@ -47,9 +57,6 @@ def _reference_attention(self, x, key_mask=None):
 
 def use_reference_computation(model) -> None:
     """Switch a model (in place) to the official-style computation; same weights, same numbers."""
-    import types
-
-    from rvt_ros.policy.mvt import Attention, UpsampleConv
 
     for module in model.modules():
         if isinstance(module, Attention):
@@ -59,9 +66,6 @@ def use_reference_computation(model) -> None:
 
 
 def _forward_job(preset: str, precision: str, reference: bool, repeats: int, threads: int) -> dict:
-    import torch
-
-    from rvt_ros.policy.mvt import MVT, MVTConfig
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -88,12 +92,6 @@ def _forward_job(preset: str, precision: str, reference: bool, repeats: int, thr
 
 
 def _train_job(batch: int, points_per_cloud: int, steps: int, threads: int, precision: str) -> dict:
-    import torch
-
-    from rvt_ros.core.workspace import Workspace
-    from rvt_ros.perception.render import OrthoRenderer
-    from rvt_ros.policy.losses import gaussian_heatmap_targets, rvt_losses
-    from rvt_ros.policy.mvt import MVT, MVTConfig
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -154,11 +152,6 @@ def _train_job(batch: int, points_per_cloud: int, steps: int, threads: int, prec
 
 def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
     """Agent.act with the cpu preset: render + (cached) text + forward + decode, batch 1."""
-    import numpy as np
-    import torch
-
-    from rvt_ros.policy.agent import Agent
-    from rvt_ros.policy.proprio import make_proprio
 
     torch.set_num_threads(threads)
     agent = Agent.untrained("cpu", precision=precision)
@@ -177,11 +170,6 @@ def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
 
 
 def _decode_job(threads: int, repeats: int) -> list[dict]:
-    import torch
-
-    from rvt_ros.core.workspace import Workspace
-    from rvt_ros.perception.render import OrthoRenderer
-    from rvt_ros.policy.decode import heatmaps_to_point
 
     torch.set_num_threads(threads)
     rows = []
@@ -207,8 +195,6 @@ def _decode_job(threads: int, repeats: int) -> list[dict]:
 
 def _in_fresh_process(fn, *args):
     """Run fn(*args) in a new (spawned) Python process and return its result."""
-    from concurrent.futures import ProcessPoolExecutor
-
     with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as executor:
         return executor.submit(fn, *args).result()
 

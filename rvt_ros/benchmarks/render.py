@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import multiprocessing as mp
 import os
 import statistics
 import threading
@@ -24,12 +25,15 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+import pybullet as pb
 import torch
 
 from rvt_ros import report
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.fusion import CameraFrame, fuse
 from rvt_ros.perception.render import OrthoRenderer
+from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
+from rvt_ros.sim.world import build_scene
 
 TARGET_RENDER_MS = 10.0
 TARGET_TOTAL_MS = 20.0
@@ -38,10 +42,6 @@ _PAGE = os.sysconf("SC_PAGE_SIZE")
 
 def sim_frames(size: int = 128, task: str = "stack_blocks") -> list[CameraFrame]:
     """The 4 default sim cameras on a freshly built scene (variation 0, seed 0)."""
-    import pybullet as pb
-
-    from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
-    from rvt_ros.sim.world import build_scene
 
     client = pb.connect(pb.DIRECT)
     try:
@@ -101,8 +101,6 @@ def _memory_child(frames, image_size, splat, threads, device, queue):
 def _memory_in_fresh_process(frames, image_size, splat, threads, device) -> tuple[float, float]:
     """(peak RSS above the start, MB; tracemalloc peak, MB) of one fuse + render in a fresh process:
     in a warm process freed blocks are reused and the RSS never moves."""
-    import multiprocessing as mp
-
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     proc = ctx.Process(target=_memory_child, args=(frames, image_size, splat, threads, device, queue))

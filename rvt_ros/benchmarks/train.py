@@ -13,22 +13,25 @@ numbers are noisy: read them with that caveat (the least disturbed step is repor
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from rvt_ros.core.workspace import Workspace
+from rvt_ros.data.dataset import Sample
+from rvt_ros.learning.train import SampleSet, TrainConfig, Trainer, load_data
+from rvt_ros.policy.precision import native_bf16, resolve_precision
+from rvt_ros.policy.proprio import make_proprio
+from rvt_ros.policy.rotation import euler_deg_to_quat
 from rvt_ros.report import print_table, write_json
 
 
 def synthetic_samples(n: int, points: int, seed: int = 0, workspace=None) -> list:
     """n Samples with random tabletop-like clouds (points (points, 3) in the lower half of the cube)."""
-    from rvt_ros.core.workspace import Workspace
-    from rvt_ros.data.dataset import Sample
-    from rvt_ros.policy.proprio import make_proprio
-    from rvt_ros.policy.rotation import euler_deg_to_quat
-
     ws = workspace or Workspace.sim_table()
     rng = np.random.default_rng(seed)
     out = []
@@ -42,9 +45,6 @@ def synthetic_samples(n: int, points: int, seed: int = 0, workspace=None) -> lis
 
 
 def run(config, samples, tasks, steps: int, device: str = "cpu") -> dict:
-    import torch
-
-    from rvt_ros.learning.train import SampleSet, Trainer
 
     trainer = Trainer(config, SampleSet(samples, tasks), device=device)
     sync = torch.cuda.synchronize if trainer.device.type == "cuda" else (lambda: None)
@@ -87,12 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="bench_output", help="folder for train.json")
     args = parser.parse_args(argv)
 
-    import dataclasses
 
-    import torch
 
-    from rvt_ros.learning.train import TrainConfig, load_data
-    from rvt_ros.policy.precision import native_bf16, resolve_precision
 
     torch.set_num_threads(args.threads)
     config = TrainConfig.load(args.config)

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)
@@ -148,8 +149,6 @@ class ObstacleCloud:
     """
 
     def __init__(self, points: np.ndarray, voxel_m: float = 0.01):
-        from scipy.spatial import cKDTree
-
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         p = p[np.all(np.isfinite(p), axis=1)]
         if len(p) and voxel_m > 0:
@@ -207,7 +206,5 @@ class ObstacleCloud:
         out = ObstacleCloud(np.zeros((0, 3)))
         out.points = self.points[~np.asarray(mask, dtype=bool)]
         if len(out.points):
-            from scipy.spatial import cKDTree
-
             out._tree = cKDTree(out.points)
         return out

@@ -14,6 +14,7 @@ Times (now_s, stamps) are the node's clock: sim time under use_sim_time.
 """
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -23,7 +24,7 @@ import numpy as np
 from rvt_ros.control import gripper, safety
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.control.planner import MotionPlanner, Plan, PlanError, PlannerConfig
-from rvt_ros.control.trajectory import TrajectoryError, stopping
+from rvt_ros.control.trajectory import TrajectoryError, joint_move, stopping
 from rvt_ros.core import franka, schemas
 
 
@@ -138,8 +139,6 @@ class Executor:
     def warm_up(self) -> None:
         """Plan one short line and one joint move (imports toppra, fills caches): the first real
         action is then as fast as the rest."""
-        from rvt_ros.control.trajectory import joint_move
-
         p, quat = self.ik.forward(franka.Q_READY)
         self.planner.plan(franka.Q_READY, p + np.array([0.02, 0.0, -0.02]), quat)
         joint_move(franka.Q_READY, franka.Q_READY + 0.01)
@@ -231,7 +230,6 @@ class Executor:
         except schemas.SchemaError as e:
             aid = ""
             try:  # echo the id if the text has one, so the sender can match the failure
-                import json
 
                 aid = str(json.loads(text).get("id", ""))
             except Exception:  # noqa: BLE001 - any garbage is just "no id"

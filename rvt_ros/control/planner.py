@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from rvt_ros.control import collision
@@ -134,8 +135,6 @@ class MotionPlanner:
             held = (np.abs(local[:, 0]) < 0.04) & (np.abs(local[:, 1]) < finger_m + 0.01) & (np.abs(local[:, 2]) < 0.05)
             self._attached_local = local[held]
             if held.any():
-                from scipy.spatial import cKDTree
-
                 d, _ = cKDTree(P[held]).query(P, k=1)
                 drop |= d < cfg.self_filter_margin_m
         # The final approach corridor: a cylinder along the target's tool axis, from the

@@ -14,6 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import toppra as ta
+import toppra.algorithm as algo
+import toppra.constraint as constraint
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
 from rvt_ros.core import franka
 
@@ -88,10 +92,6 @@ def time_parameterize(waypoints: np.ndarray, limits: Limits | None = None, dt_s:
     The path parameter is the cumulative joint-space arc length, so a cubic spline through dense
     waypoints stays on the path between them. Raises TrajectoryError if toppra finds no profile.
     """
-    import toppra as ta
-    import toppra.algorithm as algo
-    import toppra.constraint as constraint
-
     limits = limits or Limits()
     wp = np.asarray(waypoints, dtype=float)
     if wp.ndim != 2 or wp.shape[1] != 7 or len(wp) < 2:
@@ -129,8 +129,6 @@ def time_parameterize(waypoints: np.ndarray, limits: Limits | None = None, dt_s:
 
 
 def _ruckig_sample(inp, dt_s: float, kind: str) -> JointTrajectory:
-    from ruckig import Result, Ruckig, Trajectory
-
     otg = Ruckig(7)
     traj = Trajectory(7)
     result = otg.calculate(inp, traj)
@@ -145,8 +143,6 @@ def _ruckig_sample(inp, dt_s: float, kind: str) -> JointTrajectory:
 
 
 def _ruckig_input(q0, dq0, ddq0, limits: Limits):
-    from ruckig import InputParameter
-
     inp = InputParameter(7)
     inp.current_position = np.asarray(q0, dtype=float).tolist()
     inp.current_velocity = (np.zeros(7) if dq0 is None else np.asarray(dq0, dtype=float)).tolist()
@@ -171,8 +167,6 @@ def joint_move(q0, q1, limits: Limits | None = None, dq0=None, ddq0=None, dt_s: 
 
 def stopping(q, dq, ddq=None, limits: Limits | None = None, dt_s: float = 0.01) -> JointTrajectory:
     """Jerk-limited stop from a moving state: ends at rest wherever that takes it, (N,7)."""
-    from ruckig import ControlInterface
-
     # Stopping uses the full datasheet acceleration and a larger jerk: stop fast, but smoothly.
     limits = limits or Limits(speed_scale=1.0, accel_scale=1.0, jerk_scale=0.2)
     inp = _ruckig_input(q, dq, ddq, limits)

@@ -40,7 +40,7 @@ Q_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
 def urdf_path() -> Path:
     """pybullet_data's franka_panda/panda.urdf (loaded by pybullet and, without meshes, by Pinocchio)."""
-    import pybullet_data
+    import pybullet_data  # lazy: core imports no pybullet; only the URDF's location needs its data package
 
     return Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 

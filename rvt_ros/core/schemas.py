@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from functools import lru_cache
 from pathlib import Path
 
@@ -19,8 +20,6 @@ class SchemaError(ValueError):
 def schema_dir() -> Path:
     """msg_schemas/ of the source tree, else share/rvt_ros/msg_schemas of the prefix this package is
     installed in (pip into a venv, or colcon into install/rvt_ros), else of the ament index."""
-    import sys
-
     here = Path(__file__).resolve().parents[1]  # the rvt_ros package (this file is rvt_ros/core/schemas.py)
     candidates = [here.parent / "msg_schemas"]
     # <prefix>/lib/pythonX.Y/site-packages/rvt_ros -> <prefix>/share/rvt_ros/msg_schemas
@@ -31,7 +30,7 @@ def schema_dir() -> Path:
         if candidate.is_dir():
             return candidate
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import get_package_share_directory  # lazy: present only in a ROS install
 
         installed = Path(get_package_share_directory("rvt_ros")) / "msg_schemas"
         if installed.is_dir():

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
@@ -259,8 +260,6 @@ def find_bags(root) -> list[Path]:
 def open_reader(path):
     """A rosbags AnyReader over one bag folder (use as a context manager). Raises BagError naming the
     bag when it cannot be read, e.g. a killed recording without metadata.yaml (`rvt-ros bag repair`)."""
-    from rosbags.highlevel import AnyReader
-
     path = Path(path)
     if not (path / "metadata.yaml").exists():
         if any(path.glob("*.mcap")):

@@ -19,6 +19,10 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
+
 from rvt_ros.data.bag import EPISODE_KEY, SIDECAR, BagError, BagWriter, find_bags, open_reader
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -97,8 +101,6 @@ def _inner(s: Salvage, op: int, body: bytes) -> None:
 
 def salvage_mcap(path) -> Salvage:
     """Read every complete record of an MCAP file, torn or not (see the module docstring)."""
-    from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
-
     data = Path(path).read_bytes()
     s = Salvage(file_bytes=len(data))
     if not data.startswith(MAGIC):
@@ -140,8 +142,6 @@ def salvage_mcap(path) -> Salvage:
 def repair_bag(bag, keep_original: bool = False, force: bool = False) -> dict:
     """Rebuild a killed recording in place; returns a report dict (messages per topic, dropped bytes).
     Raises BagError when nothing can be salvaged."""
-    from rosbags.rosbag2.metadata import parse_qos
-
     bag = Path(bag)
     mcaps = sorted(bag.glob("*.mcap"))
     if not mcaps:
@@ -182,7 +182,6 @@ def repair_bag(bag, keep_original: bool = False, force: bool = False) -> dict:
                 if channel is None or not writer.has_topic(channel[1]):
                     continue
                 if compression == "message":  # stored compressed: the writer compresses again
-                    from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
 
                     data = DECOMPRESSORS["zstd"](data, 0)
                 writer.write(channel[1], t_ns, data)
@@ -214,8 +213,6 @@ def repair_bag(bag, keep_original: bool = False, force: bool = False) -> dict:
 # ------------------------------------------------------------------------------------ info
 def read_metadata(bag) -> dict:
     """metadata.yaml's rosbag2_bagfile_information (empty when missing or unreadable)."""
-    import yaml
-
     try:
         return yaml.safe_load((Path(bag) / "metadata.yaml").read_text()).get("rosbag2_bagfile_information", {}) or {}
     except (OSError, AttributeError, yaml.YAMLError):

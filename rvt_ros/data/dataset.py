@@ -38,8 +38,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from rvt_ros.core import franka
+from rvt_ros.control.ik import PandaIK
+from rvt_ros.core import franka, schemas
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.bag import BagError, find_bags, open_reader
 from rvt_ros.data.keyframes import KeyframeConfig, command_open, discover
@@ -89,7 +91,7 @@ class DatasetConfig:
     def for_agent(cls, agent) -> "DatasetConfig":
         """The config whose samples a policy Agent reads: its checkpoint's cameras, its workspace
         cube and its episode length."""
-        from rvt_ros.policy.checkpoint import camera_names
+        from rvt_ros.policy.checkpoint import camera_names  # lazy: policy.checkpoint loads torch; reading bags does not
 
         ws = agent.renderer.workspace
         cameras = camera_names(agent.checkpoint.config) if agent.checkpoint is not None else ()
@@ -153,8 +155,6 @@ def image_array(m) -> np.ndarray:
 
 
 def _pose_matrix(p) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     T = np.eye(4)
     o = p.orientation
     T[:3, :3] = Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix()
@@ -192,8 +192,6 @@ def _sorted_names(names) -> dict:
 
 def read_episode(bag, config: DatasetConfig) -> Episode:
     """Pass 1 over a bag: everything but the image pixels. Raises BagError / MissingTopicError."""
-    from rvt_ros.core import schemas
-
     bag = Path(bag)
     with open_reader(bag) as reader:
         topics = {c.topic for c in reader.connections}
@@ -384,7 +382,6 @@ def _targets(ep: Episode, config: DatasetConfig) -> list[dict]:
         # A perturbed action (a recovery demonstration's mistake) was executed, so it counts in
         # the steps and the gripper state after it, but it is no target.
         return [o for o in out if not o["action"].get("perturbed")]
-    from rvt_ros.control.ik import PandaIK
 
     finger_v = ep.joint_dq[:, 7:9]
     initial_open = bool(np.mean(ep.joint_q[0, 7:9]) > config.keyframe.open_threshold_m)

@@ -20,6 +20,7 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rvt_ros.core import schemas
 from rvt_ros.data.bag import BagWriter, header, msg
 
 BASE_FRAME = "panda_link0"
@@ -147,8 +148,6 @@ def write_frames(bag: BagWriter, frames: dict, t_ns: int | None = None) -> int:
 def write_json(bag: BagWriter, topic: str, message: dict, t_ns: int, schema: str | None = None) -> None:
     """A JSON std_msgs/String; with schema, validated first (rvt_ros.core.schemas)."""
     if schema is not None:
-        from rvt_ros.core import schemas
-
         text = schemas.dumps(schema, message)
     else:
         text = json.dumps(message)

@@ -40,13 +40,35 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import re
 import sys
+import textwrap
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import torch
+import yaml
+from matplotlib.figure import Figure
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from rvt_ros.data.bag import EPISODE_KEY, find_bags
+from rvt_ros.episode.deciders import AgentDecider
+from rvt_ros.episode.loop import EpisodeRunner, failure_kind
+from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
+from rvt_ros.learning import experts
+from rvt_ros.perception.render import OrthoRenderer
+from rvt_ros.policy import checkpoint
+from rvt_ros.policy.agent import Agent
+from rvt_ros.policy.checkpoint import read_config, test_time_shifts
+from rvt_ros.sim import tasks
+from rvt_ros.sim import tasks as registry
+from rvt_ros.sim.camera import CAMERA_NAMES
+from rvt_ros.sim.tasks import variation_for_seed
 
 MAX_STEPS = 25
 DEFAULT_SEED_START = 100_000
@@ -83,8 +105,6 @@ class EvalConfig:
 
     def variation_for(self, task: str, seed: int) -> int:
         """The variation a seed's scene is evaluated with (the module docstring's rule)."""
-        from rvt_ros.sim.tasks import variation_for_seed
-
         return variation_for_seed(task, seed, self.variations)
 
     def scenes(self) -> list[tuple[str, int, int, int]]:
@@ -104,13 +124,9 @@ class EvalConfig:
 
 def bag_episode(bag: Path) -> tuple[str, int, int] | None:
     """(task, variation, seed) of a bag folder: its metadata.yaml episode record, else its name."""
-    from rvt_ros.data.bag import EPISODE_KEY
-
     meta = bag / "metadata.yaml"
     if meta.exists():
         try:
-            import yaml
-
             info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
             ep = json.loads((info.get("custom_data") or {}).get(EPISODE_KEY, "null") or "null")
             if ep:
@@ -141,7 +157,6 @@ def training_seeds(checkpoint_config: dict) -> tuple[set[tuple[str, int]] | None
         roots = [roots]
     if not roots:
         return None, "the checkpoint has no training data record"
-    from rvt_ros.data.bag import find_bags
 
     missing = []
     for root in roots:
@@ -171,8 +186,6 @@ def checkpoint_info(config: EvalConfig) -> tuple[dict, str]:
     """-> (checkpoint config dict, name) without building the model: the main process of --workers
     and of --ros runs no in-process episode itself."""
     if config.checkpoint:
-        from rvt_ros.policy.checkpoint import read_config
-
         return read_config(config.checkpoint), str(config.checkpoint)
     _, ckpt_config, name = load_agent(config)  # an untrained cpu-preset model is cheap
     return ckpt_config, name
@@ -180,8 +193,6 @@ def checkpoint_info(config: EvalConfig) -> tuple[dict, str]:
 
 def load_agent(config: EvalConfig):
     """-> (Agent, checkpoint config dict, name)."""
-    from rvt_ros.policy.agent import Agent
-
     if config.checkpoint:
         agent = Agent.from_checkpoint(config.checkpoint, precision=config.precision, test_time_shifts=config.test_time_shifts)
         return agent, agent.checkpoint.config, str(config.checkpoint)
@@ -193,16 +204,10 @@ def load_agent(config: EvalConfig):
 
 def camera_names(checkpoint_config: dict) -> tuple[str, ...]:
     """The checkpoint's cameras, or the simulator's if it lists none."""
-    from rvt_ros.policy import checkpoint
-    from rvt_ros.sim.camera import CAMERA_NAMES
-
     return checkpoint.camera_names(checkpoint_config) or tuple(CAMERA_NAMES)
 
 
 def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: int, seed: int):
-    from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
-    from rvt_ros.perception.render import OrthoRenderer
-
     workspace = OrthoRenderer.from_config(checkpoint_config["renderer"]).workspace  # the cube the model sees
     cfg = SimEnvConfig(cameras=camera_names(checkpoint_config), width=config.camera_size, height=config.camera_size,
                        workspace=workspace)
@@ -244,9 +249,6 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
                        decider=None) -> dict:
     """One in-process episode -> its record (JSON-able). decider: default AgentDecider(agent); another
     Decider (e.g. one that hands over from the expert) runs under the same step cap and encoding."""
-    from rvt_ros.episode.deciders import AgentDecider
-    from rvt_ros.episode.loop import EpisodeRunner
-
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
     command = episode_command(config, env, index)
@@ -285,9 +287,6 @@ def replay_seed(seed: int, num_variations: int) -> int:
 
 def baseline_episode(env, task: str, variation: int, seed: int) -> dict:
     """The scripted expert and the replay baseline on one scene -> {"expert": bool, "replay": bool, reasons}."""
-    from rvt_ros.learning import experts
-    from rvt_ros.sim import tasks
-
     n_var = tasks.get_task(task).num_variations()
     e = experts.run_episode(task, variation, seed, env=env)
     r = experts.run_episode(task, variation, seed, replay_seed=replay_seed(seed, n_var), env=env)
@@ -333,8 +332,6 @@ _WORKER: dict = {}
 
 
 def _init_worker(config: EvalConfig) -> None:
-    import torch
-
     torch.set_num_threads(1)
     agent, ckpt_config, _ = load_agent(config)
     _WORKER.update(config=config, agent=agent, ckpt_config=ckpt_config, env=None)
@@ -354,17 +351,12 @@ class EpisodePool:
     checkpoint once and keeps one simulator. map() returns the results in the order of its scenes."""
 
     def __init__(self, config: EvalConfig, ckpt_config: dict, workers: int):
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
         self.cameras = camera_names(ckpt_config)
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                          initializer=_init_worker, initargs=(config,))
 
     def map(self, kind: str, scenes: list[tuple], on_done=None) -> list[dict]:
         """kind "policy" (run_policy_episode) or "baseline" (baseline_episode); scenes (task, variation, seed, repeat)."""
-        from concurrent.futures import as_completed
-
         futures = {self._pool.submit(_worker_episode, kind, tuple(sc), i): i for i, sc in enumerate(scenes)}
         results: list = [None] * len(scenes)
         for f in as_completed(futures):
@@ -427,8 +419,6 @@ def task_rows(records: list[dict], baselines: dict | None, config: EvalConfig) -
 def failure_rows(records: list[dict]) -> list[dict]:
     """The failed episodes grouped by the kind of their end reason (episode.failure_kind), most
     frequent first: [{"reason", "episodes", "tasks": {task: count}}]."""
-    from rvt_ros.episode.loop import failure_kind
-
     groups: dict[str, dict[str, int]] = {}
     for r in records:
         if not r["success"]:
@@ -458,18 +448,14 @@ def markdown(rows: list[dict], title: str, std_over: str, failures: list[dict] =
 
 
 def bar_chart(rows: list[dict], path: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = [r["task"] for r in rows]
     series = [("policy", "success", "std", "tab:blue")]
     if any("expert" in r for r in rows):
         series += [("scripted expert", "expert", "expert_std", "tab:green"), ("replay baseline", "replay", "replay_std", "tab:gray")]
     x = np.arange(len(names))
     w = 0.8 / len(series)
-    fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(names) + 2), 4))
+    fig = Figure(figsize=(max(6, 1.2 * len(names) + 2), 4))
+    ax = fig.subplots()
     for k, (label, key, std, color) in enumerate(series):
         vals = [100 * (r.get(key) or 0) for r in rows]
         errs = [100 * (r.get(std) or 0) for r in rows]
@@ -478,21 +464,17 @@ def bar_chart(rows: list[dict], path: Path, title: str) -> Path:
     ax.set_xticklabels(names, rotation=30, ha="right")
     ax.set_ylim(0, 105)
     ax.set_ylabel("success (%)")
-    import textwrap
 
     ax.set_title("\n".join(textwrap.wrap(title, 70)), fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path
 
 
 def agreement(a: list[dict], b: list[dict]) -> dict:
     """How far the first actions of the same scenes are apart in two lists of records, and how often the outcomes agree."""
-    from scipy.spatial.transform import Rotation
-
     by = {(r["task"], r["variation"], r["seed"]): r for r in b}
     rows = []
     for r in a:
@@ -526,9 +508,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
     (rvt_ros.ros.eval_client.run_ros_episodes; the ROS layer passes it, this layer never imports it)."""
     if config.ros and ros_episodes is None:
         raise ValueError("--ros runs the node graph: use `rvt-ros eval` (rvt_ros.ros.eval_client.main), not this module")
-    import torch
 
-    from rvt_ros.sim import tasks as registry
 
     for t in config.tasks:
         registry.get_task(t)
@@ -565,8 +545,6 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
         if not config.ros or config.compare:
             bar = None
             if progress:
-                from tqdm import tqdm
-
                 bar = tqdm(total=len(scenes), desc="episodes", unit="ep", dynamic_ncols=True, file=sys.stderr)
 
             def done(rec):
@@ -661,7 +639,6 @@ def resolve_test_time_shifts(config: EvalConfig, checkpoint_config: dict) -> Eva
     """config with test_time_shifts set: None becomes the checkpoint config's (1 for an untrained model)."""
     if config.test_time_shifts is not None:
         return config
-    from rvt_ros.policy.checkpoint import test_time_shifts
 
     return replace(config, test_time_shifts=test_time_shifts(checkpoint_config))
 
@@ -679,7 +656,6 @@ def finished_evaluation(config: EvalConfig) -> dict | None:
         return None
     if done.get("checkpoint") is None or Path(done["checkpoint"]).resolve() != Path(config.checkpoint).resolve():
         return None
-    from rvt_ros.policy.checkpoint import read_config
 
     mine = asdict(resolve_test_time_shifts(config, read_config(config.checkpoint)))
     return summary if all(done.get(k, _RAN_BEFORE_THE_FIELD.get(k)) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
@@ -688,11 +664,6 @@ def finished_evaluation(config: EvalConfig) -> dict | None:
 def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict:
     """Evaluate every intermediate checkpoint of run_dir with `config` -> curve.json + curve.png in config.out.
     A checkpoint whose evaluation is already in config.out/<step_*> (finished_evaluation) is not run again."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     ckpts = run_checkpoints(run_dir)
     if not ckpts:
         raise FileNotFoundError(f"{run_dir}: no checkpoints/step_* (nor checkpoint/)")
@@ -714,7 +685,8 @@ def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict
                        "success": mean["success"], "std": mean["std"], "expert": mean.get("expert"), "replay": mean.get("replay"),
                        "per_task": {r["task"]: r["success"] for r in s["rows"] if r["task"] != "mean"}})
     xs = [p["samples_seen"] if p["samples_seen"] is not None else p["step"] or 0 for p in points]
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     ax.errorbar(xs, [100 * p["success"] for p in points], yerr=[100 * (p["std"] or 0) for p in points], marker="o", label="policy (mean over tasks)")
     for key, color, label in (("expert", "tab:green", "scripted expert"), ("replay", "tab:gray", "replay baseline")):
         vals = [p[key] for p in points if p.get(key) is not None]
@@ -728,7 +700,6 @@ def curve(config: EvalConfig, run_dir, log=print, progress: bool = True) -> dict
     fig.tight_layout()
     out.mkdir(parents=True, exist_ok=True)
     fig.savefig(out / "curve.png", dpi=90)
-    plt.close(fig)
     result = {"run": str(run_dir), "points": points, "config": asdict(config)}
     (out / "curve.json").write_text(json.dumps(result, indent=2, default=str))
     return result
@@ -771,13 +742,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None, ros_episodes=None) -> int:
     """`rvt-ros eval` in process; ros_episodes (see evaluate()) comes from the ROS layer's entry point."""
-    from rvt_ros.sim import tasks as registry
-
     p = build_parser()
     a = p.parse_args(argv)
     if a.threads:
-        import torch
-
         torch.set_num_threads(a.threads)
     names = list(registry.task_names()) if a.tasks == ["all"] else list(a.tasks)
     if not (a.checkpoint or a.curve or a.allow_untrained):

@@ -22,6 +22,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pybullet as pb
+
+from rvt_ros.episode.deciders import ExpertDecider, ReplayDecider
+from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner
+from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
+from rvt_ros.report import print_table, write_json
+from rvt_ros.sim import tasks
 
 
 @dataclass
@@ -40,9 +47,6 @@ class EpisodeOutcome:
 
 def expert_keyframes(task: str, variation: int, seed: int) -> list:
     """The expert's keyframes for (task, variation, seed), planned from the freshly built scene."""
-    import pybullet as pb
-
-    from rvt_ros.sim import tasks
 
     client = pb.connect(pb.DIRECT)
     try:
@@ -54,8 +58,6 @@ def expert_keyframes(task: str, variation: int, seed: int) -> list:
 
 def make_env(task: str = "stack_blocks", variation: int = 0, seed: int = 0, cameras=None, size: int | None = None):
     """A SimEnv; cameras / size default to SimEnvConfig's (generate's and eval's)."""
-    from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
-
     cfg = SimEnvConfig()
     if cameras:
         cfg.cameras = tuple(cameras)
@@ -67,9 +69,6 @@ def make_env(task: str = "stack_blocks", variation: int = 0, seed: int = 0, came
 def run_episode(task: str, variation: int, seed: int, replay_seed: int | None = None, env=None) -> EpisodeOutcome:
     """One episode of `task` (variation, seed) with the expert (or, with replay_seed, the replay
     baseline of that seed's expert keyframes). env: a SimEnv to reuse (reset here), else a new one."""
-    from rvt_ros.episode.deciders import ExpertDecider, ReplayDecider
-    from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner
-
     wall0 = time.perf_counter()
     own = env is None
     if own:
@@ -93,8 +92,6 @@ def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, lo
           size: int | None = None, baseline_every: int = 1) -> list[dict]:
     """Rows {task, variations, episodes, expert_success, replay_success, ...} over `seeds` seeds each;
     the baseline runs on every `baseline_every`-th of them (replay_episodes says how many)."""
-    from rvt_ros.sim import tasks
-
     env = make_env(task_names[0], 0, first_seed, cameras, size)
     env.executor.warm_up()
     rows = []
@@ -138,9 +135,6 @@ def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, lo
 
 
 def main(argv=None) -> int:
-    from rvt_ros.report import print_table, write_json
-    from rvt_ros.sim import tasks
-
     p = argparse.ArgumentParser(prog="rvt-ros bench experts", description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
     p.add_argument("--seeds", type=int, default=50, help="episodes per task (variation = seed %% variations)")

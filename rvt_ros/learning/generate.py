@@ -38,19 +38,31 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import os
 import re
 import shutil
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
+from rvt_ros.data.bag import COMPRESSION
 from rvt_ros.data.episode_bag import EpisodeBag, StateSerializer
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, failure_kind
-from rvt_ros.episode.sim_env import SimEnvHooks
+from rvt_ros.data.recording import episode_name
+from rvt_ros.episode.deciders import ExpertDecider
+from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner, failure_kind
+from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
+from rvt_ros.report import print_table
+from rvt_ros.sim import tasks as task_registry
+from rvt_ros.sim.camera import CAMERA_NAMES
+from rvt_ros.sim.tasks import variation_for_seed
+
 #: Key of the generator's settings in a bag's metadata.yaml custom_data.
 GENERATOR_KEY = "rvt_ros.generate"
 _BAG_NAME = re.compile(r"^(?P<task>.+)_v(?P<variation>\d+)_s(?P<seed>\d+)_t(?P<start>[\d.]+)(_\d+)?$")
@@ -96,13 +108,9 @@ class GenerateConfig:
         return int(self.max_attempts) if self.max_attempts is not None else 2 * int(self.episodes) + 10
 
     def variation_for(self, task: str, seed: int) -> int:
-        from rvt_ros.sim.tasks import variation_for_seed
-
         return variation_for_seed(task, seed, self.variations)
 
     def env_config(self):
-        from rvt_ros.episode.sim_env import SimEnvConfig
-
         return SimEnvConfig(cameras=tuple(self.cameras), width=int(self.size), height=int(self.size),
                             frame_every_steps=int(self.capture_every), action_timeout_s=float(self.action_timeout_s))
 
@@ -144,8 +152,6 @@ def existing_bags(out, task: str) -> dict[int, Path]:
 
 
 def make_env(config: GenerateConfig):
-    from rvt_ros.episode.sim_env import SimEnv
-
     env = SimEnv(config.tasks[0], config.variation_for(config.tasks[0], config.seed_start), config.seed_start, config.env_config())
     env.executor.warm_up()
     return env
@@ -155,10 +161,6 @@ def run_attempt(env, config: GenerateConfig, task: str, seed: int, states: State
                 write: bool = True) -> Attempt:
     """One expert episode of (task, variation_for(seed), seed) in `env` (a SimEnv, reset here);
     on success its bag is written into config.out (with write)."""
-    from rvt_ros.data.recording import episode_name
-    from rvt_ros.episode.deciders import ExpertDecider
-    from rvt_ros.episode.loop import EpisodeRunner
-
     wall0 = time.perf_counter()
     variation = config.variation_for(task, seed)
     att = Attempt(task, variation, seed, False)
@@ -208,8 +210,6 @@ _WORKER: dict = {}
 
 
 def _worker_init(config_dict: dict) -> None:
-    import torch
-
     torch.set_num_threads(1)
     config = GenerateConfig(**config_dict)
     _WORKER.update(config=config, env=make_env(config), states=StateSerializer())
@@ -239,8 +239,6 @@ class TaskProgress:
 
 def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
     """Run the attempts of `config` (see the module docstring) -> the summary dict (also the JSON report)."""
-    from rvt_ros.sim import tasks as task_registry
-
     for t in config.tasks:
         task_registry.get_task(t)
         for v in config.variations or ():
@@ -263,8 +261,6 @@ def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
     wall0 = time.perf_counter()
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=sum(s.wanted for s in states.values()), initial=sum(len(s.kept) for s in states.values()),
                    desc="demonstrations", unit="demo", dynamic_ncols=True, file=sys.stderr)
     say = (bar.write if bar is not None else log)
@@ -320,9 +316,6 @@ def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
         finally:
             env.close()
     else:
-        import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
         cfg = asdict(config)
         with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                  initargs=(cfg,)) as pool:
@@ -417,9 +410,6 @@ def parse_seeds(text: str) -> tuple[int, int | None]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rvt_ros.data.bag import COMPRESSION
-    from rvt_ros.sim.camera import CAMERA_NAMES
-
     p = argparse.ArgumentParser(prog="rvt-ros generate", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", nargs="+", required=True, help="task name(s), or 'all' (every registered task)")
@@ -444,9 +434,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rvt_ros.sim import tasks as task_registry
-    from rvt_ros.sim.camera import CAMERA_NAMES
-
     p = build_parser()
     a = p.parse_args(argv)
     names = list(task_registry.task_names()) if a.task == ["all"] else list(a.task)
@@ -473,7 +460,6 @@ def main(argv: list[str] | None = None) -> int:
                             max_attempts=a.max_attempts, cameras=tuple(a.cameras), size=a.size, capture_every=a.capture_every,
                             compression=a.compression, workers=a.workers, recovery=a.recovery)
     summary = generate(config, log=lambda m: print(m, flush=True), progress=not a.no_progress)
-    from rvt_ros.report import print_table
 
     print_table(f"rvt-ros generate into {a.out}", [{k: v for k, v in r.items() if k != "seeds"} | {"seeds": "..".join(map(str, r["seeds"]))}
                                                    for r in summary["tasks"]])

@@ -34,26 +34,39 @@ DistributedDataParallel, gloo on CPU, nccl on GPU; each rank takes its slice of 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
+from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
+from matplotlib.figure import Figure
+from safetensors.torch import load_file, save_file
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
 
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.augmentation import AugmentationConfig, augment, label
+from rvt_ros.data.bag import open_reader
+from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.learning.lamb import Lamb
+from rvt_ros.learning.metrics import evaluate
 from rvt_ros.learning.schedule import WarmupCosine, scaled_lr
-from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, read_config
+from rvt_ros.perception.render import OrthoRenderer
+from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, make_config, read_config, save_checkpoint
 from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
 from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.precision import PRECISIONS, native_bf16, resolve_precision
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
+from rvt_ros.policy.proprio import ProprioSpec
+from rvt_ros.policy.text import make_text_encoder
 
 STATE_FORMAT = "rvt_ros.train_state"
 STATE_VERSION = 1
@@ -170,7 +183,6 @@ class TrainConfig:
         """`cpu`, `paper` or a YAML file (its `preset` key, default cpu, gives the base values)."""
         if spec in ("cpu", "paper"):
             return cls.preset_config(spec)
-        import yaml
 
         path = Path(spec)
         if not path.is_file():
@@ -189,8 +201,6 @@ class TrainConfig:
 def bag_metadata(bag) -> dict:
     """{"task", "variation", "seed", "cameras"} of one bag: the first /sim/episode message and the
     camera names with depth images (task None when the bag has no /sim/episode)."""
-    from rvt_ros.data.bag import open_reader
-
     meta = {"task": None, "variation": None, "seed": None, "cameras": []}
     with open_reader(bag) as reader:
         topics = {c.topic for c in reader.connections}
@@ -330,8 +340,6 @@ def load_data(paths, config: TrainConfig, cache_dir, log=print, keep_bags: int =
 
     keep_bags: bags whose samples stay in memory once loaded. Training keeps all of them: random
     task-uniform batches would otherwise re-read a bag's npz for nearly every sample."""
-    from rvt_ros.data.dataset import BagDataset, DatasetConfig
-
     ds_config = DatasetConfig(cameras=tuple(config.cameras) if config.cameras else None, workspace_center=config.workspace_center,
                               workspace_size_m=config.workspace_size_m, max_steps=config.max_steps)
     ds = BagDataset(paths, ds_config, cache_dir=cache_dir, log=log, keep_bags=keep_bags)
@@ -367,8 +375,6 @@ class Distributed:
 
     def init(self, device: torch.device) -> None:
         if self.enabled and not torch.distributed.is_initialized():
-            from datetime import timedelta
-
             # long timeout: rank 0 may be building the sample cache while the others wait
             torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo", rank=self.rank,
                                                  world_size=self.world_size, timeout=timedelta(hours=3))
@@ -404,8 +410,6 @@ def _unflatten_optimizer(tensors: dict, plain: dict) -> dict:
 
 def save_state(folder, model: MVT, optimizer, step: int, config: TrainConfig, extra: dict) -> Path:
     """Write the resume state into `folder` atomically (a new folder swapped in)."""
-    from safetensors.torch import save_file
-
     folder = Path(folder)
     tmp, old = folder.with_name(folder.name + ".tmp"), folder.with_name(folder.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -431,8 +435,6 @@ def save_state(folder, model: MVT, optimizer, step: int, config: TrainConfig, ex
 def read_state(folder) -> dict:
     """-> {"step", "config", "model" (state dict), "optimizer" (state dict), "rng", ...}. Falls back to
     the previous state when a save was interrupted between the swap steps."""
-    from safetensors.torch import load_file
-
     folder = Path(folder)
     if not (folder / "state.json").is_file() and (folder.with_name(folder.name + ".old") / "state.json").is_file():
         folder = folder.with_name(folder.name + ".old")
@@ -461,10 +463,6 @@ class Trainer:
     def __init__(self, config: TrainConfig, train: SampleSet, heldout: SampleSet | None = None, out=None,
                  device: str | torch.device = "cpu", dist: Distributed | None = None, text_encoder=None,
                  cameras: list | None = None, data_info: dict | None = None, log=print):
-        from rvt_ros.perception.render import OrthoRenderer
-        from rvt_ros.policy.proprio import ProprioSpec
-        from rvt_ros.policy.text import make_text_encoder
-
         self.config, self.train, self.heldout = config, train, heldout
         self.out = Path(out) if out is not None else None
         self.device = torch.device(device)
@@ -498,8 +496,6 @@ class Trainer:
         torch.manual_seed(config.seed * 1000 + 1 + self.dist.rank)
         self.ddp = None
         if self.dist.enabled:
-            from torch.nn.parallel import DistributedDataParallel
-
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.ddp = DistributedDataParallel(self.model, device_ids=ids)
         self.optimizer = Lamb(self.model.parameters(), lr=self.schedule.lr(0), betas=config.betas,
@@ -607,8 +603,6 @@ class Trainer:
 
     def evaluate(self, split: str) -> dict:
         """Offline metrics (rvt_ros.learning.metrics) on up to eval_samples samples, no augmentation."""
-        from rvt_ros.learning.metrics import evaluate
-
         data = self.heldout if split == "heldout" else self.train
         if data is None or len(data) == 0:
             return {}
@@ -620,8 +614,6 @@ class Trainer:
 
     # ---------------------------------------------------------------- files
     def checkpoint_config(self, training: dict) -> dict:
-        from rvt_ros.policy.checkpoint import make_config
-
         config = make_config(self.model_config, self.renderer.to_config(), self.text_encoder.to_config(), self.proprio,
                              self.cameras, self.config.preset, training)
         if self.inference:
@@ -642,7 +634,6 @@ class Trainer:
     def save(self, intermediate: bool = True) -> None:
         if self.out is None or not self.dist.main:
             return
-        from rvt_ros.policy.checkpoint import save_checkpoint
 
         config = self.checkpoint_config(self.training_metadata())
         save_checkpoint(self.out / "checkpoint", self.model, config)
@@ -665,8 +656,6 @@ class Trainer:
     # ---------------------------------------------------------------- the loop
     def fit(self, stop_at: int | None = None) -> list[dict]:
         """Train from self.step to config.steps (or stop_at), logging, evaluating and saving on rank 0."""
-        from tqdm import tqdm
-
         c = self.config
         end = min(c.steps, stop_at) if stop_at is not None else c.steps
         logger = _Logger(self.out, self.dist.main, self.history)
@@ -712,7 +701,7 @@ class _Logger:
             if not history and path.exists():  # a resumed run: keep the earlier rows for the curve
                 history.extend(json.loads(line) for line in path.read_text().splitlines() if line.strip())
             try:
-                from torch.utils.tensorboard import SummaryWriter
+                from torch.utils.tensorboard import SummaryWriter  # lazy: tensorboard takes seconds to import, only when logging
 
                 self.tb = SummaryWriter(str(out / "tensorboard"))
             except ImportError:  # tensorboard is optional: log.jsonl has the same scalars
@@ -743,14 +732,10 @@ class _Logger:
 
 def plot_curves(history: list[dict], path) -> Path:
     """Loss curves (total and per head) and held-out errors over the steps -> PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     train = [r for r in history if r.get("kind") == "train"]
     evals = [r for r in history if r.get("kind") == "eval"]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig = Figure(figsize=(11, 4))
+    axes = fig.subplots(1, 2)
     for key in ("total", "translation", "rotation", "gripper", "collision"):
         if train:
             axes[0].plot([r["step"] for r in train], [r[key] for r in train], label=key, lw=1.5 if key == "total" else 1)
@@ -771,7 +756,6 @@ def plot_curves(history: list[dict], path) -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path
 
 
@@ -937,8 +921,6 @@ def main(argv: list[str] | None = None) -> int:
         dist.close()
         return 2
     if dist.main:
-        import yaml
-
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     log(f"model: {config.preset} preset, {trainer.model.num_parameters() / 1e6:.2f} M parameters; batch {config.batch_size} "
@@ -979,8 +961,6 @@ def _truncate_log(path: Path, step: int) -> None:
 def check_replicas(trainer: Trainer, out: Path) -> dict:
     """All ranks: gather every replica's flattened parameters; rank 0 writes replicas.json with the
     largest difference from rank 0's (0.0 when DDP kept them identical) and the per-rank hashes."""
-    import hashlib
-
     flat = torch.cat([p.detach().float().cpu().reshape(-1) for p in trainer.model.parameters()])
     gathered = [torch.empty_like(flat) for _ in range(trainer.dist.world_size)]
     if trainer.device.type == "cuda":

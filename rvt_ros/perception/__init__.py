@@ -9,7 +9,7 @@ __all__ = ["depth_in_metres", "depth_to_points", "FrameSetAssembler", "fuse", "O
 def __getattr__(name):
     # The renderer needs torch (seconds to import); the sim, executor and generator never render.
     if name == "OrthoRenderer":
-        from rvt_ros.perception.render import OrthoRenderer
+        from rvt_ros.perception.render import OrthoRenderer  # lazy: torch only for the renderer; nodes use perception without it
 
         return OrthoRenderer
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

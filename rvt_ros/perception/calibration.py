@@ -30,6 +30,7 @@ held in the gripper, the camera fixed) gives panda_link0 <- optical.
 """
 from __future__ import annotations
 
+import argparse
 from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass
@@ -153,7 +154,7 @@ def save_calibration(path: str | Path, cameras) -> None:
 def sim_calibration(names=("front", "left_shoulder", "right_shoulder", "wrist")) -> dict[str, CameraExtrinsic]:
     """The simulated rig (rvt_ros.sim.camera.DEFAULT_CAMERAS) as a calibration: a ground truth for
     tests and a template file for a real rig."""
-    from rvt_ros.sim.camera import DEFAULT_CAMERAS  # imports pybullet: only when asked
+    from rvt_ros.sim.camera import DEFAULT_CAMERAS  # lazy: pybullet only for the simulated rig
 
     out = {}
     for n in names:
@@ -305,7 +306,7 @@ def load_stations(path: str | Path) -> tuple[list[np.ndarray], list[np.ndarray]]
         where = f"{path}: station {i}"
         if "joints" in s:
             if ik is None:
-                from rvt_ros.control.ik import PandaIK
+                from rvt_ros.control.ik import PandaIK  # lazy: pinocchio only for stations given as joint angles
 
                 ik = PandaIK()
             q = np.asarray(s["joints"], dtype=float)
@@ -325,8 +326,6 @@ def load_stations(path: str | Path) -> tuple[list[np.ndarray], list[np.ndarray]]
 def main(argv=None) -> int:
     """`python -m rvt_ros.perception.calibration STATIONS.yaml --camera NAME --mode eye_in_hand|eye_to_hand
     [--out calib.yaml]`: solve the hand-eye problem and add the camera to the calibration file."""
-    import argparse
-
     parser = argparse.ArgumentParser(prog="rvt_ros.perception.calibration", description=main.__doc__)
     parser.add_argument("stations", help="stations YAML (see load_stations)")
     parser.add_argument("--camera", required=True, help="camera name, e.g. wrist or front")

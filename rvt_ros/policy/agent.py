@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from rvt_ros.core.workspace import Workspace
+from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.checkpoint import Checkpoint, CheckpointError, load_checkpoint, make_config
 from rvt_ros.policy.decode import decode_translation
 from rvt_ros.policy.mvt import MVT, MVTConfig, MVTOutput
@@ -107,9 +109,6 @@ class Agent:
                   test_time_shifts: int = 1) -> "Agent":
         """A randomly initialized agent (interface tests, `allow_untrained`). The model config follows the
         renderer (image size, workspace) and the text encoder (token width)."""
-        from rvt_ros.core.workspace import Workspace
-        from rvt_ros.perception.render import OrthoRenderer
-
         base = MVTConfig.preset(preset)
         renderer = renderer or OrthoRenderer(Workspace.sim_table(), image_size=base.image_size)
         encoder = text_encoder or make_text_encoder()

@@ -24,7 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
 
+from rvt_ros.perception.render import OrthoRenderer, config_differences
 from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.proprio import ProprioSpec
 
@@ -68,15 +71,11 @@ class Checkpoint:
         return test_time_shifts(self.config)
 
     def make_renderer(self):
-        from rvt_ros.perception.render import OrthoRenderer
-
         return OrthoRenderer.from_config(self.renderer_config)
 
     def views_config_differences(self, renderer_config: dict) -> list[str]:
         """Differences between views rendered with renderer_config and what this model was trained on
         ([] = compatible). The policy refuses views with differences."""
-        from rvt_ros.perception.render import config_differences
-
         return config_differences(self.renderer_config, renderer_config)
 
 
@@ -151,8 +150,6 @@ def make_config(
 
 def save_checkpoint(path, model: MVT, config: dict) -> Path:
     """Write model weights and config (from make_config) into folder `path`; returns the folder."""
-    from safetensors.torch import save_file
-
     errors = consistency_errors(config)
     if MVTConfig.from_dict(config["model"]["config"]) != model.config:
         errors.append("config's model section does not describe this model")
@@ -190,9 +187,6 @@ def read_config(path) -> dict:
 
 def load_checkpoint(path, device: str | torch.device = "cpu") -> Checkpoint:
     """Read a checkpoint folder -> Checkpoint with the model in eval mode on `device`."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
     folder = Path(path)
     config = read_config(folder)
     weights_path = folder / WEIGHTS_FILE

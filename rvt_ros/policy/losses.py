@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from rvt_ros.policy.rotation import quat_to_bins
+
 
 @dataclass
 class LossWeights:
@@ -50,8 +52,6 @@ def make_targets(renderer, positions, quaternions, gripper_open, ignore_collisio
 
     positions (B, 3) m, quaternions (B, 4) x y z w (already yaw-canonicalized), gripper_open (B,),
     ignore_collisions (B,) bool/int; renderer: the OrthoRenderer the views were made with."""
-    from rvt_ros.policy.rotation import quat_to_bins
-
     positions = torch.as_tensor(positions, dtype=torch.float32)
     uv, _ = renderer.project(positions[:, None, :])  # (B, V, 1, 2)
     bins = quat_to_bins(torch.as_tensor(quaternions, dtype=torch.float64).cpu().numpy())

@@ -126,7 +126,7 @@ class MiniLMEncoder(TextEncoder):
     def __init__(self, model_dir: str | Path | None = None, max_tokens: int = MAX_TOKENS, cache_size: int = CACHE_SIZE,
                  layers=None):
         super().__init__(cache_size)
-        from transformers import AutoModel, AutoTokenizer
+        from transformers import AutoModel, AutoTokenizer  # lazy: transformers takes seconds to import, only for MiniLM
 
         path = Path(model_dir) if model_dir is not None else minilm_model_dir()
         if not (path / "config.json").is_file():
@@ -169,7 +169,7 @@ class ClipRN50Encoder(TextEncoder):
                 "(pretrained weights cannot be downloaded here: copy RN50.pt next to the checkpoint)"
             )
         try:
-            import open_clip
+            import open_clip  # lazy: optional (pip install .[clip]), only for CLIP
         except Exception as e:  # ImportError, or torchvision failing to import beside this torch
             raise TextEncoderError(
                 f"clip-rn50 needs the optional extra open_clip (pip install open_clip_torch with a matching "

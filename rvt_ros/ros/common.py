@@ -1,4 +1,4 @@
-"""What every rvt_ros node shares: QoS profiles, fast numpy <-> message conversion (images, poses),
+"""What every rvt_ros node shares (QoS profiles are rvt_ros.ros.qos): fast numpy <-> message conversion (images, poses),
 JSON String helpers and a `run()` that spins a node and shuts down cleanly on SIGINT/SIGTERM."""
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -18,24 +17,6 @@ from std_msgs.msg import String
 from rvt_ros.core import schemas
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.perception.calibration import matrix_pose, pose_matrix
-
-
-def reliable(depth: int) -> QoSProfile:
-    """Reliable, volatile, the last `depth` messages queued."""
-    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
-
-
-def latched(depth: int) -> QoSProfile:
-    """Reliable, transient-local: a late joiner gets the last `depth` messages."""
-    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
-
-
-#: Data we record or act on: reliable, a few messages deep.
-RELIABLE = reliable(10)
-#: Large messages (images, views): reliable but shallow, so a slow reader never queues seconds of data.
-RELIABLE_SHALLOW = reliable(2)
-#: Latched state (/sim/episode, statuses, camera_info, pose): late joiners get the last message.
-LATCHED = latched(1)
 
 _IMAGE_DTYPES = {"rgb8": (np.uint8, 3), "mono8": (np.uint8, 1), "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1)}
 

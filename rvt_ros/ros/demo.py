@@ -39,10 +39,26 @@ import threading
 import time
 from pathlib import Path
 
+import imageio.v2 as imageio
 import numpy as np
+import rclpy
+import torch
+from matplotlib import colormaps
+from matplotlib.figure import Figure
+from PIL import Image, ImageDraw
+from rclpy.executors import MultiThreadedExecutor
+from sensor_msgs.msg import Image as ImageMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
-from rvt_ros.ros.launcher import Launcher, NodeSpec, Profile
+from rvt_ros.core import franka
+from rvt_ros.perception.render import OrthoRenderer
+from rvt_ros.policy.mvt import MVTConfig
+from rvt_ros.ros.common import image_to_numpy, stamp_ns
 from rvt_ros.ros.env import node_env
+from rvt_ros.ros.launcher import Launcher, NodeSpec, Profile
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
+from rvt_ros.ros.tools import AllSubscribersMatched
 
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 # a held-out scene (training used seeds 0..103) that the shipped checkpoint solves, in process and through ROS
@@ -77,13 +93,6 @@ class DemoClient:
     """The demo's rclpy node (own context, spun in a thread): everything it needs from the graph."""
 
     def __init__(self, domain_id: int, cameras=CAMERAS):
-        import rclpy
-        from rclpy.executors import MultiThreadedExecutor
-        from sensor_msgs.msg import Image, JointState
-        from std_msgs.msg import String
-
-        from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW
-
         os.environ.update(node_env(domain_id))
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -107,12 +116,12 @@ class DemoClient:
         s(String, "/executor/status", self._on_executor, LATCHED)
         s(String, "/rvt/action", self._on_action, RELIABLE)
         s(String, "/rvt/virtual_views/config", self._on_views_config, LATCHED)
-        s(Image, "/rvt/virtual_views", self._on_views, RELIABLE_SHALLOW)
-        s(Image, "/rvt/heatmaps", self._on_heatmaps, RELIABLE_SHALLOW)
+        s(ImageMsg, "/rvt/virtual_views", self._on_views, RELIABLE_SHALLOW)
+        s(ImageMsg, "/rvt/heatmaps", self._on_heatmaps, RELIABLE_SHALLOW)
         s(JointState, "/joint_states", self._on_joints, RELIABLE)
         for name in self.cameras:
             for kind in ("color", "depth"):
-                s(Image, f"/cameras/{name}/{kind}/image_raw", lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
+                s(ImageMsg, f"/cameras/{name}/{kind}/image_raw", lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
         self.pub_command = self.node.create_publisher(String, "/rvt/command", RELIABLE)
         self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
         self.executor.add_node(self.node)
@@ -120,8 +129,6 @@ class DemoClient:
         self.thread.start()
 
     def close(self) -> None:
-        import rclpy
-
         self.executor.shutdown()
         self.thread.join(timeout=5.0)
         self.node.destroy_node()
@@ -149,8 +156,6 @@ class DemoClient:
             self.views_config = json.loads(msg.data)
 
     def _on_views(self, msg) -> None:
-        from rvt_ros.ros.common import image_to_numpy, stamp_ns
-
         # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
         # the step pictures; the others for VIEWS_KEPT_S of stamps, so that a decision's views are
         # still here when its heatmaps arrive, even after a decision of seconds on a loaded machine.
@@ -162,14 +167,10 @@ class DemoClient:
                 self.views.pop(k)
 
     def _on_heatmaps(self, msg) -> None:
-        from rvt_ros.ros.common import image_to_numpy, stamp_ns
-
         with self.lock:
             self.heatmaps[stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
 
     def _on_joints(self, msg) -> None:
-        from rvt_ros.core import franka
-
         now = time.monotonic()
         with self.lock:
             if self.joints and now - self.joints[-1][0] < 0.05:
@@ -181,8 +182,6 @@ class DemoClient:
                 return
 
     def _on_image(self, camera: str, kind: str, msg) -> None:
-        from rvt_ros.ros.common import image_to_numpy, stamp_ns
-
         key = stamp_ns(msg.header.stamp)
         with self.lock:
             if camera == "front" and kind == "color":
@@ -218,13 +217,9 @@ class DemoClient:
 # -------------------------------------------------------------------------------------- pictures
 def contact_sheet(frames: dict, cameras, path: Path, title: str) -> None:
     """2 x len(cameras) grid: RGB on top, depth (metres, NaN grey) below."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, len(cameras), figsize=(3.2 * len(cameras), 6.4), squeeze=False)
-    cmap = matplotlib.colormaps["viridis"].copy()
+    fig = Figure(figsize=(3.2 * len(cameras), 6.4))
+    axes = fig.subplots(2, len(cameras), squeeze=False)
+    cmap = colormaps["viridis"].copy()
     cmap.set_bad("0.6")
     for i, name in enumerate(cameras):
         axes[0, i].imshow(frames[(name, "color")])
@@ -237,21 +232,16 @@ def contact_sheet(frames: dict, cameras, path: Path, title: str) -> None:
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def step_figure(views: np.ndarray, heatmaps: np.ndarray | None, uv: np.ndarray | None, path: Path, title: str) -> None:
     """views (5S, S, 3) uint8 RGB of the stacked views; heatmaps (5S, S) in [0, 1] or None; uv (5, 2) pixel
     (col, row) of the predicted keyframe per view or None. Row 1: RGB + keyframe; row 2: heatmap
     over the RGB + keyframe."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     S = views.shape[1]
     V = views.shape[0] // S
-    fig, axes = plt.subplots(2, V, figsize=(2.6 * V, 5.6), squeeze=False)
+    fig = Figure(figsize=(2.6 * V, 5.6))
+    axes = fig.subplots(2, V, squeeze=False)
     for v in range(V):
         rgb = views[v * S:(v + 1) * S, :, :3].astype(np.float32) / 255.0
         axes[0, v].imshow(rgb)
@@ -268,13 +258,10 @@ def step_figure(views: np.ndarray, heatmaps: np.ndarray | None, uv: np.ndarray |
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def write_gif(frames: list[tuple[float, np.ndarray]], path: Path, max_frames: int = 600) -> int:
     """Front-camera frames (stamp s, rgb) in stamp order -> an animated GIF at their sim rate."""
-    import imageio.v2 as imageio
-
     frames = sorted({round(t, 6): f for t, f in frames}.items())
     if not frames:
         return 0
@@ -288,8 +275,6 @@ def write_gif(frames: list[tuple[float, np.ndarray]], path: Path, max_frames: in
 def _captioned(rgb: np.ndarray, text: str) -> np.ndarray:
     """The frame at twice its size with the sim time written in (GIF writers also merge identical
     frames, which would hide a still arm's time passing)."""
-    from PIL import Image, ImageDraw
-
     img = Image.fromarray(np.kron(rgb, np.ones((2, 2, 1), dtype=np.uint8)))
     draw = ImageDraw.Draw(img)
     draw.rectangle((0, 0, 8 * len(text) + 6, 14), fill=(0, 0, 0))
@@ -304,8 +289,6 @@ def build_profile(args, checkpoint: Path | None) -> tuple[Profile, list[str]]:
     if checkpoint is not None:
         overrides += [f"policy_node.checkpoint:={checkpoint}", f"fusion_node.checkpoint:={checkpoint}"]
     else:
-        from rvt_ros.policy.mvt import MVTConfig
-
         overrides += ["policy_node.allow_untrained:=true", f"fusion_node.image_size:={MVTConfig.preset('cpu').image_size}"]
     if args.record:
         profile.nodes.append(NodeSpec("recorder_node", parameters={"out_dir": str(Path(args.record).resolve())}))
@@ -336,7 +319,6 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
         return None
 
     # 1. the graph comes up: the scene, the executor, the views config, a policy ready for commands
-    from rvt_ros.ros.tools import AllSubscribersMatched
 
     matched = AllSubscribersMatched(client.node, client.pub_command)
     while True:
@@ -361,7 +343,6 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
             return out, ""
         time.sleep(0.2)
 
-    from std_msgs.msg import String
 
     command = args.command or client.episode["description"]
     n_status = len(client.statuses)
@@ -434,9 +415,6 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
 
 
 def write_outputs(client: DemoClient, out_dir: Path, outcome: Outcome, command: str, meta: dict) -> dict:
-    import torch
-
-    from rvt_ros.perception.render import OrthoRenderer
 
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {}

@@ -10,8 +10,17 @@ import copy
 import json
 import time
 
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from rvt_ros.core import schemas
 from rvt_ros.learning import evaluate
 from rvt_ros.learning.evaluate import EvalConfig, camera_names, first_action
+from rvt_ros.ros import tools
+from rvt_ros.ros.launcher import Launcher
+from rvt_ros.ros.qos import latched, reliable
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,22 +58,12 @@ ROS_PROFILE = {
 def run_ros_episodes(config: EvalConfig, checkpoint_config: dict, scenes, cap: int, log=print, stop_after_first: bool = False) -> list[dict]:
     """The scenes through the node graph -> episode records, in the same format as the in-process
     ones (rvt_ros.learning.evaluate)."""
-    from rvt_ros.ros.launcher import Launcher
-
     profile = copy.deepcopy(ROS_PROFILE)
     with Launcher(profile, ros_overrides(config, checkpoint_config, scenes[0]), output="log") as launch, launch.joined():
         return _ros_episodes(config, scenes, cap, launch, log, stop_after_first)
 
 
 def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_first: bool) -> list[dict]:
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-    from std_msgs.msg import String
-    from std_srvs.srv import Trigger
-
-    from rvt_ros.core import schemas
-    from rvt_ros.ros import tools
-    from rvt_ros.ros.common import latched, reliable
 
     status_qos, data_qos = latched(10), reliable(50)
     records = []

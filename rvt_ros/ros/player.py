@@ -17,8 +17,13 @@ import sys
 import time
 from pathlib import Path
 
+import rclpy
+from rosgraph_msgs.msg import Clock
+
 from rvt_ros.data.bag import BagError, is_latched, open_reader
-from rvt_ros.ros.common import LATCHED, RELIABLE, reliable
+from rvt_ros.ros.common import sec_to_stamp
+from rvt_ros.ros.nodes.recorder_node import message_class
+from rvt_ros.ros.qos import LATCHED, RELIABLE, reliable
 
 
 def _qos(connection):
@@ -44,11 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         print("rvt-ros play: --rate must be > 0", file=sys.stderr)
         return 2
 
-    import rclpy
-    from rosgraph_msgs.msg import Clock
 
-    from rvt_ros.ros.common import sec_to_stamp
-    from rvt_ros.ros.nodes.recorder_node import message_class
 
     try:
         reader = open_reader(Path(args.bag))

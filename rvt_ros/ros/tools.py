@@ -17,12 +17,17 @@ import time
 import numpy as np
 import rclpy
 import yaml
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
 
 from rvt_ros.ros.env import node_env
+from rvt_ros.ros.qos import RELIABLE
 
 COMMAND_TOPIC = "/rvt/command"
 RESET_SERVICE = "/sim/reset"
@@ -153,10 +158,6 @@ def publish_to_all(node, executor, pub, msg, timeout: float) -> int:
 # ---------------------------------------------------------------------------------------------- say
 def say(argv: list[str]) -> int:
     """Publish a language command (std_msgs/String) to every subscriber of the topic."""
-    from std_msgs.msg import String
-
-    from rvt_ros.ros.common import RELIABLE
-
     parser = argparse.ArgumentParser(prog="rvt-ros say", description="Publish a language command on /rvt/command.")
     parser.add_argument("text", nargs="+", help="the command, e.g. \"stack the red block on the green one\"")
     parser.add_argument("--topic", default=COMMAND_TOPIC, help=f"topic (default {COMMAND_TOPIC})")
@@ -227,7 +228,7 @@ def summarize_array(a: np.ndarray) -> str:
 
 
 def _format_image(msg, indent: str) -> list[str]:
-    from rvt_ros.ros.common import image_to_numpy
+    from rvt_ros.ros.common import image_to_numpy  # lazy: ros.common loads scipy and jsonschema; only echo of an image needs it
 
     lines = [f"{indent}header: stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} frame {msg.header.frame_id!r}"]
     try:
@@ -373,9 +374,6 @@ def coerce_parameter(name: str, text: str, current_type: int) -> Parameter:
 
 def param(argv: list[str]) -> int:
     """Get (NODE NAME) or set (NODE NAME VALUE) a parameter through the node's standard services."""
-    from rcl_interfaces.msg import ParameterType
-    from rcl_interfaces.srv import GetParameters, SetParameters
-
     parser = argparse.ArgumentParser(
         prog="rvt-ros param",
         description="Get or set a node parameter through its standard parameter services.",
@@ -418,8 +416,6 @@ def param(argv: list[str]) -> int:
 # -------------------------------------------------------------------------------------------- reset
 def reset(argv: list[str]) -> int:
     """Call /sim/reset (std_srvs/Trigger) and print the answer."""
-    from std_srvs.srv import Trigger
-
     parser = argparse.ArgumentParser(
         prog="rvt-ros reset",
         description="Rebuild the sim scene for sim_node's current task, variation and seed (set them with `rvt-ros param`).",

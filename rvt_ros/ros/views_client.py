@@ -10,8 +10,9 @@ import rclpy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from rvt_ros.ros.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, stamp_to_sec
+from rvt_ros.ros.common import image_to_numpy, stamp_to_sec
 from rvt_ros.ros.env import node_env
+from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
 
 def receive_views(topic: str = "/rvt/virtual_views", timeout_s: float = 30.0) -> tuple[np.ndarray, float, dict | None]:

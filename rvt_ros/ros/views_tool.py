@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from rvt_ros.core.workspace import VIEWS
 from rvt_ros.perception.render import depth_mosaic, rgb_mosaic, unstack_views
@@ -28,16 +29,12 @@ def axis_label(axis: int, sign: int) -> str:
 
 def write_png(views, path: str | Path, title: str = "") -> Path:
     """views (V, 7, S, S) -> a PNG of RGB (top row) and depth (bottom row) per view, labelled."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     V = views.shape[0]
     S = views.shape[-1]
     rgb = rgb_mosaic(views)
     depth = depth_mosaic(views)
-    fig, axes = plt.subplots(2, V, figsize=(2.6 * V, 6.2), squeeze=False)
+    fig = Figure(figsize=(2.6 * V, 6.2))
+    axes = fig.subplots(2, V, squeeze=False)
     for v in range(V):
         view = VIEWS[v]
         axes[0, v].imshow(rgb[:, v * S : (v + 1) * S], interpolation="nearest")
@@ -53,13 +50,12 @@ def write_png(views, path: str | Path, title: str = "") -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
 def views_from_bag(bag: str | Path, topic: str = "/rvt/virtual_views", index: int = -1) -> tuple[np.ndarray, float]:
     """The index-th (default: last) image of `topic` in a rosbag2 folder -> (image (V*S, S, C), stamp s)."""
-    from rosbags.highlevel import AnyReader
+    from rosbags.highlevel import AnyReader  # lazy: rosbags only with --bag
 
     with AnyReader([Path(bag)]) as reader:
         connections = [c for c in reader.connections if c.topic == topic]
@@ -94,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
             image, stamp = views_from_bag(args.bag, args.topic, args.index)
             source = f"{args.bag} {args.topic}[{args.index}]"
         else:
-            from rvt_ros.ros.views_client import receive_views
+            from rvt_ros.ros.views_client import receive_views  # lazy: rclpy only for a live topic: --bag works without ROS
 
             image, stamp, _ = receive_views(args.topic, args.timeout)
             source = args.topic

@@ -21,6 +21,7 @@ import pybullet as pb
 
 from rvt_ros.core import franka
 from rvt_ros.sim import tasks
+from rvt_ros.sim.camera import render_frames
 from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController
 from rvt_ros.sim.panda import JOINT_NAMES, Panda
 
@@ -231,8 +232,6 @@ class World:
 
     def frames(self, specs) -> dict:
         """Render camera specs (rvt_ros.sim.camera.CameraSpec) right here, now: {name: Frame}."""
-        from rvt_ros.sim.camera import render_frames
-
         return render_frames(self.scene, specs, self.time_s)
 
     def close(self) -> None:

@@ -17,17 +17,26 @@
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
+import pybullet as pb
 from scipy.spatial.transform import Rotation
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros import report
+from rvt_ros.control.executor import ArmGoal, Executor
 from rvt_ros.control.ik import IKError, PandaIK
+from rvt_ros.control.planner import MotionPlanner, PlanError
 from rvt_ros.core import franka
+from rvt_ros.ros.launcher import Launcher
+from rvt_ros.ros.qos import RELIABLE, latched
+from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
 
 POS_TOL_M, ROT_TOL_DEG = 1e-3, 1.0
 
@@ -73,8 +82,6 @@ def bench_pandaik(ik: PandaIK, targets) -> dict:
 
 def bench_pybullet(ik: PandaIK, targets, null_space: bool = False) -> dict:
     """null_space: pass the real limits, ranges and rest pose (pybullet's null-space IK mode)."""
-    import pybullet as pb
-
     cid = pb.connect(pb.DIRECT)
     try:
         body = pb.loadURDF(str(franka.urdf_path()), useFixedBase=True, physicsClientId=cid)
@@ -117,8 +124,6 @@ def tabletop_cloud(rng) -> np.ndarray:
 
 
 def bench_planning(ik: PandaIK, n: int) -> list[dict]:
-    from rvt_ros.control.planner import MotionPlanner, PlanError
-
     planner = MotionPlanner(ik)
     rng = np.random.default_rng(3)
     targets = top_down_grasps(n, seed=4)
@@ -143,9 +148,6 @@ def bench_planning(ik: PandaIK, n: int) -> list[dict]:
 
 
 def bench_library_latency(n: int) -> dict:
-    import json
-
-    from rvt_ros.control.executor import ArmGoal, Executor
 
     ex = Executor()
     ex.joint_state(list(franka.ARM_JOINTS), franka.Q_READY, [])
@@ -163,14 +165,7 @@ def bench_library_latency(n: int) -> dict:
 
 def bench_ros_latency(n: int) -> dict:
     """sim_node + executor_node processes; action publish -> first arm trajectory message (wall)."""
-    import json
 
-    from std_msgs.msg import String
-    from trajectory_msgs.msg import JointTrajectory
-
-    from rvt_ros.ros.launcher import Launcher
-    from rvt_ros.ros.common import RELIABLE, latched
-    from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
 
     def wait(pred, timeout):
         end = time.monotonic() + timeout

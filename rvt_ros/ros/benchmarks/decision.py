@@ -18,6 +18,14 @@ import statistics
 import threading
 import time
 
+from std_msgs.msg import String
+
+from rvt_ros.core import schemas
+from rvt_ros.report import print_table, write_json
+from rvt_ros.ros.launcher import Launcher
+from rvt_ros.ros.qos import RELIABLE, latched
+from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
+
 STATUS_DEPTH = 200
 
 
@@ -25,12 +33,6 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
                      command: str = "stack 2 red blocks") -> list[dict]:
     """-> one row per action: {"step", "kind" ("after settled" | "after command"), "latency_ms",
     "decide_ms" (None: not reported), "executor"}."""
-    from std_msgs.msg import String
-
-    from rvt_ros.core import schemas
-    from rvt_ros.ros.launcher import Launcher
-    from rvt_ros.ros.common import RELIABLE, latched
-    from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
 
     rows: list[dict] = []
     with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("bench_decision") as (node, executor):
@@ -74,8 +76,6 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
 
 
 def main(argv=None) -> int:
-    from rvt_ros.report import print_table, write_json
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=6)
     ap.add_argument("--profile", default="policy_untrained")

@@ -17,26 +17,29 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from rvt_ros.core import franka
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter, open_reader
+from rvt_ros.report import print_table, write_json
+from rvt_ros.ros.env import claim_domain_id, node_env
+from rvt_ros.sim.camera import camera_specs
+from rvt_ros.sim.world import World
 
 CAMERAS4 = ("front", "left_shoulder", "right_shoulder", "wrist")
 
 
 def render_frame_sets(cameras, width: int, height: int, n: int = 6) -> list[dict]:
     """n distinct frame sets of the stack_blocks scene with the arm at different poses."""
-    from rvt_ros.core import franka
-    from rvt_ros.sim.camera import camera_specs
-    from rvt_ros.sim.world import World
-
     world = World("stack_blocks", 0, 0)
     specs = camera_specs(list(cameras), width, height)
     out = []
@@ -60,7 +63,6 @@ def write_source(path: Path, scenario: str, duration_s: float) -> dict[str, int]
     else:
         raise ValueError(f"unknown scenario {scenario!r}")
     sets = render_frame_sets(cams, w, h)
-    from rvt_ros.core import franka
 
     names = list(franka.ARM_JOINTS) + list(franka.FINGER_JOINTS)
     events = []
@@ -93,14 +95,10 @@ def _cpu_s(pid: int) -> float:
 
 
 def run_scenario(out: Path, scenario: str, duration_s: float, compression: str) -> dict:
-    from rvt_ros.ros.env import claim_domain_id, node_env
-
     src = out / f"src_{scenario}"
     rec_dir = out / f"rec_{scenario}"
     for p in (src, rec_dir):
         if p.exists():
-            import shutil
-
             shutil.rmtree(p)
     source = write_source(src, scenario, duration_s)
     domain, lock = claim_domain_id()
@@ -152,9 +150,6 @@ def run_scenario(out: Path, scenario: str, duration_s: float, compression: str) 
 
 def compression_rows(src: Path, scenario: str) -> list[dict]:
     """Re-write the source bag's messages in each compression mode: size and write throughput."""
-    import shutil
-    import tempfile
-
     with open_reader(src) as r:
         msgs = [(c.topic, c.msgtype, t, bytes(raw)) for c, t, raw in r.messages()]
         latched = {c.topic for c in r.connections if c.ext.offered_qos_profiles and c.ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"}
@@ -180,8 +175,6 @@ def compression_rows(src: Path, scenario: str) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rvt_ros.report import print_table, write_json
-
     ap = argparse.ArgumentParser(prog="rvt-ros bench record", description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="seconds of data per scenario (default 60)")
     ap.add_argument("--scenarios", nargs="+", default=["sim4", "rgbd30"], choices=["sim4", "rgbd30"])

@@ -13,12 +13,22 @@ import threading
 import time
 
 import numpy as np
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image, JointState
+
+from rvt_ros.core import franka
+from rvt_ros.core.workspace import Workspace
+from rvt_ros.perception import depth_to_points
+from rvt_ros.report import print_table, write_json
+from rvt_ros.ros.common import stamp_to_sec
+from rvt_ros.ros.launcher import Launcher
+from rvt_ros.ros.qos import RELIABLE, RELIABLE_SHALLOW
+from rvt_ros.ros.tools import ros_client
+from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
+from rvt_ros.sim.world import PHYSICS_HZ, World
 
 
 def bench_physics(seconds: float) -> list[dict]:
-    from rvt_ros.core import franka
-    from rvt_ros.sim.world import PHYSICS_HZ, World
-
     w = World()
     w.arm.submit(franka.ARM_JOINTS, [2.0], [franka.Q_READY + 0.3], now_s=w.time_s)
     n, t0 = 0, time.perf_counter()
@@ -33,9 +43,6 @@ def bench_physics(seconds: float) -> list[dict]:
 
 
 def bench_render(repeats: int) -> list[dict]:
-    from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
-    from rvt_ros.sim.world import World
-
     w = World()
     rows = []
     for size in (128, 256):
@@ -54,11 +61,6 @@ def bench_render(repeats: int) -> list[dict]:
 def bench_coverage() -> list[dict]:
     """How well the default rig sees Workspace.sim_table(): per camera, the fraction of pixels whose
     point lies in the cube and of the cube's table area (40x40 grid) it sees unoccluded; and the union."""
-    from rvt_ros.core.workspace import Workspace
-    from rvt_ros.perception import depth_to_points
-    from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
-    from rvt_ros.sim.world import World
-
     ws = Workspace.sim_table()
     w = World()
     gx, gy = np.meshgrid(np.linspace(ws.lower[0], ws.upper[0], 40), np.linspace(ws.lower[1], ws.upper[1], 40))
@@ -88,12 +90,6 @@ def bench_coverage() -> list[dict]:
 
 
 def bench_nodes(seconds: float) -> list[dict]:
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import Image, JointState
-
-    from rvt_ros.ros.launcher import Launcher
-    from rvt_ros.ros.common import RELIABLE, RELIABLE_SHALLOW, stamp_to_sec
-    from rvt_ros.ros.tools import ros_client
 
     graph = {"nodes": [{"name": "sim_node"}, {"name": "camera_node"}]}  # the nodes' default parameters
     lk = threading.Lock()
@@ -144,8 +140,6 @@ def bench_nodes(seconds: float) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    from rvt_ros.report import print_table, write_json
-
     ap = argparse.ArgumentParser(prog="rvt-ros bench sim", description=__doc__)
     ap.add_argument("--out", default="bench_output", help="folder for sim.json")
     ap.add_argument("--seconds", type=float, default=5.0, help="measuring time per part, s")

@@ -27,8 +27,9 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros.ros.common import LATCHED, RELIABLE_SHALLOW, numpy_to_image, parse_json_msg, pose_stamped, run, sec_to_stamp
+from rvt_ros.ros.common import numpy_to_image, parse_json_msg, pose_stamped, run, sec_to_stamp
 from rvt_ros.ros.nodes.sim_state import SimStateListener
+from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
 from rvt_ros.sim.mirror import Mirror
 from rvt_ros.sim.panda import ROBOT_VISUALS

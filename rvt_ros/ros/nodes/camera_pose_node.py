@@ -33,8 +33,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
 from rvt_ros.core import franka
-from rvt_ros.ros.common import LATCHED, pose_stamped, reliable, run, stamp_to_sec
 from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, pose_matrix, wrist_camera_pose
+from rvt_ros.ros.common import pose_stamped, run, stamp_to_sec
+from rvt_ros.ros.qos import LATCHED, reliable
 
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: /joint_states: every sample is interpolated between, so a busy node must queue rather than drop
@@ -72,7 +73,7 @@ class CameraPoseNode(Node):
                 self.pubs[name].publish(pose_stamped(cam.matrix, now))
             else:
                 if self.ik is None:
-                    from rvt_ros.control.ik import PandaIK
+                    from rvt_ros.control.ik import PandaIK  # lazy: pinocchio only for a wrist camera
 
                     self.ik = PandaIK()
                 self.pending[name] = []

@@ -27,9 +27,10 @@ from std_srvs.srv import Trigger
 
 from rvt_ros.core import franka
 from rvt_ros.episode.loop import EpisodeLoop, Observation
-from rvt_ros.ros.common import LATCHED, RELIABLE, json_msg, parse_json_msg
-from rvt_ros.ros.nodes.observation import ObservationWaiter
 from rvt_ros.policy.text import TextEncoderError, validate_command
+from rvt_ros.ros.common import json_msg, parse_json_msg
+from rvt_ros.ros.nodes.observation import ObservationWaiter
+from rvt_ros.ros.qos import LATCHED, RELIABLE
 
 NO_EXECUTOR = "no executor subscribed to /rvt/action yet: the action would be lost"
 

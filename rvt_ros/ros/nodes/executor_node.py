@@ -39,7 +39,8 @@ from rvt_ros.control.safety import SafetyConfig
 from rvt_ros.control.trajectory import Limits
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, json_msg, run
+from rvt_ros.ros.common import json_msg, run
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 BACKENDS = {
     "sim": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),

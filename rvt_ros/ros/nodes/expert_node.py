@@ -24,9 +24,10 @@ from sensor_msgs.msg import Image
 from rvt_ros.core import franka
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import Observation
-from rvt_ros.ros.common import RELIABLE_SHALLOW, run, stamp_ns
+from rvt_ros.ros.common import run, stamp_ns
 from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.ros.nodes.sim_state import SimStateListener
+from rvt_ros.ros.qos import RELIABLE_SHALLOW
 from rvt_ros.sim import tasks
 from rvt_ros.sim.mirror import Mirror
 

@@ -36,10 +36,11 @@ from std_msgs.msg import String
 
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.ros.common import LATCHED, RELIABLE, RELIABLE_SHALLOW, image_to_numpy, json_msg, numpy_to_image, pose_to_matrix, run, sec_to_stamp, stamp_to_sec
-from rvt_ros.ros.nodes.pointcloud import points_to_cloud
 from rvt_ros.perception.fusion import FrameSet, FrameSetAssembler, fuse
 from rvt_ros.perception.render import OrthoRenderer, rgb_mosaic, stack_views
+from rvt_ros.ros.common import image_to_numpy, json_msg, numpy_to_image, pose_to_matrix, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.nodes.pointcloud import points_to_cloud
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 DEFAULT_CAMERAS = ["front", "left_shoulder", "right_shoulder", "wrist"]
 

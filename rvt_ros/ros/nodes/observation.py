@@ -21,7 +21,8 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros.ros.common import LATCHED, parse_json_msg
+from rvt_ros.ros.common import parse_json_msg
+from rvt_ros.ros.qos import LATCHED
 
 FINAL = ("succeeded", "failed", "stopped")
 

@@ -32,17 +32,17 @@ from std_msgs.msg import String
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import Observation
-from rvt_ros.ros.common import LATCHED, RELIABLE_SHALLOW, image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
-from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.perception.calibration import pose_matrix
 from rvt_ros.perception.render import config_differences, unstack_views
+from rvt_ros.policy.agent import Agent
+from rvt_ros.ros.common import image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
+from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
 
 def load_agent(checkpoint: str, allow_untrained: bool, precision: str, test_time_shifts: int = 0):
     """-> (Agent, name); test_time_shifts 0 = the checkpoint's. Raises ValueError/RuntimeError with a
     reason a person can act on."""
-    from rvt_ros.policy.agent import Agent
-
     if checkpoint:
         return Agent.from_checkpoint(checkpoint, precision=precision, test_time_shifts=test_time_shifts or None), checkpoint
     if allow_untrained:

@@ -30,9 +30,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from rvt_ros.data.bag import typestore
+from rvt_ros.data.bag import COMPRESSION, typestore
 from rvt_ros.data.recording import EPISODE_TOPIC, EpisodeRecorder, RecorderConfig
-from rvt_ros.ros.common import LATCHED, json_msg, run
+from rvt_ros.ros.common import json_msg, run
+from rvt_ros.ros.qos import LATCHED
 
 #: Recorded by default: everything a demonstration needs to become training samples, and to replay.
 DEFAULT_TOPICS = [
@@ -81,7 +82,6 @@ class RecorderNode(Node):
             topics = [t.strip() for t in topics.strip("[]").split(",") if t.strip()]
         self.patterns = list(dict.fromkeys([str(t) for t in (topics or [])] + ALWAYS_TOPICS))
         compression = str(p("compression"))
-        from rvt_ros.data.bag import COMPRESSION
 
         if compression not in COMPRESSION:
             self.get_logger().error(f"compression {compression!r} not in {sorted(COMPRESSION)}; using 'storage'")

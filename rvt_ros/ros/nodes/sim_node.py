@@ -28,7 +28,8 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core.franka import BASE_FRAME, GRIP_FORCE_N
-from rvt_ros.ros.common import LATCHED, RELIABLE, json_msg, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import json_msg, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.qos import LATCHED, RELIABLE
 from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.world import PHYSICS_HZ, World
 

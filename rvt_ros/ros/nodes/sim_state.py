@@ -14,7 +14,8 @@ from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from rvt_ros.ros.common import RELIABLE, stamp_ns
+from rvt_ros.ros.common import stamp_ns
+from rvt_ros.ros.qos import RELIABLE
 from rvt_ros.sim.world import SceneState
 
 STATE_TOPICS = (("/joint_states", "joints", JointState), ("/sim/object_poses", "poses", PoseArray),

@@ -12,6 +12,7 @@ import numpy as np
 import pybullet as pb
 
 from rvt_ros.sim.tasks.base import Body, ObjectState
+from rvt_ros.sim.tasks.grasps import yaw_of
 from rvt_ros.sim.tasks.props import Link, articulated, in_frame
 
 DRAWERS = ("left", "middle", "right")
@@ -71,8 +72,6 @@ def build_cabinet(client: int, position_xy, yaw_rad: float, name: str = "cabinet
 
 def cabinet_pose(state: ObjectState, name: str = "cabinet") -> tuple[np.ndarray, float]:
     """The cabinet origin (3,) m and yaw, rad."""
-    from rvt_ros.sim.tasks.grasps import yaw_of
-
     pos, quat = state.poses[name]
     return np.asarray(pos, dtype=float), yaw_of(quat)
 

@@ -9,6 +9,7 @@ Success: the named drawer is out by >= SUCCESS_OPENING_M, the others stay closed
 from __future__ import annotations
 
 import numpy as np
+import pybullet as pb
 
 from rvt_ros.sim.tasks import cabinet as cab
 from rvt_ros.sim.tasks.base import Body, Keyframe, ObjectState, Task, TaskScene
@@ -38,8 +39,6 @@ def side_blocks(client: int, rng: np.random.Generator, cabinet: Body, colors, si
                 name: str = "block") -> list[Body]:
     """Blocks beside the robot, one per side in `sides` (+1 left, -1 right), at x in SIDE_X, |y|
     in SIDE_Y_ABS, yaw in [-45, 45] deg, clear of the cabinet and of its open drawers."""
-    import pybullet as pb
-
     cab_xy, cab_q = pb.getBasePositionAndOrientation(cabinet.body_id, physicsClientId=client)
     cab_yaw = pb.getEulerFromQuaternion(cab_q)[2]
     bodies = []

@@ -1,6 +1,6 @@
 """Where SE(3) augmentation puts a training set's targets and its table, relative to the workspace cube.
 
-    python benchmarks/augmentation_coverage.py --data /tmp/rvt_data/bags --cache-dir /tmp/rvt_data/cache \
+    python -m rvt_ros.benchmarks.probes.augmentation_coverage --data /tmp/rvt_data/bags --cache-dir /tmp/rvt_data/cache \
         [--config cpu|paper|FILE.yaml] [--repeats 3] [--table-z-m 0.0] [--out coverage.json]
 
 The renderer crops the cloud to the cube, so a translation that moves the table top below the

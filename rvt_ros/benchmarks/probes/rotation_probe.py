@@ -1,6 +1,6 @@
 """Does the policy read an orientation from the scene, or keep the one its gripper already has?
 
-    python benchmarks/rotation_probe.py --checkpoint checkpoints/rvt_suite_cpu --data /tmp/rvt_data/bags \
+    python -m rvt_ros.benchmarks.probes.rotation_probe --checkpoint checkpoints/rvt_suite_cpu --data /tmp/rvt_data/bags \
         --cache-dir /tmp/rvt_data/cache [--bags-per-task 6] [--out rotation.json]
 
 For every keyframe sample of `bags-per-task` demonstrations per task (spread over the bags in name
@@ -25,8 +25,8 @@ import argparse
 from collections import defaultdict
 
 import numpy as np
-import probe_data  # benchmarks/probe_data.py, beside this script
 
+from rvt_ros.benchmarks.probes import probe_data
 from rvt_ros.policy.rotation import quat_to_euler_deg
 from rvt_ros.report import write_result
 

@@ -1,6 +1,6 @@
 """Demonstrations that show each scene once per variation (a diagnostic: do the words get read then?).
 
-    python benchmarks/paired_scenes.py --task open_drawer --seeds 0:33 --out /tmp/rvt_data/paired_drawer
+    python -m rvt_ros.benchmarks.probes.paired_scenes --task open_drawer --seeds 0:33 --out /tmp/rvt_data/paired_drawer
 
 A scene's layout is drawn from (seed, variation) (rvt_ros.sim.tasks.scene_rng), so no two
 demonstrations of `rvt-ros generate` show the same scene with different commands, and a small
@@ -12,7 +12,7 @@ probe data it gives every scene under each of its commands.
 
 The bags' /sim/episode still names (task, variation, seed), and the rest of rvt_ros rebuilds that
 key with the usual layout: use these bags for training, not to rebuild scenes (the ROS camera
-mirror, benchmarks/grounding.py). One process (the layout rule is replaced in this one only).
+mirror, rvt_ros/benchmarks/probes/grounding.py). One process (the layout rule is replaced in this one only).
 """
 from __future__ import annotations
 

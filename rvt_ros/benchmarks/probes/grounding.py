@@ -1,6 +1,6 @@
 """Language grounding in closed loop: did each episode move the part its command names?
 
-    python benchmarks/grounding.py checkpoints/rvt_suite_cpu/eval/eval.json [--grasps] [--out grounding.json]
+    python -m rvt_ros.benchmarks.probes.grounding checkpoints/rvt_suite_cpu/eval/eval.json [--grasps] [--out grounding.json]
 
 Reads the props' final joints that `rvt-ros eval` keeps per episode (`object_joints`), for the
 tasks whose variations name one of several identical parts:
@@ -28,6 +28,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
 from rvt_ros.report import write_result
 from rvt_ros.sim.tasks import cabinet, open_drawer, slide_block_to_target, turn_tap
 
@@ -67,8 +68,6 @@ class Scenes:
         self.env = None
 
     def __call__(self, task: str, variation: int, seed: int):
-        from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
-
         if self.env is None:
             self.env = SimEnv(task, variation, seed, SimEnvConfig(cameras=("front",), width=8, height=8))
         else:

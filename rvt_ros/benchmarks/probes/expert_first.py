@@ -1,7 +1,7 @@
 """How much of a task's failure lies in its first decisions: the scripted expert plays the first K
 keyframes, then the policy takes over for the rest of the episode.
 
-    python benchmarks/expert_first.py --checkpoint checkpoints/rvt_suite_cpu --task slide_block_to_target \
+    python -m rvt_ros.benchmarks.probes.expert_first --checkpoint checkpoints/rvt_suite_cpu --task slide_block_to_target \
         --episodes 25 --seeds 100000 --expert-keyframes 1 --out /tmp/expert_first_slide_k1.json
 
 The scenes are those `rvt-ros eval` runs for these seeds (variation by EvalConfig.variation_for),

@@ -1,6 +1,6 @@
 """Has the policy fitted its first decisions? It predicts the first keyframe (or --step's) of its own demonstrations.
 
-    python benchmarks/first_decision_probe.py --checkpoint checkpoints/rvt_suite_cpu \
+    python -m rvt_ros.benchmarks.probes.first_decision_probe --checkpoint checkpoints/rvt_suite_cpu \
         --data /tmp/rvt_data/bags/slide_block_to_target_* --cache-dir /tmp/rvt_data/cache [--bags-per-task 100] [--step 0]
 
 For `bags-per-task` demonstrations per task, the agent predicts from the observation of step
@@ -21,10 +21,10 @@ import argparse
 from collections import defaultdict
 
 import numpy as np
-import probe_data  # benchmarks/probe_data.py, beside this script
-from grounding import Scenes, run_up_xy
-from rotation_probe import gripper_yaw_gap_deg, yaw_deg
 
+from rvt_ros.benchmarks.probes import probe_data
+from rvt_ros.benchmarks.probes.grounding import Scenes, run_up_xy
+from rvt_ros.benchmarks.probes.rotation_probe import gripper_yaw_gap_deg, yaw_deg
 from rvt_ros.report import write_result
 
 NEAR_MM = 20.0

@@ -1,6 +1,6 @@
 """Does the policy read its command? Each sample predicted with its own command and with another variation's.
 
-    python benchmarks/language_probe.py --checkpoint checkpoints/rvt_suite_cpu --data /tmp/rvt_data/bags \
+    python -m rvt_ros.benchmarks.probes.language_probe --checkpoint checkpoints/rvt_suite_cpu --data /tmp/rvt_data/bags \
         --cache-dir /tmp/rvt_data/cache [--bags-per-task 8] [--out probe.json]
 
 For every keyframe sample of `bags-per-task` demonstrations per task (spread over the bags in name
@@ -16,7 +16,7 @@ command (mm) and the share of samples within HIT_MM of the demonstration's targe
 shift of the target under the other command (mm), the share of samples whose gripper flag flips,
 and how far apart the text encoder puts the two commands (the lowest cosine similarity between
 their tokens at the same position: 1 = the same words); writes the same numbers as JSON.
-Given benchmarks/paired_scenes.py bags, every scene is probed under each of its commands.
+Given rvt_ros/benchmarks/probes/paired_scenes.py bags, every scene is probed under each of its commands.
 """
 from __future__ import annotations
 
@@ -24,9 +24,9 @@ import argparse
 from collections import defaultdict
 
 import numpy as np
-import probe_data  # benchmarks/probe_data.py, beside this script
 import torch
 
+from rvt_ros.benchmarks.probes import probe_data
 from rvt_ros.report import write_result
 from rvt_ros.sim import tasks as registry
 
