@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bag repair": ("rvt_ros.data.bag_tools:repair", "repair a bag whose recorder was killed"),
     "play": ("rvt_ros.ros.player:main", "replay a bag into a graph, with /clock"),
     "generate": ("rvt_ros.learning.generate:main", "record expert demonstrations in one process"),
-    "train": ("rvt_ros.learning.train:main", "train RVT from bags"),
+    "train": ("rvt_ros.learning.train.cli:main", "train RVT from bags"),
     "eval": ("rvt_ros.ros.eval_client:main", "closed-loop success per task"),
     "bench sim": ("rvt_ros.ros.benchmarks.sim:main", "benchmark physics, cameras and the sim node graph"),
     "bench record": ("rvt_ros.ros.benchmarks.record:main", "benchmark recorder message loss and compression"),

@@ -171,7 +171,7 @@ def test_imports_inside_functions_are_few_and_say_why():
 def test_every_module_imports():
     """Every module of the package imports (a probe or a command that nothing else imports would
     otherwise break unnoticed)."""
-    names = sorted(m for m in modules() if m != "rvt_ros.cli")
+    names = sorted(m for m in modules() if m != "rvt_ros.cli" and not m.endswith(".__main__"))  # those run a command
     code = "import importlib, sys\nfor m in sys.argv[1:]:\n    importlib.import_module(m)\n"
     out = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, timeout=300, cwd=REPO)
     assert out.returncode == 0, out.stderr[-3000:]
