@@ -8,7 +8,7 @@ import sys
 
 #: command -> ("module:function", help). The function takes argv (list of str) and returns an exit code.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "launch": ("rvt_ros.ros.launcher:main", "start the nodes of a profile (shipped name or YAML path)"),
+    "launch": ("rvt_ros.ros.launcher.cli:main", "start the nodes of a profile (shipped name or YAML path)"),
     "say": ("rvt_ros.ros.tools:say", "publish a language command on /rvt/command"),
     "topics": ("rvt_ros.ros.tools:topics", "list topics and their types"),
     "echo": ("rvt_ros.ros.tools:echo", "print messages of a topic (images summarized)"),

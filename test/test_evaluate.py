@@ -12,6 +12,8 @@ import pytest
 from rvt_ros.benchmarks.probes import expert_first, grounding, replay_episode
 from rvt_ros.episode.loop import failure_kind
 from rvt_ros.learning import evaluate as E
+from rvt_ros.learning.evaluate import episodes as evaluate_episodes
+from rvt_ros.learning.evaluate import run as evaluate_run
 
 CAMERAS = ["front"]
 
@@ -158,7 +160,8 @@ def test_workers_give_the_same_episodes_and_baselines_as_one_process(trained_on,
     def no_model_here(config):
         raise AssertionError("with --workers the main process builds no model")
 
-    monkeypatch.setattr(E, "load_agent", no_model_here)  # the spawned workers import their own
+    for module in (evaluate_run, evaluate_episodes):  # the spawned workers import their own
+        monkeypatch.setattr(module, "load_agent", no_model_here)
     assert E.main([*common, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
     one, two = (json.loads((tmp_path / d / "eval.json").read_text()) for d in ("one", "two"))
     assert [e["seed"] for e in two["episodes"]] == [1000, 1001]  # scene order, whichever worker finished first

@@ -1,0 +1,118 @@
+"""One in-process evaluation episode: the agent and simulated environment a checkpoint needs, the
+episode's command, and its JSON record."""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from rvt_ros.episode.deciders import AgentDecider
+from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner
+from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
+from rvt_ros.learning.evaluate.config import EvalConfig
+from rvt_ros.perception.render import OrthoRenderer
+from rvt_ros.policy import checkpoint
+from rvt_ros.policy.agent import Agent
+from rvt_ros.policy.checkpoint import read_config, test_time_shifts
+from rvt_ros.sim.camera import CAMERA_NAMES
+
+
+def checkpoint_info(config: EvalConfig) -> tuple[dict, str]:
+    """-> (checkpoint config dict, name) without building the model: the main process of --workers
+    and of --ros runs no in-process episode itself."""
+    if config.checkpoint:
+        return read_config(config.checkpoint), str(config.checkpoint)
+    _, ckpt_config, name = load_agent(config)  # an untrained cpu-preset model is cheap
+    return ckpt_config, name
+
+
+def load_agent(config: EvalConfig):
+    """-> (Agent, checkpoint config dict, name)."""
+    if config.checkpoint:
+        agent = Agent.from_checkpoint(config.checkpoint, precision=config.precision, test_time_shifts=config.test_time_shifts)
+        return agent, agent.checkpoint.config, str(config.checkpoint)
+    if not config.allow_untrained:
+        raise ValueError("no --checkpoint (use --allow-untrained for an interface test with a random model)")
+    agent = Agent.untrained("cpu", precision=config.precision, seed=config.untrained_seed, test_time_shifts=config.test_time_shifts or 1)
+    return agent, agent.checkpoint.config, f"untrained (cpu preset, seed {config.untrained_seed})"
+
+
+def camera_names(checkpoint_config: dict) -> tuple[str, ...]:
+    """The checkpoint's cameras, or the simulator's if it lists none."""
+    return checkpoint.camera_names(checkpoint_config) or tuple(CAMERA_NAMES)
+
+
+def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: int, seed: int):
+    workspace = OrthoRenderer.from_config(checkpoint_config["renderer"]).workspace  # the cube the model sees
+    cfg = SimEnvConfig(cameras=camera_names(checkpoint_config), width=config.camera_size, height=config.camera_size,
+                       workspace=workspace)
+    env = SimEnv(task, variation, seed, cfg)
+    env.executor.warm_up()
+    return env
+
+
+def step_cap(config: EvalConfig, checkpoint_config: dict) -> int:
+    return max(1, min(DEFAULT_MAX_STEPS, int(config.max_steps), int(checkpoint_config["max_steps"])))
+
+
+def episode_command(config: EvalConfig, env, index: int) -> str:
+    if config.command:
+        return config.command
+    descriptions = list(env.scene.task.descriptions)
+    if config.paraphrases and len(descriptions) > 1:
+        return descriptions[1 + index % (len(descriptions) - 1)]
+    return descriptions[0]
+
+
+def first_action(steps) -> dict | None:
+    if not steps:
+        return None
+    a = steps[0]["action"] if isinstance(steps[0], dict) else steps[0].action
+    return {k: a[k] for k in ("position", "quaternion", "gripper_open", "ignore_collisions", "observation_stamp") if k in a}
+
+
+def keyframes(steps: list[dict]) -> list[dict]:
+    """Each decided step in short, so a failed episode can be read back from eval.json: position (m,
+    rounded to mm), quaternion (x, y, z, w), gripper_open, ignore_collisions, the policy's confidence."""
+    return [{"position": [round(float(v), 3) for v in s["action"]["position"]],
+             "quaternion": [round(float(v), 3) for v in s["action"]["quaternion"]],
+             "gripper_open": bool(s["action"]["gripper_open"]), "ignore_collisions": bool(s["action"]["ignore_collisions"]),
+             "confidence": s["action"].get("confidence")} for s in steps]
+
+
+def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int, seed: int, repeat: int, index: int,
+                       decider=None) -> dict:
+    """One in-process episode -> its record (JSON-able). decider: default AgentDecider(agent); another
+    Decider (e.g. one that hands over from the expert) runs under the same step cap and encoding."""
+    wall0 = time.perf_counter()
+    env.reset(task, variation, seed)
+    command = episode_command(config, env, index)
+    cap = step_cap(config, agent.checkpoint.config)
+    holder = {}
+    # max_steps stays the checkpoint's (its proprio's step encoding); a smaller cap stops the loop
+    runner = EpisodeRunner(env, decider or AgentDecider(agent), max_steps=int(agent.max_steps),
+                           should_stop=lambda: holder["r"].loop is not None and holder["r"].loop.step >= cap)
+    holder["r"] = runner
+    t0 = env.time_s
+    result = runner.run(command)
+    reason = result.reason
+    if result.outcome == "stopped" and len(result.steps) >= cap:
+        reason = f"max_steps: {cap} keyframes without success"
+    steps = [s.to_dict() for s in result.steps]
+    return {
+        "task": task, "variation": variation, "seed": seed, "repeat": repeat, "mode": "inprocess", "command": command,
+        "success": bool(result.success), "outcome": "succeeded" if result.success else "failed", "reason": reason,
+        "steps": len(steps), "first_action": first_action(steps), "keyframes": keyframes(steps),
+        # where the props ended ("<body>/<joint>": m or rad), e.g. which drawer was opened
+        "object_joints": {k: round(float(v), 4) for k, v in env.scene.object_state().joints.items()},
+        "sim_s": env.time_s - t0, "wall_s": time.perf_counter() - wall0,
+        "decision_latency_s": float(np.mean([s["decision_latency_s"] for s in steps])) if steps else None,
+    }
+
+
+def resolve_test_time_shifts(config: EvalConfig, checkpoint_config: dict) -> EvalConfig:
+    """config with test_time_shifts set: None becomes the checkpoint config's (1 for an untrained model)."""
+    if config.test_time_shifts is not None:
+        return config
+    return replace(config, test_time_shifts=test_time_shifts(checkpoint_config))
