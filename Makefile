@@ -34,7 +34,7 @@ test-all: install
 	$(PY) -m pytest -q test
 
 # The shipped checkpoint when there is one, else an untrained model (the episode then fails, and says so).
-# The default scene (task, variation, seed) is rvt_ros/ros/demo.py's; TASK= VARIATION= SEED= COMMAND= override it.
+# The default scene (task, variation, seed) is rvt_ros/ros/demo/run.py's; TASK= VARIATION= SEED= COMMAND= override it.
 TASK      ?=
 VARIATION ?=
 SEED      ?=

@@ -14,11 +14,9 @@ from PIL import Image
 from rvt_ros.ros.demo import DEFAULT_SEED, DEFAULT_TASK, DEFAULT_VARIATION, find_checkpoint
 
 
-def run_demo(ros_env, out, *extra, timeout=900):
-    return subprocess.run(
-        [sys.executable, "-m", "rvt_ros.cli", "demo", "--out", str(out), *extra],
-        env=ros_env, capture_output=True, text=True, timeout=timeout,
-    )
+def run_demo(ros_env, out, *extra, timeout=900, command=("-m", "rvt_ros.cli", "demo")):
+    return subprocess.run([sys.executable, *command, "--out", str(out), *extra], env=ros_env, capture_output=True, text=True,
+                          timeout=timeout)
 
 
 def test_find_checkpoint_prefers_the_named_shipped_folders_and_skips_the_archive(tmp_path, monkeypatch):
@@ -102,7 +100,7 @@ def test_demo_untrained_writes_pictures_summary_and_the_reason(ros_env, tmp_path
 @pytest.mark.slow
 def test_killing_the_policy_mid_episode_holds_the_arm_and_reports_why(ros_env, tmp_path):
     out = tmp_path / "demo"
-    result = run_demo(ros_env, out, "--untrained", "--kill", "policy_node", "--kill-when", "running")
+    result = run_demo(ros_env, out, "--untrained", command=(str(Path(__file__).with_name("demo_with_fault.py")), "policy_node"))
     log = result.stdout + result.stderr
     assert result.returncode == 1, log
     summary = json.loads((out / "summary.json").read_text())

@@ -22,54 +22,33 @@ working directory and beside the package). Without one the demo
 refuses to run unless --allow-untrained: then it runs a random cpu-preset model and says so; that
 model will not succeed, so the exit code is 1 with reason "...". --untrained runs the random model
 even when a checkpoint ships.
-
---kill NODE (fault injection, for checking the safety behaviour): SIGKILL that node of the graph
-right after the first action (--kill-when action) or as soon as the episode runs (running); the
-profile respawns it; the demo reports the death as the episode's end (the respawned policy does not
-resume a half-done command: it cannot know what the arm did meanwhile), with whether the arm held
-still and whether any action came after the death.
+A node that dies during the episode ends it: the demo reports the death as the episode's end (the
+respawned policy does not resume a half-done command: it cannot know what the arm did meanwhile),
+with whether the arm held still and whether any action came after the death.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import threading
 import time
 from pathlib import Path
 
-import imageio.v2 as imageio
 import numpy as np
-import rclpy
 import torch
-from matplotlib import colormaps
-from matplotlib.figure import Figure
-from PIL import Image, ImageDraw
-from rclpy.executors import MultiThreadedExecutor
-from sensor_msgs.msg import Image as ImageMsg
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rvt_ros.core import franka
+import rvt_ros
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.mvt import MVTConfig
-from rvt_ros.ros.common import image_to_numpy, stamp_ns
-from rvt_ros.ros.env import node_env
+from rvt_ros.ros.demo.client import DemoClient
+from rvt_ros.ros.demo.figures import contact_sheet, step_figure, write_gif
 from rvt_ros.ros.launcher import Launcher, NodeSpec, Profile
-from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 from rvt_ros.ros.tools import AllSubscribersMatched
 
-CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 # a held-out scene (training used seeds 0..103) that the shipped checkpoint solves, in process and through ROS
 DEFAULT_TASK, DEFAULT_VARIATION, DEFAULT_SEED = "turn_tap", 1, 100001
 PROFILE = "sim_demo"
 FINAL = ("succeeded", "failed", "stopped", "error")
-_VIEW_NAMES = ("top", "front", "back", "left", "right")
-#: Views not (yet) decided from are kept for this much of their stamps' time, s.
-VIEWS_KEPT_S = 30.0
-
-
 SHIPPED_CHECKPOINTS = ("sim_demo", "rvt_suite_cpu")  # looked for first, in this order
 
 
@@ -77,7 +56,7 @@ def find_checkpoint() -> Path | None:
     """The shipped checkpoint: checkpoints/sim_demo, else checkpoints/rvt_suite_cpu, else the first
     checkpoints/*/config.json (checkpoints/archive/ is not looked in), in the working directory,
     then beside the package (a source checkout)."""
-    roots = [Path.cwd() / "checkpoints", Path(__file__).resolve().parents[3] / "checkpoints"]
+    roots = [Path.cwd() / "checkpoints", Path(rvt_ros.__file__).resolve().parents[1] / "checkpoints"]
     for root in roots:
         for name in SHIPPED_CHECKPOINTS:
             if (root / name / "config.json").is_file():
@@ -89,200 +68,6 @@ def find_checkpoint() -> Path | None:
     return None
 
 
-class DemoClient:
-    """The demo's rclpy node (own context, spun in a thread): everything it needs from the graph."""
-
-    def __init__(self, domain_id: int, cameras=CAMERAS):
-        os.environ.update(node_env(domain_id))
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("rvt_demo", context=self.context)
-        self.lock = threading.Lock()
-        self.cameras = tuple(cameras)
-        self.episode: dict | None = None
-        self.statuses: list[tuple[float, dict]] = []  # (wall, /rvt/status)
-        self.executor_status: dict | None = None
-        self.actions: list[tuple[float, dict]] = []  # (wall, /rvt/action)
-        self.views: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S, 3) uint8 RGB, the newest 64
-        self.heatmaps: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S)
-        self.views_config: dict | None = None
-        self.front: list[tuple[float, np.ndarray]] = []  # (stamp s, rgb) for the GIF
-        self.frame_set: tuple[int, dict] | None = None  # the first complete frame set
-        self._partial: dict[int, dict] = {}
-        self.joints: list[tuple[float, np.ndarray]] = []  # (wall, arm q), ~20 Hz
-        s = self.node.create_subscription
-        s(String, "/sim/episode", self._on_episode, LATCHED)
-        s(String, "/rvt/status", self._on_status, LATCHED)
-        s(String, "/executor/status", self._on_executor, LATCHED)
-        s(String, "/rvt/action", self._on_action, RELIABLE)
-        s(String, "/rvt/virtual_views/config", self._on_views_config, LATCHED)
-        s(ImageMsg, "/rvt/virtual_views", self._on_views, RELIABLE_SHALLOW)
-        s(ImageMsg, "/rvt/heatmaps", self._on_heatmaps, RELIABLE_SHALLOW)
-        s(JointState, "/joint_states", self._on_joints, RELIABLE)
-        for name in self.cameras:
-            for kind in ("color", "depth"):
-                s(ImageMsg, f"/cameras/{name}/{kind}/image_raw", lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
-        self.pub_command = self.node.create_publisher(String, "/rvt/command", RELIABLE)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.thread.join(timeout=5.0)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-
-    # ---- callbacks --------------------------------------------------------------------------
-    def _on_episode(self, msg) -> None:
-        with self.lock:
-            self.episode = json.loads(msg.data)
-
-    def _on_status(self, msg) -> None:
-        with self.lock:
-            self.statuses.append((time.monotonic(), json.loads(msg.data)))
-
-    def _on_executor(self, msg) -> None:
-        with self.lock:
-            self.executor_status = json.loads(msg.data)
-
-    def _on_action(self, msg) -> None:
-        with self.lock:
-            self.actions.append((time.monotonic(), json.loads(msg.data)))
-
-    def _on_views_config(self, msg) -> None:
-        with self.lock:
-            self.views_config = json.loads(msg.data)
-
-    def _on_views(self, msg) -> None:
-        # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
-        # the step pictures; the others for VIEWS_KEPT_S of stamps, so that a decision's views are
-        # still here when its heatmaps arrive, even after a decision of seconds on a loaded machine.
-        rgb = (np.clip(image_to_numpy(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
-        stamp = stamp_ns(msg.header.stamp)
-        with self.lock:
-            self.views[stamp] = rgb
-            for k in [k for k in self.views if k not in self.heatmaps and k < stamp - VIEWS_KEPT_S * 1e9]:
-                self.views.pop(k)
-
-    def _on_heatmaps(self, msg) -> None:
-        with self.lock:
-            self.heatmaps[stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
-
-    def _on_joints(self, msg) -> None:
-        now = time.monotonic()
-        with self.lock:
-            if self.joints and now - self.joints[-1][0] < 0.05:
-                return
-            d = dict(zip(msg.name, msg.position))
-            try:
-                self.joints.append((now, np.array([d[j] for j in franka.ARM_JOINTS])))
-            except KeyError:
-                return
-
-    def _on_image(self, camera: str, kind: str, msg) -> None:
-        key = stamp_ns(msg.header.stamp)
-        with self.lock:
-            if camera == "front" and kind == "color":
-                self.front.append((key * 1e-9, image_to_numpy(msg)))
-            if self.frame_set is not None:
-                return
-            got = self._partial.setdefault(key, {})
-            got[(camera, kind)] = image_to_numpy(msg)
-            if len(got) == 2 * len(self.cameras):
-                self.frame_set = (key, got)
-                self._partial.clear()
-            while len(self._partial) > 16:
-                self._partial.pop(min(self._partial))
-
-    # ---- queries ----------------------------------------------------------------------------
-    def last_status(self) -> dict | None:
-        with self.lock:
-            return self.statuses[-1][1] if self.statuses else None
-
-    def arm_speed(self, window_s: float = 1.0) -> float | None:
-        """Max |dq|/dt (rad/s) over the last window_s of /joint_states (None without samples)."""
-        with self.lock:
-            samples = list(self.joints)
-        if len(samples) < 2:
-            return None
-        t_end = samples[-1][0]
-        recent = [s for s in samples if s[0] >= t_end - window_s]
-        if len(recent) < 2:
-            recent = samples[-2:]
-        return float(max(np.abs(b[1] - a[1]).max() / max(b[0] - a[0], 1e-6) for a, b in zip(recent, recent[1:])))
-
-
-# -------------------------------------------------------------------------------------- pictures
-def contact_sheet(frames: dict, cameras, path: Path, title: str) -> None:
-    """2 x len(cameras) grid: RGB on top, depth (metres, NaN grey) below."""
-    fig = Figure(figsize=(3.2 * len(cameras), 6.4))
-    axes = fig.subplots(2, len(cameras), squeeze=False)
-    cmap = colormaps["viridis"].copy()
-    cmap.set_bad("0.6")
-    for i, name in enumerate(cameras):
-        axes[0, i].imshow(frames[(name, "color")])
-        axes[0, i].set_title(name)
-        depth = np.ma.masked_invalid(frames[(name, "depth")])
-        im = axes[1, i].imshow(depth, cmap=cmap)
-        fig.colorbar(im, ax=axes[1, i], fraction=0.046, label="depth (m)")
-        for ax in axes[:, i]:
-            ax.set_xticks([]), ax.set_yticks([])
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-
-
-def step_figure(views: np.ndarray, heatmaps: np.ndarray | None, uv: np.ndarray | None, path: Path, title: str) -> None:
-    """views (5S, S, 3) uint8 RGB of the stacked views; heatmaps (5S, S) in [0, 1] or None; uv (5, 2) pixel
-    (col, row) of the predicted keyframe per view or None. Row 1: RGB + keyframe; row 2: heatmap
-    over the RGB + keyframe."""
-    S = views.shape[1]
-    V = views.shape[0] // S
-    fig = Figure(figsize=(2.6 * V, 5.6))
-    axes = fig.subplots(2, V, squeeze=False)
-    for v in range(V):
-        rgb = views[v * S:(v + 1) * S, :, :3].astype(np.float32) / 255.0
-        axes[0, v].imshow(rgb)
-        axes[0, v].set_title(_VIEW_NAMES[v] if v < len(_VIEW_NAMES) else f"view {v}")
-        axes[1, v].imshow(rgb.mean(-1), cmap="gray", vmin=0, vmax=1)
-        if heatmaps is not None:
-            axes[1, v].imshow(heatmaps[v * S:(v + 1) * S], cmap="inferno", alpha=0.65, vmin=0, vmax=1)
-        for ax in axes[:, v]:
-            if uv is not None and np.all(np.isfinite(uv[v])):
-                ax.plot(uv[v, 0], uv[v, 1], marker="x", color="cyan", markersize=10, mew=2.5)
-            ax.set_xlim(-0.5, S - 0.5), ax.set_ylim(S - 0.5, -0.5)
-            ax.set_xticks([]), ax.set_yticks([])
-    axes[1, 0].set_ylabel("heatmap" if heatmaps is not None else "no heatmap received")
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-
-
-def write_gif(frames: list[tuple[float, np.ndarray]], path: Path, max_frames: int = 600) -> int:
-    """Front-camera frames (stamp s, rgb) in stamp order -> an animated GIF at their sim rate."""
-    frames = sorted({round(t, 6): f for t, f in frames}.items())
-    if not frames:
-        return 0
-    step = max(1, len(frames) // max_frames)
-    frames = frames[::step]
-    dt = np.median(np.diff([t for t, _ in frames])) if len(frames) > 1 else 0.2
-    imageio.mimsave(path, [_captioned(f, f"t = {t:.1f} s") for t, f in frames], duration=float(dt) * step, loop=0)
-    return len(frames)
-
-
-def _captioned(rgb: np.ndarray, text: str) -> np.ndarray:
-    """The frame at twice its size with the sim time written in (GIF writers also merge identical
-    frames, which would hide a still arm's time passing)."""
-    img = Image.fromarray(np.kron(rgb, np.ones((2, 2, 1), dtype=np.uint8)))
-    draw = ImageDraw.Draw(img)
-    draw.rectangle((0, 0, 8 * len(text) + 6, 14), fill=(0, 0, 0))
-    draw.text((3, 2), text, fill=(255, 255, 255))
-    return np.asarray(img)
-
-
-# -------------------------------------------------------------------------------------- the run
 def build_profile(args, checkpoint: Path | None) -> tuple[Profile, list[str]]:
     profile = Profile.load(PROFILE)
     overrides = [f"sim_node.task:={args.task}", f"sim_node.variation:={args.variation}", f"sim_node.seed:={args.seed}"]
@@ -304,8 +89,10 @@ class Outcome:
         self.actions_after_death = 0
 
 
-def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcome, str]:
-    """Wait for the graph, send the command, wait for the end. Returns (outcome, command)."""
+def run_episode(launch: Launcher, client: DemoClient, args, say, during_episode=None) -> tuple[Outcome, str]:
+    """Wait for the graph, send the command, wait for the end. Returns (outcome, command).
+    during_episode(launch, started, actions): called at every poll while the episode runs (the tests
+    inject faults with it); started: the policy took the command; actions: how many it sent."""
     out = Outcome()
     deadline = time.monotonic() + args.startup_timeout
     base_restarts = {n: launch.restarts(n) for n in launch.nodes}
@@ -351,7 +138,6 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
 
     # 2. the episode
     deadline = time.monotonic() + args.timeout
-    killed_at = None
     started = False
     last_said = None
     while True:
@@ -373,12 +159,8 @@ def run_episode(launch: Launcher, client: DemoClient, args, say) -> tuple[Outcom
         n_status += len(new)
         if out.state in FINAL:
             break
-        if args.kill and killed_at is None and (n_actions > 0 if args.kill_when == "action" else started):
-            pid = launch.pid(args.kill)
-            if pid is not None:
-                say(f"fault injection: SIGKILL {args.kill} (pid {pid}) " + ("after the first action" if args.kill_when == "action" else "while the episode runs"))
-                os.kill(pid, signal.SIGKILL)
-                killed_at = time.monotonic()
+        if during_episode is not None:
+            during_episode(launch, started, n_actions)
         problem = dead()
         if problem:
             died_at = time.monotonic()
@@ -498,7 +280,8 @@ def write_outputs(client: DemoClient, out_dir: Path, outcome: Outcome, command: 
     return summary
 
 
-def main(argv=None) -> int:
+def main(argv=None, during_episode=None) -> int:
+    """`rvt-ros demo ARGS`; during_episode: see run_episode. Returns the exit code."""
     parser = argparse.ArgumentParser(prog="rvt-ros demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
     parser.add_argument("--task", default=DEFAULT_TASK, help=f"task (default {DEFAULT_TASK})")
@@ -512,9 +295,6 @@ def main(argv=None) -> int:
     parser.add_argument("--startup-timeout", type=float, default=240.0, help="wall s for the graph to come up (default 240)")
     parser.add_argument("--record", default="", help="also record the run into bags under this folder (recorder_node)")
     parser.add_argument("--set", action="append", metavar="NODE.PARAM:=VALUE", help="extra parameter override (repeatable)")
-    parser.add_argument("--kill", default="", metavar="NODE", help="fault injection: SIGKILL NODE during the episode")
-    parser.add_argument("--kill-when", choices=("action", "running"), default="action",
-                        help="with --kill: right after the first action (default), or as soon as the episode runs")
     parser.add_argument("--respawn-timeout", type=float, default=180.0, help=argparse.SUPPRESS)
     parser.add_argument("--hold-check-s", type=float, default=5.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -541,9 +321,6 @@ def main(argv=None) -> int:
     else:
         say(f"checkpoint {checkpoint}")
     profile, overrides = build_profile(args, checkpoint)
-    if args.kill and args.kill not in [n.name for n in profile.nodes]:
-        say(f"FAILED: --kill {args.kill}: not a node of {PROFILE} ({', '.join(n.name for n in profile.nodes)})")
-        return 2
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     # an earlier run's pictures would pass for this run's (a step this one has no views for)
@@ -555,7 +332,7 @@ def main(argv=None) -> int:
         say(f"graph on ROS_DOMAIN_ID={launch.domain_id}, logs in {launch.log_dir}")
         try:
             client = DemoClient(launch.domain_id)
-            outcome, command = run_episode(launch, client, args, say)
+            outcome, command = run_episode(launch, client, args, say, during_episode)
             restarts = {n: launch.restarts(n) for n in launch.nodes}
         except BaseException:
             if client is not None:

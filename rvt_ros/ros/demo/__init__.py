@@ -1,0 +1,7 @@
+"""`make demo` / `rvt-ros demo`: the whole ROS stack on one language command, with pictures
+(`run` describes it). The package: `client` (the demo's rclpy node), `figures` (pictures and the
+GIF), `run` (the run and the command line).
+"""
+from rvt_ros.ros.demo.run import DEFAULT_SEED, DEFAULT_TASK, DEFAULT_VARIATION, find_checkpoint, main
+
+__all__ = ["DEFAULT_SEED", "DEFAULT_TASK", "DEFAULT_VARIATION", "find_checkpoint", "main"]

@@ -1,0 +1,149 @@
+"""The demo's view of the graph: one rclpy node in its own context, spun in a thread, that keeps
+what the pictures and the summary need (statuses, actions, views, heatmaps, camera frames, joints)."""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from sensor_msgs.msg import Image as ImageMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from rvt_ros.core import franka
+from rvt_ros.ros.common import image_to_numpy, stamp_ns
+from rvt_ros.ros.env import node_env
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
+
+CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
+#: Views not (yet) decided from are kept for this much of their stamps' time, s.
+VIEWS_KEPT_S = 30.0
+
+
+class DemoClient:
+    """The demo's rclpy node (own context, spun in a thread): everything it needs from the graph."""
+
+    def __init__(self, domain_id: int, cameras=CAMERAS):
+        os.environ.update(node_env(domain_id))
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("rvt_demo", context=self.context)
+        self.lock = threading.Lock()
+        self.cameras = tuple(cameras)
+        self.episode: dict | None = None
+        self.statuses: list[tuple[float, dict]] = []  # (wall, /rvt/status)
+        self.executor_status: dict | None = None
+        self.actions: list[tuple[float, dict]] = []  # (wall, /rvt/action)
+        self.views: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S, 3) uint8 RGB, the newest 64
+        self.heatmaps: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S)
+        self.views_config: dict | None = None
+        self.front: list[tuple[float, np.ndarray]] = []  # (stamp s, rgb) for the GIF
+        self.frame_set: tuple[int, dict] | None = None  # the first complete frame set
+        self._partial: dict[int, dict] = {}
+        self.joints: list[tuple[float, np.ndarray]] = []  # (wall, arm q), ~20 Hz
+        s = self.node.create_subscription
+        s(String, "/sim/episode", self._on_episode, LATCHED)
+        s(String, "/rvt/status", self._on_status, LATCHED)
+        s(String, "/executor/status", self._on_executor, LATCHED)
+        s(String, "/rvt/action", self._on_action, RELIABLE)
+        s(String, "/rvt/virtual_views/config", self._on_views_config, LATCHED)
+        s(ImageMsg, "/rvt/virtual_views", self._on_views, RELIABLE_SHALLOW)
+        s(ImageMsg, "/rvt/heatmaps", self._on_heatmaps, RELIABLE_SHALLOW)
+        s(JointState, "/joint_states", self._on_joints, RELIABLE)
+        for name in self.cameras:
+            for kind in ("color", "depth"):
+                s(ImageMsg, f"/cameras/{name}/{kind}/image_raw", lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
+        self.pub_command = self.node.create_publisher(String, "/rvt/command", RELIABLE)
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.thread.join(timeout=5.0)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+    # ---- callbacks --------------------------------------------------------------------------
+    def _on_episode(self, msg) -> None:
+        with self.lock:
+            self.episode = json.loads(msg.data)
+
+    def _on_status(self, msg) -> None:
+        with self.lock:
+            self.statuses.append((time.monotonic(), json.loads(msg.data)))
+
+    def _on_executor(self, msg) -> None:
+        with self.lock:
+            self.executor_status = json.loads(msg.data)
+
+    def _on_action(self, msg) -> None:
+        with self.lock:
+            self.actions.append((time.monotonic(), json.loads(msg.data)))
+
+    def _on_views_config(self, msg) -> None:
+        with self.lock:
+            self.views_config = json.loads(msg.data)
+
+    def _on_views(self, msg) -> None:
+        # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
+        # the step pictures; the others for VIEWS_KEPT_S of stamps, so that a decision's views are
+        # still here when its heatmaps arrive, even after a decision of seconds on a loaded machine.
+        rgb = (np.clip(image_to_numpy(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
+        stamp = stamp_ns(msg.header.stamp)
+        with self.lock:
+            self.views[stamp] = rgb
+            for k in [k for k in self.views if k not in self.heatmaps and k < stamp - VIEWS_KEPT_S * 1e9]:
+                self.views.pop(k)
+
+    def _on_heatmaps(self, msg) -> None:
+        with self.lock:
+            self.heatmaps[stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
+
+    def _on_joints(self, msg) -> None:
+        now = time.monotonic()
+        with self.lock:
+            if self.joints and now - self.joints[-1][0] < 0.05:
+                return
+            d = dict(zip(msg.name, msg.position))
+            try:
+                self.joints.append((now, np.array([d[j] for j in franka.ARM_JOINTS])))
+            except KeyError:
+                return
+
+    def _on_image(self, camera: str, kind: str, msg) -> None:
+        key = stamp_ns(msg.header.stamp)
+        with self.lock:
+            if camera == "front" and kind == "color":
+                self.front.append((key * 1e-9, image_to_numpy(msg)))
+            if self.frame_set is not None:
+                return
+            got = self._partial.setdefault(key, {})
+            got[(camera, kind)] = image_to_numpy(msg)
+            if len(got) == 2 * len(self.cameras):
+                self.frame_set = (key, got)
+                self._partial.clear()
+            while len(self._partial) > 16:
+                self._partial.pop(min(self._partial))
+
+    # ---- queries ----------------------------------------------------------------------------
+    def last_status(self) -> dict | None:
+        with self.lock:
+            return self.statuses[-1][1] if self.statuses else None
+
+    def arm_speed(self, window_s: float = 1.0) -> float | None:
+        """Max |dq|/dt (rad/s) over the last window_s of /joint_states (None without samples)."""
+        with self.lock:
+            samples = list(self.joints)
+        if len(samples) < 2:
+            return None
+        t_end = samples[-1][0]
+        recent = [s for s in samples if s[0] >= t_end - window_s]
+        if len(recent) < 2:
+            recent = samples[-2:]
+        return float(max(np.abs(b[1] - a[1]).max() / max(b[0] - a[0], 1e-6) for a, b in zip(recent, recent[1:])))
