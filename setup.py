@@ -5,7 +5,7 @@ from setuptools import find_packages, setup
 
 PACKAGE = "rvt_ros"
 
-# One console script per node of the node table (ARCHITECTURE.md), plus the `rvt-ros` tool.
+# One console script per node of the node table (docs/architecture.md), plus the `rvt-ros` tool.
 NODES = [
     "sim_node",
     "camera_node",
