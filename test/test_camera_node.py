@@ -13,8 +13,9 @@ from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import franka
+from rvt_ros.core.images import decode_image
 from rvt_ros.perception import depth_to_points
-from rvt_ros.ros.common import image_to_numpy, stamp_to_sec
+from rvt_ros.ros.common import stamp_to_sec
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW, reliable
 from rvt_ros.sim.camera import CAMERA_NAMES, DEFAULT_CAMERAS
 
@@ -89,8 +90,8 @@ def test_four_cameras_deliver_matching_frame_sets_with_exact_geometry(launch_nod
 
     top_points = 0
     for name in CAMERA_NAMES:
-        rgb = image_to_numpy(fs[name]["rgb"])
-        depth = image_to_numpy(fs[name]["depth"])
+        rgb = decode_image(fs[name]["rgb"])
+        depth = decode_image(fs[name]["depth"])
         assert fs[name]["rgb"].encoding == "rgb8" and fs[name]["depth"].encoding == "32FC1"
         assert rgb.shape == (128, 128, 3) and depth.shape == (128, 128)
         info = frames.info[name]
@@ -227,7 +228,7 @@ def test_mirror_follows_a_sim_reset(launch_node, ros_client):
     blocks = [np.array([p.position.x, p.position.y]) for p in at_key.poses[1:]]
     fs = frames.get(key)["front"]
     K = np.array(frames.info["front"].k).reshape(3, 3)
-    p = depth_to_points(image_to_numpy(fs["depth"]), K, pose_matrix(fs["pose"])).reshape(-1, 3)
+    p = depth_to_points(decode_image(fs["depth"]), K, pose_matrix(fs["pose"])).reshape(-1, 3)
     tops = p[(np.abs(p[:, 2] - BLOCK_M) < 2e-3) & (np.hypot(p[:, 0], p[:, 1]) > 0.2)]  # not the robot base
     assert len(tops) > 20
     # Every block-top point lies on one of the new blocks.

@@ -76,6 +76,7 @@ def test_untrained_checkpoint_writes_the_table_json_and_chart(trained_on, tmp_pa
     assert rc == 0
     s = json.loads((out / "eval.json").read_text())
     assert s["seed_check"].startswith("disjoint from 2 training")
+    assert s["seed_ranges"] == {"train": 1}  # seed 1000: a train-range scene the checkpoint was not trained on
     (ep,) = s["episodes"]
     assert (ep["task"], ep["variation"], ep["seed"], ep["mode"]) == ("stack_blocks", 0, 1000, "inprocess")
     assert 1 <= ep["steps"] <= 2 and ep["first_action"] is not None and len(ep["first_action"]["position"]) == 3

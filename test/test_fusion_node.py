@@ -14,9 +14,10 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import String
 
+from rvt_ros.core.images import decode_image
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
-from rvt_ros.ros.common import image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import numpy_to_image, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.pointcloud import cloud_to_points
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 
@@ -104,7 +105,7 @@ def test_views_points_config_from_synthetic_cameras(launch_node, ros_client):
     views_stamp = round(stamp_to_sec(msg.header.stamp), 3)
     assert views_stamp in sent
     assert views_stamp in {round(stamp_to_sec(m.header.stamp), 3) for m in points_rec.msgs}
-    views = unstack_views(image_to_numpy(msg))
+    views = unstack_views(decode_image(msg))
     config = json.loads(config_rec.last().data)
     r = OrthoRenderer.from_config(config)
     assert r.image_size == 64 and r.workspace == Workspace.sim_table()
@@ -115,7 +116,7 @@ def test_views_points_config_from_synthetic_cameras(launch_node, ros_client):
     assert np.allclose(views[0, 4:, row, col].numpy(), top[0].numpy(), atol=r.pixel_size_m)
     pts, colors = cloud_to_points(wait_for(points_rec.last, 10, what="/rvt/points"))
     assert len(pts) > 1000 and Workspace.sim_table().contains(pts).all() and colors is not None
-    assert image_to_numpy(rgb_rec.last()).shape == (64, 5 * 64, 3)
+    assert decode_image(rgb_rec.last()).shape == (64, 5 * 64, 3)
     st = wait_for(lambda: (s := status(status_rec)) and s["frame_sets"] > 0 and s, 10, what="status")
     assert st["state"] in ("ok", "waiting") and st["cameras"]["wrist"]["state"] == "ok"
     assert node.alive()

@@ -15,8 +15,9 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
+from rvt_ros.core.images import decode_image
 from rvt_ros.perception.render import OrthoRenderer, pixel_index, unstack_views
-from rvt_ros.ros.common import image_to_numpy, stamp_to_sec
+from rvt_ros.ros.common import stamp_to_sec
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
 TOLERANCE_M = 0.005
@@ -84,7 +85,7 @@ def test_virtual_views_xyz_match_true_block_positions(launch_node, ros_client):
                    60, what="/rvt/virtual_views stamped after the first /sim/object_poses")
     key = stamp_ns(msg)
     truth = wait_for(lambda: poses.at(key), 10, what=f"/sim/object_poses at the views' stamp {stamp_to_sec(msg.header.stamp):.3f}")
-    views = unstack_views(image_to_numpy(msg))
+    views = unstack_views(decode_image(msg))
     tops = block_tops(episode, truth)
     assert len(tops) >= 4
 

@@ -16,9 +16,10 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rvt_ros.core import schemas
+from rvt_ros.core.images import decode_image
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer, stack_views
-from rvt_ros.ros.common import image_to_numpy, json_msg, numpy_to_image, sec_to_stamp
+from rvt_ros.ros.common import json_msg, numpy_to_image, sec_to_stamp
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 
 STARTUP_S = 120.0  # loading torch + the text encoder on a shared machine
@@ -111,7 +112,7 @@ def test_command_views_action_loop_and_stop(graph):
     assert tgt.header.frame_id == "panda_link0" and tgt.pose.position.x == pytest.approx(a["position"][0])
     hm = wait_for(lambda: g.heatmaps.last(), 10, what="/rvt/heatmaps")
     assert hm.encoding == "32FC1" and (hm.height, hm.width) == (5 * CPU_SIZE, CPU_SIZE)
-    assert np.allclose(image_to_numpy(hm).reshape(5, -1).max(1), 1.0)
+    assert np.allclose(decode_image(hm).reshape(5, -1).max(1), 1.0)
     g.wait_state("executing", n)
     states = [s["state"] for s in g.status.all()[n:]]
     assert states.index("waiting_for_views") < states.index("deciding") < states.index("executing")

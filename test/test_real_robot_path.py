@@ -20,9 +20,10 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker
 
 from rvt_ros.core import franka, schemas
+from rvt_ros.core.images import decode_image
 from rvt_ros.perception import Workspace, depth_to_points
 from rvt_ros.perception.calibration import matrix_pose, sim_calibration
-from rvt_ros.ros.common import image_to_numpy, numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import numpy_to_image, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 STARTUP_S = 120.0
@@ -71,7 +72,7 @@ class RealDriver:
             self.sent_color.append(stamp_to_sec(msg.header.stamp))
 
     def _on_depth(self, msg):
-        depth = image_to_numpy(msg)
+        depth = decode_image(msg)
         mm = np.where(np.isfinite(depth), np.round(depth * 1000.0), 0).astype(np.uint16)
         stamp = stamp_to_sec(msg.header.stamp)
         with self.lock:

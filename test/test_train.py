@@ -95,6 +95,7 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     (episode,) = meta["data"]["episodes"]
     assert episode["task"] == "stack_blocks" and episode["seed"] == 3
     assert meta["data"]["heldout_bags"][0].endswith("stack_blocks_s4")
+    assert meta["data"]["seed_ranges"] == {"train": {"train": 1}, "heldout": {"train": 1}}  # rvt_ros.core.seeds
     from rvt_ros.learning.evaluate import training_seeds
 
     assert training_seeds(config)[0] == {("stack_blocks", episode["seed"])}
@@ -267,6 +268,18 @@ def test_task_weights_come_from_the_command_line_and_yaml(tmp_path):
     for bad in ("slide", "slide=x", "=2"):
         with pytest.raises(ValueError, match="TASK=WEIGHT"):
             T.parse_task_weights([bad])
+
+
+def test_training_refuses_test_range_scenes(bags, cache, tmp_path, capsys):
+    """A bag of a test-range seed is neither trained on nor held out (its error would tune the run)."""
+    test_bag = tmp_path / "stack_blocks_s400003"
+    record_expert_bag(test_bag, seed=400003, max_keyframes=2)
+    for data, heldout in (([test_bag], []), ([bags / "stack_blocks_s3"], [test_bag])):
+        argv = ["--data", *map(str, data), "--out", str(tmp_path / "run"), "--cache-dir", str(cache), "--steps", "1", "--threads", "1"]
+        assert T.main(argv + (["--heldout", *map(str, heldout)] if heldout else [])) == 2
+        err = capsys.readouterr().err
+        assert "test (400000-499999) range" in err and "400003" in err
+    assert not (tmp_path / "run" / "checkpoint").exists()
 
 
 def test_heldout_split_keeps_whole_episodes():

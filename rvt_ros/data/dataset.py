@@ -42,6 +42,7 @@ from scipy.spatial.transform import Rotation
 
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.core import franka, schemas
+from rvt_ros.core.images import camera_image
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.bag import BagError, find_bags, open_reader
 from rvt_ros.data.keyframes import KeyframeConfig, command_open, discover
@@ -131,27 +132,6 @@ def _header_stamp(raw: bytes) -> float:
     little = raw[1] == 1
     sec, nsec = struct.unpack("<iI" if little else ">iI", bytes(raw[4:12]))
     return sec + nsec * 1e-9
-
-
-def image_array(m) -> np.ndarray:
-    """A rosbags sensor_msgs/Image -> (H, W, 3) uint8 (rgb8/bgr8/rgba8), (H, W) float32 (32FC1) or uint16 (16UC1)."""
-    layouts = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "rgba8": (np.uint8, 4), "mono8": (np.uint8, 1),
-               "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1)}
-    if m.encoding not in layouts:
-        raise ValueError(f"unsupported image encoding {m.encoding!r}")
-    dtype, ch = layouts[m.encoding]
-    dt = np.dtype(dtype).newbyteorder(">" if m.is_bigendian else "<")
-    row = m.width * ch * dt.itemsize
-    buf = np.asarray(m.data, dtype=np.uint8)
-    if m.step < row or buf.size < m.step * m.height:
-        raise ValueError(f"image {m.width}x{m.height} {m.encoding}: {buf.size} bytes is too short")
-    a = np.ascontiguousarray(buf[: m.step * m.height].reshape(m.height, m.step)[:, :row]).view(dt).astype(dtype)
-    a = a.reshape(m.height, m.width, ch) if ch > 1 else a.reshape(m.height, m.width)
-    if m.encoding == "bgr8":
-        a = a[..., ::-1]
-    elif m.encoding == "rgba8":
-        a = a[..., :3]
-    return np.ascontiguousarray(a)
 
 
 def _pose_matrix(p) -> np.ndarray:
@@ -330,7 +310,7 @@ def load_frames(ep: Episode, stamps: list[float], slop: float) -> dict[float, li
             if key is not None:
                 m = reader.deserialize(raw, conn.msgtype)
                 if abs(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 - key[0]) <= slop:
-                    images[key] = image_array(m)
+                    images[key] = camera_image(m, key[2])
     out = {}
     for t in stamps:
         frames = []

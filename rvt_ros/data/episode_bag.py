@@ -18,6 +18,7 @@ from rvt_ros.core import schemas
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import EPISODE_KEY, BagWriter, header, msg, typestore
 
+
 class StateSerializer:
     """/joint_states, /sim/object_poses and /sim/object_joints of one SceneState as CDR bytes,
     byte-identical to rvt_ros.data.messages.write_state's (a test checks), ~30x faster: the layout

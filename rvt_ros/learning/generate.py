@@ -52,6 +52,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from rvt_ros.core import seeds as seed_registry
 from rvt_ros.data.bag import COMPRESSION
 from rvt_ros.data.episode_bag import EpisodeBag, StateSerializer
 from rvt_ros.data.recording import episode_name
@@ -245,6 +246,11 @@ def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
             task_registry.get_task(t).check_variation(v)
     if config.seed_start < 0 or (config.seed_stop is not None and config.seed_stop <= config.seed_start):
         raise ValueError(f"bad seed range {config.seed_start}:{config.seed_stop}")
+    first = seed_registry.range_of(config.seed_start)
+    log(f"seeds from {config.seed_start}: the {first} range ({first.purpose})" if first else
+        f"seeds from {config.seed_start}: in no registered range (rvt_ros.core.seeds)")
+    if first is not seed_registry.TRAIN:
+        log("note: rvt-ros train refuses test-range bags; train only on the train range, hold out validation-range bags")
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     limit = config.attempts_limit()
@@ -365,6 +371,7 @@ def summarize(config: GenerateConfig, states: dict, attempts: list[Attempt], wal
             "attempts": len(mine),
             "failed": sum(not a.ok for a in mine),
             "seeds": [min(seeds), max(seeds)] if seeds else [],
+            "seed_ranges": seed_registry.ranges_of(seeds),
             "mean_keyframes": float(np.mean([a.keyframes for a in good])) if good else None,
             "mean_sim_s": float(np.mean([a.sim_s for a in good])) if good else None,
             "mb_per_demo": float(np.mean([a.bag_mb for a in good])) if good else None,
@@ -417,7 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder of bag folders (created)")
     p.add_argument("--variations", type=int, nargs="+", help="variations to use (default: all; variation = list[seed %% len])")
     p.add_argument("--seeds", type=parse_seeds, default=(0, None), metavar="START[:STOP]",
-                   help="seed range per task (default 0, open); keep training and evaluation ranges disjoint")
+                   help=f"seed range per task (default 0, open: the {seed_registry.TRAIN} range; rvt_ros.core.seeds)")
     p.add_argument("--max-attempts", type=int, help="attempts per task at most (default 2 * episodes + 10)")
     p.add_argument("--cameras", nargs="+", default=list(CAMERA_NAMES), help=f"camera subset of {' '.join(CAMERA_NAMES)}")
     p.add_argument("--size", type=int, default=128, help="camera width = height, px (default 128, as in the paper)")
@@ -461,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
                             compression=a.compression, workers=a.workers, recovery=a.recovery)
     summary = generate(config, log=lambda m: print(m, flush=True), progress=not a.no_progress)
 
-    print_table(f"rvt-ros generate into {a.out}", [{k: v for k, v in r.items() if k != "seeds"} | {"seeds": "..".join(map(str, r["seeds"]))}
+    print_table(f"rvt-ros generate into {a.out}", [{k: v for k, v in r.items() if k not in ("seeds", "seed_ranges")} | {"seeds": "..".join(map(str, r["seeds"]))}
                                                    for r in summary["tasks"]])
     fmt = lambda v, f: (f % v) if v is not None else "-"  # noqa: E731
     print(f"{summary['written']} bags written, {summary['failed']} of {summary['attempts']} attempts failed; "

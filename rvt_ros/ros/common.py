@@ -1,5 +1,5 @@
-"""What every rvt_ros node shares (QoS profiles are rvt_ros.ros.qos): fast numpy <-> message conversion (images, poses),
-JSON String helpers and a `run()` that spins a node and shuts down cleanly on SIGINT/SIGTERM."""
+"""What every rvt_ros node shares (QoS profiles are rvt_ros.ros.qos; images are decoded by
+rvt_ros.core.images): fast numpy -> message conversion (images, poses), JSON String helpers and a `run()` that spins a node and shuts down cleanly on SIGINT/SIGTERM."""
 from __future__ import annotations
 
 import signal
@@ -16,22 +16,13 @@ from std_msgs.msg import String
 
 from rvt_ros.core import schemas
 from rvt_ros.core.franka import BASE_FRAME
+from rvt_ros.core.images import layout
 from rvt_ros.perception.calibration import matrix_pose, pose_matrix
-
-_IMAGE_DTYPES = {"rgb8": (np.uint8, 3), "mono8": (np.uint8, 1), "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1)}
-
-
-def _encoding_layout(encoding: str) -> tuple[type, int]:
-    if encoding in _IMAGE_DTYPES:
-        return _IMAGE_DTYPES[encoding]
-    if encoding.startswith("32FC"):
-        return np.float32, int(encoding[4:])
-    raise ValueError(f"unsupported image encoding {encoding!r}")
 
 
 def numpy_to_image(array: np.ndarray, encoding: str, stamp: Time, frame_id: str = "") -> Image:
     """(H, W[, C]) array -> sensor_msgs/Image, copied as bytes (lists are ~100x slower)."""
-    dtype, channels = _encoding_layout(encoding)
+    dtype, channels = layout(encoding)
     array = np.ascontiguousarray(array, dtype=dtype)
     msg = Image()
     msg.header.stamp = stamp
@@ -42,20 +33,6 @@ def numpy_to_image(array: np.ndarray, encoding: str, stamp: Time, frame_id: str 
     msg.step = msg.width * channels * np.dtype(dtype).itemsize
     msg.data = array.tobytes()
     return msg
-
-
-def image_to_numpy(msg: Image) -> np.ndarray:
-    """sensor_msgs/Image -> (H, W) or (H, W, C) array. Raises ValueError on a bad size or encoding."""
-    dtype, channels = _encoding_layout(msg.encoding)
-    row_bytes = msg.width * channels * np.dtype(dtype).itemsize
-    if msg.step < row_bytes or len(msg.data) < msg.step * msg.height:
-        raise ValueError(f"image {msg.width}x{msg.height} {msg.encoding}: {len(msg.data)} bytes is too short")
-    buf = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, memoryview)) else msg.data, dtype=np.uint8)
-    rows = buf[: msg.step * msg.height].reshape(msg.height, msg.step)[:, :row_bytes]
-    out = np.ascontiguousarray(rows).view(dtype)
-    if msg.is_bigendian != (sys.byteorder == "big") and np.dtype(dtype).itemsize > 1:
-        out = out.byteswap()
-    return out.reshape(msg.height, msg.width, channels) if channels > 1 else out.reshape(msg.height, msg.width)
 
 
 def pose_stamped(T: np.ndarray, stamp_s: float, frame_id: str = BASE_FRAME) -> PoseStamped:

@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from rvt_ros.core.images import decode_image
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.qos import RELIABLE
 
@@ -228,11 +229,9 @@ def summarize_array(a: np.ndarray) -> str:
 
 
 def _format_image(msg, indent: str) -> list[str]:
-    from rvt_ros.ros.common import image_to_numpy  # lazy: ros.common loads scipy and jsonschema; only echo of an image needs it
-
     lines = [f"{indent}header: stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} frame {msg.header.frame_id!r}"]
     try:
-        lines.append(f"{indent}image: {msg.width}x{msg.height} {msg.encoding}, {summarize_array(image_to_numpy(msg))}")
+        lines.append(f"{indent}image: {msg.width}x{msg.height} {msg.encoding}, {summarize_array(decode_image(msg))}")
     except ValueError as e:
         lines.append(f"{indent}image: {msg.width}x{msg.height} {msg.encoding}, {len(msg.data)} bytes ({e})")
     return lines

@@ -10,7 +10,8 @@ import rclpy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from rvt_ros.ros.common import image_to_numpy, stamp_to_sec
+from rvt_ros.core.images import decode_image
+from rvt_ros.ros.common import stamp_to_sec
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
@@ -41,7 +42,7 @@ def receive_views(topic: str = "/rvt/virtual_views", timeout_s: float = 30.0) ->
             executor.spin_once(timeout_sec=0.05)
         msg = got["image"]
         config = json.loads(got["config"].data) if "config" in got else None
-        return image_to_numpy(msg), stamp_to_sec(msg.header.stamp), config
+        return decode_image(msg), stamp_to_sec(msg.header.stamp), config
     finally:
         executor.shutdown()
         node.destroy_node()

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from rvt_ros.core.images import decode_image
 from rvt_ros.core.workspace import VIEWS
 from rvt_ros.perception.render import depth_mosaic, rgb_mosaic, unstack_views
 
@@ -69,12 +70,10 @@ def views_from_bag(bag: str | Path, topic: str = "/rvt/virtual_views", index: in
         except IndexError:
             raise ValueError(f"bag {bag}: {topic} has {len(messages)} messages, no index {index}") from None
         msg = reader.deserialize(raw, connection.msgtype)
-    channels = int(msg.encoding[4:]) if msg.encoding.startswith("32FC") else None
-    if channels is None:
+    if not msg.encoding.startswith("32FC"):
         raise ValueError(f"{topic}: encoding {msg.encoding!r} is not 32FC<n>")
-    data = np.frombuffer(bytes(msg.data), dtype=">f4" if msg.is_bigendian else "<f4")
-    rows = data.reshape(msg.height, msg.step // 4)[:, : msg.width * channels]
-    return rows.reshape(msg.height, msg.width, channels).astype(np.float32), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    image = decode_image(msg)
+    return image.reshape(msg.height, msg.width, -1), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import torch
 
+from rvt_ros.core import seeds as seed_registry
 from rvt_ros.episode.loop import DEFAULT_MAX_STEPS
 from rvt_ros.learning.evaluate.config import DEFAULT_SEED_START, EvalConfig, SeedOverlapError
 from rvt_ros.learning.evaluate.curve import curve
@@ -22,7 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", nargs="+", default=["all"], help="task names or 'all' (default)")
     p.add_argument("--episodes", type=int, default=25, help="episodes per task and repeat (default 25)")
     p.add_argument("--seeds", type=int, default=DEFAULT_SEED_START, metavar="S",
-                   help=f"first seed (default {DEFAULT_SEED_START}); must not overlap the training seeds")
+                   help=f"first seed (default {DEFAULT_SEED_START}, the {seed_registry.VALIDATION} range; "
+                        f"report results from the {seed_registry.TEST} range); must not overlap the training seeds")
     p.add_argument("--repeats", type=int, default=1, help="repeats, each a fresh block of --episodes seeds (default 1)")
     p.add_argument("--groups", type=int, default=5, help="seed groups for the std when --repeats is 1 (default 5)")
     p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help=f"keyframes per episode at most (<= {DEFAULT_MAX_STEPS})")
@@ -82,7 +84,7 @@ def main(argv: list[str] | None = None, ros_episodes=None) -> int:
         ag = summary["agreement"]
         print(f"ROS vs in process: first actions at most {ag['max_position_m']} m / {ag['max_rotation_deg']} deg apart, "
               f"flags agree {ag['first_action_flags_agree']}, outcomes agree {ag['outcome_agreement']}")
-    print(f"seeds: {summary['seed_check']}")
+    print(f"seeds: {summary['seed_check']}; {seed_registry.describe(s for _, _, s, _ in config.scenes())}")
     print(f"wrote {Path(a.out) / 'eval.md'}, eval.json, eval.png")
     return 0
 

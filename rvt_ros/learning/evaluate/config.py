@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rvt_ros.core import seeds as seed_registry
 from rvt_ros.episode.loop import DEFAULT_MAX_STEPS
 from rvt_ros.sim.tasks import variation_for_seed
 
-DEFAULT_SEED_START = 100_000
+DEFAULT_SEED_START = seed_registry.VALIDATION.start  # tuning happens on validation scenes
 
 
 @dataclass

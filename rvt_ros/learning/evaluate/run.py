@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from rvt_ros.core import seeds as seed_registry
 from rvt_ros.learning.evaluate.baselines import run_baselines
 from rvt_ros.learning.evaluate.config import EvalConfig, SeedOverlapError
 from rvt_ros.learning.evaluate.episodes import checkpoint_info, load_agent, make_env, resolve_test_time_shifts, run_policy_episode, step_cap
@@ -27,8 +28,6 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
     (rvt_ros.ros.eval_client.run_ros_episodes; the ROS layer passes it, this layer never imports it)."""
     if config.ros and ros_episodes is None:
         raise ValueError("--ros runs the node graph: use `rvt-ros eval` (rvt_ros.ros.eval_client.main), not this module")
-
-
     for t in config.tasks:
         registry.get_task(t)
         for v in config.variations or ():
@@ -48,6 +47,9 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
         seed_check = f"unverified: {source}"
         log(f"warning: cannot check that the evaluation seeds are disjoint from the training seeds ({source})")
     scenes = config.scenes()
+    seed_ranges = seed_registry.ranges_of(seed for _, _, seed, _ in scenes)
+    if "test" in seed_ranges:
+        log(f"seeds in the {seed_registry.TEST} range: report these results; tune nothing on them")
     cap = step_cap(config, ckpt_config)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -102,13 +104,14 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
         f"{max(1, min(config.groups, config.episodes))} seed groups per task"
     rows = task_rows(main_records, baselines, config)
     shifts = f", {config.test_time_shifts} shifted copies per decision" if config.test_time_shifts > 1 else ""
-    title = f"rvt-ros eval: {name} ({'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.., {cap} steps max{shifts})"
+    title = f"rvt-ros eval: {name} ({'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.. ({', '.join(seed_ranges)}), {cap} steps max{shifts})"
     summary = {
         "command": "rvt-ros eval",
         "config": asdict(config),
         "checkpoint": name,
         "training": {k: (ckpt_config.get("training") or {}).get(k) for k in ("step", "samples_seen", "seed")},
         "seed_check": seed_check,
+        "seed_ranges": seed_ranges,  # rvt_ros.core.seeds: which registered ranges the scenes' seeds are in
         "max_steps": cap,
         "std_over": std_over,
         "rows": rows,

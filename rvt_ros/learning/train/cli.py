@@ -13,6 +13,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from rvt_ros.core import seeds as seed_registry
 from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning.train.config import TrainConfig
 from rvt_ros.learning.train.distributed import Distributed
@@ -136,8 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         torch.distributed.barrier()
     ds, tasks, metas, bag_of = load_data(args.data, config, cache_dir, log=log)
     held_ds = held_tasks = None
+    held_metas: list[dict] = []
     if args.heldout:
-        held_ds, held_tasks, _, _ = load_data(args.heldout, config, cache_dir, log=log)
+        held_ds, held_tasks, held_metas, _ = load_data(args.heldout, config, cache_dir, log=log)
     if dist.enabled and dist.main:
         dist.init(device)
         torch.distributed.barrier()
@@ -162,6 +164,16 @@ def main(argv: list[str] | None = None) -> int:
         train = SampleSet(Subset(ds, tr), [tasks[i] for i in tr])
         heldout = SampleSet(Subset(ds, he), [tasks[i] for i in he]) if he else None
         held_bags = [str(ds.bags[i]) for i in held]
+        held_metas = [metas[i] for i in held]
+    train_seeds = [metas[b]["seed"] for b in train_bags if metas[b]["seed"] is not None]
+    held_seeds = [m["seed"] for m in held_metas if m["seed"] is not None]
+    in_test = sorted(s for s in train_seeds + held_seeds if s in seed_registry.TEST)
+    if in_test:  # a held-out error is a tuning signal too
+        print(f"rvt-ros train: {len(in_test)} training or held-out episodes have seeds in the {seed_registry.TEST} range "
+              f"(e.g. {in_test[:3]}): test scenes are never trained or tuned on; use train-range bags and validation-range "
+              "held-out bags (rvt_ros.core.seeds)", file=sys.stderr)
+        dist.close()
+        return 2
     cameras = list(config.cameras) if config.cameras else sorted(set.intersection(*[set(m["cameras"]) for m in metas]))
     task_counts = {t: train.tasks.count(t) for t in sorted(set(train.tasks))}
     # the episodes trained on, so that evaluation can refuse their seeds (rvt_ros.learning.evaluate)
@@ -169,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
                 for b in train_bags if metas[b]["task"] is not None and metas[b]["seed"] is not None]
     data_info = {"data": [str(p) for p in args.data], "bags": len(ds.bags), "episodes": episodes, "train_samples": len(train),
                  "heldout_samples": len(heldout) if heldout else 0, "heldout_bags": held_bags, "tasks": task_counts,
-                 "skipped": ds.skipped}
+                 "skipped": ds.skipped,
+                 "seed_ranges": {"train": seed_registry.ranges_of(train_seeds), "heldout": seed_registry.ranges_of(held_seeds)}}
     log(f"data: {len(train)} training samples over {len(task_counts)} tasks {task_counts}, "
         f"{data_info['heldout_samples']} held-out samples; cameras {cameras}")
     try:

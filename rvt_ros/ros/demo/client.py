@@ -15,7 +15,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from rvt_ros.core import franka
-from rvt_ros.ros.common import image_to_numpy, stamp_ns
+from rvt_ros.core.images import decode_image
+from rvt_ros.ros.common import stamp_ns
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
@@ -94,7 +95,7 @@ class DemoClient:
         # Only the RGB channels, as uint8. The views of each decision (those with heatmaps) stay for
         # the step pictures; the others for VIEWS_KEPT_S of stamps, so that a decision's views are
         # still here when its heatmaps arrive, even after a decision of seconds on a loaded machine.
-        rgb = (np.clip(image_to_numpy(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
+        rgb = (np.clip(decode_image(msg)[..., :3], 0.0, 1.0) * 255).astype(np.uint8)
         stamp = stamp_ns(msg.header.stamp)
         with self.lock:
             self.views[stamp] = rgb
@@ -103,7 +104,7 @@ class DemoClient:
 
     def _on_heatmaps(self, msg) -> None:
         with self.lock:
-            self.heatmaps[stamp_ns(msg.header.stamp)] = image_to_numpy(msg)
+            self.heatmaps[stamp_ns(msg.header.stamp)] = decode_image(msg)
 
     def _on_joints(self, msg) -> None:
         now = time.monotonic()
@@ -120,11 +121,11 @@ class DemoClient:
         key = stamp_ns(msg.header.stamp)
         with self.lock:
             if camera == "front" and kind == "color":
-                self.front.append((key * 1e-9, image_to_numpy(msg)))
+                self.front.append((key * 1e-9, decode_image(msg)))
             if self.frame_set is not None:
                 return
             got = self._partial.setdefault(key, {})
-            got[(camera, kind)] = image_to_numpy(msg)
+            got[(camera, kind)] = decode_image(msg)
             if len(got) == 2 * len(self.cameras):
                 self.frame_set = (key, got)
                 self._partial.clear()

@@ -1,6 +1,6 @@
 """fusion_node: camera topics -> fused cloud + RVT virtual views.
 
-Subscribes, for each name in `cameras`: /cameras/<name>/color/image_raw (rgb8),
+Subscribes, for each name in `cameras`: /cameras/<name>/color/image_raw (rgb8, bgr8, rgba8, bgra8 or mono8),
 /cameras/<name>/depth/image_raw (32FC1 m or 16UC1 mm), /cameras/<name>/camera_info and
 /cameras/<name>/pose (PoseStamped base <- optical; both latched).
 Publishes, each stamped with the frame set's stamp (its oldest image):
@@ -35,10 +35,11 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import String
 
 from rvt_ros.core.franka import BASE_FRAME
+from rvt_ros.core.images import camera_image
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.fusion import FrameSet, FrameSetAssembler, fuse
 from rvt_ros.perception.render import OrthoRenderer, rgb_mosaic, stack_views
-from rvt_ros.ros.common import image_to_numpy, json_msg, numpy_to_image, pose_to_matrix, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import json_msg, numpy_to_image, pose_to_matrix, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.pointcloud import points_to_cloud
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
@@ -181,12 +182,8 @@ class FusionNode(Node):
         self.try_fuse()
 
     def on_image(self, name: str, kind: str, msg: Image) -> None:
-        want = ("rgb8",) if kind == "color" else ("32FC1", "16UC1")
-        if msg.encoding not in want:
-            self.get_logger().error(f"{name} {kind}: encoding {msg.encoding!r} not supported (need {' or '.join(want)})", throttle_duration_sec=5.0)
-            return
         try:
-            array = image_to_numpy(msg)
+            array = camera_image(msg, kind)  # colour -> RGB whatever the driver's encoding
         except ValueError as e:
             self.get_logger().error(f"{name} {kind}: {e}", throttle_duration_sec=5.0)
             return

@@ -30,12 +30,13 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from rvt_ros.core.franka import BASE_FRAME
+from rvt_ros.core.images import decode_image
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import Observation
 from rvt_ros.perception.calibration import pose_matrix
 from rvt_ros.perception.render import config_differences, unstack_views
 from rvt_ros.policy.agent import Agent
-from rvt_ros.ros.common import image_to_numpy, numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
@@ -148,7 +149,7 @@ class PolicyNode(EpisodeNode):
         if msg.encoding != f"32FC{self.view_shape[2]}":
             raise ObservationRejected(f"encoding {msg.encoding!r}, need 32FC{self.view_shape[2]}")
         try:
-            image = image_to_numpy(msg)
+            image = decode_image(msg)
         except ValueError as e:
             raise ObservationRejected(str(e)) from None
         if image.shape != self.view_shape:
