@@ -6,18 +6,8 @@ from scipy.spatial.transform import Rotation
 
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.core import franka
-from rvt_ros.perception.calibration import (
-    CameraExtrinsic,
-    JointHistory,
-    invert,
-    load_calibration,
-    pose_matrix,
-    save_calibration,
-    sim_calibration,
-    solve_hand_eye,
-    transform_distance,
-    wrist_camera_pose,
-)
+from rvt_ros.core.transforms import invert, pose_matrix
+from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, save_calibration, sim_calibration, solve_hand_eye, transform_distance, wrist_camera_pose
 
 
 def random_pose(rng, t_scale=0.3, deg=60.0):
@@ -106,7 +96,8 @@ def test_extrinsic_rejects_a_non_rotation():
 def test_calibration_command_solves_stations_from_joints_and_updates_the_file(tmp_path, capsys):
     import yaml
 
-    from rvt_ros.perception.calibration import main, matrix_pose
+    from rvt_ros.core.transforms import matrix_pose
+    from rvt_ros.perception.calibration import main
 
     rng = np.random.default_rng(1)
     ik = PandaIK()

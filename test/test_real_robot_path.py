@@ -21,8 +21,9 @@ from visualization_msgs.msg import Marker
 
 from rvt_ros.core import franka, schemas
 from rvt_ros.core.images import decode_image
+from rvt_ros.core.transforms import matrix_pose
 from rvt_ros.perception import Workspace, depth_to_points
-from rvt_ros.perception.calibration import matrix_pose, sim_calibration
+from rvt_ros.perception.calibration import sim_calibration
 from rvt_ros.ros.common import numpy_to_image, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
@@ -129,7 +130,8 @@ def test_dry_run_end_to_end_plans_publishes_and_nothing_moves(launch_node, ros_c
     arm = Rec(ros_client, JointTrajectory, "/panda_arm_controller/joint_trajectory", RELIABLE)
     hand = Rec(ros_client, JointTrajectory, "/panda_hand_controller/joint_trajectory", RELIABLE)
     joints = Rec(ros_client, JointState, "/joint_states", RELIABLE)
-    wait_for(lambda: episodes.all() and any(s["state"] == "idle" for s in status.all())
+    # the expert idle with the episode (episode_start_stamp set): before it, a command is rejected
+    wait_for(lambda: episodes.all() and any(s["state"] == "idle" and s["episode_start_stamp"] is not None for s in status.all())
              and any("ready" in e["reason"] for e in execs.all()), STARTUP_S, what="the graph up")
     d0 = dict(zip(joints.all()[-1].name, joints.all()[-1].position))
     q0 = np.array([d0[j] for j in franka.ARM_JOINTS])

@@ -7,8 +7,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS
 from rvt_ros.learning.experts import run_episode
 from rvt_ros.policy.rotation import canonicalize_yaw, geodesic_deg, quat_to_euler_deg
 from rvt_ros.sim import tasks
@@ -66,7 +66,7 @@ def test_expert_keyframes_follow_the_rules(name, client):
     for v in range(t.num_variations()):
         s = tasks.build_task(client, name, v, v)
         kfs = t.expert(s, tasks.read_state(client, s))
-        assert 1 <= len(kfs) <= DEFAULT_MAX_STEPS
+        assert 1 <= len(kfs) <= MAX_STEPS
         for kf in kfs:
             assert np.isclose(np.linalg.norm(kf.quaternion), 1.0)
             euler = quat_to_euler_deg(kf.quaternion)

@@ -17,13 +17,6 @@ class PathError(RuntimeError):
     """No acceptable path; `str()` is the reason."""
 
 
-def pose_matrix(position, quaternion_xyzw) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(np.asarray(quaternion_xyzw, dtype=float)).as_matrix()
-    T[:3, 3] = np.asarray(position, dtype=float)
-    return T
-
-
 def cartesian_line(
     ik: PandaIK,
     q_start: np.ndarray,

@@ -38,11 +38,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.core import franka, schemas
 from rvt_ros.core.images import camera_image
+from rvt_ros.core.limits import MAX_STEPS
+from rvt_ros.core.transforms import pose_message_matrix
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.bag import BagError, find_bags, open_reader
 from rvt_ros.data.keyframes import KeyframeConfig, command_open, discover
@@ -75,7 +76,7 @@ class DatasetConfig:
     cameras: tuple[str, ...] | None = None
     workspace_center: tuple[float, float, float] = tuple(Workspace.sim_table().center)
     workspace_size_m: float = float(Workspace.sim_table().size)
-    max_steps: int = 25
+    max_steps: int = MAX_STEPS
     keyframes: str = "auto"
     slop_s: float = 0.01
     voxel_size_m: float = 0.0
@@ -132,14 +133,6 @@ def _header_stamp(raw: bytes) -> float:
     little = raw[1] == 1
     sec, nsec = struct.unpack("<iI" if little else ">iI", bytes(raw[4:12]))
     return sec + nsec * 1e-9
-
-
-def _pose_matrix(p) -> np.ndarray:
-    T = np.eye(4)
-    o = p.orientation
-    T[:3, :3] = Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix()
-    T[:3, 3] = [p.position.x, p.position.y, p.position.z]
-    return T
 
 
 @dataclass
@@ -204,7 +197,7 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
                     cams[cam].K = np.asarray(reader.deserialize(raw, conn.msgtype).k, dtype=float).reshape(3, 3)
                 elif what == "pose":
                     m = reader.deserialize(raw, conn.msgtype)
-                    cams[cam].poses.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, _pose_matrix(m.pose)))
+                    cams[cam].poses.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, pose_message_matrix(m.pose)))
             elif topic == JOINTS_TOPIC:
                 m = reader.deserialize(raw, conn.msgtype)
                 idx = _sorted_names(m.name)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from rvt_ros.core import schemas
+from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import EPISODE_KEY, BagWriter, header, msg, typestore
 
@@ -42,7 +43,7 @@ class StateSerializer:
         if kind == "pose_array":
             values = [self._sentinel(7 * n, 1)]
             poses = [M.pose(r[:3], r[3:]) for r in values[0].reshape(-1, 7)]
-            m = msg("geometry_msgs/msg/PoseArray", header=header(stamp_ns, M.BASE_FRAME), poses=poses)
+            m = msg("geometry_msgs/msg/PoseArray", header=header(stamp_ns, BASE_FRAME), poses=poses)
             msgtype = "geometry_msgs/msg/PoseArray"
         else:
             values = [self._sentinel(n, k) for k in (1, 2, 3)]

@@ -21,9 +21,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from rvt_ros.core import schemas
+from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.data.bag import BagWriter, header, msg
 
-BASE_FRAME = "panda_link0"
 ARM_TOPIC = "/panda_arm_controller/joint_trajectory"
 HAND_TOPIC = "/panda_hand_controller/joint_trajectory"
 #: topic -> (type, latched) of everything a demonstration bag holds besides the camera topics

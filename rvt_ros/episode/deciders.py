@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, DeciderDone, Decision, Observation
+from rvt_ros.core.limits import MAX_STEPS
+from rvt_ros.episode.loop import DeciderDone, Decision, Observation
 from rvt_ros.policy.proprio import ProprioSpec
 from rvt_ros.sim import tasks
 
@@ -57,7 +58,7 @@ class ExpertDecider:
     "perturbed": true into its action."""
 
     source = "expert"
-    max_steps = DEFAULT_MAX_STEPS
+    max_steps = MAX_STEPS
 
     def __init__(self, recovery_seed: int | None = None, plans: int = 4, miss_share: float = 0.75):
         self.recovery_seed, self.plans, self.miss_share = recovery_seed, int(plans), float(miss_share)
@@ -94,7 +95,7 @@ class ReplayDecider:
     """Replays a fixed keyframe list (rvt_ros.sim.tasks.Keyframe), ignoring every observation."""
 
     source = "replay"
-    max_steps = DEFAULT_MAX_STEPS
+    max_steps = MAX_STEPS
 
     def __init__(self, keyframes):
         self.keyframes = list(keyframes)

@@ -34,12 +34,12 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.policy.proprio import ProprioSpec
 
 #: Loop states. The first three are "running"; the last three are final.
 RUNNING_STATES = ("waiting_for_views", "deciding", "executing")
 FINAL_STATES = ("succeeded", "failed", "stopped")
-DEFAULT_MAX_STEPS = 25
 
 
 @dataclass
@@ -135,7 +135,7 @@ class EpisodeLoop:
     stop_on_success: end as soon as success is reported (else run to max_steps / the decider's end).
     """
 
-    def __init__(self, decider: Decider, command: str, max_steps: int = DEFAULT_MAX_STEPS, start_s: float = 0.0,
+    def __init__(self, decider: Decider, command: str, max_steps: int = MAX_STEPS, start_s: float = 0.0,
                  proprio: ProprioSpec | None = None, id_prefix: str | None = None):
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
@@ -281,7 +281,7 @@ class EpisodeRunner:
                  should_stop: Callable[[], bool] | None = None, on_step: Callable[[StepRecord], None] | None = None):
         self.env = env
         self.decider = decider
-        self.max_steps = int(max_steps or getattr(decider, "max_steps", None) or DEFAULT_MAX_STEPS)
+        self.max_steps = int(max_steps or getattr(decider, "max_steps", None) or MAX_STEPS)
         self.should_stop = should_stop or (lambda: False)
         self.on_step = on_step
         self.loop: EpisodeLoop | None = None
@@ -311,5 +311,5 @@ class EpisodeRunner:
 
 __all__ = [
     "Decider", "DeciderDone", "Decision", "EpisodeLoop", "EpisodeResult", "EpisodeRunner", "Environment",
-    "Observation", "StepRecord", "DEFAULT_MAX_STEPS", "FINAL_STATES", "RUNNING_STATES", "failure_kind",
+    "Observation", "StepRecord", "FINAL_STATES", "RUNNING_STATES", "failure_kind",
 ]

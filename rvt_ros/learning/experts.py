@@ -24,8 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.episode.deciders import ExpertDecider, ReplayDecider
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner
+from rvt_ros.episode.loop import EpisodeRunner
 from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
 from rvt_ros.report import print_table, write_json
 from rvt_ros.sim import tasks
@@ -78,7 +79,7 @@ def run_episode(task: str, variation: int, seed: int, replay_seed: int | None = 
     try:
         decider = ExpertDecider() if replay_seed is None else ReplayDecider(expert_keyframes(task, variation, replay_seed))
         t0 = env.time_s
-        r = EpisodeRunner(env, decider, max_steps=DEFAULT_MAX_STEPS).run()
+        r = EpisodeRunner(env, decider, max_steps=MAX_STEPS).run()
         failures = [f"{s.step} {s.action.get('name', '')}: {s.result.get('reason', '')}"
                     for s in r.steps if s.result is not None and s.result.get("state") != "succeeded"]
         return EpisodeOutcome(task, variation, seed, bool(r.success), len(r.steps), len(failures), env.time_s - t0,

@@ -53,11 +53,12 @@ import torch
 from tqdm import tqdm
 
 from rvt_ros.core import seeds as seed_registry
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.data.bag import COMPRESSION
 from rvt_ros.data.episode_bag import EpisodeBag, StateSerializer
 from rvt_ros.data.recording import episode_name
 from rvt_ros.episode.deciders import ExpertDecider
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner, failure_kind
+from rvt_ros.episode.loop import EpisodeRunner, failure_kind
 from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
 from rvt_ros.report import print_table
 from rvt_ros.sim import tasks as task_registry
@@ -175,7 +176,7 @@ def run_attempt(env, config: GenerateConfig, task: str, seed: int, states: State
             return att
         t0 = env.time_s
         decider = ExpertDecider(recovery_seed=seed if config.recovery else None)
-        result = EpisodeRunner(env, decider, max_steps=DEFAULT_MAX_STEPS).run()
+        result = EpisodeRunner(env, decider, max_steps=MAX_STEPS).run()
         att.keyframes = len(result.steps)
         att.sim_s = env.time_s - t0
         att.frame_sets = rec.frame_sets

@@ -40,34 +40,10 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation, Slerp
 
-BASE_FRAME = "panda_link0"
-HAND_FRAME = "panda_hand"
+from rvt_ros.core.franka import BASE_FRAME, HAND_FRAME
+from rvt_ros.core.transforms import invert, matrix_pose, pose_matrix
+
 PARENTS = (BASE_FRAME, HAND_FRAME)
-
-
-# ------------------------------------------------------------------------------------ transforms
-def pose_matrix(translation, rotation_xyzw) -> np.ndarray:
-    """translation (3,) m, quaternion (4,) x y z w -> (4, 4) homogeneous transform."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(np.asarray(rotation_xyzw, dtype=float)).as_matrix()
-    T[:3, 3] = np.asarray(translation, dtype=float)
-    return T
-
-
-def matrix_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(4, 4) -> translation (3,) m, quaternion (4,) x y z w (w >= 0)."""
-    T = np.asarray(T, dtype=float)
-    q = Rotation.from_matrix(T[:3, :3]).as_quat()
-    return T[:3, 3].copy(), (q if q[3] >= 0 else -q)
-
-
-def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid (4, 4) transform."""
-    R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ t
-    return out
 
 
 def transform_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:

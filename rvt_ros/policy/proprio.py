@@ -13,6 +13,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from rvt_ros.core.limits import MAX_STEPS
+
 PROPRIO_DIM = 4
 FIELDS = ("gripper_open", "finger_1_m", "finger_2_m", "step")
 
@@ -21,7 +23,7 @@ FIELDS = ("gripper_open", "finger_1_m", "finger_2_m", "step")
 class ProprioSpec:
     """How proprio is built; travels with checkpoints so serving builds it exactly like training."""
 
-    max_steps: int = 25
+    max_steps: int = MAX_STEPS
     fields: tuple[str, ...] = FIELDS
 
     def __post_init__(self):

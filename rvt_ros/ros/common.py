@@ -17,7 +17,7 @@ from std_msgs.msg import String
 from rvt_ros.core import schemas
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.images import layout
-from rvt_ros.perception.calibration import matrix_pose, pose_matrix
+from rvt_ros.core.transforms import matrix_pose
 
 
 def numpy_to_image(array: np.ndarray, encoding: str, stamp: Time, frame_id: str = "") -> Image:
@@ -44,12 +44,6 @@ def pose_stamped(T: np.ndarray, stamp_s: float, frame_id: str = BASE_FRAME) -> P
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, t)
     msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = map(float, q)
     return msg
-
-
-def pose_to_matrix(msg: PoseStamped) -> np.ndarray:
-    """PoseStamped -> (4, 4) transform header.frame_id <- child (m)."""
-    p, q = msg.pose.position, msg.pose.orientation
-    return pose_matrix((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
 
 
 def json_msg(schema: str, message: dict) -> String:

@@ -17,6 +17,7 @@ import numpy as np
 import pybullet as pb
 
 from rvt_ros.core import franka
+from rvt_ros.core.transforms import pose_matrix
 
 #: Every joint /joint_states reports, in this order: the 7 arm joints, then the 2 fingers.
 JOINT_NAMES = franka.ARM_JOINTS + franka.FINGER_JOINTS
@@ -179,11 +180,3 @@ class Panda:
         else:
             pos, quat = pb.getLinkState(self.body, j, computeForwardKinematics=True, physicsClientId=self.client)[4:6]
         return pose_matrix(pos, quat)
-
-
-def pose_matrix(position, quat_xyzw) -> np.ndarray:
-    """position (3,) m, quaternion (4,) x,y,z,w -> (4, 4) homogeneous transform."""
-    T = np.eye(4)
-    T[:3, :3] = np.array(pb.getMatrixFromQuaternion(list(quat_xyzw))).reshape(3, 3)
-    T[:3, 3] = position
-    return T

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from rvt_ros.core import seeds as seed_registry
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.learning.evaluate.config import DEFAULT_SEED_START, EvalConfig, SeedOverlapError
 from rvt_ros.learning.evaluate.curve import curve
 from rvt_ros.learning.evaluate.run import evaluate
@@ -27,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
                         f"report results from the {seed_registry.TEST} range); must not overlap the training seeds")
     p.add_argument("--repeats", type=int, default=1, help="repeats, each a fresh block of --episodes seeds (default 1)")
     p.add_argument("--groups", type=int, default=5, help="seed groups for the std when --repeats is 1 (default 5)")
-    p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help=f"keyframes per episode at most (<= {DEFAULT_MAX_STEPS})")
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help=f"keyframes per episode at most (<= {MAX_STEPS})")
     p.add_argument("--variations", type=int, nargs="+", help="variations (default: all; variation = list[seed %% len])")
     p.add_argument("--command", help="evaluate with this free-text command (one task)")
     p.add_argument("--paraphrases", action="store_true", help="use the scenes' paraphrased descriptions instead of the canonical one")
@@ -56,8 +56,8 @@ def main(argv: list[str] | None = None, ros_episodes=None) -> int:
     names = list(registry.task_names()) if a.tasks == ["all"] else list(a.tasks)
     if not (a.checkpoint or a.curve or a.allow_untrained):
         p.error("give --checkpoint DIR, --curve RUN_DIR, or --allow-untrained")
-    if a.episodes < 1 or a.repeats < 1 or a.groups < 1 or a.workers < 1 or not 1 <= a.max_steps <= DEFAULT_MAX_STEPS or a.seeds < 0:
-        p.error(f"--episodes, --repeats, --groups, --workers must be >= 1, --max-steps in 1..{DEFAULT_MAX_STEPS}, --seeds >= 0")
+    if a.episodes < 1 or a.repeats < 1 or a.groups < 1 or a.workers < 1 or not 1 <= a.max_steps <= MAX_STEPS or a.seeds < 0:
+        p.error(f"--episodes, --repeats, --groups, --workers must be >= 1, --max-steps in 1..{MAX_STEPS}, --seeds >= 0")
     if a.test_time_shifts is not None and a.test_time_shifts < 1:
         p.error("--test-time-shifts must be >= 1")
     config = EvalConfig(checkpoint=a.checkpoint, tasks=names, episodes=a.episodes, seed_start=a.seeds, repeats=a.repeats, groups=a.groups,

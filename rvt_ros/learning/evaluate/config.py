@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rvt_ros.core import seeds as seed_registry
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.sim.tasks import variation_for_seed
 
 DEFAULT_SEED_START = seed_registry.VALIDATION.start  # tuning happens on validation scenes
@@ -23,7 +23,7 @@ class EvalConfig:
     seed_start: int = DEFAULT_SEED_START
     repeats: int = 1
     groups: int = 5
-    max_steps: int = DEFAULT_MAX_STEPS
+    max_steps: int = MAX_STEPS
     variations: list | None = None
     command: str | None = None
     paraphrases: bool = False

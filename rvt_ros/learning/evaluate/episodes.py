@@ -7,8 +7,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.episode.deciders import AgentDecider
-from rvt_ros.episode.loop import DEFAULT_MAX_STEPS, EpisodeRunner
+from rvt_ros.episode.loop import EpisodeRunner
 from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
 from rvt_ros.learning.evaluate.config import EvalConfig
 from rvt_ros.perception.render import OrthoRenderer
@@ -53,7 +54,7 @@ def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: 
 
 
 def step_cap(config: EvalConfig, checkpoint_config: dict) -> int:
-    return max(1, min(DEFAULT_MAX_STEPS, int(config.max_steps), int(checkpoint_config["max_steps"])))
+    return max(1, min(MAX_STEPS, int(config.max_steps), int(checkpoint_config["max_steps"])))
 
 
 def episode_command(config: EvalConfig, env, index: int) -> str:

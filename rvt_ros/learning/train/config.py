@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning.schedule import scaled_lr
@@ -39,7 +40,7 @@ class TrainConfig:
     workspace_center: tuple[float, float, float] = (0.55, 0.0, 0.315)
     workspace_size_m: float = 0.65
     splat_radius_px: int = 1
-    max_steps: int = 25  # proprio's episode length (keyframes)
+    max_steps: int = MAX_STEPS  # proprio's episode length (keyframes)
     text_encoder: str | dict = "minilm"  # a name, or make_text_encoder's dict, e.g. {name: minilm, layers: [0, 6]}
     heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given (and >= 10 episodes)
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe

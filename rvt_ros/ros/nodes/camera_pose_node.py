@@ -33,7 +33,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
 from rvt_ros.core import franka
-from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, pose_matrix, wrist_camera_pose
+from rvt_ros.core.transforms import pose_matrix
+from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, wrist_camera_pose
 from rvt_ros.ros.common import pose_stamped, run, stamp_to_sec
 from rvt_ros.ros.qos import LATCHED, reliable
 

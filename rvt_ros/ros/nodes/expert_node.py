@@ -22,6 +22,7 @@ import numpy as np
 from sensor_msgs.msg import Image
 
 from rvt_ros.core import franka
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import Observation
 from rvt_ros.ros.common import run, stamp_ns
@@ -40,7 +41,7 @@ class ExpertNode(EpisodeNode):
     def __init__(self):
         super().__init__("expert_node")
         self.declare_parameter("camera", "front")
-        self.declare_parameter("max_steps", 25)
+        self.declare_parameter("max_steps", MAX_STEPS)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         self._max_steps = max(1, int(p("max_steps")))
         self.mirror = Mirror()

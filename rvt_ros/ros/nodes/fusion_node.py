@@ -36,10 +36,11 @@ from std_msgs.msg import String
 
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.images import camera_image
+from rvt_ros.core.transforms import pose_message_matrix
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.fusion import FrameSet, FrameSetAssembler, fuse
 from rvt_ros.perception.render import OrthoRenderer, rgb_mosaic, stack_views
-from rvt_ros.ros.common import json_msg, numpy_to_image, pose_to_matrix, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import json_msg, numpy_to_image, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.pointcloud import points_to_cloud
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
@@ -178,7 +179,7 @@ class FusionNode(Node):
             self.get_logger().error(f"{name}: pose is in frame {msg.header.frame_id!r}, need {BASE_FRAME!r}; ignored", throttle_duration_sec=5.0)
             return
         with self.lock:
-            self.assembler.add_pose(name, stamp_to_sec(msg.header.stamp), pose_to_matrix(msg))
+            self.assembler.add_pose(name, stamp_to_sec(msg.header.stamp), pose_message_matrix(msg.pose))
         self.try_fuse()
 
     def on_image(self, name: str, kind: str, msg: Image) -> None:

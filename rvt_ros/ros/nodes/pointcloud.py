@@ -8,11 +8,13 @@ from __future__ import annotations
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
+from rvt_ros.core.franka import BASE_FRAME
+
 _DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
 _FIELD_DTYPES = {PointField.FLOAT32: "f4", PointField.FLOAT64: "f8", PointField.UINT32: "u4", PointField.INT32: "i4", PointField.UINT8: "u1"}
 
 
-def points_to_cloud(points: np.ndarray, colors: np.ndarray, stamp, frame_id: str = "panda_link0") -> PointCloud2:
+def points_to_cloud(points: np.ndarray, colors: np.ndarray, stamp, frame_id: str = BASE_FRAME) -> PointCloud2:
     """points (N, 3) metres, colors (N, 3) in [0, 1] -> PointCloud2 (height 1, width N)."""
     points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     rgb8 = (np.clip(np.asarray(colors, dtype=np.float32).reshape(-1, 3), 0, 1) * 255 + 0.5).astype(np.uint32)

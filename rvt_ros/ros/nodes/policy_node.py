@@ -31,9 +31,10 @@ from std_msgs.msg import String
 
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.images import decode_image
+from rvt_ros.core.limits import MAX_STEPS
+from rvt_ros.core.transforms import pose_matrix
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import Observation
-from rvt_ros.perception.calibration import pose_matrix
 from rvt_ros.perception.render import config_differences, unstack_views
 from rvt_ros.policy.agent import Agent
 from rvt_ros.ros.common import numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
@@ -104,7 +105,7 @@ class PolicyNode(EpisodeNode):
 
     @property
     def max_steps(self) -> int:
-        return int(self.agent.max_steps) if self.agent is not None else 25
+        return int(self.agent.max_steps) if self.agent is not None else MAX_STEPS
 
     def checkpoint_name(self) -> str:
         return self.ckpt_name
