@@ -79,6 +79,7 @@ def test_untrained_checkpoint_writes_the_table_json_and_chart(trained_on, tmp_pa
     assert s["seed_ranges"] == {"train": 1}  # seed 1000: a train-range scene the checkpoint was not trained on
     (ep,) = s["episodes"]
     assert (ep["task"], ep["variation"], ep["seed"], ep["mode"]) == ("stack_blocks", 0, 1000, "inprocess")
+    assert E.EpisodeRecord.from_dict(ep).to_dict() == ep  # one record type, one serialization
     assert 1 <= ep["steps"] <= 2 and ep["first_action"] is not None and len(ep["first_action"]["position"]) == 3
     assert ep["command"] == "stack 2 red blocks" and isinstance(ep["success"], bool)
     assert len(ep["keyframes"]) == ep["steps"] and ep["keyframes"][0]["position"] == pytest.approx(ep["first_action"]["position"], abs=6e-4)
@@ -289,3 +290,12 @@ def test_expert_first_plays_the_experts_keyframes_then_the_policys(one_torch_thr
     assert all(k["confidence"] is None for k in whole["keyframes"])  # the expert has no confidence
     assert first["keyframes"][0] == whole["keyframes"][0]
     assert first["steps"] >= 2 and first["keyframes"][1]["confidence"] is not None  # the policy's keyframe
+
+
+def test_a_ros_record_leaves_out_what_only_the_simulator_knows():
+    r = E.EpisodeRecord("turn_tap", 1, 100001, 0, "ros", "turn the left tap", True, "task succeeded", 3, None, 12.5)
+    d = r.to_dict()
+    assert d["outcome"] == "succeeded" and list(d)[:8] == ["task", "variation", "seed", "repeat", "mode", "command", "success", "outcome"]
+    assert not {"keyframes", "object_joints", "sim_s", "decision_latency_s"} & set(d)
+    assert E.EpisodeRecord.from_dict(d) == r
+

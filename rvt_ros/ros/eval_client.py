@@ -18,6 +18,7 @@ from std_srvs.srv import Trigger
 from rvt_ros.core import schemas
 from rvt_ros.learning import evaluate
 from rvt_ros.learning.evaluate import EvalConfig, camera_names, first_action
+from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.ros import tools
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import latched, reliable
@@ -148,11 +149,8 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
             if stopped_for_cap and outcome == "stopped":
                 reason = f"max_steps: {cap} keyframes without success" if not stop_after_first else "stopped after the first action"
             success = bool(success_ep or outcome == "succeeded")
-            records.append({
-                "task": task, "variation": variation, "seed": seed, "repeat": repeat, "mode": "ros", "command": command,
-                "success": success, "outcome": "succeeded" if success else "failed", "reason": reason, "steps": len(actions),
-                "first_action": first_action([{"action": a} for a in actions]), "wall_s": time.perf_counter() - wall0,
-            })
+            records.append(EpisodeRecord(task, variation, seed, repeat, "ros", command, success, reason, len(actions),
+                                         first_action([{"action": a} for a in actions]), time.perf_counter() - wall0).to_dict())
             log(f"ros {task} v{variation} s{seed}: {'ok' if success else 'FAIL'} ({len(actions)} keyframes) {reason}")
     return records
 

@@ -37,19 +37,20 @@ simulator, the checkpoint loaded once and 1 torch thread; the records come back 
 (RUN_DIR/checkpoints/step_*) -> curve.json + curve.png (success against training samples seen).
 
 The package, by concern: `config` (EvalConfig, the scenes), `seeds` (the checkpoint's training
-seeds), `episodes` (one in-process episode and its record), `baselines` (expert and replay),
+seeds), `episodes` (one in-process episode), `record` (EpisodeRecord, in process and ROS alike), `baselines` (expert and replay),
 `pool` (--workers), `report` (tables, the chart), `run` (one evaluation), `curve` (--curve), `cli`.
 """
 from rvt_ros.learning.evaluate.cli import build_parser, main
 from rvt_ros.learning.evaluate.config import DEFAULT_SEED_START, EvalConfig, SeedOverlapError
 from rvt_ros.learning.evaluate.curve import curve, finished_evaluation
 from rvt_ros.learning.evaluate.episodes import camera_names, first_action, load_agent, make_env, run_policy_episode
+from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.learning.evaluate.report import failure_rows, markdown, task_rows
 from rvt_ros.learning.evaluate.run import evaluate
 from rvt_ros.learning.evaluate.seeds import training_seeds
 
 __all__ = [
-    "DEFAULT_SEED_START", "EvalConfig", "SeedOverlapError", "build_parser", "camera_names", "curve", "evaluate", "failure_rows",
+    "DEFAULT_SEED_START", "EpisodeRecord", "EvalConfig", "SeedOverlapError", "build_parser", "camera_names", "curve", "evaluate", "failure_rows",
     "finished_evaluation", "first_action", "load_agent", "main", "make_env", "markdown", "run_policy_episode", "task_rows",
     "training_seeds",
 ]

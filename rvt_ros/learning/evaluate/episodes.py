@@ -12,6 +12,7 @@ from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import EpisodeRunner
 from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
 from rvt_ros.learning.evaluate.config import EvalConfig
+from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy import checkpoint
 from rvt_ros.policy.agent import Agent
@@ -84,7 +85,7 @@ def keyframes(steps: list[dict]) -> list[dict]:
 
 def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int, seed: int, repeat: int, index: int,
                        decider=None) -> dict:
-    """One in-process episode -> its record (JSON-able). decider: default AgentDecider(agent); another
+    """One in-process episode -> its record (EpisodeRecord.to_dict()). decider: default AgentDecider(agent); another
     Decider (e.g. one that hands over from the expert) runs under the same step cap and encoding."""
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
@@ -101,15 +102,12 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     if result.outcome == "stopped" and len(result.steps) >= cap:
         reason = f"max_steps: {cap} keyframes without success"
     steps = [s.to_dict() for s in result.steps]
-    return {
-        "task": task, "variation": variation, "seed": seed, "repeat": repeat, "mode": "inprocess", "command": command,
-        "success": bool(result.success), "outcome": "succeeded" if result.success else "failed", "reason": reason,
-        "steps": len(steps), "first_action": first_action(steps), "keyframes": keyframes(steps),
-        # where the props ended ("<body>/<joint>": m or rad), e.g. which drawer was opened
-        "object_joints": {k: round(float(v), 4) for k, v in env.scene.object_state().joints.items()},
-        "sim_s": env.time_s - t0, "wall_s": time.perf_counter() - wall0,
-        "decision_latency_s": float(np.mean([s["decision_latency_s"] for s in steps])) if steps else None,
-    }
+    return EpisodeRecord(
+        task, variation, seed, repeat, "inprocess", command, bool(result.success), reason, len(steps), first_action(steps),
+        time.perf_counter() - wall0, keyframes=keyframes(steps),
+        object_joints={k: round(float(v), 4) for k, v in env.scene.object_state().joints.items()}, sim_s=env.time_s - t0,
+        decision_latency_s=float(np.mean([s["decision_latency_s"] for s in steps])) if steps else None,
+    ).to_dict()
 
 
 def resolve_test_time_shifts(config: EvalConfig, checkpoint_config: dict) -> EvalConfig:
