@@ -208,3 +208,13 @@ def test_bag_info_and_repair_take_several_bags_as_a_shell_glob_gives_them(tmp_pa
     assert "no such bag or folder" in capsys.readouterr().err
     assert cli(["bag", "repair", *bags]) == 0
     assert capsys.readouterr().out.count("bag is readable") == 2
+
+
+def test_episode_names_parse_back():
+    from rvt_ros.data.recording import episode_name, parse_episode_name
+
+    name = episode_name({"task": "open_drawer", "variation": 2, "seed": 100007, "start_stamp": 12.3456})
+    assert name == "open_drawer_v2_s100007_t12.346"
+    assert parse_episode_name(name) == parse_episode_name(name + "_2") == ("open_drawer", 2, 100007)
+    assert parse_episode_name("put_item_in_drawer_v0_s3_t0.000") == ("put_item_in_drawer", 0, 3)
+    assert parse_episode_name("my_recording") is None

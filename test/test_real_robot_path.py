@@ -25,18 +25,13 @@ from rvt_ros.core.transforms import matrix_pose
 from rvt_ros.perception import Workspace, depth_to_points
 from rvt_ros.perception.calibration import sim_calibration
 from rvt_ros.ros.common import numpy_to_image, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.nodes.pointcloud import cloud_to_points
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 STARTUP_S = 120.0
 HISTORY = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 JITTER_S = 0.013  # the depth image is stamped this much after its colour image
 
-
-
-def cloud_xyz(msg: PointCloud2) -> np.ndarray:
-    fields = {f.name: f.offset for f in msg.fields}
-    raw = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(-1, msg.point_step)
-    return np.stack([raw[:, fields[k]:fields[k] + 4].copy().view("<f4")[:, 0] for k in "xyz"], axis=1)
 
 
 class RealDriver:
@@ -98,7 +93,7 @@ def test_16uc1_depth_with_unequal_stamps_and_a_static_extrinsic_fuses(launch_nod
     with driver.lock:
         assert any(abs(stamp - s) < 1e-6 for s in driver.sent_color), (stamp, driver.sent_color[-3:])
         depth_m = driver.depth_m[round(stamp, 6)]
-    xyz = cloud_xyz(cloud)
+    xyz, _ = cloud_to_points(cloud)
     assert len(xyz) > 1000 and np.all(np.isfinite(xyz))
     # millimetre depth through the sim front camera's extrinsic: the table top (z = 0) comes out flat
     table = np.abs(xyz[:, 2]) < 0.01

@@ -54,6 +54,16 @@ def episode_name(ep: dict) -> str:
     return f"{task}_v{ep.get('variation', 0)}_s{ep.get('seed', 0)}_t{float(start):.3f}"
 
 
+#: episode_name's pattern (a trailing _N tells apart two bags of one name).
+EPISODE_NAME = re.compile(r"^(?P<task>.+)_v(?P<variation>\d+)_s(?P<seed>\d+)_t(?P<start>[\d.]+)(_\d+)?$")
+
+
+def parse_episode_name(name: str) -> tuple[str, int, int] | None:
+    """(task, variation, seed) of a bag folder named by episode_name, else None."""
+    m = EPISODE_NAME.match(name)
+    return (m["task"], int(m["variation"]), int(m["seed"])) if m else None
+
+
 def decode_string(data: bytes) -> str:
     """The text of a serialized std_msgs/String."""
     return typestore().deserialize_cdr(bytes(data), "std_msgs/msg/String").data

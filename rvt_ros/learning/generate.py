@@ -40,7 +40,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import re
 import shutil
 import sys
 import time
@@ -56,7 +55,7 @@ from rvt_ros.core import seeds as seed_registry
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.data.bag import COMPRESSION
 from rvt_ros.data.episode_bag import EpisodeBag, StateSerializer
-from rvt_ros.data.recording import episode_name
+from rvt_ros.data.recording import episode_name, parse_episode_name
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import EpisodeRunner, failure_kind
 from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
@@ -67,7 +66,6 @@ from rvt_ros.sim.tasks import variation_for_seed
 
 #: Key of the generator's settings in a bag's metadata.yaml custom_data.
 GENERATOR_KEY = "rvt_ros.generate"
-_BAG_NAME = re.compile(r"^(?P<task>.+)_v(?P<variation>\d+)_s(?P<seed>\d+)_t(?P<start>[\d.]+)(_\d+)?$")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -147,9 +145,9 @@ def existing_bags(out, task: str) -> dict[int, Path]:
     if not out.is_dir():
         return found
     for d in out.iterdir():
-        m = _BAG_NAME.match(d.name)
-        if m and m["task"] == task and d.is_dir() and (d / "metadata.yaml").exists():
-            found.setdefault(int(m["seed"]), d)
+        named = parse_episode_name(d.name)
+        if named and named[0] == task and d.is_dir() and (d / "metadata.yaml").exists():
+            found.setdefault(named[2], d)
     return found
 
 

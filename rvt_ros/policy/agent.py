@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.checkpoint import Checkpoint, CheckpointError, load_checkpoint, make_config
@@ -105,10 +106,19 @@ class Agent:
         return cls(ckpt.model, ckpt.make_renderer(), encoder, ckpt.proprio, precision, ckpt, shifts)
 
     @classmethod
-    def untrained(cls, preset: str = "cpu", renderer=None, text_encoder: TextEncoder | None = None, max_steps: int = 25, precision: str = "fp32", seed: int = 0,
-                  test_time_shifts: int = 1) -> "Agent":
+    def load(cls, checkpoint, precision: str = "fp32", test_time_shifts: int | None = None, untrained_seed: int = 0) -> "Agent":
+        """A checkpoint folder -> from_checkpoint; None or "" -> a random cpu-preset agent (untrained, seeded).
+        test_time_shifts: None = the checkpoint's. The caller decides whether an untrained agent is allowed."""
+        if checkpoint:
+            return cls.from_checkpoint(checkpoint, precision=precision, test_time_shifts=test_time_shifts)
+        return cls.untrained("cpu", precision=precision, seed=untrained_seed, test_time_shifts=test_time_shifts)
+
+    @classmethod
+    def untrained(cls, preset: str = "cpu", renderer=None, text_encoder: TextEncoder | None = None, max_steps: int = MAX_STEPS, precision: str = "fp32",
+                  seed: int = 0, test_time_shifts: int | None = None) -> "Agent":
         """A randomly initialized agent (interface tests, `allow_untrained`). The model config follows the
-        renderer (image size, workspace) and the text encoder (token width)."""
+        renderer (image size, workspace) and the text encoder (token width). test_time_shifts: None = 1
+        (no checkpoint to take it from)."""
         base = MVTConfig.preset(preset)
         renderer = renderer or OrthoRenderer(Workspace.sim_table(), image_size=base.image_size)
         encoder = text_encoder or make_text_encoder()
@@ -120,7 +130,7 @@ class Agent:
         torch.manual_seed(seed)
         model = MVT(config)
         proprio = ProprioSpec(max_steps=max_steps)
-        agent = cls(model, renderer, encoder, proprio, precision, test_time_shifts=test_time_shifts)
+        agent = cls(model, renderer, encoder, proprio, precision, test_time_shifts=test_time_shifts or 1)
         agent.checkpoint = Checkpoint(model, agent.checkpoint_config(preset=None), config, proprio)
         return agent
 

@@ -116,8 +116,7 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
             if not tools.spin_until(ex, on_new_scene, 60.0):
                 raise RuntimeError(f"policy_node did not report the reset's episode (logs in {launch.log_dir}): "
                                    f"{last_status() or 'no /rvt/status'}")
-            command = config.command or (ep["descriptions"][1 + index % (len(ep["descriptions"]) - 1)]
-                                         if config.paraphrases and len(ep.get("descriptions", [])) > 1 else ep["description"])
+            command = config.command_for(ep.get("descriptions") or [ep["description"]], index)
             n_status, n_action = len(got["status"]), len(got["action"])
             pub.publish(String(data=command))
 

@@ -43,6 +43,16 @@ class EvalConfig:
         """The variation a seed's scene is evaluated with (the module docstring's rule)."""
         return variation_for_seed(task, seed, self.variations)
 
+    def command_for(self, descriptions, index: int) -> str:
+        """The words episode `index` sends: --command, else with --paraphrases the scene's other
+        descriptions in turn, else its canonical one (descriptions[0])."""
+        descriptions = list(descriptions)
+        if self.command:
+            return self.command
+        if self.paraphrases and len(descriptions) > 1:
+            return descriptions[1 + index % (len(descriptions) - 1)]
+        return descriptions[0]
+
     def scenes(self) -> list[tuple[str, int, int, int]]:
         """[(task, variation, seed, repeat)] in evaluation order."""
         out = []

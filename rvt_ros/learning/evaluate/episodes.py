@@ -31,13 +31,11 @@ def checkpoint_info(config: EvalConfig) -> tuple[dict, str]:
 
 def load_agent(config: EvalConfig):
     """-> (Agent, checkpoint config dict, name)."""
-    if config.checkpoint:
-        agent = Agent.from_checkpoint(config.checkpoint, precision=config.precision, test_time_shifts=config.test_time_shifts)
-        return agent, agent.checkpoint.config, str(config.checkpoint)
-    if not config.allow_untrained:
+    if not (config.checkpoint or config.allow_untrained):
         raise ValueError("no --checkpoint (use --allow-untrained for an interface test with a random model)")
-    agent = Agent.untrained("cpu", precision=config.precision, seed=config.untrained_seed, test_time_shifts=config.test_time_shifts or 1)
-    return agent, agent.checkpoint.config, f"untrained (cpu preset, seed {config.untrained_seed})"
+    agent = Agent.load(config.checkpoint, config.precision, config.test_time_shifts, config.untrained_seed)
+    name = str(config.checkpoint) if config.checkpoint else f"untrained (cpu preset, seed {config.untrained_seed})"
+    return agent, agent.checkpoint.config, name
 
 
 def camera_names(checkpoint_config: dict) -> tuple[str, ...]:
@@ -56,15 +54,6 @@ def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: 
 
 def step_cap(config: EvalConfig, checkpoint_config: dict) -> int:
     return max(1, min(MAX_STEPS, int(config.max_steps), int(checkpoint_config["max_steps"])))
-
-
-def episode_command(config: EvalConfig, env, index: int) -> str:
-    if config.command:
-        return config.command
-    descriptions = list(env.scene.task.descriptions)
-    if config.paraphrases and len(descriptions) > 1:
-        return descriptions[1 + index % (len(descriptions) - 1)]
-    return descriptions[0]
 
 
 def first_action(steps) -> dict | None:
@@ -89,7 +78,7 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     Decider (e.g. one that hands over from the expert) runs under the same step cap and encoding."""
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
-    command = episode_command(config, env, index)
+    command = config.command_for(env.scene.task.descriptions, index)
     cap = step_cap(config, agent.checkpoint.config)
     holder = {}
     # max_steps stays the checkpoint's (its proprio's step encoding); a smaller cap stops the loop

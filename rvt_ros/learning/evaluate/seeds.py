@@ -3,15 +3,13 @@ evaluation can refuse to test on them."""
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import yaml
 
 from rvt_ros.data.bag import EPISODE_KEY, find_bags
+from rvt_ros.data.recording import parse_episode_name
 from rvt_ros.learning.evaluate.config import EvalConfig
-
-_BAG_NAME = re.compile(r"^(?P<task>.+)_v(?P<variation>\d+)_s(?P<seed>\d+)_t[\d.]+(_\d+)?$")
 
 
 def bag_episode(bag: Path) -> tuple[str, int, int] | None:
@@ -25,8 +23,7 @@ def bag_episode(bag: Path) -> tuple[str, int, int] | None:
                 return str(ep["task"]), int(ep["variation"]), int(ep["seed"])
         except Exception:  # noqa: BLE001 - fall back to the name
             pass
-    m = _BAG_NAME.match(bag.name)
-    return (m["task"], int(m["variation"]), int(m["seed"])) if m else None
+    return parse_episode_name(bag.name)
 
 
 def training_seeds(checkpoint_config: dict) -> tuple[set[tuple[str, int]] | None, str]:

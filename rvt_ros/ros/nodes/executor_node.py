@@ -27,7 +27,7 @@ from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
-from sensor_msgs.msg import JointState, PointCloud2, PointField
+from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -40,35 +40,13 @@ from rvt_ros.control.trajectory import Limits
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.ros.common import json_msg, run
+from rvt_ros.ros.nodes.pointcloud import cloud_to_points
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 BACKENDS = {
     "sim": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),
     "ros2_control": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),
 }
-
-_FLOAT_TYPES = {PointField.FLOAT32: "f4", PointField.FLOAT64: "f8"}
-
-
-def cloud_xyz(msg: PointCloud2) -> np.ndarray:
-    """PointCloud2 with float x, y, z fields (any offsets/point_step) -> (N, 3) float, NaN rows dropped."""
-    fields = {f.name: f for f in msg.fields}
-    if not all(k in fields for k in "xyz"):
-        raise ValueError(f"PointCloud2 without x, y, z fields: {sorted(fields)}")
-    order = ">" if msg.is_bigendian else "<"
-    try:
-        fmts = [order + _FLOAT_TYPES[fields[k].datatype] for k in "xyz"]
-    except KeyError:
-        raise ValueError("PointCloud2 x, y, z must be float32 or float64") from None
-    dtype = np.dtype({"names": list("xyz"), "formats": fmts, "offsets": [fields[k].offset for k in "xyz"], "itemsize": msg.point_step})
-    n = msg.width * msg.height
-    raw = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, memoryview)) else msg.data, dtype=np.uint8)
-    if len(raw) < n * msg.point_step:
-        raise ValueError(f"PointCloud2 data is {len(raw)} bytes, expected {n * msg.point_step}")
-    rec = raw[: n * msg.point_step].view(dtype)
-    xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(float)
-    return xyz[np.all(np.isfinite(xyz), axis=1)]
-
 
 def _duration(t: float) -> Duration:
     ns = int(round(t * 1e9))
@@ -151,7 +129,7 @@ class ExecutorNode(Node):
             self.get_logger().error(f"ignored /rvt/points in frame {msg.header.frame_id!r}: expected {BASE_FRAME}")
             return
         try:
-            self.ex.points(cloud_xyz(msg))
+            self.ex.points(cloud_to_points(msg)[0].astype(float))
         except ValueError as e:
             self.get_logger().error(f"ignored /rvt/points: {e}")
 

@@ -42,16 +42,6 @@ from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
 
-def load_agent(checkpoint: str, allow_untrained: bool, precision: str, test_time_shifts: int = 0):
-    """-> (Agent, name); test_time_shifts 0 = the checkpoint's. Raises ValueError/RuntimeError with a
-    reason a person can act on."""
-    if checkpoint:
-        return Agent.from_checkpoint(checkpoint, precision=precision, test_time_shifts=test_time_shifts or None), checkpoint
-    if allow_untrained:
-        return Agent.untrained("cpu", precision=precision, test_time_shifts=test_time_shifts or 1), "untrained"
-    raise ValueError("no checkpoint: set checkpoint:=DIR (or allow_untrained:=true for interface tests)")
-
-
 def heatmap_mosaic(heatmaps: torch.Tensor) -> np.ndarray:
     """(V, S, S) logits -> (V*S, S) float32: per-view softmax probabilities scaled to max 1."""
     V, S, _ = heatmaps.shape
@@ -78,8 +68,12 @@ class PolicyNode(EpisodeNode):
         self.views_config: dict | None = None
         self.views_config_problem: str | None = "no /rvt/virtual_views/config received yet"
         try:
-            self.agent, self.ckpt_name = load_agent(str(p("checkpoint")), bool(p("allow_untrained")), str(p("precision")),
-                                                    int(p("test_time_shifts")))
+            checkpoint = str(p("checkpoint"))
+            if not (checkpoint or p("allow_untrained")):
+                raise ValueError("no checkpoint: set checkpoint:=DIR (or allow_untrained:=true for interface tests)")
+            shifts = int(p("test_time_shifts")) or None  # the parameter's 0 is "the checkpoint's", None from here on
+            self.agent = Agent.load(checkpoint, str(p("precision")), shifts)
+            self.ckpt_name = checkpoint or "untrained"
             self.expected_config = self.agent.renderer.to_config()
             c = self.agent.model.config
             self.view_shape = (c.num_views * c.image_size, c.image_size, c.in_channels)
