@@ -52,6 +52,7 @@ import torch
 from tqdm import tqdm
 
 from rvt_ros.core import seeds as seed_registry
+from rvt_ros.core.arguments import add_arguments, from_arguments
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.data.bag import COMPRESSION
 from rvt_ros.data.episode_bag import EpisodeBag, StateSerializer
@@ -89,20 +90,23 @@ class GenerateConfig:
     episode is a recovery demonstration (ExpertDecider's recovery_seed = the episode's seed: the
     expert plans again until the task is solved, and its plans may be deliberate misses)."""
 
-    tasks: list
-    episodes: int
-    out: str
-    variations: list | None = None
+    tasks: list = field(metadata={"help": "task name(s), or 'all' (every registered task)"})
+    episodes: int = field(metadata={"help": "successful demonstrations per task"})
+    out: str = field(metadata={"help": "folder of bag folders (created)"})
+    variations: list | None = field(default=None, metadata={"type": int, "help": "variations to use (default: all; variation = list[seed % len])"})
     seed_start: int = 0
     seed_stop: int | None = None
-    max_attempts: int | None = None
-    cameras: tuple = ("front", "left_shoulder", "right_shoulder", "wrist")
-    size: int = 128
-    capture_every: int = 0
-    compression: str = "storage"
-    workers: int = 1
+    max_attempts: int | None = field(default=None, metadata={"help": "attempts per task at most (default 2 * episodes + 10)"})
+    cameras: tuple = field(default=CAMERA_NAMES, metadata={"help": f"camera subset of {' '.join(CAMERA_NAMES)}"})
+    size: int = field(default=128, metadata={"help": "camera width = height, px (as in the paper)"})
+    capture_every: int = field(default=0, metadata={
+        "metavar": "K", "help": "also capture a frame set every K control steps (120 Hz) while executing; 0 = at decisions only"})
+    compression: str = field(default="storage", metadata={"choices": sorted(COMPRESSION), "help": "bag compression"})
+    workers: int = field(default=1, metadata={"help": "processes, each with its own simulator"})
     action_timeout_s: float = 30.0
-    recovery: bool = False
+    recovery: bool = field(default=False, metadata={
+        "help": "recovery demonstrations: the expert plans again until solved, and its plans may be deliberate mistakes "
+                "(marked perturbed, never a training target)"})
 
     def attempts_limit(self) -> int:
         return int(self.max_attempts) if self.max_attempts is not None else 2 * int(self.episodes) + 10
@@ -418,22 +422,9 @@ def parse_seeds(text: str) -> tuple[int, int | None]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rvt-ros generate", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", nargs="+", required=True, help="task name(s), or 'all' (every registered task)")
-    p.add_argument("--episodes", type=int, required=True, help="successful demonstrations per task")
-    p.add_argument("--out", required=True, help="folder of bag folders (created)")
-    p.add_argument("--variations", type=int, nargs="+", help="variations to use (default: all; variation = list[seed %% len])")
+    add_arguments(p, GenerateConfig, flags={"tasks": "--task"}, skip=("seed_start", "seed_stop", "action_timeout_s"))
     p.add_argument("--seeds", type=parse_seeds, default=(0, None), metavar="START[:STOP]",
                    help=f"seed range per task (default 0, open: the {seed_registry.TRAIN} range; rvt_ros.core.seeds)")
-    p.add_argument("--max-attempts", type=int, help="attempts per task at most (default 2 * episodes + 10)")
-    p.add_argument("--cameras", nargs="+", default=list(CAMERA_NAMES), help=f"camera subset of {' '.join(CAMERA_NAMES)}")
-    p.add_argument("--size", type=int, default=128, help="camera width = height, px (default 128, as in the paper)")
-    p.add_argument("--capture-every", type=int, default=0, metavar="K",
-                   help="also capture a frame set every K control steps (120 Hz) while executing; 0 = at decisions only")
-    p.add_argument("--compression", default="storage", choices=sorted(COMPRESSION))
-    p.add_argument("--workers", type=int, default=1, help="processes, each with its own simulator (default 1)")
-    p.add_argument("--recovery", action="store_true",
-                   help="recovery demonstrations: the expert plans again until solved, and its plans may be deliberate "
-                        "mistakes (marked perturbed, never a training target)")
     p.add_argument("--report", help="summary JSON path (default <out>/generate_<time>.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -442,7 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     a = p.parse_args(argv)
-    names = list(task_registry.task_names()) if a.task == ["all"] else list(a.task)
+    names = list(task_registry.task_names()) if a.tasks == ["all"] else list(a.tasks)
     try:
         for n in names:
             task_registry.get_task(n)
@@ -462,9 +453,7 @@ def main(argv: list[str] | None = None) -> int:
     start, stop = a.seeds
     if start < 0 or (stop is not None and stop <= start):
         p.error(f"bad --seeds range {start}:{stop}")
-    config = GenerateConfig(tasks=names, episodes=a.episodes, out=a.out, variations=a.variations, seed_start=start, seed_stop=stop,
-                            max_attempts=a.max_attempts, cameras=tuple(a.cameras), size=a.size, capture_every=a.capture_every,
-                            compression=a.compression, workers=a.workers, recovery=a.recovery)
+    config = from_arguments(GenerateConfig, a, tasks=names, seed_start=start, seed_stop=stop, cameras=tuple(a.cameras))
     summary = generate(config, log=lambda m: print(m, flush=True), progress=not a.no_progress)
 
     print_table(f"rvt-ros generate into {a.out}", [{k: v for k, v in r.items() if k not in ("seeds", "seed_ranges")} | {"seeds": "..".join(map(str, r["seeds"]))}

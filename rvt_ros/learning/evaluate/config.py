@@ -2,42 +2,50 @@
 and the scenes it runs."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rvt_ros.core import seeds as seed_registry
 from rvt_ros.core.limits import MAX_STEPS
-from rvt_ros.sim.tasks import variation_for_seed
+from rvt_ros.sim.tasks import task_names, variation_for_seed
 
 DEFAULT_SEED_START = seed_registry.VALIDATION.start  # tuning happens on validation scenes
 
 
 @dataclass
 class EvalConfig:
-    """See rvt_ros.learning.evaluate. checkpoint: folder (None with allow_untrained: a random cpu-preset
-    model, fixed seed); baselines: "run" (expert + replay on the same scenes), "none", or a JSON of
-    a previous run's baselines; camera_size: px of the simulated cameras."""
+    """See rvt_ros.learning.evaluate. Each field's default and help are the `rvt-ros eval` flag's
+    (rvt_ros.core.arguments); untrained_seed and ros_timeout_s have no flag."""
 
-    checkpoint: str | None
-    tasks: list
-    episodes: int = 25
-    seed_start: int = DEFAULT_SEED_START
-    repeats: int = 1
-    groups: int = 5
-    max_steps: int = MAX_STEPS
-    variations: list | None = None
-    command: str | None = None
-    paraphrases: bool = False
-    allow_untrained: bool = False
+    checkpoint: str | None = field(default=None, metadata={"help": "checkpoint folder (rvt_ros.policy.checkpoint)"})
+    tasks: list = field(default_factory=lambda: ["all"], metadata={"help": "task names or 'all' (every registered task)"})
+    episodes: int = field(default=25, metadata={"help": "episodes per task and repeat"})
+    seed_start: int = field(default=DEFAULT_SEED_START, metadata={
+        "metavar": "S", "help": f"first seed (default {DEFAULT_SEED_START}, the {seed_registry.VALIDATION} range; report "
+                                f"results from the {seed_registry.TEST} range); must not overlap the training seeds"})
+    repeats: int = field(default=1, metadata={"help": "repeats, each a fresh block of --episodes seeds"})
+    groups: int = field(default=5, metadata={"help": "seed groups for the std when --repeats is 1"})
+    max_steps: int = field(default=MAX_STEPS, metadata={"help": f"keyframes per episode at most (<= {MAX_STEPS})"})
+    variations: list | None = field(default=None, metadata={"type": int, "help": "variations (default: all; variation = list[seed % len])"})
+    command: str | None = field(default=None, metadata={"help": "evaluate with this free-text command (one task)"})
+    paraphrases: bool = field(default=False, metadata={"help": "use the scenes' paraphrased descriptions instead of the canonical one"})
+    allow_untrained: bool = field(default=False, metadata={"help": "without --checkpoint: a random cpu-preset model (fixed seed)"})
     untrained_seed: int = 0
-    baselines: str = "run"
-    camera_size: int = 128
-    precision: str = "fp32"
-    test_time_shifts: int | None = None  # copies of the scene per decision (policy.shift_ensemble); None: the checkpoint's
-    out: str = "eval"
-    ros: bool = False
-    compare: bool = False
+    baselines: str = field(default="run", metadata={"help": "'run' (expert + replay on the same scenes), 'none', or a baselines.json"})
+    camera_size: int = field(default=128, metadata={"help": "simulated camera width = height, px"})
+    precision: str = field(default="fp32", metadata={"choices": ["fp32", "bf16"], "help": "inference precision"})
+    test_time_shifts: int | None = field(default=None, metadata={
+        "metavar": "K", "help": "decide from K copies of the scene moved over the patch grid (policy.shift_ensemble; "
+                                "default: the checkpoint's; 1 = the views alone)"})
+    out: str = field(default="eval", metadata={"help": "output folder"})
+    ros: bool = field(default=False, metadata={"help": "run the episodes through the ROS node graph"})
+    compare: bool = field(default=False, metadata={"help": "with --ros: also in process, and report the agreement"})
     ros_timeout_s: float = 900.0
-    workers: int = 1  # in-process episodes over this many processes, each with its own simulator
+    workers: int = field(default=1, metadata={"help": "processes for the in-process episodes and baselines, each with its own "
+                                                      "simulator and 1 torch thread"})
+
+    def __post_init__(self):
+        if list(self.tasks) == ["all"]:
+            self.tasks = list(task_names())
 
     def variation_for(self, task: str, seed: int) -> int:
         """The variation a seed's scene is evaluated with (the module docstring's rule)."""
