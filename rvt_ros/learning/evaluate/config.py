@@ -48,7 +48,7 @@ class EvalConfig:
             self.tasks = list(task_names())
 
     def variation_for(self, task: str, seed: int) -> int:
-        """The variation a seed's scene is evaluated with (the module docstring's rule)."""
+        """The variation a seed's scene is evaluated with (rvt_ros.learning.evaluate's rule)."""
         return variation_for_seed(task, seed, self.variations)
 
     def command_for(self, descriptions, index: int) -> str:

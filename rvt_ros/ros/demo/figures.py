@@ -13,7 +13,6 @@ from PIL import Image, ImageDraw
 _VIEW_NAMES = ("top", "front", "back", "left", "right")
 
 
-# -------------------------------------------------------------------------------------- pictures
 def contact_sheet(frames: dict, cameras, path: Path, title: str) -> None:
     """2 x len(cameras) grid: RGB on top, depth (metres, NaN grey) below."""
     fig = Figure(figsize=(3.2 * len(cameras), 6.4))

@@ -130,7 +130,6 @@ def run_episode(launch: Launcher, client: DemoClient, args, say, during_episode=
             return out, ""
         time.sleep(0.2)
 
-
     command = args.command or client.episode["description"]
     n_status = len(client.statuses)
     say(f"command {command!r} (task {client.episode['task']} v{client.episode['variation']} seed {client.episode['seed']})")

@@ -11,7 +11,6 @@ from rvt_ros.ros.launcher.profiles import Profile, shipped_profiles
 from rvt_ros.ros.launcher.supervisor import Launcher
 
 
-# ------------------------------------------------------------------------------------------------ CLI
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="rvt-ros launch",

@@ -7,7 +7,6 @@ import os
 import sys
 from pathlib import Path
 
-# ------------------------------------------------------------------------------ Fast DDS shared memory
 SHM_DIR = Path("/dev/shm")
 
 

@@ -13,10 +13,9 @@ _NODE_KEYS = {"name", "executable", "parameters", "respawn", "respawn_delay", "r
 _PROFILE_KEYS = {"description", "use_sim_time", "nodes"}
 
 
-# --------------------------------------------------------------------------------------------- profiles
 @dataclasses.dataclass
 class NodeSpec:
-    """One node of a profile (see the module docstring for the YAML keys)."""
+    """One node of a profile (rvt_ros.ros.launcher describes the YAML keys)."""
 
     name: str
     executable: str = ""

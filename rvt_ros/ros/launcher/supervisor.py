@@ -19,7 +19,6 @@ from rvt_ros.ros.env import claim_domain_id, node_env
 from rvt_ros.ros.launcher.fastdds import SHM_DIR, fastdds_shm_owners, remove_stale_fastdds_files
 from rvt_ros.ros.launcher.profiles import NodeSpec, Profile
 
-# ------------------------------------------------------------------------------------ child processes
 try:  # resolved here, in the parent: the child between fork and exec should do as little as possible
     _prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
 except (OSError, AttributeError):
