@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rvt_ros.core import topics
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter
 from rvt_ros.data.dataset import BagDataset, DatasetConfig, MissingTopicError, load_samples
@@ -58,10 +59,10 @@ def record_expert_bag(path: Path, seed: int = 3, cameras=CAMERAS, max_keyframes:
             for o in outs:
                 if isinstance(o, ArmGoal):
                     world.arm.submit(list(o.joint_names), o.times_s, o.positions, o.velocities, o.accelerations, now_s=world.time_s)
-                    M.write_trajectory(bag, M.ARM_TOPIC, o.joint_names, o.times_s, o.positions, ns(), o.velocities, o.accelerations)
+                    M.write_trajectory(bag, topics.ARM_TRAJECTORY, o.joint_names, o.times_s, o.positions, ns(), o.velocities, o.accelerations)
                 elif isinstance(o, HandGoal):
                     world.hand.submit(list(o.joint_names), o.times_s, o.positions, now_s=world.time_s)
-                    M.write_trajectory(bag, M.HAND_TOPIC, o.joint_names, o.times_s, o.positions, ns())
+                    M.write_trajectory(bag, topics.HAND_TRAJECTORY, o.joint_names, o.times_s, o.positions, ns())
                 elif isinstance(o, Status):
                     M.write_json(bag, "/executor/status", o.message, ns())
                     done["statuses"].append(o.message)

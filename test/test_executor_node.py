@@ -20,13 +20,12 @@ from visualization_msgs.msg import Marker
 
 from rvt_ros.control.collision import ObstacleCloud
 from rvt_ros.control.ik import PandaIK
-from rvt_ros.core import franka, schemas
+from rvt_ros.core import franka, schemas, topics
 from rvt_ros.ros.common import stamp_to_sec
 from rvt_ros.ros.qos import RELIABLE
 
 STARTUP_S = 90.0  # generous: the machine is shared
 MOVE_S = 90.0
-ARM_TOPIC = "/panda_arm_controller/joint_trajectory"
 #: Transient local like the publisher, but deep enough to keep every transition.
 STATUS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -44,7 +43,7 @@ class Rig:
         self.node = ros_client
         self.joints = Rec(ros_client, JointState, "/joint_states")
         self.status = Rec(ros_client, String, "/executor/status", STATUS_QOS)
-        self.arm = Rec(ros_client, JointTrajectory, ARM_TOPIC)
+        self.arm = Rec(ros_client, JointTrajectory, topics.ARM_TRAJECTORY)
         self.hand = Rec(ros_client, JointTrajectory, "/panda_hand_controller/joint_trajectory")
         self.path = Rec(ros_client, Marker, "/executor/planned_path")
         self.episode = Rec(ros_client, String, "/sim/episode", STATUS_QOS)

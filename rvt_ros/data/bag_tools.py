@@ -23,6 +23,7 @@ import yaml
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
 
+from rvt_ros.core import topics
 from rvt_ros.data.bag import EPISODE_KEY, SIDECAR, BagError, BagWriter, find_bags, open_reader
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -224,9 +225,9 @@ def bag_summary(bag) -> dict:
     Raises BagError for an unreadable bag."""
     bag = Path(bag)
     with open_reader(bag) as reader:
-        topics = {}
+        by_topic = {}
         for c in reader.connections:
-            t = topics.setdefault(c.topic, {"type": c.msgtype, "count": 0})
+            t = by_topic.setdefault(c.topic, {"type": c.msgtype, "count": 0})
             t["count"] += c.msgcount
         episode = None
         meta = read_metadata(bag)
@@ -237,7 +238,7 @@ def bag_summary(bag) -> dict:
             except ValueError:
                 episode = None
         last_episode = None
-        episode_conns = [c for c in reader.connections if c.topic == "/sim/episode"]
+        episode_conns = [c for c in reader.connections if c.topic == topics.EPISODE]
         if episode_conns:
             for c, _, raw in reader.messages(connections=episode_conns):
                 try:
@@ -257,7 +258,7 @@ def bag_summary(bag) -> dict:
             "size_mb": size / 1e6,
             "compression": compression or "none",
             "messages": reader.message_count,
-            "topics": topics,
+            "topics": by_topic,
             "episode": episode,
         }
         if episode is not None and last_episode is not None:

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from rvt_ros.control.ik import PandaIK
-from rvt_ros.core import franka, schemas
+from rvt_ros.core import franka, schemas, topics
 from rvt_ros.core.images import camera_image
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.core.transforms import pose_message_matrix
@@ -50,11 +50,6 @@ from rvt_ros.data.keyframes import KeyframeConfig, command_open, discover
 from rvt_ros.perception.fusion import CameraFrame, fuse
 from rvt_ros.policy.proprio import make_proprio
 
-ACTION_TOPIC = "/rvt/action"
-COMMAND_TOPIC = "/rvt/command"
-EPISODE_TOPIC = "/sim/episode"
-JOINTS_TOPIC = "/joint_states"
-HAND_TOPIC = "/panda_hand_controller/joint_trajectory"
 CACHE_VERSION = 2
 
 
@@ -167,17 +162,17 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
     """Pass 1 over a bag: everything but the image pixels. Raises BagError / MissingTopicError."""
     bag = Path(bag)
     with open_reader(bag) as reader:
-        topics = {c.topic for c in reader.connections}
-        cams_in_bag = sorted({t.split("/")[2] for t in topics if t.startswith("/cameras/") and t.endswith("/depth/image_raw")})
+        present = {c.topic for c in reader.connections}
+        cams_in_bag = sorted({t.split("/")[2] for t in present if t.startswith("/cameras/") and t.endswith("/depth/image_raw")})
         wanted = list(config.cameras) if config.cameras is not None else cams_in_bag
         if not wanted:
             raise MissingTopicError(bag, "/cameras/<name>/depth/image_raw", "no camera in the bag")
         for cam in wanted:
             for suffix in ("color/image_raw", "depth/image_raw", "camera_info", "pose"):
-                if f"/cameras/{cam}/{suffix}" not in topics:
+                if f"/cameras/{cam}/{suffix}" not in present:
                     raise MissingTopicError(bag, f"/cameras/{cam}/{suffix}", f"camera {cam!r} is configured")
-        if JOINTS_TOPIC not in topics:
-            raise MissingTopicError(bag, JOINTS_TOPIC, "proprio needs the finger positions")
+        if topics.JOINT_STATES not in present:
+            raise MissingTopicError(bag, topics.JOINT_STATES, "proprio needs the finger positions")
         cams = {c: _Camera() for c in wanted}
         commands, actions, hand, episode = [], [], [], None
         jt, jq, jdq = [], [], []
@@ -198,7 +193,7 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
                 elif what == "pose":
                     m = reader.deserialize(raw, conn.msgtype)
                     cams[cam].poses.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, pose_message_matrix(m.pose)))
-            elif topic == JOINTS_TOPIC:
+            elif topic == topics.JOINT_STATES:
                 m = reader.deserialize(raw, conn.msgtype)
                 idx = _sorted_names(m.name)
                 if not all(n in idx for n in joint_order):
@@ -208,18 +203,18 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
                 jt.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
                 jq.append(pos[order])
                 jdq.append(vel[order] if len(vel) == len(pos) else np.zeros(len(order)))
-            elif topic == ACTION_TOPIC:
+            elif topic == topics.ACTION:
                 try:
                     actions.append(schemas.parse("keyframe_action", reader.deserialize(raw, conn.msgtype).data))
                 except schemas.SchemaError:
                     continue  # the executor rejected it too
-            elif topic == COMMAND_TOPIC:
+            elif topic == topics.COMMAND:
                 commands.append((log_ns * 1e-9, reader.deserialize(raw, conn.msgtype).data))
-            elif topic == HAND_TOPIC:
+            elif topic == topics.HAND_TRAJECTORY:
                 m = reader.deserialize(raw, conn.msgtype)
                 if m.points:
                     hand.append((log_ns * 1e-9, command_open(np.asarray(m.points[-1].positions), config.keyframe)))
-            elif topic == EPISODE_TOPIC and episode is None:
+            elif topic == topics.EPISODE and episode is None:
                 try:
                     episode = json.loads(reader.deserialize(raw, conn.msgtype).data)
                 except ValueError:
@@ -233,11 +228,11 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
         if not c.poses:
             raise MissingTopicError(bag, f"/cameras/{cam}/pose", "no message")
     if not jt:
-        raise MissingTopicError(bag, JOINTS_TOPIC, "no message with the Panda's 9 joints")
+        raise MissingTopicError(bag, topics.JOINT_STATES, "no message with the Panda's 9 joints")
     order = np.argsort(jt)
     actions.sort(key=lambda a: a["stamp"])
     return Episode(bag, episode, commands, actions, np.asarray(jt)[order], np.asarray(jq)[order], np.asarray(jdq)[order],
-                   hand, cams, topics)
+                   hand, cams, present)
 
 
 _KEYS: dict[int, tuple[list, list]] = {}
@@ -331,7 +326,7 @@ def _command_at(ep: Episode, t: float, action: dict | None = None) -> str:
         return before[-1]
     if ep.episode and ep.episode.get("description"):
         return ep.episode["description"]
-    raise MissingTopicError(ep.bag, COMMAND_TOPIC, f"no command and no {EPISODE_TOPIC} description")
+    raise MissingTopicError(ep.bag, topics.COMMAND, f"no command and no {topics.EPISODE} description")
 
 
 def _commanded_open(ep: Episode, t: float, default: bool) -> bool:
@@ -344,7 +339,7 @@ def _targets(ep: Episode, config: DatasetConfig) -> list[dict]:
     use_actions = config.keyframes == "actions" or (config.keyframes == "auto" and ep.actions)
     if use_actions:
         if not ep.actions:
-            raise MissingTopicError(ep.bag, ACTION_TOPIC, "keyframes='actions'")
+            raise MissingTopicError(ep.bag, topics.ACTION, "keyframes='actions'")
         out = []
         for k, a in enumerate(a for a in ep.actions if a.get("observation_stamp") is not None):
             out.append({"obs": float(a["observation_stamp"]), "position": a["position"], "quaternion": a["quaternion"],

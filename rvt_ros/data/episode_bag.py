@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rvt_ros.core import schemas
+from rvt_ros.core import schemas, topics
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import EPISODE_KEY, BagWriter, header, msg, typestore
@@ -79,11 +79,11 @@ class StateSerializer:
         effort = snap.joint_effort if snap.joint_effort is not None and len(snap.joint_effort) == n else np.zeros(n)
         m = len(snap.object_joint_names)
         return [
-            ("/joint_states", self._fill("joint_state", snap.joint_names, t_ns, [
+            (topics.JOINT_STATES, self._fill("joint_state", snap.joint_names, t_ns, [
                 np.asarray(snap.joint_position, float).reshape(-1), np.asarray(snap.joint_velocity, float).reshape(-1),
                 np.asarray(effort, float).reshape(-1)])),
-            ("/sim/object_poses", self._fill("pose_array", (), t_ns, [np.asarray(snap.object_poses, float).reshape(-1)])),
-            ("/sim/object_joints", self._fill("joint_state", tuple(snap.object_joint_names), t_ns, [
+            (topics.OBJECT_POSES, self._fill("pose_array", (), t_ns, [np.asarray(snap.object_poses, float).reshape(-1)])),
+            (topics.OBJECT_JOINTS, self._fill("joint_state", tuple(snap.object_joint_names), t_ns, [
                 np.asarray(snap.object_joint_position, float).reshape(-1), np.asarray(snap.object_joint_velocity, float).reshape(-1),
                 np.zeros(m)])),
         ]
@@ -136,8 +136,8 @@ class EpisodeBag:
             # the first state of a fresh scene: the episode starts (sim_node latches /sim/episode
             # on a reset, before its first state group), then the command is given
             self.episode = self.env.episode()
-            self._json("/sim/episode", t_ns, self.episode, schema="sim_episode")
-            self._msg("/rvt/command", t_ns, M.string(self.command or self.episode["description"]))
+            self._json(topics.EPISODE, t_ns, self.episode, schema="sim_episode")
+            self._msg(topics.COMMAND, t_ns, M.string(self.command or self.episode["description"]))
         for topic, raw in self.states.serialize(snap, t_ns):
             self._add(topic, t_ns, raw)
 
@@ -155,18 +155,18 @@ class EpisodeBag:
 
     def on_arm_goal(self, goal, now_s: float) -> None:
         t_ns = int(round(now_s * 1e9))
-        self._msg(M.ARM_TOPIC, t_ns, M.joint_trajectory(t_ns, goal.joint_names, goal.times_s, goal.positions, goal.velocities,
+        self._msg(topics.ARM_TRAJECTORY, t_ns, M.joint_trajectory(t_ns, goal.joint_names, goal.times_s, goal.positions, goal.velocities,
                                                         goal.accelerations))
 
     def on_hand_goal(self, goal, now_s: float) -> None:
         t_ns = int(round(now_s * 1e9))
-        self._msg(M.HAND_TOPIC, t_ns, M.joint_trajectory(t_ns, goal.joint_names, goal.times_s, goal.positions))
+        self._msg(topics.HAND_TRAJECTORY, t_ns, M.joint_trajectory(t_ns, goal.joint_names, goal.times_s, goal.positions))
 
     def on_status(self, status: dict) -> None:
-        self._json("/executor/status", self._now_ns(), status)
+        self._json(topics.EXECUTOR_STATUS, self._now_ns(), status)
 
     def on_action(self, action: dict) -> None:
-        self._json("/rvt/action", self._now_ns(), action, schema="keyframe_action")
+        self._json(topics.ACTION, self._now_ns(), action, schema="keyframe_action")
 
     # -------------------------------------------------------------------- the end
     def finish(self) -> None:
@@ -175,7 +175,7 @@ class EpisodeBag:
         t_ns = self._now_ns()
         ep = self.env.episode()
         if self.episode is not None and ep.get("success") != self.episode.get("success"):
-            self._json("/sim/episode", t_ns, ep, schema="sim_episode")
+            self._json(topics.EPISODE, t_ns, ep, schema="sim_episode")
         self.final_episode = ep
 
     def write(self, path, compression: str = "storage", custom_data: dict | None = None) -> Path:

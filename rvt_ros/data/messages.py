@@ -8,7 +8,7 @@
         M.write_state(bag, world.snapshot())                  # /joint_states, /sim/object_poses, /sim/object_joints
         M.write_frames(bag, world.frames(specs), t_ns)        # per camera: color, depth, camera_info, pose
         M.write_json(bag, "/sim/episode", world.episode(), t_ns)
-        M.write_trajectory(bag, M.HAND_TOPIC, names, times_s, positions, t_ns)
+        M.write_trajectory(bag, topics.HAND_TRAJECTORY, names, times_s, positions, t_ns)
 
 Every timestamp is ns of sim time; header stamps equal the log time, as a live recording under
 use_sim_time has them (up to transport delay).
@@ -20,23 +20,21 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rvt_ros.core import schemas
+from rvt_ros.core import schemas, topics
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.data.bag import BagWriter, header, msg
 
-ARM_TOPIC = "/panda_arm_controller/joint_trajectory"
-HAND_TOPIC = "/panda_hand_controller/joint_trajectory"
 #: topic -> (type, latched) of everything a demonstration bag holds besides the camera topics
 STANDARD_TOPICS = {
-    "/sim/episode": ("std_msgs/msg/String", True),
-    "/joint_states": ("sensor_msgs/msg/JointState", False),
-    "/sim/object_poses": ("geometry_msgs/msg/PoseArray", False),
-    "/sim/object_joints": ("sensor_msgs/msg/JointState", False),
-    "/rvt/command": ("std_msgs/msg/String", False),
-    "/rvt/action": ("std_msgs/msg/String", False),
-    "/executor/status": ("std_msgs/msg/String", True),
-    ARM_TOPIC: ("trajectory_msgs/msg/JointTrajectory", False),
-    HAND_TOPIC: ("trajectory_msgs/msg/JointTrajectory", False),
+    topics.EPISODE: ("std_msgs/msg/String", True),
+    topics.JOINT_STATES: ("sensor_msgs/msg/JointState", False),
+    topics.OBJECT_POSES: ("geometry_msgs/msg/PoseArray", False),
+    topics.OBJECT_JOINTS: ("sensor_msgs/msg/JointState", False),
+    topics.COMMAND: ("std_msgs/msg/String", False),
+    topics.ACTION: ("std_msgs/msg/String", False),
+    topics.EXECUTOR_STATUS: ("std_msgs/msg/String", True),
+    topics.ARM_TRAJECTORY: ("trajectory_msgs/msg/JointTrajectory", False),
+    topics.HAND_TRAJECTORY: ("trajectory_msgs/msg/JointTrajectory", False),
 }
 
 
@@ -52,10 +50,10 @@ def camera_topics(name: str) -> dict[str, tuple[str, bool]]:
 
 def add_standard_topics(bag: BagWriter, cameras=()) -> None:
     """Register the standard topics and those of `cameras` with their types and QoS (latched or not)."""
-    topics = dict(STANDARD_TOPICS)
+    by_topic = dict(STANDARD_TOPICS)
     for c in cameras:
-        topics.update(camera_topics(c))
-    for topic, (msgtype, latched) in topics.items():
+        by_topic.update(camera_topics(c))
+    for topic, (msgtype, latched) in by_topic.items():
         bag.add_topic(topic, msgtype, latched=latched)
 
 
@@ -122,10 +120,10 @@ def joint_trajectory(t_ns: int, names, times_s, positions, velocities=None, acce
 def write_state(bag: BagWriter, snap, t_ns: int | None = None) -> None:
     """rvt_ros.sim.world.SceneState -> /joint_states, /sim/object_poses, /sim/object_joints (one stamp)."""
     t_ns = int(round(snap.time_s * 1e9)) if t_ns is None else int(t_ns)
-    bag.write_msg("/joint_states", t_ns, joint_state(t_ns, snap.joint_names, snap.joint_position, snap.joint_velocity, snap.joint_effort))
+    bag.write_msg(topics.JOINT_STATES, t_ns, joint_state(t_ns, snap.joint_names, snap.joint_position, snap.joint_velocity, snap.joint_effort))
     poses = [pose(r[:3], r[3:]) for r in np.asarray(snap.object_poses).reshape(-1, 7)]
-    bag.write_msg("/sim/object_poses", t_ns, msg("geometry_msgs/msg/PoseArray", header=header(t_ns, BASE_FRAME), poses=poses))
-    bag.write_msg("/sim/object_joints", t_ns, joint_state(t_ns, snap.object_joint_names, snap.object_joint_position, snap.object_joint_velocity))
+    bag.write_msg(topics.OBJECT_POSES, t_ns, msg("geometry_msgs/msg/PoseArray", header=header(t_ns, BASE_FRAME), poses=poses))
+    bag.write_msg(topics.OBJECT_JOINTS, t_ns, joint_state(t_ns, snap.object_joint_names, snap.object_joint_position, snap.object_joint_velocity))
 
 
 def write_frames(bag: BagWriter, frames: dict, t_ns: int | None = None) -> int:

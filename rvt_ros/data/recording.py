@@ -24,9 +24,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from rvt_ros.core import topics
 from rvt_ros.data.bag import EPISODE_KEY, RECORDER_KEY, BagWriter, typestore
-
-EPISODE_TOPIC = "/sim/episode"
 
 
 @dataclass
@@ -103,7 +102,7 @@ class EpisodeRecorder:
             return
         if self.types[topic][1]:
             self.latest_latched[topic] = (timestamp_ns, bytes(data))
-        if topic == EPISODE_TOPIC and self.config.split_on_episode:
+        if topic == topics.EPISODE and self.config.split_on_episode:
             try:
                 ep = json.loads(decode_string(data))
             except (ValueError, TypeError) as e:

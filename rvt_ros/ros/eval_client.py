@@ -15,7 +15,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros.core import schemas
+from rvt_ros.core import schemas, topics
 from rvt_ros.learning import evaluate
 from rvt_ros.learning.evaluate import EvalConfig, camera_names, first_action
 from rvt_ros.learning.evaluate.record import EpisodeRecord
@@ -70,11 +70,11 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
     records = []
     with tools.ros_client("eval") as (node, ex):
         got = {"status": [], "action": [], "episode": []}
-        node.create_subscription(String, "/rvt/status", lambda m: got["status"].append(schemas.parse("policy_status", m.data)), status_qos)
-        node.create_subscription(String, "/rvt/action", lambda m: got["action"].append(json.loads(m.data)), data_qos)
-        node.create_subscription(String, "/sim/episode", lambda m: got["episode"].append(json.loads(m.data)), status_qos)
-        pub = node.create_publisher(String, "/rvt/command", data_qos)
-        stop = node.create_client(Trigger, "/rvt/stop")
+        node.create_subscription(String, topics.POLICY_STATUS, lambda m: got["status"].append(schemas.parse("policy_status", m.data)), status_qos)
+        node.create_subscription(String, topics.ACTION, lambda m: got["action"].append(json.loads(m.data)), data_qos)
+        node.create_subscription(String, topics.EPISODE, lambda m: got["episode"].append(json.loads(m.data)), status_qos)
+        pub = node.create_publisher(String, topics.COMMAND, data_qos)
+        stop = node.create_client(Trigger, topics.POLICY_STOP)
         matched = tools.AllSubscribersMatched(node, pub)
 
         def last_status() -> dict | None:
@@ -96,7 +96,7 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
             ans = tools._call(node, ex, SetParameters, "/sim_node/set_parameters", req, 30.0)
             if ans is None or not all(r.successful for r in ans.results):
                 raise RuntimeError(f"sim_node refused task/variation/seed {task}/{variation}/{seed}")
-            ans = tools._call(node, ex, Trigger, "/sim/reset", Trigger.Request(), 60.0)
+            ans = tools._call(node, ex, Trigger, topics.SIM_RESET, Trigger.Request(), 60.0)
             if ans is None or not ans.success:
                 raise RuntimeError(f"/sim/reset failed: {getattr(ans, 'message', 'no answer')}")
 

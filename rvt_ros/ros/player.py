@@ -20,6 +20,7 @@ from pathlib import Path
 import rclpy
 from rosgraph_msgs.msg import Clock
 
+from rvt_ros.core import topics
 from rvt_ros.data.bag import BagError, is_latched, open_reader
 from rvt_ros.ros.common import sec_to_stamp
 from rvt_ros.ros.nodes.recorder_node import message_class
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     counts: dict[str, int] = {}
     try:
         conns = [c for c in reader.connections
-                 if c.topic != "/clock" and c.msgcount > 0 and (not args.topics or c.topic in args.topics)]
+                 if c.topic != topics.CLOCK and c.msgcount > 0 and (not args.topics or c.topic in args.topics)]
         if not conns:
             print(f"rvt-ros play: no topics to play in {args.bag}", file=sys.stderr)
             return 1
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         for c in conns:
             if c.topic not in pubs:
                 pubs[c.topic] = node.create_publisher(message_class(c.msgtype), c.topic, _qos(c))
-        clock = None if args.no_clock else node.create_publisher(Clock, "/clock", RELIABLE)
+        clock = None if args.no_clock else node.create_publisher(Clock, topics.CLOCK, RELIABLE)
         deadline = time.monotonic() + args.wait_subscribers
         waited = list(pubs.values()) + ([clock] if clock is not None else [])  # use_sim_time nodes need /clock too
         while time.monotonic() < deadline and not all(p.get_subscription_count() > 0 for p in waited):

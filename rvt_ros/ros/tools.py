@@ -26,12 +26,11 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from rvt_ros.core import topics as topic_names  # tools.topics is the `rvt-ros topics` command
 from rvt_ros.core.images import decode_image
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.qos import RELIABLE
 
-COMMAND_TOPIC = "/rvt/command"
-RESET_SERVICE = "/sim/reset"
 
 
 # ------------------------------------------------------------------------------------------ plumbing
@@ -161,7 +160,7 @@ def say(argv: list[str]) -> int:
     """Publish a language command (std_msgs/String) to every subscriber of the topic."""
     parser = argparse.ArgumentParser(prog="rvt-ros say", description="Publish a language command on /rvt/command.")
     parser.add_argument("text", nargs="+", help="the command, e.g. \"stack the red block on the green one\"")
-    parser.add_argument("--topic", default=COMMAND_TOPIC, help=f"topic (default {COMMAND_TOPIC})")
+    parser.add_argument("--topic", default=topic_names.COMMAND, help=f"topic (default {topic_names.COMMAND})")
     parser.add_argument("--timeout", type=float, default=10.0,
                         help="seconds for the whole: every subscriber matched, the message sent and acknowledged (default 10)")
     args = parser.parse_args(argv)
@@ -419,7 +418,7 @@ def reset(argv: list[str]) -> int:
         prog="rvt-ros reset",
         description="Rebuild the sim scene for sim_node's current task, variation and seed (set them with `rvt-ros param`).",
     )
-    parser.add_argument("--service", default=RESET_SERVICE, help=f"service (default {RESET_SERVICE})")
+    parser.add_argument("--service", default=topic_names.SIM_RESET, help=f"service (default {topic_names.SIM_RESET})")
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the answer (default 30)")
     args = parser.parse_args(argv)
     with ros_client("reset") as (node, executor):

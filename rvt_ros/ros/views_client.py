@@ -10,13 +10,14 @@ import rclpy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
+from rvt_ros.core import topics
 from rvt_ros.core.images import decode_image
 from rvt_ros.ros.common import stamp_to_sec
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
 
-def receive_views(topic: str = "/rvt/virtual_views", timeout_s: float = 30.0) -> tuple[np.ndarray, float, dict | None]:
+def receive_views(topic: str = topics.VIRTUAL_VIEWS, timeout_s: float = 30.0) -> tuple[np.ndarray, float, dict | None]:
     """-> (image (V*S, S, C) float32 as published, stamp seconds, renderer config dict or None).
 
     Raises TimeoutError when no image arrives within timeout_s (is fusion_node running, on this

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from rvt_ros.core import topics
 from rvt_ros.core.images import decode_image
 from rvt_ros.core.workspace import VIEWS
 from rvt_ros.perception.render import depth_mosaic, rgb_mosaic, unstack_views
@@ -54,7 +55,7 @@ def write_png(views, path: str | Path, title: str = "") -> Path:
     return path
 
 
-def views_from_bag(bag: str | Path, topic: str = "/rvt/virtual_views", index: int = -1) -> tuple[np.ndarray, float]:
+def views_from_bag(bag: str | Path, topic: str = topics.VIRTUAL_VIEWS, index: int = -1) -> tuple[np.ndarray, float]:
     """The index-th (default: last) image of `topic` in a rosbag2 folder -> (image (V*S, S, C), stamp s)."""
     from rosbags.highlevel import AnyReader  # lazy: rosbags only with --bag
 
@@ -79,7 +80,7 @@ def views_from_bag(bag: str | Path, topic: str = "/rvt/virtual_views", index: in
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rvt-ros views", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="views.png", help="PNG to write (default views.png)")
-    ap.add_argument("--topic", default="/rvt/virtual_views")
+    ap.add_argument("--topic", default=topics.VIRTUAL_VIEWS)
     ap.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for a live message")
     ap.add_argument("--bag", help="read from this rosbag2 folder instead of the live topic")
     ap.add_argument("--index", type=int, default=-1, help="which message of the bag (default: the last)")

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from rvt_ros.core import topics
 from rvt_ros.data.bag import open_reader
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.learning.train.config import TrainConfig
@@ -19,9 +20,9 @@ def bag_metadata(bag) -> dict:
     camera names with depth images (task None when the bag has no /sim/episode)."""
     meta = {"task": None, "variation": None, "seed": None, "cameras": []}
     with open_reader(bag) as reader:
-        topics = {c.topic for c in reader.connections}
-        meta["cameras"] = sorted({t.split("/")[2] for t in topics if t.startswith("/cameras/") and t.endswith("/depth/image_raw")})
-        conns = [c for c in reader.connections if c.topic == "/sim/episode"]
+        present = {c.topic for c in reader.connections}
+        meta["cameras"] = sorted({t.split("/")[2] for t in present if t.startswith("/cameras/") and t.endswith("/depth/image_raw")})
+        conns = [c for c in reader.connections if c.topic == topics.EPISODE]
         if not conns:  # (an empty list would mean every connection to rosbags)
             return meta
         for conn, _, raw in reader.messages(connections=conns):

@@ -33,7 +33,7 @@ from rvt_ros import report
 from rvt_ros.control.executor import ArmGoal, Executor
 from rvt_ros.control.ik import IKError, PandaIK
 from rvt_ros.control.planner import MotionPlanner, PlanError
-from rvt_ros.core import franka
+from rvt_ros.core import franka, topics
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import RELIABLE, latched
 from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
@@ -180,10 +180,10 @@ def bench_ros_latency(n: int) -> dict:
     statuses: list[dict] = []
     lat = []
     with Launcher(graph, output="log") as launch, launch.joined(), ros_client("bench_control") as (node, ex):
-        node.create_subscription(JointTrajectory, "/panda_arm_controller/joint_trajectory", lambda m: first_traj.append(time.perf_counter()), RELIABLE)
+        node.create_subscription(JointTrajectory, topics.ARM_TRAJECTORY, lambda m: first_traj.append(time.perf_counter()), RELIABLE)
         # deep: every status of an action counts, not just the last
-        node.create_subscription(String, "/executor/status", lambda m: statuses.append(json.loads(m.data)), latched(50))
-        pub = node.create_publisher(String, "/rvt/action", RELIABLE)
+        node.create_subscription(String, topics.EXECUTOR_STATUS, lambda m: statuses.append(json.loads(m.data)), latched(50))
+        pub = node.create_publisher(String, topics.ACTION, RELIABLE)
         threading.Thread(target=ex.spin, daemon=True).start()
         matched = AllSubscribersMatched(node, pub)
         if not wait(lambda: any("ready" in s["reason"] for s in statuses) and matched(), 120):

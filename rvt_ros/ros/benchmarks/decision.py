@@ -20,7 +20,7 @@ import time
 
 from std_msgs.msg import String
 
-from rvt_ros.core import schemas
+from rvt_ros.core import schemas, topics
 from rvt_ros.report import print_table, write_json
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import RELIABLE, latched
@@ -42,8 +42,8 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
             with lock:
                 statuses.append(schemas.parse("policy_status", m.data))
 
-        node.create_subscription(String, "/rvt/status", on_status, latched(STATUS_DEPTH))
-        pub = node.create_publisher(String, "/rvt/command", RELIABLE)
+        node.create_subscription(String, topics.POLICY_STATUS, on_status, latched(STATUS_DEPTH))
+        pub = node.create_publisher(String, topics.COMMAND, RELIABLE)
         deadline = time.monotonic() + timeout_s
         seen_actions: set[str] = set()
 

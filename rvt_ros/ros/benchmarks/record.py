@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rvt_ros.core import franka
+from rvt_ros.core import franka, topics
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter, open_reader
 from rvt_ros.report import print_table, write_json
@@ -73,7 +73,7 @@ def write_source(path: Path, scenario: str, duration_s: float) -> dict[str, int]
     events.sort()
     with BagWriter(path, "storage") as bag:
         M.add_standard_topics(bag, cams)
-        M.write_json(bag, "/sim/episode", {"task": "bench", "variation": 0, "seed": 0, "description": "bench",
+        M.write_json(bag, topics.EPISODE, {"task": "bench", "variation": 0, "seed": 0, "description": "bench",
                                            "bodies": [], "success": False, "start_stamp": 1.0, "stamp": 1.0}, int(1e9) - 1)
         for t_ns, kind, i in events:
             if kind == "frames":
@@ -81,7 +81,7 @@ def write_source(path: Path, scenario: str, duration_s: float) -> dict[str, int]
                 M.write_frames(bag, frames, t_ns)
             else:
                 q = np.sin(np.arange(9) + i * 0.01)
-                bag.write_msg("/joint_states", t_ns, M.joint_state(t_ns, names, q, np.cos(q), np.zeros(9)))
+                bag.write_msg(topics.JOINT_STATES, t_ns, M.joint_state(t_ns, names, q, np.cos(q), np.zeros(9)))
         counts = {t: i.count for t, i in bag.topics.items() if i.count}
     return counts
 

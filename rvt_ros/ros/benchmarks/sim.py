@@ -16,7 +16,7 @@ import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 
-from rvt_ros.core import franka
+from rvt_ros.core import franka, topics
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception import depth_to_points
 from rvt_ros.report import print_table, write_json
@@ -111,8 +111,8 @@ def bench_nodes(seconds: float) -> list[dict]:
                 frames.setdefault(name, []).append((time.monotonic(), clock["sim"] - stamp_to_sec(m.header.stamp)))
 
     with Launcher(graph, output="log") as launch, launch.joined(), ros_client("bench_sim") as (node, ex):
-        node.create_subscription(Clock, "/clock", on_clock, RELIABLE)
-        node.create_subscription(JointState, "/joint_states", on_js, RELIABLE)
+        node.create_subscription(Clock, topics.CLOCK, on_clock, RELIABLE)
+        node.create_subscription(JointState, topics.JOINT_STATES, on_js, RELIABLE)
         for cam in ("front", "left_shoulder", "right_shoulder", "wrist"):
             node.create_subscription(Image, f"/cameras/{cam}/color/image_raw", lambda m, c=cam: on_image(c, m), RELIABLE_SHALLOW)
         threading.Thread(target=ex.spin, daemon=True).start()

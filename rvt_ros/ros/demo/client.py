@@ -14,7 +14,7 @@ from sensor_msgs.msg import Image as ImageMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rvt_ros.core import franka
+from rvt_ros.core import franka, topics
 from rvt_ros.core.images import decode_image
 from rvt_ros.ros.common import stamp_ns
 from rvt_ros.ros.env import node_env
@@ -47,18 +47,18 @@ class DemoClient:
         self._partial: dict[int, dict] = {}
         self.joints: list[tuple[float, np.ndarray]] = []  # (wall, arm q), ~20 Hz
         s = self.node.create_subscription
-        s(String, "/sim/episode", self._on_episode, LATCHED)
-        s(String, "/rvt/status", self._on_status, LATCHED)
-        s(String, "/executor/status", self._on_executor, LATCHED)
-        s(String, "/rvt/action", self._on_action, RELIABLE)
-        s(String, "/rvt/virtual_views/config", self._on_views_config, LATCHED)
-        s(ImageMsg, "/rvt/virtual_views", self._on_views, RELIABLE_SHALLOW)
-        s(ImageMsg, "/rvt/heatmaps", self._on_heatmaps, RELIABLE_SHALLOW)
-        s(JointState, "/joint_states", self._on_joints, RELIABLE)
+        s(String, topics.EPISODE, self._on_episode, LATCHED)
+        s(String, topics.POLICY_STATUS, self._on_status, LATCHED)
+        s(String, topics.EXECUTOR_STATUS, self._on_executor, LATCHED)
+        s(String, topics.ACTION, self._on_action, RELIABLE)
+        s(String, topics.VIRTUAL_VIEWS_CONFIG, self._on_views_config, LATCHED)
+        s(ImageMsg, topics.VIRTUAL_VIEWS, self._on_views, RELIABLE_SHALLOW)
+        s(ImageMsg, topics.HEATMAPS, self._on_heatmaps, RELIABLE_SHALLOW)
+        s(JointState, topics.JOINT_STATES, self._on_joints, RELIABLE)
         for name in self.cameras:
             for kind in ("color", "depth"):
                 s(ImageMsg, f"/cameras/{name}/{kind}/image_raw", lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
-        self.pub_command = self.node.create_publisher(String, "/rvt/command", RELIABLE)
+        self.pub_command = self.node.create_publisher(String, topics.COMMAND, RELIABLE)
         self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)

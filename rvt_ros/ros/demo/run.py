@@ -38,6 +38,7 @@ import torch
 from std_msgs.msg import String
 
 import rvt_ros
+from rvt_ros.core import topics
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.mvt import MVTConfig
 from rvt_ros.ros.demo.client import DemoClient
@@ -123,8 +124,8 @@ def run_episode(launch: Launcher, client: DemoClient, args, say, during_episode=
             out.state, out.reason = "error", f"{problem} while the graph came up; see {launch.log_dir}"
             return out, ""
         if time.monotonic() > deadline:
-            missing = [w for w, ok in (("/sim/episode", client.episode), ("/executor/status", client.executor_status),
-                                        ("/rvt/virtual_views/config", client.views_config), ("/rvt/virtual_views", client.views),
+            missing = [w for w, ok in ((topics.EPISODE, client.episode), (topics.EXECUTOR_STATUS, client.executor_status),
+                                        (topics.VIRTUAL_VIEWS_CONFIG, client.views_config), (topics.VIRTUAL_VIEWS, client.views),
                                         ("/rvt/status idle", st and st["state"] == "idle")) if not ok]
             out.state, out.reason = "error", f"the graph did not come up within {args.startup_timeout:.0f} s (missing {', '.join(missing)}); see {launch.log_dir}"
             return out, ""

@@ -27,6 +27,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from rvt_ros.core import topics
 from rvt_ros.ros.common import numpy_to_image, parse_json_msg, pose_stamped, run, sec_to_stamp
 from rvt_ros.ros.nodes.sim_state import SimStateListener
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
@@ -89,7 +90,7 @@ class CameraNode(Node):
 
         state_group = MutuallyExclusiveCallbackGroup()
         render_group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(String, "/sim/episode", self.on_episode, LATCHED, callback_group=state_group)
+        self.create_subscription(String, topics.EPISODE, self.on_episode, LATCHED, callback_group=state_group)
         self.sim_state = SimStateListener(self, callback_group=state_group)
         self.pubs = {}
         for spec in self.specs:
@@ -110,7 +111,7 @@ class CameraNode(Node):
 
     # --- inputs -------------------------------------------------------------------------------
     def on_episode(self, msg: String) -> None:
-        ep = parse_json_msg(self.get_logger(), "sim_episode", msg, "/sim/episode")
+        ep = parse_json_msg(self.get_logger(), "sim_episode", msg, topics.EPISODE)
         if ep is None:
             return
         with self.render_lock:

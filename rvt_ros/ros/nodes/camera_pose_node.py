@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
-from rvt_ros.core import franka
+from rvt_ros.core import franka, topics
 from rvt_ros.core.transforms import pose_matrix
 from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, wrist_camera_pose
 from rvt_ros.ros.common import pose_stamped, run, stamp_to_sec
@@ -51,7 +51,7 @@ class CameraPoseNode(Node):
             ("calibration_file", ""), ("cameras", [""]), ("camera", ""), ("parent", franka.BASE_FRAME),
             ("translation", [0.0, 0.0, 0.0]), ("rotation_xyzw", [0.0, 0.0, 0.0, 1.0]),
             ("pose_topic", "/cameras/{name}/pose"), ("stamp_topic", "/cameras/{name}/depth/image_raw"),
-            ("joint_states_topic", "/joint_states"), ("joint_names", list(franka.ARM_JOINTS)),
+            ("joint_states_topic", topics.JOINT_STATES), ("joint_names", list(franka.ARM_JOINTS)),
             ("max_gap_s", 0.1), ("history_s", 2.0),
         ):
             self.declare_parameter(name, default)

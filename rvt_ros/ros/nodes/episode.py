@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rvt_ros.core import franka
+from rvt_ros.core import franka, topics
 from rvt_ros.episode.loop import EpisodeLoop, Observation
 from rvt_ros.policy.text import TextEncoderError, validate_command
 from rvt_ros.ros.common import json_msg, parse_json_msg
@@ -63,14 +63,14 @@ class EpisodeNode(Node):
         self.last_latency_s: float | None = None
         self.obs_group = MutuallyExclusiveCallbackGroup()  # decisions, one at a time
         cb = ReentrantCallbackGroup()
-        self.pub_action = self.create_publisher(String, "/rvt/action", RELIABLE)
-        self.pub_status = self.create_publisher(String, "/rvt/status", LATCHED)
+        self.pub_action = self.create_publisher(String, topics.ACTION, RELIABLE)
+        self.pub_status = self.create_publisher(String, topics.POLICY_STATUS, LATCHED)
         self.waiter = ObservationWaiter(self, cb, capture_service=str(p("capture_service")))
-        self.create_subscription(String, "/rvt/command", self.on_command, RELIABLE, callback_group=cb)
-        self.create_subscription(String, "/sim/episode", self.on_episode, LATCHED, callback_group=cb)
-        self.create_subscription(JointState, "/joint_states", self.on_joints, RELIABLE, callback_group=cb)
-        self.create_service(Trigger, "/rvt/stop", self.on_stop, callback_group=cb)
-        self.executor_stop = self.create_client(Trigger, "/executor/stop", callback_group=cb)
+        self.create_subscription(String, topics.COMMAND, self.on_command, RELIABLE, callback_group=cb)
+        self.create_subscription(String, topics.EPISODE, self.on_episode, LATCHED, callback_group=cb)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.on_joints, RELIABLE, callback_group=cb)
+        self.create_service(Trigger, topics.POLICY_STOP, self.on_stop, callback_group=cb)
+        self.executor_stop = self.create_client(Trigger, topics.EXECUTOR_STOP, callback_group=cb)
         self.create_timer(0.1, self.on_timer, callback_group=cb)
 
     # ---- to be provided by subclasses --------------------------------------------------------------
@@ -137,7 +137,7 @@ class EpisodeNode(Node):
             pass  # a partial message without the fingers
 
     def on_episode(self, msg: String) -> None:
-        ep = parse_json_msg(self.get_logger(), "sim_episode", msg, "/sim/episode")
+        ep = parse_json_msg(self.get_logger(), "sim_episode", msg, topics.EPISODE)
         if ep is None:
             return
         with self.lock:

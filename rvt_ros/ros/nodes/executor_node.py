@@ -37,6 +37,7 @@ from rvt_ros.control.executor import ArmGoal, Executor, ExecutorConfig, HandGoal
 from rvt_ros.control.planner import PlannerConfig
 from rvt_ros.control.safety import SafetyConfig
 from rvt_ros.control.trajectory import Limits
+from rvt_ros.core import topics
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.ros.common import json_msg, run
@@ -44,8 +45,8 @@ from rvt_ros.ros.nodes.pointcloud import cloud_to_points
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 BACKENDS = {
-    "sim": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),
-    "ros2_control": ("/panda_arm_controller/joint_trajectory", "/panda_hand_controller/joint_trajectory"),
+    "sim": (topics.ARM_TRAJECTORY, topics.HAND_TRAJECTORY),
+    "ros2_control": (topics.ARM_TRAJECTORY, topics.HAND_TRAJECTORY),
 }
 
 def _duration(t: float) -> Duration:
@@ -60,9 +61,9 @@ class ExecutorNode(Node):
         P("backend", "sim")
         P("arm_topic", "")
         P("hand_topic", "")
-        P("action_topic", "/rvt/action")
-        P("joint_states_topic", "/joint_states")
-        P("points_topic", "/rvt/points")
+        P("action_topic", topics.ACTION)
+        P("joint_states_topic", topics.JOINT_STATES)
+        P("points_topic", topics.POINTS)
         P("dry_run", False)
         P("speed_scale", 0.5)
         P("accel_scale", 0.3)
@@ -104,12 +105,12 @@ class ExecutorNode(Node):
         joints_cb = MutuallyExclusiveCallbackGroup()
         self.pub_arm = self.create_publisher(JointTrajectory, arm_topic, RELIABLE)
         self.pub_hand = self.create_publisher(JointTrajectory, hand_topic, RELIABLE)
-        self.pub_status = self.create_publisher(String, "/executor/status", LATCHED)
-        self.pub_path = self.create_publisher(Marker, "/executor/planned_path", RELIABLE)
+        self.pub_status = self.create_publisher(String, topics.EXECUTOR_STATUS, LATCHED)
+        self.pub_path = self.create_publisher(Marker, topics.PLANNED_PATH, RELIABLE)
         self.create_subscription(String, g("action_topic"), self.on_action, RELIABLE, callback_group=cb)
         self.create_subscription(JointState, g("joint_states_topic"), self.on_joints, RELIABLE, callback_group=joints_cb)
         self.create_subscription(PointCloud2, g("points_topic"), self.on_points, RELIABLE_SHALLOW, callback_group=cb)
-        self.create_service(Trigger, "/executor/stop", self.on_stop, callback_group=cb)
+        self.create_service(Trigger, topics.EXECUTOR_STOP, self.on_stop, callback_group=cb)
         self.create_timer(1.0 / g("tick_hz"), self.on_tick, callback_group=cb)
         self.emit([self.ex.idle_status(self.now())])
         self.get_logger().info(f"executor ready: backend {backend}, arm {arm_topic}, hand {hand_topic}, dry_run {cfg.dry_run}")

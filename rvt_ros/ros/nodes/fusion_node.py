@@ -34,6 +34,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import String
 
+from rvt_ros.core import topics
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.images import camera_image
 from rvt_ros.core.transforms import pose_message_matrix
@@ -88,7 +89,7 @@ class FusionNode(Node):
         self.declare_parameter("torch_threads", 1)
         p = lambda name: self.get_parameter(name).value  # noqa: E731
 
-        self.pub_status = self.create_publisher(String, "/fusion/status", LATCHED)
+        self.pub_status = self.create_publisher(String, topics.FUSION_STATUS, LATCHED)
         self.last = {"state": "waiting", "message": "starting", "frame_set_stamp": None, "missing": [], "points": 0, "fuse_ms": None, "render_ms": None, "views_published": False}
         self.cam_points: dict[str, int] = {}
         self.lock = threading.Lock()
@@ -119,10 +120,10 @@ class FusionNode(Node):
             return
         self.cameras = cameras
 
-        self.pub_points = self.create_publisher(PointCloud2, "/rvt/points", RELIABLE_SHALLOW)
-        self.pub_views = self.create_publisher(Image, "/rvt/virtual_views", RELIABLE_SHALLOW)
-        self.pub_rgb = self.create_publisher(Image, "/rvt/virtual_views/rgb", RELIABLE_SHALLOW)
-        self.pub_config = self.create_publisher(String, "/rvt/virtual_views/config", LATCHED)
+        self.pub_points = self.create_publisher(PointCloud2, topics.POINTS, RELIABLE_SHALLOW)
+        self.pub_views = self.create_publisher(Image, topics.VIRTUAL_VIEWS, RELIABLE_SHALLOW)
+        self.pub_rgb = self.create_publisher(Image, topics.VIRTUAL_VIEWS_RGB, RELIABLE_SHALLOW)
+        self.pub_config = self.create_publisher(String, topics.VIRTUAL_VIEWS_CONFIG, LATCHED)
         self.pub_config.publish(json_msg("virtual_views_config", self.renderer.to_config()))
 
         # All camera callbacks in one mutually exclusive group: a frame set is fused inline, in order.

@@ -21,6 +21,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from rvt_ros.core import topics
 from rvt_ros.ros.common import parse_json_msg
 from rvt_ros.ros.qos import LATCHED
 
@@ -29,7 +30,7 @@ FINAL = ("succeeded", "failed", "stopped")
 
 class ObservationWaiter:
     def __init__(self, node: Node, callback_group=None, capture_service: str = "/cameras/capture",
-                 status_topic: str = "/executor/status"):
+                 status_topic: str = topics.EXECUTOR_STATUS):
         self.node = node
         self.lock = threading.Lock()
         self.status: dict | None = None  # the last /executor/status
@@ -43,7 +44,7 @@ class ObservationWaiter:
 
     # ---- executor status -----------------------------------------------------------------------
     def _on_status(self, msg: String) -> None:
-        status = parse_json_msg(self.node.get_logger(), "executor_status", msg, "/executor/status", throttle_duration_sec=5.0)
+        status = parse_json_msg(self.node.get_logger(), "executor_status", msg, topics.EXECUTOR_STATUS, throttle_duration_sec=5.0)
         if status is None:
             return
         done = None

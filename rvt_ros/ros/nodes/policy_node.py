@@ -29,6 +29,7 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
+from rvt_ros.core import topics
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.images import decode_image
 from rvt_ros.core.limits import MAX_STEPS
@@ -80,10 +81,10 @@ class PolicyNode(EpisodeNode):
         except Exception as e:  # noqa: BLE001 - any load failure: stay up, never act
             self.error = f"cannot load the policy: {type(e).__name__}: {e}"
             self.get_logger().error(self.error)
-        self.pub_target = self.create_publisher(PoseStamped, "/rvt/target_pose", RELIABLE_SHALLOW)
-        self.pub_heatmaps = self.create_publisher(Image, "/rvt/heatmaps", RELIABLE_SHALLOW)
-        self.create_subscription(String, "/rvt/virtual_views/config", self.on_views_config, LATCHED, callback_group=self.obs_group)
-        self.create_subscription(Image, "/rvt/virtual_views", self.on_views, RELIABLE_SHALLOW, callback_group=self.obs_group)
+        self.pub_target = self.create_publisher(PoseStamped, topics.TARGET_POSE, RELIABLE_SHALLOW)
+        self.pub_heatmaps = self.create_publisher(Image, topics.HEATMAPS, RELIABLE_SHALLOW)
+        self.create_subscription(String, topics.VIRTUAL_VIEWS_CONFIG, self.on_views_config, LATCHED, callback_group=self.obs_group)
+        self.create_subscription(Image, topics.VIRTUAL_VIEWS, self.on_views, RELIABLE_SHALLOW, callback_group=self.obs_group)
         if self.agent is not None:
             self._warm_up()
             self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}, "

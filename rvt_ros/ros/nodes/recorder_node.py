@@ -30,30 +30,30 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from rvt_ros.core import topics
 from rvt_ros.data.bag import COMPRESSION, typestore
-from rvt_ros.data.recording import EPISODE_TOPIC, EpisodeRecorder, RecorderConfig
+from rvt_ros.data.recording import EpisodeRecorder, RecorderConfig
 from rvt_ros.ros.common import json_msg, run
 from rvt_ros.ros.qos import LATCHED
 
 #: Recorded by default: everything a demonstration needs to become training samples, and to replay.
 DEFAULT_TOPICS = [
-    "/joint_states",
-    "/sim/object_poses",
-    "/sim/object_joints",
+    topics.JOINT_STATES,
+    topics.OBJECT_POSES,
+    topics.OBJECT_JOINTS,
     "/cameras/*/color/image_raw",
     "/cameras/*/depth/image_raw",
-    "/rvt/command",
-    "/rvt/action",
-    "/executor/status",
-    "/panda_arm_controller/joint_trajectory",
-    "/panda_hand_controller/joint_trajectory",
+    topics.COMMAND,
+    topics.ACTION,
+    topics.EXECUTOR_STATUS,
+    topics.ARM_TRAJECTORY,
+    topics.HAND_TRAJECTORY,
 ]
 #: Always recorded, whatever `topics` says.
-ALWAYS_TOPICS = ["/cameras/*/camera_info", "/cameras/*/pose", EPISODE_TOPIC]
+ALWAYS_TOPICS = ["/cameras/*/camera_info", "/cameras/*/pose", topics.EPISODE]
 #: Topics that clients publish to, by hand or once (`rvt-ros say`, teleoperation): subscribed at start
 #: with their contract's type, before any node announces them, so the first message finds us matched.
-CLIENT_TOPICS = {"/rvt/command": "std_msgs/msg/String", "/rvt/action": "std_msgs/msg/String"}
-STATUS_TOPIC = "/recorder/status"
+CLIENT_TOPICS = {topics.COMMAND: "std_msgs/msg/String", topics.ACTION: "std_msgs/msg/String"}
 _QUEUE_DEPTH = 200  # per subscription: a writer hiccup of seconds never overwrites messages
 
 
@@ -77,10 +77,10 @@ class RecorderNode(Node):
         self.declare_parameter("flush_interval_s", 1.0)
         self.declare_parameter("discovery_period_s", 0.5)
         p = lambda n: self.get_parameter(n).value  # noqa: E731
-        topics = p("topics")
-        if isinstance(topics, str):
-            topics = [t.strip() for t in topics.strip("[]").split(",") if t.strip()]
-        self.patterns = list(dict.fromkeys([str(t) for t in (topics or [])] + ALWAYS_TOPICS))
+        wanted = p("topics")
+        if isinstance(wanted, str):
+            wanted = [t.strip() for t in wanted.strip("[]").split(",") if t.strip()]
+        self.patterns = list(dict.fromkeys([str(t) for t in (wanted or [])] + ALWAYS_TOPICS))
         compression = str(p("compression"))
 
         if compression not in COMPRESSION:
@@ -98,7 +98,7 @@ class RecorderNode(Node):
         self.last_status: dict = self.recorder.status()
         self.sub_group = ReentrantCallbackGroup()
         timer_group = MutuallyExclusiveCallbackGroup()
-        self.pub_status = self.create_publisher(String, STATUS_TOPIC, LATCHED)
+        self.pub_status = self.create_publisher(String, topics.RECORDER_STATUS, LATCHED)
         self.running = True
         self.writer = threading.Thread(target=self.write_loop, name="bag_writer", daemon=True)
         self.writer.start()
@@ -115,7 +115,7 @@ class RecorderNode(Node):
 
     # --- discovery ------------------------------------------------------------------------------
     def wanted(self, topic: str) -> bool:
-        return topic != STATUS_TOPIC and any(fnmatch.fnmatchcase(topic, pat) for pat in self.patterns)
+        return topic != topics.RECORDER_STATUS and any(fnmatch.fnmatchcase(topic, pat) for pat in self.patterns)
 
     def discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():

@@ -27,6 +27,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from rvt_ros.core import topics
 from rvt_ros.core.franka import BASE_FRAME, GRIP_FORCE_N
 from rvt_ros.ros.common import json_msg, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.qos import LATCHED, RELIABLE
@@ -88,19 +89,19 @@ class SimNode(Node):
             self.world = World("stack_blocks", 0, 0, gui=gui, grip_force_n=grip)
         self.success = self.world.scene.success()
 
-        self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, "/joint_states", RELIABLE)
-        self.pub_poses = self.create_publisher(PoseArray, "/sim/object_poses", RELIABLE)
-        self.pub_obj_joints = self.create_publisher(JointState, "/sim/object_joints", RELIABLE)
-        self.pub_episode = self.create_publisher(String, "/sim/episode", LATCHED)
-        self.pub_events = self.create_publisher(String, "/sim/controller_events", RELIABLE)
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, RELIABLE)
+        self.pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, RELIABLE)
+        self.pub_poses = self.create_publisher(PoseArray, topics.OBJECT_POSES, RELIABLE)
+        self.pub_obj_joints = self.create_publisher(JointState, topics.OBJECT_JOINTS, RELIABLE)
+        self.pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED)
+        self.pub_events = self.create_publisher(String, topics.CONTROLLER_EVENTS, RELIABLE)
         self.create_subscription(
-            JointTrajectory, "/panda_arm_controller/joint_trajectory", lambda m: self.on_trajectory("arm", m), RELIABLE
+            JointTrajectory, topics.ARM_TRAJECTORY, lambda m: self.on_trajectory("arm", m), RELIABLE
         )
         self.create_subscription(
-            JointTrajectory, "/panda_hand_controller/joint_trajectory", lambda m: self.on_trajectory("hand", m), RELIABLE
+            JointTrajectory, topics.HAND_TRAJECTORY, lambda m: self.on_trajectory("hand", m), RELIABLE
         )
-        self.create_service(Trigger, "/sim/reset", self.on_reset)
+        self.create_service(Trigger, topics.SIM_RESET, self.on_reset)
         self.publish_episode()
 
         self.running = True

@@ -14,12 +14,13 @@ from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from rvt_ros.core import topics
 from rvt_ros.ros.common import stamp_ns
 from rvt_ros.ros.qos import RELIABLE
 from rvt_ros.sim.world import SceneState
 
-STATE_TOPICS = (("/joint_states", "joints", JointState), ("/sim/object_poses", "poses", PoseArray),
-                ("/sim/object_joints", "objects", JointState))
+STATE_TOPICS = ((topics.JOINT_STATES, "joints", JointState), (topics.OBJECT_POSES, "poses", PoseArray),
+                (topics.OBJECT_JOINTS, "objects", JointState))
 _KEEP_PARTIAL = 64  # stamps still waiting for one of their three topics
 
 
