@@ -11,7 +11,7 @@ once, on the field:
 A field becomes --its-name (underscores as dashes) unless `flags` or metadata["flag"] names it;
 `bool` becomes a switch; `list` / `tuple` take several values (metadata["type"]: their element
 type, default str); `X | None` takes an X and defaults to None. metadata may also give metavar and
-choices. A field without a default is a required flag. Fields in `skip` get no flag (the caller
+choices. A field without a default is a required flag (unless `overrides`). Fields in `skip` get no flag (the caller
 sets them).
 """
 from __future__ import annotations
@@ -30,10 +30,13 @@ def _default(f):
     return None
 
 
-def add_arguments(parser: argparse.ArgumentParser, cls, flags: dict[str, str] | None = None, skip=()) -> None:
-    """One flag per field of dataclass `cls` (see the module docstring)."""
+def add_arguments(parser: argparse.ArgumentParser, cls, flags: dict[str, str] | None = None, skip=(), only=None,
+                  overrides: bool = False) -> None:
+    """One flag per field of dataclass `cls` (see the module docstring); only: just these fields.
+    overrides: a flag not given is left out of the parsed namespace (its value comes from elsewhere,
+    e.g. a preset the flags override), and the help shows the class default as the fallback."""
     for f in fields(cls):
-        if f.name in skip:
+        if f.name in skip or (only is not None and f.name not in only):
             continue
         meta = f.metadata
         flag = (flags or {}).get(f.name) or meta.get("flag") or "--" + f.name.replace("_", "-")
@@ -43,9 +46,12 @@ def add_arguments(parser: argparse.ArgumentParser, cls, flags: dict[str, str] | 
         text = meta.get("help", "")
         if default not in (None, False, [], ()) and "default" not in text:
             shown = " ".join(map(str, default)) if isinstance(default, (list, tuple)) else default
+            shown = f"the preset's, {shown} in {cls.__name__}" if overrides else shown
             text = f"{text} (default {shown})" if text else f"default {shown}"
+        if overrides:
+            default = argparse.SUPPRESS
         options = {"dest": f.name, "help": text.replace("%", "%%")}
-        if f.default is MISSING and f.default_factory is MISSING:
+        if f.default is MISSING and f.default_factory is MISSING and not overrides:
             options["required"] = True
         if "metavar" in meta:
             options["metavar"] = meta["metavar"]

@@ -14,6 +14,7 @@ import torch
 import yaml
 
 from rvt_ros.core import seeds as seed_registry
+from rvt_ros.core.arguments import add_arguments
 from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning.train.config import TrainConfig
 from rvt_ros.learning.train.distributed import Distributed
@@ -21,7 +22,10 @@ from rvt_ros.learning.train.samples import MIN_EPISODES_TO_HOLD_OUT, SampleSet, 
 from rvt_ros.learning.train.state import read_state, truncate_log
 from rvt_ros.learning.train.trainer import Trainer
 from rvt_ros.policy.checkpoint import CheckpointError, read_config
-from rvt_ros.policy.precision import PRECISIONS
+
+#: The TrainConfig fields a flag may override (over --config's preset or file; rvt_ros.core.arguments).
+OVERRIDES = ("steps", "batch_size", "lr", "warmup_steps", "seed", "precision", "log_every", "eval_every", "checkpoint_every",
+             "first_decision_share", "init_from")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,20 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache-dir", help="npz sample cache (default: OUT/cache)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its saved state")
     p.add_argument("--stop-at", type=int, help="stop after this step (state saved), to split a run over sessions")
-    p.add_argument("--steps", type=int)
-    p.add_argument("--batch-size", type=int, help="global batch size (lr scales with it unless --lr)")
-    p.add_argument("--lr", type=float)
-    p.add_argument("--warmup-steps", type=int)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--precision", choices=("auto", *PRECISIONS), help="auto (default): bf16 where the device runs it natively")
     p.add_argument("--cameras", help="comma-separated camera names (default: every camera in the bags)")
-    p.add_argument("--log-every", type=int)
-    p.add_argument("--eval-every", type=int)
-    p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--no-augmentation", action="store_true")
-    p.add_argument("--init-from", help="checkpoint folder whose weights start the run (fine-tuning; TrainConfig.init_from)")
-    p.add_argument("--first-decision-share", type=float,
-                   help="share of each task's draws from first decisions (TrainConfig.first_decision_share); may change on --resume")
+    add_arguments(p, TrainConfig, only=OVERRIDES, overrides=True)
     p.add_argument("--task-weight", action="append", metavar="TASK=W",
                    help="sample TASK W times as often as a task not named (TrainConfig.task_weights); repeatable")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
@@ -70,8 +63,7 @@ def parse_task_weights(items: list[str]) -> dict:
 
 def resolve_config(args) -> TrainConfig:
     config = TrainConfig.load(args.config)
-    overrides = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "warmup_steps", "seed", "precision", "log_every",
-                                               "eval_every", "checkpoint_every", "first_decision_share", "init_from") if getattr(args, k) is not None}
+    overrides = {k: getattr(args, k) for k in OVERRIDES if hasattr(args, k)}
     if args.task_weight:
         overrides["task_weights"] = {**config.task_weights, **parse_task_weights(args.task_weight)}
     if args.cameras:
@@ -106,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         saved = TrainConfig.from_dict(state["config"])
         # the saved run defines the training; only how long it runs and what it samples may change
-        changes = {k: getattr(args, k) for k in ("steps", "first_decision_share") if getattr(args, k) is not None}
+        changes = {k: getattr(args, k) for k in ("steps", "first_decision_share") if hasattr(args, k)}
         try:
             config = replace(saved, **changes)
         except ValueError as e:

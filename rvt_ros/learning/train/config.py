@@ -23,16 +23,16 @@ class TrainConfig:
 
     preset: str = "cpu"  # MVT preset ("cpu" | "paper"); `model` overrides its fields
     model: dict = field(default_factory=dict)
-    batch_size: int = 8  # global batch, over all processes
-    lr: float | None = None  # None: the paper's 2.4e-4 at batch 24, scaled linearly with batch_size
-    steps: int = 20000
-    warmup_steps: int = 500
+    batch_size: int = field(default=8, metadata={"help": "global batch size, over all processes (lr scales with it unless --lr)"})
+    lr: float | None = field(default=None, metadata={"help": "learning rate (default: the paper's 2.4e-4 at batch 24, scaled linearly with the batch)"})
+    steps: int = field(default=20000, metadata={"help": "optimizer steps in all"})
+    warmup_steps: int = field(default=500, metadata={"help": "linear warm-up steps before the cosine"})
     final_lr: float = 0.0
     weight_decay: float = 1e-6  # LAMB's decoupled weight decay (the official RVT's lambda_weight_l2)
     betas: tuple[float, float] = (0.9, 0.999)
     lamb_clamp_value: float | None = 10.0
     grad_clip_norm: float | None = None
-    precision: str = "auto"  # "fp32", "bf16" (autocast) or "auto": bf16 where the device runs it natively
+    precision: str = field(default="auto", metadata={"choices": ("auto", *PRECISIONS), "help": "fp32, bf16 (autocast) or auto: bf16 where the device runs it natively"})
     loss_weights: dict = field(default_factory=dict)  # LossWeights fields; unnamed ones take its defaults
     heatmap_sigma_px: float = 1.5
     augmentation: dict = field(default_factory=dict)  # AugmentationConfig fields; unnamed ones take its defaults
@@ -45,17 +45,17 @@ class TrainConfig:
     heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given (and >= 10 episodes)
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
     # that only the command decides (README, "What limits it"); 0 = uniform.
-    first_decision_share: float = 0.0
+    first_decision_share: float = field(default=0.0, metadata={"help": "share of each task's draws from first decisions; may change on --resume"})
     # Relative sampling weight of a task, by name; unnamed tasks weigh 1. {} = uniform over tasks.
     task_weights: dict = field(default_factory=dict)
     # A checkpoint folder whose weights start the run (fine-tuning; the optimizer and schedule start
     # fresh); its model, views, text encoder and proprio must be the ones this config builds. None: random.
-    init_from: str | None = None
-    seed: int = 0
-    log_every: int = 10
-    eval_every: int = 500
+    init_from: str | None = field(default=None, metadata={"help": "checkpoint folder whose weights start the run (fine-tuning)"})
+    seed: int = field(default=0, metadata={"help": "the seed every batch and augmentation is a function of"})
+    log_every: int = field(default=10, metadata={"help": "log a training row every this many steps"})
+    eval_every: int = field(default=500, metadata={"help": "held-out evaluation every this many steps"})
     eval_samples: int = 64  # at most this many held-out (and training) samples per evaluation
-    checkpoint_every: int = 1000
+    checkpoint_every: int = field(default=1000, metadata={"help": "intermediate checkpoint every this many steps"})
 
     def __post_init__(self):
         self.betas = tuple(float(b) for b in self.betas)
