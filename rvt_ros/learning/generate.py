@@ -38,17 +38,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import shutil
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from rvt_ros.core import seeds as seed_registry
@@ -60,6 +58,7 @@ from rvt_ros.data.recording import episode_name, parse_episode_name
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import EpisodeRunner, failure_kind
 from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
+from rvt_ros.learning.workers import spawn_pool
 from rvt_ros.report import print_table
 from rvt_ros.sim import tasks as task_registry
 from rvt_ros.sim.camera import CAMERA_NAMES
@@ -214,7 +213,6 @@ _WORKER: dict = {}
 
 
 def _worker_init(config_dict: dict) -> None:
-    torch.set_num_threads(1)
     config = GenerateConfig(**config_dict)
     _WORKER.update(config=config, env=make_env(config), states=StateSerializer())
 
@@ -326,8 +324,7 @@ def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
             env.close()
     else:
         cfg = asdict(config)
-        with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
-                                 initargs=(cfg,)) as pool:
+        with spawn_pool(config.workers, _worker_init, (cfg,)) as pool:
             pending = set()
 
             def fill():

@@ -2,20 +2,17 @@
 once; records come back in scene order."""
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
-
-import torch
+from concurrent.futures import as_completed
 
 from rvt_ros.learning.evaluate.baselines import baseline_episode
 from rvt_ros.learning.evaluate.config import EvalConfig
 from rvt_ros.learning.evaluate.episodes import camera_names, load_agent, make_env, run_policy_episode
+from rvt_ros.learning.workers import spawn_pool
 
 _WORKER: dict = {}
 
 
 def _init_worker(config: EvalConfig) -> None:
-    torch.set_num_threads(1)
     agent, ckpt_config, _ = load_agent(config)
     _WORKER.update(config=config, agent=agent, ckpt_config=ckpt_config, env=None)
 
@@ -35,8 +32,7 @@ class EpisodePool:
 
     def __init__(self, config: EvalConfig, ckpt_config: dict, workers: int):
         self.cameras = camera_names(ckpt_config)
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                         initializer=_init_worker, initargs=(config,))
+        self._pool = spawn_pool(workers, _init_worker, (config,))
 
     def map(self, kind: str, scenes: list[tuple], on_done=None) -> list[dict]:
         """kind "policy" (run_policy_episode) or "baseline" (baseline_episode); scenes (task, variation, seed, repeat)."""

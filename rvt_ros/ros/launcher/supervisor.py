@@ -203,7 +203,7 @@ class Launcher:
     @contextlib.contextmanager
     def joined(self):
         """While open, this process's ROS_DOMAIN_ID is the launch's, so an rclpy client made here
-        (nodes.tools.ros_client) joins the launched graph; the earlier value comes back on exit."""
+        (rvt_ros.ros.tools.ros_client) joins the launched graph; the earlier value comes back on exit."""
         saved = os.environ.get("ROS_DOMAIN_ID")
         os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
         try:

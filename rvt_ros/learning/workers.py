@@ -1,0 +1,21 @@
+"""Worker processes for in-process episodes (`generate --workers`, `eval --workers`): spawned, not
+forked (each builds its own pybullet world and torch state), one torch thread each (more threads
+per process only oversubscribe the cores), each with the state its initializer builds."""
+from __future__ import annotations
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+
+import torch
+
+
+def _start(initializer, initargs: tuple) -> None:
+    torch.set_num_threads(1)
+    initializer(*initargs)
+
+
+def spawn_pool(workers: int, initializer, initargs: tuple = ()) -> ProcessPoolExecutor:
+    """`workers` spawned processes that each run initializer(*initargs) once (a module-level function:
+    it is pickled by name)."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_start,
+                               initargs=(initializer, tuple(initargs)))
