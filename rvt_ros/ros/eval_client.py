@@ -7,21 +7,14 @@ sends the command on /rvt/command and reads the outcome from /rvt/status and /si
 from __future__ import annotations
 
 import copy
-import json
 import time
 
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
-from std_msgs.msg import String
-from std_srvs.srv import Trigger
-
-from rvt_ros.core import schemas, topics
 from rvt_ros.learning import evaluate
 from rvt_ros.learning.evaluate import EvalConfig, camera_names, first_action
 from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.ros import tools
+from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.launcher import Launcher
-from rvt_ros.ros.qos import latched, reliable
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,84 +58,37 @@ def run_ros_episodes(config: EvalConfig, checkpoint_config: dict, scenes, cap: i
 
 
 def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_first: bool) -> list[dict]:
-
-    status_qos, data_qos = latched(10), reliable(50)
     records = []
     with tools.ros_client("eval") as (node, ex):
-        got = {"status": [], "action": [], "episode": []}
-        node.create_subscription(String, topics.POLICY_STATUS, lambda m: got["status"].append(schemas.parse("policy_status", m.data)), status_qos)
-        node.create_subscription(String, topics.ACTION, lambda m: got["action"].append(json.loads(m.data)), data_qos)
-        node.create_subscription(String, topics.EPISODE, lambda m: got["episode"].append(json.loads(m.data)), status_qos)
-        pub = node.create_publisher(String, topics.COMMAND, data_qos)
-        stop = node.create_client(Trigger, topics.POLICY_STOP)
-        matched = tools.AllSubscribersMatched(node, pub)
-
-        def last_status() -> dict | None:
-            return got["status"][-1] if got["status"] else None
-
-        def ready() -> bool:
-            st = last_status()
-            return st is not None and st["state"] != "error" and matched() and bool(got["episode"])
-        if not tools.spin_until(ex, ready, 300.0):
-            raise RuntimeError(f"the policy graph did not come up (logs in {launch.log_dir}): {last_status() or 'no /rvt/status'}")
-        # sim_node starts on the first scene, so its startup episode has the first scene's key: only an
-        # episode that starts after it comes from our /sim/reset
-        last_start = max(float(e.get("start_stamp", e["stamp"])) for e in got["episode"])
+        graph = PolicyGraph(node, ex, history=10)
+        try:
+            graph.wait_ready(300.0)
+        except RuntimeError as e:
+            raise RuntimeError(f"{e} (logs in {launch.log_dir})") from None
         for index, (task, variation, seed, repeat) in enumerate(scenes):
             wall0 = time.perf_counter()
-            req = SetParameters.Request(parameters=[Parameter("task", value=task).to_parameter_msg(),
-                                                    Parameter("variation", value=int(variation)).to_parameter_msg(),
-                                                    Parameter("seed", value=int(seed)).to_parameter_msg()])
-            ans = tools._call(node, ex, SetParameters, "/sim_node/set_parameters", req, 30.0)
-            if ans is None or not all(r.successful for r in ans.results):
-                raise RuntimeError(f"sim_node refused task/variation/seed {task}/{variation}/{seed}")
-            ans = tools._call(node, ex, Trigger, topics.SIM_RESET, Trigger.Request(), 60.0)
-            if ans is None or not ans.success:
-                raise RuntimeError(f"/sim/reset failed: {getattr(ans, 'message', 'no answer')}")
-
-            def fresh_episode():
-                for e in reversed(got["episode"]):
-                    if (e["task"], e["variation"], e["seed"]) == (task, variation, seed) and e.get("start_stamp", 0) > last_start:
-                        return e
-                return None
-            if not tools.spin_until(ex, lambda: fresh_episode() is not None, 60.0):
-                raise RuntimeError(f"no /sim/episode for {task}/{variation}/{seed} after /sim/reset")
-            ep = fresh_episode()
-            last_start = float(ep.get("start_stamp", ep["stamp"]))
-            # the policy has heard of the reset (and is idle on the new scene) before it takes a command
-            def on_new_scene() -> bool:
-                st = last_status()
-                return st is not None and st.get("episode_start_stamp") == last_start and st["state"] == "idle"
-            if not tools.spin_until(ex, on_new_scene, 60.0):
-                raise RuntimeError(f"policy_node did not report the reset's episode (logs in {launch.log_dir}): "
-                                   f"{last_status() or 'no /rvt/status'}")
+            try:
+                ep = graph.reset_scene(task, variation, seed)
+            except RuntimeError as e:
+                raise RuntimeError(f"{e} (logs in {launch.log_dir})") from None
             command = config.command_for(ep.get("descriptions") or [ep["description"]], index)
-            n_status, n_action = len(got["status"]), len(got["action"])
-            pub.publish(String(data=command))
+            mark = graph.send(command)
+            stopped_for_cap = []
 
-            def final():
-                for s in got["status"][n_status:]:
-                    if s["command"] == command and s["state"] in ("succeeded", "failed", "stopped"):
-                        return s
-                return None
-
-            def over_cap() -> bool:
-                return len(got["action"]) - n_action >= (1 if stop_after_first else cap) \
-                    and (last_status() or {}).get("state") == "waiting_for_views"
-            deadline = time.monotonic() + config.ros_timeout_s
-            stopped_for_cap = False
-            while final() is None and time.monotonic() < deadline:
-                ex.spin_once(timeout_sec=0.05)
-                if not stopped_for_cap and (over_cap() or (stop_after_first and len(got["action"]) > n_action)):
-                    stopped_for_cap = True
-                    stop.call_async(Trigger.Request())
-            st = final()
+            def over_cap():  # ask for a stop once the cap's keyframes are out and the next is awaited
+                sent = len(graph.actions_since(mark))
+                if not stopped_for_cap and (sent >= (1 if stop_after_first else cap) and (graph.last_status or {}).get("state") == "waiting_for_views"
+                                            or (stop_after_first and sent > 0)):
+                    stopped_for_cap.append(True)
+                    graph.stop()
+            st = graph.follow(mark, config.ros_timeout_s, command, on_poll=over_cap)
+            start = float(ep.get("start_stamp", ep["stamp"]))
             success_ep = any(e["success"] and (e["task"], e["variation"], e["seed"]) == (task, variation, seed)
-                             and float(e.get("start_stamp", -2)) == last_start for e in got["episode"])
-            actions = [a for a in got["action"][n_action:] if a.get("command") == command]
+                             and float(e.get("start_stamp", -2)) == start for e in graph.episodes)
+            actions = graph.actions_since(mark, command)
             if st is None:
                 outcome, reason = "failed", f"no final /rvt/status within {config.ros_timeout_s} s"
-                stop.call_async(Trigger.Request())
+                graph.stop()
             else:
                 outcome, reason = st["state"], st["reason"]
             if stopped_for_cap and outcome == "stopped":

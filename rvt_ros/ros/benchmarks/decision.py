@@ -15,16 +15,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import threading
 import time
 
-from std_msgs.msg import String
-
-from rvt_ros.core import schemas, topics
 from rvt_ros.report import print_table, write_json
+from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.launcher import Launcher
-from rvt_ros.ros.qos import RELIABLE, latched
-from rvt_ros.ros.tools import AllSubscribersMatched, ros_client
+from rvt_ros.ros.tools import ros_client
 
 STATUS_DEPTH = 200
 
@@ -36,37 +32,20 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
 
     rows: list[dict] = []
     with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("bench_decision") as (node, executor):
-        statuses, lock = [], threading.Lock()
-
-        def on_status(m):
-            with lock:
-                statuses.append(schemas.parse("policy_status", m.data))
-
-        node.create_subscription(String, topics.POLICY_STATUS, on_status, latched(STATUS_DEPTH))
-        pub = node.create_publisher(String, topics.COMMAND, RELIABLE)
+        graph = PolicyGraph(node, executor, history=STATUS_DEPTH)
         deadline = time.monotonic() + timeout_s
+        graph.wait_ready(timeout_s)
         seen_actions: set[str] = set()
-
-        def spin_until(pred):
-            while not pred():
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"bench decision: timed out (logs in {launch.log_dir})")
-                executor.spin_once(timeout_sec=0.05)
-
-        matched = AllSubscribersMatched(node, pub)
-        spin_until(lambda: any(s["state"] == "idle" for s in statuses) and matched())
         while len(rows) < samples:
-            n = len(statuses)
-            pub.publish(String(data=command))
-            spin_until(lambda: any(s["state"] in ("succeeded", "failed", "stopped") for s in statuses[n:]))
-            with lock:
-                run = statuses[n:]
-            for s in run:
+            mark = graph.send(command)
+            end = graph.follow(mark, max(0.0, deadline - time.monotonic()))
+            if end is None:
+                raise TimeoutError(f"bench decision: timed out (logs in {launch.log_dir})")
+            for s in graph.statuses_since(mark):
                 if s["state"] == "executing" and s["action_id"] not in seen_actions and s["decision_latency_s"] is not None:
                     seen_actions.add(s["action_id"])
                     rows.append({"step": s["step"], "kind": "after settled" if s["step"] > 0 else "after command",
                                  "latency_ms": round(s["decision_latency_s"] * 1e3, 1)})
-            end = next(s for s in run if s["state"] in ("succeeded", "failed", "stopped"))
             if rows:
                 rows[-1]["episode_end"] = f"{end['state']}: {end['reason'][:60]}"
             time.sleep(1.0)  # let the arm come to rest before the next command
