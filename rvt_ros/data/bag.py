@@ -33,11 +33,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.typesys import Stores, get_typestore
+
+from rvt_ros.core import topics
 
 #: compression name -> rosbags mode
 COMPRESSION = {
@@ -269,3 +272,35 @@ def open_reader(path):
         return AnyReader([path], default_typestore=typestore())
     except Exception as e:  # noqa: BLE001 - rosbags raises several types for bad bags
         raise BagError(f"{path}: cannot read: {e}") from e
+
+
+def read_metadata(bag) -> dict:
+    """metadata.yaml's rosbag2_bagfile_information (empty when missing or unreadable)."""
+    try:
+        return yaml.safe_load((Path(bag) / "metadata.yaml").read_text()).get("rosbag2_bagfile_information", {}) or {}
+    except (OSError, AttributeError, yaml.YAMLError):
+        return {}
+
+
+def recorded_episode(bag) -> dict | None:
+    """The /sim/episode record the writer kept in metadata.yaml (custom_data EPISODE_KEY), or None."""
+    custom = read_metadata(bag).get("custom_data") or {}
+    try:
+        return json.loads(custom[EPISODE_KEY]) or None if EPISODE_KEY in custom else None
+    except ValueError:
+        return None
+
+
+def episode_messages(reader) -> list[dict]:
+    """Every /sim/episode message of an open reader, parsed, in log order (unparseable ones skipped)."""
+    conns = [c for c in reader.connections if c.topic == topics.EPISODE]
+    if not conns:  # (an empty list would mean every connection to rosbags)
+        return []
+    out = []
+    for conn, _, raw in reader.messages(connections=conns):
+        try:
+            out.append(json.loads(reader.deserialize(raw, conn.msgtype).data))
+        except ValueError:
+            continue
+    return out
+

@@ -19,12 +19,10 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
 
-from rvt_ros.core import topics
-from rvt_ros.data.bag import EPISODE_KEY, SIDECAR, BagError, BagWriter, find_bags, open_reader
+from rvt_ros.data.bag import SIDECAR, BagError, BagWriter, episode_messages, find_bags, open_reader, read_metadata, recorded_episode
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
@@ -212,14 +210,6 @@ def repair_bag(bag, keep_original: bool = False, force: bool = False) -> dict:
 
 
 # ------------------------------------------------------------------------------------ info
-def read_metadata(bag) -> dict:
-    """metadata.yaml's rosbag2_bagfile_information (empty when missing or unreadable)."""
-    try:
-        return yaml.safe_load((Path(bag) / "metadata.yaml").read_text()).get("rosbag2_bagfile_information", {}) or {}
-    except (OSError, AttributeError, yaml.YAMLError):
-        return {}
-
-
 def bag_summary(bag) -> dict:
     """{bag, duration_s, start_s, size_mb, compression, messages, topics: {topic: {type, count}}, episode}.
     Raises BagError for an unreadable bag."""
@@ -229,23 +219,10 @@ def bag_summary(bag) -> dict:
         for c in reader.connections:
             t = by_topic.setdefault(c.topic, {"type": c.msgtype, "count": 0})
             t["count"] += c.msgcount
-        episode = None
         meta = read_metadata(bag)
-        custom = (meta or {}).get("custom_data") or {}
-        if EPISODE_KEY in custom:
-            try:
-                episode = json.loads(custom[EPISODE_KEY])
-            except ValueError:
-                episode = None
-        last_episode = None
-        episode_conns = [c for c in reader.connections if c.topic == topics.EPISODE]
-        if episode_conns:
-            for c, _, raw in reader.messages(connections=episode_conns):
-                try:
-                    last_episode = json.loads(reader.deserialize(raw, c.msgtype).data)
-                except ValueError:
-                    continue
-                episode = episode or last_episode
+        messages = episode_messages(reader)
+        episode = recorded_episode(bag) or (messages[0] if messages else None)
+        last_episode = messages[-1] if messages else None
         compression = (meta or {}).get("compression_mode") or ""
         if not compression:
             side = bag / SIDECAR

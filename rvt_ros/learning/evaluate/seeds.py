@@ -2,26 +2,20 @@
 evaluation can refuse to test on them."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-import yaml
-
-from rvt_ros.data.bag import EPISODE_KEY, find_bags
+from rvt_ros.data.bag import find_bags, recorded_episode
 from rvt_ros.data.recording import parse_episode_name
 from rvt_ros.learning.evaluate.config import EvalConfig
 
 
 def bag_episode(bag: Path) -> tuple[str, int, int] | None:
     """(task, variation, seed) of a bag folder: its metadata.yaml episode record, else its name."""
-    meta = bag / "metadata.yaml"
-    if meta.exists():
+    ep = recorded_episode(bag)
+    if ep:
         try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-            ep = json.loads((info.get("custom_data") or {}).get(EPISODE_KEY, "null") or "null")
-            if ep:
-                return str(ep["task"]), int(ep["variation"]), int(ep["seed"])
-        except Exception:  # noqa: BLE001 - fall back to the name
+            return str(ep["task"]), int(ep["variation"]), int(ep["seed"])
+        except (KeyError, TypeError, ValueError):
             pass
     return parse_episode_name(bag.name)
 

@@ -2,14 +2,12 @@
 step k is a pure function of (seed, k), and the labelled batches the trainer renders."""
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from rvt_ros.core import topics
-from rvt_ros.data.bag import open_reader
+from rvt_ros.data.bag import episode_messages, open_reader
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.learning.train.config import TrainConfig
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
@@ -22,16 +20,9 @@ def bag_metadata(bag) -> dict:
     with open_reader(bag) as reader:
         present = {c.topic for c in reader.connections}
         meta["cameras"] = sorted({t.split("/")[2] for t in present if t.startswith("/cameras/") and t.endswith("/depth/image_raw")})
-        conns = [c for c in reader.connections if c.topic == topics.EPISODE]
-        if not conns:  # (an empty list would mean every connection to rosbags)
-            return meta
-        for conn, _, raw in reader.messages(connections=conns):
-            try:
-                episode = json.loads(reader.deserialize(raw, conn.msgtype).data)
-            except ValueError:
-                continue
-            meta.update({k: episode.get(k) for k in ("task", "variation", "seed")})
-            break
+        messages = episode_messages(reader)
+        if messages:
+            meta.update({k: messages[0].get(k) for k in ("task", "variation", "seed")})
     return meta
 
 
