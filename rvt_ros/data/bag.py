@@ -282,11 +282,14 @@ def read_metadata(bag) -> dict:
         return {}
 
 
-def recorded_episode(bag) -> dict | None:
-    """The /sim/episode record the writer kept in metadata.yaml (custom_data EPISODE_KEY), or None."""
-    custom = read_metadata(bag).get("custom_data") or {}
+def recorded_episode(metadata: dict) -> dict | None:
+    """The /sim/episode record the writer kept in a bag's metadata (read_metadata: custom_data
+    EPISODE_KEY), or None."""
+    text = (metadata.get("custom_data") or {}).get(EPISODE_KEY)
+    if not text:
+        return None
     try:
-        return json.loads(custom[EPISODE_KEY]) or None if EPISODE_KEY in custom else None
+        return json.loads(text) or None
     except ValueError:
         return None
 

@@ -221,7 +221,7 @@ def bag_summary(bag) -> dict:
             t["count"] += c.msgcount
         meta = read_metadata(bag)
         messages = episode_messages(reader)
-        episode = recorded_episode(bag) or (messages[0] if messages else None)
+        episode = recorded_episode(meta) or (messages[0] if messages else None)
         last_episode = messages[-1] if messages else None
         compression = (meta or {}).get("compression_mode") or ""
         if not compression:

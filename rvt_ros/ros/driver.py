@@ -21,10 +21,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rvt_ros.core import schemas, topics
+from rvt_ros.episode.loop import FINAL_STATES
 from rvt_ros.ros import tools
 from rvt_ros.ros.qos import latched, reliable
-
-FINAL_STATES = ("succeeded", "failed", "stopped")
 
 
 class PolicyGraph:

@@ -73,13 +73,14 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
                 raise RuntimeError(f"{e} (logs in {launch.log_dir})") from None
             command = config.command_for(ep.get("descriptions") or [ep["description"]], index)
             mark = graph.send(command)
-            stopped_for_cap = []
+            stopped_for_cap = False
 
-            def over_cap():  # ask for a stop once the cap's keyframes are out and the next is awaited
+            def over_cap():  # ask for a stop after the first action, or once the cap's are out and the next is awaited
+                nonlocal stopped_for_cap
                 sent = len(graph.actions_since(mark))
-                if not stopped_for_cap and (sent >= (1 if stop_after_first else cap) and (graph.last_status or {}).get("state") == "waiting_for_views"
-                                            or (stop_after_first and sent > 0)):
-                    stopped_for_cap.append(True)
+                if not stopped_for_cap and ((stop_after_first and sent > 0)
+                                            or (sent >= cap and (graph.last_status or {}).get("state") == "waiting_for_views")):
+                    stopped_for_cap = True
                     graph.stop()
             st = graph.follow(mark, config.ros_timeout_s, command, on_poll=over_cap)
             start = float(ep.get("start_stamp", ep["stamp"]))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-#: Fields only an in-process episode knows (the simulator is in this process); left out of a ROS
-#: episode's JSON rather than written as null.
+#: Fields only an in-process episode knows (the simulator is in this process); a ROS episode's JSON
+#: leaves them out.
 IN_PROCESS_ONLY = ("keyframes", "object_joints", "sim_s", "decision_latency_s")
 
 
@@ -39,10 +39,10 @@ class EpisodeRecord:
 
     def to_dict(self) -> dict:
         """The eval.json form: the fields in order with `outcome` after `success`; the in-process-only
-        fields only when known."""
+        fields only for an in-process episode."""
         d = {}
         for k, v in asdict(self).items():
-            if k in IN_PROCESS_ONLY and v is None:
+            if k in IN_PROCESS_ONLY and self.mode != "inprocess":
                 continue
             d[k] = v
             if k == "success":

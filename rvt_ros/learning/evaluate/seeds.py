@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rvt_ros.data.bag import find_bags, recorded_episode
+from rvt_ros.data.bag import find_bags, read_metadata, recorded_episode
 from rvt_ros.data.recording import parse_episode_name
 from rvt_ros.learning.evaluate.config import EvalConfig
 
 
 def bag_episode(bag: Path) -> tuple[str, int, int] | None:
     """(task, variation, seed) of a bag folder: its metadata.yaml episode record, else its name."""
-    ep = recorded_episode(bag)
+    ep = recorded_episode(read_metadata(bag))
     if ep:
         try:
             return str(ep["task"]), int(ep["variation"]), int(ep["seed"])

@@ -28,8 +28,7 @@ STATUS_DEPTH = 200
 def decision_latency(samples: int = 6, profile: str = "policy_untrained", overrides=(), timeout_s: float = 300.0,
                      command: str = "stack 2 red blocks") -> list[dict]:
     """-> one row per action: {"step", "kind" ("after settled" | "after command"), "latency_ms",
-    "decide_ms" (None: not reported), "executor"}."""
-
+    "episode_end" (the state and reason that ended its episode, on the episode's last row)}."""
     rows: list[dict] = []
     with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("bench_decision") as (node, executor):
         graph = PolicyGraph(node, executor, history=STATUS_DEPTH)

@@ -39,6 +39,7 @@ from std_msgs.msg import String
 
 import rvt_ros
 from rvt_ros.core import topics
+from rvt_ros.episode.loop import FINAL_STATES
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.mvt import MVTConfig
 from rvt_ros.ros.demo.client import DemoClient
@@ -49,7 +50,7 @@ from rvt_ros.ros.tools import AllSubscribersMatched
 # a held-out scene (training used seeds 0..103) that the shipped checkpoint solves, in process and through ROS
 DEFAULT_TASK, DEFAULT_VARIATION, DEFAULT_SEED = "turn_tap", 1, 100001
 PROFILE = "sim_demo"
-FINAL = ("succeeded", "failed", "stopped", "error")
+FINAL = (*FINAL_STATES, "error")  # the episode ended, or the policy cannot act
 SHIPPED_CHECKPOINTS = ("sim_demo", "rvt_suite_cpu")  # looked for first, in this order
 
 
