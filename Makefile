@@ -47,8 +47,8 @@ demo: install
 
 bench: install
 	for b in sim render control model train record; do $(VENV)/bin/rvt-ros bench $$b --out bench_output || exit 1; done
-	$(VENV)/bin/rvt-ros bench decision --json bench_output/decision.json
-	$(VENV)/bin/rvt-ros bench experts --out bench_output/experts.json
+	$(VENV)/bin/rvt-ros bench decision --out bench_output
+	$(VENV)/bin/rvt-ros bench experts --out bench_output
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info demo_output bench_output

@@ -1,11 +1,33 @@
-"""Benchmark reporting: every `rvt-ros bench ...` prints a table and writes the same rows as JSON."""
+"""Benchmark reporting: every `rvt-ros bench NAME` prints a table and writes the same rows as JSON
+to --out/NAME.json; its flags come from a BenchConfig subclass (parse_bench)."""
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from rvt_ros.core.arguments import add_arguments, from_arguments
+
+
+@dataclass
+class BenchConfig:
+    """What every benchmark's config has: the folder its NAME.json goes to."""
+
+    out: str = field(default="bench_output", metadata={"help": "folder for the result JSON"})
+
+    def result_path(self, name: str) -> Path:
+        return Path(self.out) / f"{name}.json"
+
+
+def parse_bench(cls, argv, name: str, description: str):
+    """`rvt-ros bench NAME` flags from the fields of `cls` (a BenchConfig) -> an instance."""
+    parser = argparse.ArgumentParser(prog=f"rvt-ros bench {name}", description=description)
+    add_arguments(parser, cls)
+    return from_arguments(cls, parser.parse_args(argv))
 
 
 def machine() -> dict:

@@ -175,3 +175,30 @@ def test_every_module_imports():
     code = "import importlib, sys\nfor m in sys.argv[1:]:\n    importlib.import_module(m)\n"
     out = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, timeout=300, cwd=REPO)
     assert out.returncode == 0, out.stderr[-3000:]
+
+
+#: A graph name written as a string: a topic of the node graph or a per-camera topic.
+TOPIC_LITERAL = re.compile(r"^/(rvt|sim|cameras|executor|fusion|recorder|panda_\w+)(/[\w{}*<>]*)*$|^/(joint_states|clock)$")
+
+
+def topic_literals(source: str) -> list[tuple[int, str]]:
+    """(line, text) of the string constants in `source` that are graph names (docstrings aside)."""
+    tree = ast.parse(source)
+    docstrings = {id(node.body[0].value) for node in ast.walk(tree)
+                  if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+                  and node.body and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
+    return [(node.lineno, node.value) for node in ast.walk(tree)
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings
+            and TOPIC_LITERAL.match(node.value)]
+
+
+def test_topic_names_are_written_once():
+    """Every topic and service name of the graph lives in core/topics.py; code names it from there."""
+    found = [f"{path.relative_to(REPO)}:{line}: {text!r}" for path in sorted(PACKAGE.rglob("*.py"))
+             if path != PACKAGE / "core" / "topics.py" for line, text in topic_literals(path.read_text())]
+    assert not found, "topic names written outside rvt_ros/core/topics.py:\n" + "\n".join(found)
+
+
+def test_topic_literals_are_found():
+    source = 'def f():\n    """/rvt/status in a docstring is prose."""\n    a = "/rvt/status"\n    b = f"/cameras/{name}/pose"\n    c = "/tmp/x"\n'
+    assert topic_literals(source) == [(3, "/rvt/status"), (4, "/cameras/")]

@@ -51,3 +51,19 @@ def test_eval_flags_are_the_config_fields():
     assert (config.checkpoint, config.tasks, config.seed_start, config.variations, config.ros) == ("c", ["turn_tap"], 400000, [1], True)
     assert from_arguments(EvalConfig, build_parser().parse_args([])) == EvalConfig()  # one set of defaults
     assert len(EvalConfig().tasks) > 5  # "all": every registered task
+
+
+@dataclass
+class Repeated:
+    set: list = field(default_factory=list, metadata={"append": True, "metavar": "K:=V", "help": "one override"})
+    wait_s: float = field(default=5.0, metadata={"hidden": True})
+
+
+def test_append_fields_collect_repeated_flags_and_hidden_ones_stay_out_of_help():
+    p = argparse.ArgumentParser()
+    add_arguments(p, Repeated)
+    assert from_arguments(Repeated, p.parse_args([])) == Repeated()
+    assert from_arguments(Repeated, p.parse_args(["--set", "a:=1", "--set", "b:=2", "--wait-s", "1"])) == Repeated(["a:=1", "b:=2"], 1.0)
+    assert from_arguments(Repeated, p.parse_args([])) == Repeated()  # the default list was not changed
+    text = p.format_help()
+    assert "--set K:=V" in text and "--wait-s" not in text

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rvt_ros.ros.demo import DEFAULT_SEED, DEFAULT_TASK, DEFAULT_VARIATION, find_checkpoint
+from rvt_ros.ros.demo import DemoConfig, find_checkpoint
 
 
 def run_demo(ros_env, out, *extra, timeout=900, command=("-m", "rvt_ros.cli", "demo")):
@@ -54,7 +54,7 @@ def test_demo_with_the_shipped_checkpoint_succeeds_and_its_heatmaps_peak_at_the_
     assert result.returncode == 0, log
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] and not summary["untrained"] and summary["checkpoint"] == str(checkpoint)
-    assert (summary["task"], summary["variation"], summary["seed"]) == (DEFAULT_TASK, DEFAULT_VARIATION, DEFAULT_SEED)
+    assert (summary["task"], summary["variation"], summary["seed"]) == (DemoConfig.task, DemoConfig.variation, DemoConfig.seed)
     assert "SUCCEEDED" in result.stdout and summary["node_deaths"] == {}
     assert summary["actions"] >= 2 and all(v is not None and v > 0 for v in summary["decision_latency_s"])
     # RVT working: the translation heatmaps peak where the predicted keyframe projects. A view can

@@ -14,12 +14,12 @@ Each measurement runs in a fresh process (clean peak-memory numbers). Prints tab
 """
 from __future__ import annotations
 
-import argparse
 import multiprocessing
 import statistics
 import time
 import types
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ from rvt_ros.policy.decode import heatmaps_to_point
 from rvt_ros.policy.losses import gaussian_heatmap_targets, rvt_losses
 from rvt_ros.policy.mvt import MVT, Attention, MVTConfig, UpsampleConv
 from rvt_ros.policy.proprio import make_proprio
-from rvt_ros.report import print_table, write_json
+from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 
 
 def _memory_mb(field: str) -> float:
@@ -199,18 +199,20 @@ def _in_fresh_process(fn, *args):
         return executor.submit(fn, *args).result()
 
 
+@dataclass
+class ModelBenchConfig(BenchConfig):
+    threads: int = field(default=2, metadata={"help": "torch threads"})
+    repeats: int = field(default=3, metadata={"help": "timed forward passes per row (after one warm-up)"})
+    presets: str = field(default="cpu,paper", metadata={"help": "comma-separated MVTConfig presets"})
+    no_reference: bool = field(default=False, metadata={"help": "skip the official-style paper forward"})
+    train_steps: int = field(default=4, metadata={"help": "timed training steps per row"})
+    batch: int = field(default=8, metadata={"help": "training batch size"})
+    points: int = field(default=40000, metadata={"help": "points per training cloud"})
+    quick: bool = field(default=False, metadata={"help": "1 repeat, no reference, 2 train steps"})
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="rvt-ros bench model", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default="bench_output", help="folder for model.json")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=3, help="timed forward passes per row (after one warm-up)")
-    parser.add_argument("--presets", default="cpu,paper")
-    parser.add_argument("--no-reference", action="store_true", help="skip the official-style paper forward")
-    parser.add_argument("--train-steps", type=int, default=4)
-    parser.add_argument("--batch", type=int, default=8)
-    parser.add_argument("--points", type=int, default=40000, help="points per training cloud")
-    parser.add_argument("--quick", action="store_true", help="1 repeat, no reference, 2 train steps")
-    args = parser.parse_args(argv)
+    args = parse_bench(ModelBenchConfig, argv, "model", __doc__.split("\n")[0])
     if args.quick:
         args.repeats, args.no_reference, args.train_steps = 1, True, 2
 
@@ -240,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table("heatmaps_to_point (exact argmax + sub-voxel refinement)", decode_rows)
 
     path = write_json(
-        Path(args.out) / "model.json", "model", forward_rows,
+        args.result_path("model"), "model", forward_rows,
         train=train_rows, agent=agent_rows, decode=decode_rows, caveat="shared machine: timings are noisy",
     )
     print(f"wrote {path}")

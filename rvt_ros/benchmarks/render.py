@@ -14,7 +14,6 @@ Targets: render <= 10 ms, fusion + render <= 20 ms (median).
 """
 from __future__ import annotations
 
-import argparse
 import gc
 import multiprocessing as mp
 import os
@@ -22,7 +21,7 @@ import statistics
 import threading
 import time
 import tracemalloc
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as pb
@@ -32,6 +31,7 @@ from rvt_ros import report
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.fusion import CameraFrame, fuse
 from rvt_ros.perception.render import OrthoRenderer
+from rvt_ros.report import BenchConfig, parse_bench
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs, render_frames
 from rvt_ros.sim.world import build_scene
 
@@ -187,18 +187,21 @@ def run(repeats: int = 30, threads_list=(1, 2), device: str = "cpu", image_size:
     return rows, info
 
 
+@dataclass
+class RenderBenchConfig(BenchConfig):
+    repeats: int = field(default=30, metadata={"help": "timed repeats per row"})
+    threads: str = field(default="1,2", metadata={"help": "comma-separated torch thread counts"})
+    device: str = field(default="auto", metadata={"help": "cpu | cuda | auto (cuda when there is one)"})
+    image_size: int = field(default=220, metadata={"help": "virtual view size, px"})
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="rvt-ros bench render", description="fusion + RVT virtual-view rendering benchmark")
-    ap.add_argument("--out", default="bench_output", help="directory for render.json (default bench_output)")
-    ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts (default 1,2)")
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--image-size", type=int, default=220)
-    args = ap.parse_args(argv)
+    args = parse_bench(RenderBenchConfig, argv, "render", "fusion + RVT virtual-view rendering benchmark")
     threads = [int(t) for t in args.threads.split(",") if t]
-    rows, info = run(args.repeats, threads, args.device, args.image_size)
+    device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    rows, info = run(args.repeats, threads, device, args.image_size)
     load = os.getloadavg()
     report.print_table(f"fusion + rendering ({info['points_in_workspace']} of {info['pixels']} pixels inside the cube; load {load[0]:.1f})", rows)
-    path = report.write_json(Path(args.out) / "render.json", "render", rows, **info, load_avg=load, targets_ms={"render": TARGET_RENDER_MS, "fuse_render": TARGET_TOTAL_MS})
+    path = report.write_json(args.result_path("render"), "render", rows, **info, load_avg=load, targets_ms={"render": TARGET_RENDER_MS, "fuse_render": TARGET_TOTAL_MS})
     print(f"wrote {path}")
     return 0

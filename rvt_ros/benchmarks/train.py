@@ -12,10 +12,10 @@ numbers are noisy: read them with that caveat (the least disturbed step is repor
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import statistics
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,7 @@ from rvt_ros.learning.train import SampleSet, TrainConfig, Trainer, load_data
 from rvt_ros.policy.precision import native_bf16, resolve_precision
 from rvt_ros.policy.proprio import make_proprio
 from rvt_ros.policy.rotation import euler_deg_to_quat
-from rvt_ros.report import print_table, write_json
+from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 
 
 def synthetic_samples(n: int, points: int, seed: int = 0, workspace=None) -> list:
@@ -74,22 +74,20 @@ def run(config, samples, tasks, steps: int, device: str = "cpu") -> dict:
     }
 
 
+@dataclass
+class TrainBenchConfig(BenchConfig):
+    config: str = field(default="cpu", metadata={"help": "cpu | paper | FILE.yaml (as rvt-ros train)"})
+    data: list | None = field(default=None, metadata={"help": "bags to draw samples from (default: synthetic clouds)"})
+    points: int = field(default=30000, metadata={"help": "points per synthetic cloud"})
+    steps: int = field(default=8, metadata={"help": "timed steps per row (after 2 warm-up steps)"})
+    batch_size: int | None = field(default=None, metadata={"help": "default: the config's"})
+    precisions: str | None = field(default=None, metadata={"help": "comma-separated, e.g. bf16,fp32 (default: the config's)"})
+    threads: int = field(default=2, metadata={"help": "torch threads"})
+    device: str = field(default="cpu", metadata={"help": "cpu | cuda"})
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="rvt-ros bench train", description=__doc__.split("\n")[0])
-    parser.add_argument("--config", default="cpu", help="cpu | paper | FILE.yaml (as rvt-ros train)")
-    parser.add_argument("--data", nargs="+", help="bags to draw samples from (default: synthetic clouds)")
-    parser.add_argument("--points", type=int, default=30000, help="points per synthetic cloud")
-    parser.add_argument("--steps", type=int, default=8, help="timed steps per row (after 2 warm-up steps)")
-    parser.add_argument("--batch-size", type=int, help="default: the config's")
-    parser.add_argument("--precisions", default=None, help="comma-separated, e.g. bf16,fp32 (default: the config's)")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--out", default="bench_output", help="folder for train.json")
-    args = parser.parse_args(argv)
-
-
-
-
+    args = parse_bench(TrainBenchConfig, argv, "train", __doc__.split("\n")[0])
     torch.set_num_threads(args.threads)
     config = TrainConfig.load(args.config)
     if args.batch_size:
@@ -107,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(f"rvt-ros train step throughput ({source}; augmentation + rendering + LAMB step included)", rows)
     print(f"CPU: {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16('cpu')} (precision auto: "
           f"{resolve_precision('auto', args.device)})")
-    path = write_json(Path(args.out) / "train.json", "train", rows, data=source, target_samples_per_s=15,
+    path = write_json(args.result_path("train"), "train", rows, data=source, target_samples_per_s=15,
                       caveat="shared machine: timings are noisy; best_step is the least disturbed step")
     print(f"wrote {path}")
     return 0

@@ -10,9 +10,10 @@ once, on the field:
 
 A field becomes --its-name (underscores as dashes) unless `flags` or metadata["flag"] names it;
 `bool` becomes a switch; `list` / `tuple` take several values (metadata["type"]: their element
-type, default str); `X | None` takes an X and defaults to None. metadata may also give metavar and
-choices. A field without a default is a required flag (unless `overrides`). Fields in `skip` get no flag (the caller
-sets them).
+type, default str), or, with metadata["append"], one value per repeated flag; `X | None` takes an X
+and defaults to None. metadata may also give metavar and choices, "hidden" (a flag for tests,
+left out of --help) and "positional" (a list given as the trailing words). A field without a default is a required flag (unless `overrides`). Fields in
+`skip` get no flag (the caller sets them).
 """
 from __future__ import annotations
 
@@ -44,21 +45,25 @@ def add_arguments(parser: argparse.ArgumentParser, cls, flags: dict[str, str] | 
         kind = str(f.type).replace(" ", "").split("|")
         base = next((k for k in kind if k != "None"), "str")
         text = meta.get("help", "")
-        if default not in (None, False, [], ()) and "default" not in text:
+        if default not in (None, False, "", [], ()) and "default" not in text:
             shown = " ".join(map(str, default)) if isinstance(default, (list, tuple)) else default
             shown = f"the preset's, {shown} in {cls.__name__}" if overrides else shown
             text = f"{text} (default {shown})" if text else f"default {shown}"
         if overrides:
             default = argparse.SUPPRESS
-        options = {"dest": f.name, "help": text.replace("%", "%%")}
+        options = {"dest": f.name, "help": argparse.SUPPRESS if meta.get("hidden") else text.replace("%", "%%")}
         if f.default is MISSING and f.default_factory is MISSING and not overrides:
             options["required"] = True
         if "metavar" in meta:
             options["metavar"] = meta["metavar"]
         if "choices" in meta:
             options["choices"] = meta["choices"]
-        if base == "bool":
+        if meta.get("positional"):
+            parser.add_argument(f.name, nargs="*", default=default, help=options["help"], metavar=meta.get("metavar"))
+        elif base == "bool":
             parser.add_argument(flag, action="store_true", default=bool(default), **options)
+        elif meta.get("append"):
+            parser.add_argument(flag, action="append", type=meta.get("type", str), default=default, **options)
         elif base.split("[")[0] in ("list", "tuple"):
             parser.add_argument(flag, nargs="+", type=meta.get("type", str), default=default, **options)
         else:

@@ -6,6 +6,7 @@ CLOCK = "/clock"
 JOINT_STATES = "/joint_states"
 ARM_TRAJECTORY = "/panda_arm_controller/joint_trajectory"
 HAND_TRAJECTORY = "/panda_hand_controller/joint_trajectory"
+CAMERA_CAPTURE = "/cameras/capture"  # service: render one frame set now
 # the simulator
 EPISODE = "/sim/episode"
 OBJECT_POSES = "/sim/object_poses"
@@ -33,6 +34,7 @@ EXECUTOR_STOP = "/executor/stop"  # service
 RECORDER_STATUS = "/recorder/status"
 
 CAMERA_KINDS = ("color", "depth", "camera_info", "pose")
+_CAMERA_SUFFIX = {"color": "color/image_raw", "depth": "depth/image_raw"}
 
 
 def camera_topic(name: str, kind: str) -> str:
@@ -40,5 +42,20 @@ def camera_topic(name: str, kind: str) -> str:
     .../camera_info, .../pose."""
     if kind not in CAMERA_KINDS:
         raise ValueError(f"camera topic kind {kind!r} is not one of {CAMERA_KINDS}")
-    suffix = {"color": "color/image_raw", "depth": "depth/image_raw"}.get(kind, kind)
-    return f"/cameras/{name}/{suffix}"
+    return f"/cameras/{name}/{_CAMERA_SUFFIX.get(kind, kind)}"
+
+
+def parse_camera_topic(topic: str) -> tuple[str, str] | None:
+    """The inverse of camera_topic: '/cameras/front/depth/image_raw' -> ('front', 'depth'); None for
+    any other topic."""
+    parts = topic.split("/")
+    if len(parts) < 4 or parts[0] or parts[1] != "cameras":
+        return None
+    rest = "/".join(parts[3:])
+    kind = next((k for k in CAMERA_KINDS if _CAMERA_SUFFIX.get(k, k) == rest), None)
+    return (parts[2], kind) if kind else None
+
+
+def cameras_in(names) -> list[str]:
+    """The sorted camera names that have a depth image topic among `names` (a bag's topics)."""
+    return sorted({p[0] for p in map(parse_camera_topic, names) if p and p[1] == "depth"})

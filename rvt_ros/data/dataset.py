@@ -163,14 +163,14 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
     bag = Path(bag)
     with open_reader(bag) as reader:
         present = {c.topic for c in reader.connections}
-        cams_in_bag = sorted({t.split("/")[2] for t in present if t.startswith("/cameras/") and t.endswith("/depth/image_raw")})
+        cams_in_bag = topics.cameras_in(present)
         wanted = list(config.cameras) if config.cameras is not None else cams_in_bag
         if not wanted:
-            raise MissingTopicError(bag, "/cameras/<name>/depth/image_raw", "no camera in the bag")
+            raise MissingTopicError(bag, topics.camera_topic("<name>", "depth"), "no camera in the bag")
         for cam in wanted:
-            for suffix in ("color/image_raw", "depth/image_raw", "camera_info", "pose"):
-                if f"/cameras/{cam}/{suffix}" not in present:
-                    raise MissingTopicError(bag, f"/cameras/{cam}/{suffix}", f"camera {cam!r} is configured")
+            for kind in topics.CAMERA_KINDS:
+                if topics.camera_topic(cam, kind) not in present:
+                    raise MissingTopicError(bag, topics.camera_topic(cam, kind), f"camera {cam!r} is configured")
         if topics.JOINT_STATES not in present:
             raise MissingTopicError(bag, topics.JOINT_STATES, "proprio needs the finger positions")
         cams = {c: _Camera() for c in wanted}
@@ -179,18 +179,17 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
         joint_order = list(franka.ARM_JOINTS) + list(franka.FINGER_JOINTS)
         for conn, log_ns, raw in reader.messages():
             topic = conn.topic
-            if topic.startswith("/cameras/"):
-                parts = topic.split("/")
-                cam = parts[2]
+            camera = topics.parse_camera_topic(topic)
+            if camera is not None:
+                cam, kind = camera
                 if cam not in cams:
                     continue
-                what = "/".join(parts[3:])
-                if what in ("depth/image_raw", "color/image_raw"):
-                    lst = cams[cam].depth if what.startswith("depth") else cams[cam].color
+                if kind in ("depth", "color"):
+                    lst = cams[cam].depth if kind == "depth" else cams[cam].color
                     lst.append((_header_stamp(raw), log_ns))
-                elif what == "camera_info":
+                elif kind == "camera_info":
                     cams[cam].K = np.asarray(reader.deserialize(raw, conn.msgtype).k, dtype=float).reshape(3, 3)
-                elif what == "pose":
+                elif kind == "pose":
                     m = reader.deserialize(raw, conn.msgtype)
                     cams[cam].poses.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, pose_message_matrix(m.pose)))
             elif topic == topics.JOINT_STATES:
@@ -224,9 +223,9 @@ def read_episode(bag, config: DatasetConfig) -> Episode:
         c.color.sort()
         c.poses.sort(key=lambda e: e[0])
         if c.K is None:
-            raise MissingTopicError(bag, f"/cameras/{cam}/camera_info", "no message")
+            raise MissingTopicError(bag, topics.camera_topic(cam, "camera_info"), "no message")
         if not c.poses:
-            raise MissingTopicError(bag, f"/cameras/{cam}/pose", "no message")
+            raise MissingTopicError(bag, topics.camera_topic(cam, "pose"), "no message")
     if not jt:
         raise MissingTopicError(bag, topics.JOINT_STATES, "no message with the Panda's 9 joints")
     order = np.argsort(jt)
@@ -289,7 +288,7 @@ def load_frames(ep: Episode, stamps: list[float], slop: float) -> dict[float, li
             for kind, lst in (("depth", cam.depth), ("color", cam.color)):
                 hit = _nearest(lst, t, slop)
                 if hit is not None:
-                    want[(f"/cameras/{name}/{kind}/image_raw", hit[1])] = (t, name, kind)
+                    want[(topics.camera_topic(name, kind), hit[1])] = (t, name, kind)
     images: dict[tuple[float, str, str], np.ndarray] = {}
     with open_reader(ep.bag) as reader:
         conns = [c for c in reader.connections if c.topic in {k[0] for k in want}]

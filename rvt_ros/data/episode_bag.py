@@ -7,6 +7,7 @@ by rvt_ros.learning.generate.bag_hooks); `StateSerializer` makes the 100 Hz stat
 """
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 import struct
@@ -146,12 +147,12 @@ class EpisodeBag:
         for name, f in frames.items():
             stamp = int(round(f.stamp_s * 1e9))
             frame_id = f"{name}_optical_frame"
-            base = f"/cameras/{name}"
+            topic = functools.partial(topics.camera_topic, name)
             h, w = f.depth.shape
-            self._msg(f"{base}/color/image_raw", stamp, M.image(stamp, f.rgb, "rgb8", frame_id))
-            self._msg(f"{base}/depth/image_raw", stamp, M.image(stamp, f.depth, "32FC1", frame_id))
-            self._msg(f"{base}/camera_info", stamp, M.camera_info(stamp, f.K, w, h, frame_id))
-            self._msg(f"{base}/pose", stamp, M.pose_stamped(stamp, f.pose))
+            self._msg(topic("color"), stamp, M.image(stamp, f.rgb, "rgb8", frame_id))
+            self._msg(topic("depth"), stamp, M.image(stamp, f.depth, "32FC1", frame_id))
+            self._msg(topic("camera_info"), stamp, M.camera_info(stamp, f.K, w, h, frame_id))
+            self._msg(topic("pose"), stamp, M.pose_stamped(stamp, f.pose))
 
     def on_arm_goal(self, goal, now_s: float) -> None:
         t_ns = int(round(now_s * 1e9))

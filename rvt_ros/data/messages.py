@@ -7,7 +7,7 @@
         M.add_standard_topics(bag, cameras=["front", "wrist"])
         M.write_state(bag, world.snapshot())                  # /joint_states, /sim/object_poses, /sim/object_joints
         M.write_frames(bag, world.frames(specs), t_ns)        # per camera: color, depth, camera_info, pose
-        M.write_json(bag, "/sim/episode", world.episode(), t_ns)
+        M.write_json(bag, topics.EPISODE, world.episode(), t_ns)
         M.write_trajectory(bag, topics.HAND_TRAJECTORY, names, times_s, positions, t_ns)
 
 Every timestamp is ns of sim time; header stamps equal the log time, as a live recording under
@@ -15,6 +15,7 @@ use_sim_time has them (up to transport delay).
 """
 from __future__ import annotations
 
+import functools
 import json
 
 import numpy as np
@@ -39,12 +40,12 @@ STANDARD_TOPICS = {
 
 
 def camera_topics(name: str) -> dict[str, tuple[str, bool]]:
-    base = f"/cameras/{name}"
+    topic = functools.partial(topics.camera_topic, name)
     return {
-        f"{base}/color/image_raw": ("sensor_msgs/msg/Image", False),
-        f"{base}/depth/image_raw": ("sensor_msgs/msg/Image", False),
-        f"{base}/camera_info": ("sensor_msgs/msg/CameraInfo", True),
-        f"{base}/pose": ("geometry_msgs/msg/PoseStamped", True),
+        topic("color"): ("sensor_msgs/msg/Image", False),
+        topic("depth"): ("sensor_msgs/msg/Image", False),
+        topic("camera_info"): ("sensor_msgs/msg/CameraInfo", True),
+        topic("pose"): ("geometry_msgs/msg/PoseStamped", True),
     }
 
 
@@ -131,15 +132,15 @@ def write_frames(bag: BagWriter, frames: dict, t_ns: int | None = None) -> int:
     for name, f in frames.items():
         stamp = int(round(f.stamp_s * 1e9)) if t_ns is None else int(t_ns)
         frame_id = f"{name}_optical_frame"
-        base = f"/cameras/{name}"
-        if not bag.has_topic(f"{base}/color/image_raw"):
-            for topic, (msgtype, latched) in camera_topics(name).items():
-                bag.add_topic(topic, msgtype, latched=latched)
-        bag.write_msg(f"{base}/color/image_raw", stamp, image(stamp, f.rgb, "rgb8", frame_id))
-        bag.write_msg(f"{base}/depth/image_raw", stamp, image(stamp, f.depth, "32FC1", frame_id))
+        topic = functools.partial(topics.camera_topic, name)
+        if not bag.has_topic(topic("color")):
+            for name_, (msgtype, latched) in camera_topics(name).items():
+                bag.add_topic(name_, msgtype, latched=latched)
+        bag.write_msg(topic("color"), stamp, image(stamp, f.rgb, "rgb8", frame_id))
+        bag.write_msg(topic("depth"), stamp, image(stamp, f.depth, "32FC1", frame_id))
         h, w = f.depth.shape
-        bag.write_msg(f"{base}/camera_info", stamp, camera_info(stamp, f.K, w, h, frame_id))
-        bag.write_msg(f"{base}/pose", stamp, pose_stamped(stamp, f.pose))
+        bag.write_msg(topic("camera_info"), stamp, camera_info(stamp, f.K, w, h, frame_id))
+        bag.write_msg(topic("pose"), stamp, pose_stamped(stamp, f.pose))
     return stamp
 
 

@@ -7,7 +7,7 @@ EpisodeRunner over it; the ROS graph runs the same pieces as nodes:
     fusion_node   -> rvt_ros.perception.fusion.fuse (the same function: no train/serve skew)
     executor_node -> rvt_ros.control.executor.Executor (fed joint states at the sim_node rate)
 
-    env = SimEnv("stack_blocks", variation=0, seed=3, config=SimEnvConfig(cameras=("front", "wrist")))
+    env = make_env("stack_blocks", variation=0, seed=3, config=SimEnvConfig(cameras=("front", "wrist")))
     obs = env.observe()                 # Observation: fused cloud, fingers, true state, stamp = sim time
     status = env.execute(action_dict)   # /rvt/action dict -> the executor's final status dict
     env.success(); env.reset("stack_blocks", 0, 4); env.close()
@@ -216,3 +216,11 @@ class SimEnv:
 
 
 __all__ = ["SimEnv", "SimEnvConfig", "SimEnvHooks"]
+
+
+def make_env(task: str, variation: int, seed: int, config: SimEnvConfig | None = None) -> SimEnv:
+    """A SimEnv on (task, variation, seed) whose executor has warmed up, so that its first action
+    takes as long as the rest. generate, eval and the expert table make theirs here."""
+    env = SimEnv(task, variation, seed, config)
+    env.executor.warm_up()
+    return env

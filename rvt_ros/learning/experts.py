@@ -2,7 +2,7 @@
 (episode.loop.EpisodeRunner over episode.sim_env.SimEnv: the sim World, its cameras, fusion
 and the real control.Executor in one process), over many seeds, beside a non-learning baseline.
 
-    rvt-ros bench experts --seeds 50 --out experts.json          # all tasks
+    rvt-ros bench experts --seeds 50                             # all tasks; bench_output/experts.json
     python -m rvt_ros.learning.experts --tasks open_drawer --seeds 10
 
 Per episode: (task, variation = seed % num_variations, seed); ExpertDecider plans the keyframes
@@ -16,7 +16,6 @@ demonstration and ignored its observations would do.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import dataclass, field
@@ -27,8 +26,8 @@ import pybullet as pb
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.episode.deciders import ExpertDecider, ReplayDecider
 from rvt_ros.episode.loop import EpisodeRunner
-from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
-from rvt_ros.report import print_table, write_json
+from rvt_ros.episode.sim_env import SimEnvConfig, make_env
+from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.sim import tasks
 
 
@@ -57,16 +56,6 @@ def expert_keyframes(task: str, variation: int, seed: int) -> list:
         pb.disconnect(client)
 
 
-def make_env(task: str = "stack_blocks", variation: int = 0, seed: int = 0, cameras=None, size: int | None = None):
-    """A SimEnv; cameras / size default to SimEnvConfig's (generate's and eval's)."""
-    cfg = SimEnvConfig()
-    if cameras:
-        cfg.cameras = tuple(cameras)
-    if size:
-        cfg.width = cfg.height = int(size)
-    return SimEnv(task, variation, seed, cfg)
-
-
 def run_episode(task: str, variation: int, seed: int, replay_seed: int | None = None, env=None) -> EpisodeOutcome:
     """One episode of `task` (variation, seed) with the expert (or, with replay_seed, the replay
     baseline of that seed's expert keyframes). env: a SimEnv to reuse (reset here), else a new one."""
@@ -93,8 +82,12 @@ def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, lo
           size: int | None = None, baseline_every: int = 1) -> list[dict]:
     """Rows {task, variations, episodes, expert_success, replay_success, ...} over `seeds` seeds each;
     the baseline runs on every `baseline_every`-th of them (replay_episodes says how many)."""
-    env = make_env(task_names[0], 0, first_seed, cameras, size)
-    env.executor.warm_up()
+    config = SimEnvConfig()  # generate's and eval's cameras and size, unless given
+    if cameras:
+        config.cameras = tuple(cameras)
+    if size:
+        config.width = config.height = int(size)
+    env = make_env(task_names[0], 0, first_seed, config)
     rows = []
     for name in task_names:
         n_var = tasks.get_task(name).num_variations()
@@ -135,17 +128,19 @@ def table(task_names, seeds: int, first_seed: int = 0, baseline: bool = True, lo
     return rows
 
 
+@dataclass
+class ExpertsBenchConfig(BenchConfig):
+    tasks: list | None = field(default=None, metadata={"help": "task names (default: all)"})
+    seeds: int = field(default=50, metadata={"help": "episodes per task (variation = seed % variations)"})
+    first_seed: int = field(default=0, metadata={"help": "first seed"})
+    no_baseline: bool = field(default=False, metadata={"help": "skip the replay baseline"})
+    baseline_every: int = field(default=1, metadata={"help": "run the baseline on every N-th seed only"})
+    cameras: list | None = field(default=None, metadata={"help": "camera subset (default: SimEnvConfig's)"})
+    size: int | None = field(default=None, metadata={"help": "camera width = height, px (default: SimEnvConfig's)"})
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="rvt-ros bench experts", description=__doc__.split("\n\n")[0])
-    p.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
-    p.add_argument("--seeds", type=int, default=50, help="episodes per task (variation = seed %% variations)")
-    p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--no-baseline", action="store_true", help="skip the replay baseline")
-    p.add_argument("--baseline-every", type=int, default=1, help="run the baseline on every N-th seed only")
-    p.add_argument("--cameras", nargs="*", default=None, help="camera subset (default: SimEnvConfig's)")
-    p.add_argument("--size", type=int, default=None, help="camera width = height, px (default: SimEnvConfig's)")
-    p.add_argument("--out", default="experts.json", help="JSON output path")
-    a = p.parse_args(argv)
+    a = parse_bench(ExpertsBenchConfig, argv, "experts", __doc__.split("\n\n")[0])
     names = a.tasks or list(tasks.task_names())
     for n in names:
         tasks.get_task(n)  # unknown names fail before any work
@@ -153,7 +148,7 @@ def main(argv=None) -> int:
                  cameras=a.cameras, size=a.size, baseline_every=a.baseline_every)
     shown = [{k: v for k, v in r.items() if k != "failed_seeds"} for r in rows]
     print_table(f"Scripted experts through the executor ({a.seeds} seeds per task)", shown)
-    write_json(a.out, "experts", rows, command=" ".join(["rvt-ros bench experts", *(argv if argv is not None else sys.argv[1:])]))
+    write_json(a.result_path("experts"), "experts", rows, command=" ".join(["rvt-ros bench experts", *(argv if argv is not None else sys.argv[1:])]))
     return 0 if all(r["expert_success"] >= 0.95 for r in rows) else 1
 
 

@@ -57,7 +57,7 @@ from rvt_ros.data.episode_bag import EpisodeBag, StateSerializer
 from rvt_ros.data.recording import episode_name, parse_episode_name
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import EpisodeRunner, failure_kind
-from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
+from rvt_ros.episode.sim_env import SimEnvConfig, SimEnvHooks, make_env
 from rvt_ros.learning.workers import spawn_pool
 from rvt_ros.report import print_table
 from rvt_ros.sim import tasks as task_registry
@@ -154,10 +154,10 @@ def existing_bags(out, task: str) -> dict[int, Path]:
     return found
 
 
-def make_env(config: GenerateConfig):
-    env = SimEnv(config.tasks[0], config.variation_for(config.tasks[0], config.seed_start), config.seed_start, config.env_config())
-    env.executor.warm_up()
-    return env
+def first_env(config: GenerateConfig):
+    """The SimEnv of a worker (or the serial run): on the first scene; every attempt resets it."""
+    task = config.tasks[0]
+    return make_env(task, config.variation_for(task, config.seed_start), config.seed_start, config.env_config())
 
 
 def run_attempt(env, config: GenerateConfig, task: str, seed: int, states: StateSerializer | None = None,
@@ -214,7 +214,7 @@ _WORKER: dict = {}
 
 def _worker_init(config_dict: dict) -> None:
     config = GenerateConfig(**config_dict)
-    _WORKER.update(config=config, env=make_env(config), states=StateSerializer())
+    _WORKER.update(config=config, env=first_env(config), states=StateSerializer())
 
 
 def _worker_attempt(task: str, seed: int) -> Attempt:
@@ -311,7 +311,7 @@ def generate(config: GenerateConfig, log=print, progress: bool = True) -> dict:
 
     jobs = [(t, st) for t, st in states.items()]
     if config.workers <= 1:
-        env = make_env(config)
+        env = first_env(config)
         serializer = StateSerializer()
         try:
             for t, st in jobs:

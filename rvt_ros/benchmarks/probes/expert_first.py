@@ -20,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from rvt_ros.episode.deciders import AgentDecider, ExpertDecider
+from rvt_ros.episode.sim_env import make_env
 from rvt_ros.learning import evaluate as ev
 from rvt_ros.report import write_result
 
@@ -60,7 +61,7 @@ def main(argv=None) -> dict:
     config = ev.EvalConfig(checkpoint=args.checkpoint, tasks=[args.task], baselines="none", test_time_shifts=args.test_time_shifts)
     agent, ckpt_config, _ = ev.load_agent(config)
     seeds = range(args.seeds, args.seeds + args.episodes)
-    env = ev.make_env(config, ckpt_config, args.task, config.variation_for(args.task, seeds[0]), seeds[0])
+    env = make_env(args.task, config.variation_for(args.task, seeds[0]), seeds[0], ev.env_config(config, ckpt_config))
     episodes = []
     try:
         for k in args.expert_keyframes:

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rvt_ros.episode.sim_env import SimEnvHooks
+from rvt_ros.episode.sim_env import SimEnvHooks, make_env
 from rvt_ros.learning import evaluate as ev
 from rvt_ros.report import write_result
 from rvt_ros.sim.tasks.grasps import yaw_of
@@ -130,7 +130,7 @@ def main(argv=None) -> dict:
                            test_time_shifts=args.test_time_shifts)
     variation = config.variation_for(args.task, args.seed) if args.variation is None else args.variation
     agent, ckpt_config, _ = ev.load_agent(config)
-    env = ev.make_env(config, ckpt_config, args.task, variation, args.seed)
+    env = make_env(args.task, variation, args.seed, ev.env_config(config, ckpt_config))
     log = KeyframeLog(env)
     env.hooks = log.hooks()
     record = ev.run_policy_episode(env, agent, config, args.task, variation, args.seed, 0, 0)

@@ -43,7 +43,7 @@ seeds), `episodes` (one in-process episode), `record` (EpisodeRecord, in process
 from rvt_ros.learning.evaluate.cli import build_parser, main
 from rvt_ros.learning.evaluate.config import DEFAULT_SEED_START, EvalConfig, SeedOverlapError
 from rvt_ros.learning.evaluate.curve import curve, finished_evaluation
-from rvt_ros.learning.evaluate.episodes import camera_names, first_action, load_agent, make_env, run_policy_episode
+from rvt_ros.learning.evaluate.episodes import camera_names, env_config, first_action, load_agent, run_policy_episode
 from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.learning.evaluate.report import failure_rows, markdown, task_rows
 from rvt_ros.learning.evaluate.run import evaluate
@@ -51,6 +51,6 @@ from rvt_ros.learning.evaluate.seeds import training_seeds
 
 __all__ = [
     "DEFAULT_SEED_START", "EpisodeRecord", "EvalConfig", "SeedOverlapError", "build_parser", "camera_names", "curve", "evaluate", "failure_rows",
-    "finished_evaluation", "first_action", "load_agent", "main", "make_env", "markdown", "run_policy_episode", "task_rows",
+    "finished_evaluation", "first_action", "load_agent", "main", "env_config", "markdown", "run_policy_episode", "task_rows",
     "training_seeds",
 ]

@@ -10,7 +10,7 @@ import numpy as np
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import EpisodeRunner
-from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
+from rvt_ros.episode.sim_env import SimEnvConfig
 from rvt_ros.learning.evaluate.config import EvalConfig
 from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.perception.render import OrthoRenderer
@@ -43,13 +43,12 @@ def camera_names(checkpoint_config: dict) -> tuple[str, ...]:
     return checkpoint.camera_names(checkpoint_config) or tuple(CAMERA_NAMES)
 
 
-def make_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: int, seed: int):
-    workspace = OrthoRenderer.from_config(checkpoint_config["renderer"]).workspace  # the cube the model sees
-    cfg = SimEnvConfig(cameras=camera_names(checkpoint_config), width=config.camera_size, height=config.camera_size,
-                       workspace=workspace)
-    env = SimEnv(task, variation, seed, cfg)
-    env.executor.warm_up()
-    return env
+def env_config(config: EvalConfig, checkpoint_config: dict) -> SimEnvConfig:
+    """The simulator as the checkpoint was trained on it: its cameras, eval's image size, and the
+    fusion crop of the cube the model sees."""
+    workspace = OrthoRenderer.from_config(checkpoint_config["renderer"]).workspace
+    return SimEnvConfig(cameras=camera_names(checkpoint_config), width=config.camera_size, height=config.camera_size,
+                        workspace=workspace)
 
 
 def step_cap(config: EvalConfig, checkpoint_config: dict) -> int:

@@ -13,9 +13,10 @@ import torch
 from tqdm import tqdm
 
 from rvt_ros.core import seeds as seed_registry
+from rvt_ros.episode.sim_env import make_env
 from rvt_ros.learning.evaluate.baselines import run_baselines
 from rvt_ros.learning.evaluate.config import EvalConfig, SeedOverlapError
-from rvt_ros.learning.evaluate.episodes import checkpoint_info, load_agent, make_env, resolve_test_time_shifts, run_policy_episode, step_cap
+from rvt_ros.learning.evaluate.episodes import checkpoint_info, env_config, load_agent, resolve_test_time_shifts, run_policy_episode, step_cap
 from rvt_ros.learning.evaluate.pool import EpisodePool
 from rvt_ros.learning.evaluate.report import agreement, bar_chart, failure_rows, markdown, task_rows
 from rvt_ros.learning.evaluate.seeds import seed_overlap, training_seeds
@@ -62,7 +63,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
             if config.workers > 1:
                 pool = EpisodePool(config, ckpt_config, config.workers)
             else:
-                env = make_env(config, ckpt_config, *scenes[0][:3])
+                env = make_env(*scenes[0][:3], env_config(config, ckpt_config))
         if not config.ros or config.compare:
             bar = None
             if progress:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from rvt_ros.core import topics
 from rvt_ros.data.bag import episode_messages, open_reader
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.learning.train.config import TrainConfig
@@ -19,7 +20,7 @@ def bag_metadata(bag) -> dict:
     meta = {"task": None, "variation": None, "seed": None, "cameras": []}
     with open_reader(bag) as reader:
         present = {c.topic for c in reader.connections}
-        meta["cameras"] = sorted({t.split("/")[2] for t in present if t.startswith("/cameras/") and t.endswith("/depth/image_raw")})
+        meta["cameras"] = topics.cameras_in(present)
         messages = episode_messages(reader)
         if messages:
             meta.update({k: messages[0].get(k) for k in ("task", "variation", "seed")})

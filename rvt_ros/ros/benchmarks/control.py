@@ -16,12 +16,11 @@
 """
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import threading
 import time
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as pb
@@ -208,15 +207,17 @@ def bench_ros_latency(n: int) -> dict:
     return {"path": "/rvt/action -> arm JointTrajectory (ROS)", "n": len(lat), "median_ms": 1e3 * statistics.median(lat), "max_ms": 1e3 * max(lat)}
 
 
+@dataclass
+class ControlBenchConfig(report.BenchConfig):
+    poses: int = field(default=1000, metadata={"help": "random reachable IK targets"})
+    grasps: int = field(default=500, metadata={"help": "top-down grasp IK targets"})
+    plans: int = field(default=30, metadata={"help": "planned moves per kind"})
+    actions: int = field(default=8, metadata={"help": "actions for the executor latency"})
+    no_ros: bool = field(default=False, metadata={"help": "skip the sim_node + executor_node latency run"})
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="rvt-ros bench control", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default="bench_results", help="folder for control.json")
-    ap.add_argument("--poses", type=int, default=1000)
-    ap.add_argument("--grasps", type=int, default=500)
-    ap.add_argument("--plans", type=int, default=30)
-    ap.add_argument("--actions", type=int, default=8)
-    ap.add_argument("--no-ros", action="store_true", help="skip the sim_node + executor_node latency run")
-    args = ap.parse_args(argv)
+    args = report.parse_bench(ControlBenchConfig, argv, "control", __doc__.split("\n")[0])
 
     ik = PandaIK()
     sets = {"random reachable": random_reachable(ik, args.poses), "top-down grasps": top_down_grasps(args.grasps)}
@@ -237,6 +238,6 @@ def main(argv=None) -> int:
     if not args.no_ros:
         lat_rows.append(bench_ros_latency(args.actions))
     report.print_table("Executor latency: action received -> first trajectory point", lat_rows)
-    path = report.write_json(Path(args.out) / "control.json", "control", ik_rows + plan_rows + lat_rows, ik=ik_rows, planning=plan_rows, latency=lat_rows)
+    path = report.write_json(args.result_path("control"), "control", ik_rows + plan_rows + lat_rows, ik=ik_rows, planning=plan_rows, latency=lat_rows)
     print(f"wrote {path}")
     return 0

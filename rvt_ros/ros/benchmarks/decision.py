@@ -1,6 +1,6 @@
 """policy_node decision latency in a live graph: settled (or command) -> /rvt/action published.
 
-    python -m rvt_ros.ros.benchmarks.decision [--samples 6] [--profile policy_untrained] [--json out.json]
+    rvt-ros bench decision [--samples 6] [--profile policy_untrained] [--out bench_output] [NODE.PARAM:=VALUE ...]
     decision_latency(samples=6) -> list[dict]   (for `rvt-ros bench model`)
 
 Starts the profile (sim_node + camera_node + fusion_node + executor_node + policy_node, untrained
@@ -13,11 +13,11 @@ and the next command starts a new one, so every sample is a real wait-decide-pub
 """
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
+from dataclasses import dataclass, field
 
-from rvt_ros.report import print_table, write_json
+from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.tools import ros_client
@@ -53,19 +53,21 @@ def decision_latency(samples: int = 6, profile: str = "policy_untrained", overri
     return rows[:samples]
 
 
+@dataclass
+class DecisionBenchConfig(BenchConfig):
+    samples: int = field(default=6, metadata={"help": "decisions to time"})
+    profile: str = field(default="policy_untrained", metadata={"help": "launch profile of the graph"})
+    overrides: list = field(default_factory=list, metadata={"positional": True, "metavar": "NODE.PARAM:=VALUE",
+                                                            "help": "parameter overrides of the profile"})
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--samples", type=int, default=6)
-    ap.add_argument("--profile", default="policy_untrained")
-    ap.add_argument("--json", default="")
-    ap.add_argument("overrides", nargs="*", help="NODE.PARAM:=VALUE")
-    a = ap.parse_args(argv)
+    a = parse_bench(DecisionBenchConfig, argv, "decision", __doc__.split("\n\n")[0])
     rows = decision_latency(a.samples, a.profile, a.overrides)
     lat = [r["latency_ms"] for r in rows]
     print_table("policy_node decision latency (settled/command -> /rvt/action), wall ms", rows)
     print(f"median {statistics.median(lat):.0f} ms, min {min(lat):.0f} ms, max {max(lat):.0f} ms over {len(lat)} actions")
-    if a.json:
-        write_json(a.json, "policy_decision_latency", rows, median_ms=statistics.median(lat))
+    print(f"wrote {write_json(a.result_path('decision'), 'decision', rows, median_ms=statistics.median(lat))}")
     return 0
 
 

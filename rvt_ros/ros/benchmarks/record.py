@@ -10,12 +10,11 @@ Each scenario: a source bag of sim-rendered frames (a few distinct frame sets cy
 in-process, `rvt-ros play` publishes it in real time into a fresh graph (its own ROS domain), a
 recorder_node process records it, and every topic's recorded count is compared with the source.
 Then the same messages are written in-process in each compression mode (size, write speed).
-Rows are printed as tables and written to DIR/bench_record.json (rvt_ros.report). No rclpy here:
+Rows are printed as tables and written to DIR/record.json, the bags under DIR/record/. No rclpy here:
 the ROS side runs in child processes.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import signal
@@ -23,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,7 @@ import numpy as np
 from rvt_ros.core import franka, topics
 from rvt_ros.data import messages as M
 from rvt_ros.data.bag import BagWriter, open_reader
-from rvt_ros.report import print_table, write_json
+from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.ros.env import claim_domain_id, node_env
 from rvt_ros.sim.camera import camera_specs
 from rvt_ros.sim.world import World
@@ -174,14 +174,16 @@ def compression_rows(src: Path, scenario: str) -> list[dict]:
     return rows
 
 
+@dataclass
+class RecordBenchConfig(BenchConfig):
+    duration: float = field(default=60.0, metadata={"help": "seconds of data per scenario"})
+    scenarios: list = field(default_factory=lambda: ["sim4", "rgbd30"], metadata={"choices": ["sim4", "rgbd30"], "help": "scenarios"})
+    compression: str = field(default="storage", metadata={"choices": ["none", "storage", "message", "file"], "help": "bag compression"})
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="rvt-ros bench record", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="seconds of data per scenario (default 60)")
-    ap.add_argument("--scenarios", nargs="+", default=["sim4", "rgbd30"], choices=["sim4", "rgbd30"])
-    ap.add_argument("--compression", default="storage", choices=["none", "storage", "message", "file"])
-    ap.add_argument("--out", default="bench_output/record")
-    args = ap.parse_args(argv)
-    out = Path(args.out)
+    args = parse_bench(RecordBenchConfig, argv, "record", __doc__.split("\n\n")[0])
+    out = Path(args.out) / "record"  # the bags
     out.mkdir(parents=True, exist_ok=True)
     rows, comp = [], []
     for scenario in args.scenarios:
@@ -190,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         comp += compression_rows(src, scenario)
     print_table(f"recorder_node message loss ({args.compression} compression)", rows)
     print_table("compression (same messages, written in-process)", comp)
-    path = write_json(out / "bench_record.json", "record", rows, compression=comp)
+    path = write_json(args.result_path("record"), "record", rows, compression=comp)
     print(f"wrote {path}")
     return 1 if any(r["lost"] for r in rows) else 0
 

@@ -6,11 +6,10 @@ factor (sim seconds per wall second), state message rate, and camera frame-set r
 """
 from __future__ import annotations
 
-import argparse
-import os
 import sys
 import threading
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from rosgraph_msgs.msg import Clock
@@ -19,7 +18,7 @@ from sensor_msgs.msg import Image, JointState
 from rvt_ros.core import franka, topics
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception import depth_to_points
-from rvt_ros.report import print_table, write_json
+from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.ros.common import stamp_to_sec
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import RELIABLE, RELIABLE_SHALLOW
@@ -114,7 +113,7 @@ def bench_nodes(seconds: float) -> list[dict]:
         node.create_subscription(Clock, topics.CLOCK, on_clock, RELIABLE)
         node.create_subscription(JointState, topics.JOINT_STATES, on_js, RELIABLE)
         for cam in ("front", "left_shoulder", "right_shoulder", "wrist"):
-            node.create_subscription(Image, f"/cameras/{cam}/color/image_raw", lambda m, c=cam: on_image(c, m), RELIABLE_SHALLOW)
+            node.create_subscription(Image, topics.camera_topic(cam, "color"), lambda m, c=cam: on_image(c, m), RELIABLE_SHALLOW)
         threading.Thread(target=ex.spin, daemon=True).start()
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and len(frames.get("wrist", [])) < 3:
@@ -139,17 +138,19 @@ def bench_nodes(seconds: float) -> list[dict]:
     return rows
 
 
+@dataclass
+class SimBenchConfig(BenchConfig):
+    seconds: float = field(default=5.0, metadata={"help": "measuring time per part, s"})
+    no_nodes: bool = field(default=False, metadata={"help": "skip the node-process part"})
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="rvt-ros bench sim", description=__doc__)
-    ap.add_argument("--out", default="bench_output", help="folder for sim.json")
-    ap.add_argument("--seconds", type=float, default=5.0, help="measuring time per part, s")
-    ap.add_argument("--no-nodes", action="store_true", help="skip the node-process part")
-    a = ap.parse_args(argv)
+    a = parse_bench(SimBenchConfig, argv, "sim", __doc__.split("\n\n")[0])
     rows = bench_physics(a.seconds) + bench_render(10) + bench_coverage()
     if not a.no_nodes:
         rows += bench_nodes(a.seconds)
     print_table("sim and cameras", rows)
-    print(write_json(os.path.join(a.out, "sim.json"), "sim", rows))
+    print(f"wrote {write_json(a.result_path('sim'), 'sim', rows)}")
     return 0
 
 

@@ -1,5 +1,6 @@
-"""The demo's view of the graph: one rclpy node in its own context, spun in a thread, that keeps
-what the pictures and the summary need (statuses, actions, views, heatmaps, camera frames, joints)."""
+"""The demo's view of the graph: one rclpy node in its own context, spun in a thread. Its
+PolicyGraph (ros.driver) follows the episode; the client keeps what the pictures and the summary
+need besides (views, heatmaps, camera frames, joints, the executor's status)."""
 from __future__ import annotations
 
 import json
@@ -17,6 +18,7 @@ from std_msgs.msg import String
 from rvt_ros.core import franka, topics
 from rvt_ros.core.images import decode_image
 from rvt_ros.ros.common import stamp_ns
+from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
@@ -35,10 +37,7 @@ class DemoClient:
         self.node = rclpy.create_node("rvt_demo", context=self.context)
         self.lock = threading.Lock()
         self.cameras = tuple(cameras)
-        self.episode: dict | None = None
-        self.statuses: list[tuple[float, dict]] = []  # (wall, /rvt/status)
         self.executor_status: dict | None = None
-        self.actions: list[tuple[float, dict]] = []  # (wall, /rvt/action)
         self.views: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S, 3) uint8 RGB, the newest 64
         self.heatmaps: dict[int, np.ndarray] = {}  # stamp ns -> (5S, S)
         self.views_config: dict | None = None
@@ -46,20 +45,17 @@ class DemoClient:
         self.frame_set: tuple[int, dict] | None = None  # the first complete frame set
         self._partial: dict[int, dict] = {}
         self.joints: list[tuple[float, np.ndarray]] = []  # (wall, arm q), ~20 Hz
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.graph = PolicyGraph(self.node, self.executor, spun_elsewhere=True)
         s = self.node.create_subscription
-        s(String, topics.EPISODE, self._on_episode, LATCHED)
-        s(String, topics.POLICY_STATUS, self._on_status, LATCHED)
         s(String, topics.EXECUTOR_STATUS, self._on_executor, LATCHED)
-        s(String, topics.ACTION, self._on_action, RELIABLE)
         s(String, topics.VIRTUAL_VIEWS_CONFIG, self._on_views_config, LATCHED)
         s(ImageMsg, topics.VIRTUAL_VIEWS, self._on_views, RELIABLE_SHALLOW)
         s(ImageMsg, topics.HEATMAPS, self._on_heatmaps, RELIABLE_SHALLOW)
         s(JointState, topics.JOINT_STATES, self._on_joints, RELIABLE)
         for name in self.cameras:
             for kind in ("color", "depth"):
-                s(ImageMsg, f"/cameras/{name}/{kind}/image_raw", lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
-        self.pub_command = self.node.create_publisher(String, topics.COMMAND, RELIABLE)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+                s(ImageMsg, topics.camera_topic(name, kind), lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
@@ -71,21 +67,9 @@ class DemoClient:
         rclpy.shutdown(context=self.context)
 
     # ---- callbacks --------------------------------------------------------------------------
-    def _on_episode(self, msg) -> None:
-        with self.lock:
-            self.episode = json.loads(msg.data)
-
-    def _on_status(self, msg) -> None:
-        with self.lock:
-            self.statuses.append((time.monotonic(), json.loads(msg.data)))
-
     def _on_executor(self, msg) -> None:
         with self.lock:
             self.executor_status = json.loads(msg.data)
-
-    def _on_action(self, msg) -> None:
-        with self.lock:
-            self.actions.append((time.monotonic(), json.loads(msg.data)))
 
     def _on_views_config(self, msg) -> None:
         with self.lock:
@@ -133,10 +117,6 @@ class DemoClient:
                 self._partial.pop(min(self._partial))
 
     # ---- queries ----------------------------------------------------------------------------
-    def last_status(self) -> dict | None:
-        with self.lock:
-            return self.statuses[-1][1] if self.statuses else None
-
     def arm_speed(self, window_s: float = 1.0) -> float | None:
         """Max |dq|/dt (rad/s) over the last window_s of /joint_states (None without samples)."""
         with self.lock:

@@ -31,27 +31,47 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
-from std_msgs.msg import String
 
 import rvt_ros
 from rvt_ros.core import topics
+from rvt_ros.core.arguments import add_arguments, from_arguments
 from rvt_ros.episode.loop import FINAL_STATES
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.mvt import MVTConfig
 from rvt_ros.ros.demo.client import DemoClient
 from rvt_ros.ros.demo.figures import contact_sheet, step_figure, write_gif
+from rvt_ros.ros.driver import GraphNotReady
 from rvt_ros.ros.launcher import Launcher, NodeSpec, Profile
-from rvt_ros.ros.tools import AllSubscribersMatched
 
-# a held-out scene (training used seeds 0..103) that the shipped checkpoint solves, in process and through ROS
-DEFAULT_TASK, DEFAULT_VARIATION, DEFAULT_SEED = "turn_tap", 1, 100001
 PROFILE = "sim_demo"
-FINAL = (*FINAL_STATES, "error")  # the episode ended, or the policy cannot act
 SHIPPED_CHECKPOINTS = ("sim_demo", "rvt_suite_cpu")  # looked for first, in this order
+
+
+@dataclass
+class DemoConfig:
+    """`rvt-ros demo`'s flags (core.arguments derives them). The default scene is a validation seed
+    that the shipped checkpoint solves, in process and through ROS."""
+
+    out: str = field(default="demo_output", metadata={"help": "output folder"})
+    task: str = field(default="turn_tap", metadata={"help": "task"})
+    variation: int = field(default=1, metadata={"help": "variation"})
+    seed: int = field(default=100001, metadata={"help": "scene seed"})
+    command: str = field(default="", metadata={"help": "language command (default: the scene's description)"})
+    checkpoint: str = field(default="", metadata={"help": "checkpoint directory (default: the shipped one)"})
+    allow_untrained: bool = field(default=False, metadata={"help": "run a random model when there is no checkpoint"})
+    untrained: bool = field(default=False, metadata={"help": "run a random model even when a checkpoint ships (checks the failure path)"})
+    timeout: float = field(default=900.0, metadata={"help": "wall s for the episode"})
+    startup_timeout: float = field(default=240.0, metadata={"help": "wall s for the graph to come up"})
+    record: str = field(default="", metadata={"help": "also record the run into bags under this folder (recorder_node)"})
+    set: list = field(default_factory=list, metadata={"append": True, "metavar": "NODE.PARAM:=VALUE",
+                                                      "help": "extra parameter override (repeatable)"})
+    respawn_timeout: float = field(default=180.0, metadata={"hidden": True})  # wall s to see a dead node come back
+    hold_check_s: float = field(default=5.0, metadata={"hidden": True})  # then how long the arm must hold still
 
 
 def find_checkpoint() -> Path | None:
@@ -70,7 +90,7 @@ def find_checkpoint() -> Path | None:
     return None
 
 
-def build_profile(args, checkpoint: Path | None) -> tuple[Profile, list[str]]:
+def build_profile(args: DemoConfig, checkpoint: Path | None) -> tuple[Profile, list[str]]:
     profile = Profile.load(PROFILE)
     overrides = [f"sim_node.task:={args.task}", f"sim_node.variation:={args.variation}", f"sim_node.seed:={args.seed}"]
     if checkpoint is not None:
@@ -79,7 +99,7 @@ def build_profile(args, checkpoint: Path | None) -> tuple[Profile, list[str]]:
         overrides += ["policy_node.allow_untrained:=true", f"fusion_node.image_size:={MVTConfig.preset('cpu').image_size}"]
     if args.record:
         profile.nodes.append(NodeSpec("recorder_node", parameters={"out_dir": str(Path(args.record).resolve())}))
-    return profile, overrides + list(args.set or [])
+    return profile, overrides + list(args.set)
 
 
 class Outcome:
@@ -91,12 +111,13 @@ class Outcome:
         self.actions_after_death = 0
 
 
-def run_episode(launch: Launcher, client: DemoClient, args, say, during_episode=None) -> tuple[Outcome, str]:
-    """Wait for the graph, send the command, wait for the end. Returns (outcome, command).
-    during_episode(launch, started, actions): called at every poll while the episode runs (the tests
-    inject faults with it); started: the policy took the command; actions: how many it sent."""
+def run_episode(launch: Launcher, client: DemoClient, args: DemoConfig, say, during_episode=None) -> tuple[Outcome, str]:
+    """Wait for the graph, send the command, follow the episode to its end (client.graph, the one ROS
+    episode driver). Returns (outcome, command). during_episode(launch, started, actions): called at
+    every poll while the episode runs (the tests inject faults with it); started: the policy took the
+    command; actions: how many it sent."""
     out = Outcome()
-    deadline = time.monotonic() + args.startup_timeout
+    graph = client.graph
     base_restarts = {n: launch.restarts(n) for n in launch.nodes}
 
     def dead() -> str | None:
@@ -107,92 +128,77 @@ def run_episode(launch: Launcher, client: DemoClient, args, say, during_episode=
                 return f"node {n} died (exit code {codes[-1] if codes else '?'})"
         return None
 
-    # 1. the graph comes up: the scene, the executor, the views config, a policy ready for commands
-
-    matched = AllSubscribersMatched(client.node, client.pub_command)
-    while True:
-        st = client.last_status()
-        if st is not None and st["state"] == "error":
-            out.state, out.reason = "error", f"policy_node cannot act: {st['reason']}"
-            return out, ""
-        with client.lock:
-            # views already arriving here too, so the first decision's views are in the pictures
-            ready = client.episode is not None and client.executor_status is not None and client.views_config is not None and bool(client.views)
-        if ready and st is not None and st["state"] == "idle" and matched():
-            break
+    def no_death_while_starting() -> None:
         problem = dead()
         if problem:
-            out.state, out.reason = "error", f"{problem} while the graph came up; see {launch.log_dir}"
-            return out, ""
-        if time.monotonic() > deadline:
-            missing = [w for w, ok in ((topics.EPISODE, client.episode), (topics.EXECUTOR_STATUS, client.executor_status),
-                                        (topics.VIRTUAL_VIEWS_CONFIG, client.views_config), (topics.VIRTUAL_VIEWS, client.views),
-                                        ("/rvt/status idle", st and st["state"] == "idle")) if not ok]
-            out.state, out.reason = "error", f"the graph did not come up within {args.startup_timeout:.0f} s (missing {', '.join(missing)}); see {launch.log_dir}"
-            return out, ""
-        time.sleep(0.2)
+            raise GraphNotReady(f"{problem} while the graph came up")
 
-    command = args.command or client.episode["description"]
-    n_status = len(client.statuses)
-    say(f"command {command!r} (task {client.episode['task']} v{client.episode['variation']} seed {client.episode['seed']})")
-    client.pub_command.publish(String(data=command))
+    # 1. the graph comes up: the scene, the executor, the views config, a policy ready for commands,
+    # and views already arriving, so that the first decision's views are in the pictures
+    try:
+        graph.wait_ready(args.startup_timeout, also={topics.EXECUTOR_STATUS: lambda: client.executor_status is not None,
+                                                     topics.VIRTUAL_VIEWS_CONFIG: lambda: client.views_config is not None,
+                                                     topics.VIRTUAL_VIEWS: lambda: bool(client.views)},
+                         on_poll=no_death_while_starting)
+    except GraphNotReady as e:
+        out.state, out.reason = "error", f"{e}; see {launch.log_dir}"
+        return out, ""
+
+    episode = graph.episode
+    command = args.command or episode["description"]
+    say(f"command {command!r} (task {episode['task']} v{episode['variation']} seed {episode['seed']})")
+    mark = graph.send(command)
 
     # 2. the episode
-    deadline = time.monotonic() + args.timeout
-    started = False
-    last_said = None
-    while True:
-        with client.lock:
-            new = [s for _, s in client.statuses[n_status:]]
-            n_actions = len(client.actions)
-        for s in new:
-            if s.get("command") == command and s["state"] not in ("idle", "error"):
-                started = True
-            if started and s["state"] in FINAL:
-                out.state, out.reason = s["state"], s["reason"]
-            elif s["state"] == "idle" and s.get("reason", "").startswith("rejected command") and command in s["reason"]:
-                out.state, out.reason = "error", s["reason"]
-            if (s["state"], s["step"]) != last_said and s["state"] in ("executing", "succeeded", "failed", "stopped"):
-                last_said = (s["state"], s["step"])
+    said = {"seen": mark[0], "last": None}
+    problem = None
+
+    def say_progress() -> None:
+        statuses = graph.statuses
+        for s in statuses[said["seen"]:]:
+            if (s["state"], s["step"]) != said["last"] and s["state"] in ("executing", *FINAL_STATES):
+                said["last"] = (s["state"], s["step"])
                 lat = s.get("decision_latency_s")
                 say(f"step {s['step']}: {s['state']}" + (f" ({s['reason']})" if s["reason"] else "")
                     + (f", decided in {lat:.2f} s" if lat is not None and s["state"] == "executing" else ""))
-        n_status += len(new)
-        if out.state in FINAL:
-            break
+        said["seen"] = len(statuses)
+
+    def poll() -> bool:
+        nonlocal problem
+        say_progress()
         if during_episode is not None:
-            during_episode(launch, started, n_actions)
+            during_episode(launch, graph.started(mark, command), len(graph.actions))
         problem = dead()
-        if problem:
-            died_at = time.monotonic()
-            with client.lock:
-                actions_at_death = len(client.actions)
-            respawned = ready = False
-            name = next(iter(out.died))
-            n_seen = len(client.statuses)
-            while time.monotonic() < died_at + args.respawn_timeout:  # see the node come back
-                respawned = respawned or (launch.alive(name) and launch.restarts(name) > base_restarts[name])
-                with client.lock:
-                    ready = any(s["state"] == "idle" for _, s in client.statuses[n_seen:])
-                if respawned and (name != "policy_node" or ready):
-                    break
-                time.sleep(0.2)
-            time.sleep(args.hold_check_s)  # the executor finishes what it had, then must hold still
-            with client.lock:
-                out.actions_after_death = len(client.actions) - actions_at_death
-            out.arm_speed_after_s = client.arm_speed(1.0)
-            out.state = "failed"
-            out.reason = (f"{problem} at step {len(client.actions)} of the episode; "
-                          + ("the launcher respawned it" if respawned else "it was not respawned")
-                          + (" and it is ready for a new command" if name == "policy_node" and ready else "")
-                          + f"; no new action after its death: {out.actions_after_death == 0}"
-                          + (f"; arm speed {out.arm_speed_after_s:.4f} rad/s {args.hold_check_s:.0f} s later" if out.arm_speed_after_s is not None else "")
-                          + "; the episode was abandoned (the respawned policy does not resume a command)")
-            break
-        if time.monotonic() > deadline:
-            out.state, out.reason = "failed", f"no end of the episode within {args.timeout:.0f} s (wall)"
-            break
-        time.sleep(0.1)
+        return problem is not None
+
+    final = graph.follow(mark, args.timeout, command, on_poll=poll)
+    say_progress()
+    if final is not None:
+        out.state, out.reason = final["state"], final["reason"]
+    elif problem:
+        died_at = time.monotonic()
+        actions_at_death = len(graph.actions)
+        respawned = ready = False
+        name = next(iter(out.died))
+        n_seen = len(graph.statuses)
+        while time.monotonic() < died_at + args.respawn_timeout:  # see the node come back
+            respawned = respawned or (launch.alive(name) and launch.restarts(name) > base_restarts[name])
+            ready = any(s["state"] == "idle" for s in graph.statuses[n_seen:])
+            if respawned and (name != "policy_node" or ready):
+                break
+            time.sleep(0.2)
+        time.sleep(args.hold_check_s)  # the executor finishes what it had, then must hold still
+        out.actions_after_death = len(graph.actions) - actions_at_death
+        out.arm_speed_after_s = client.arm_speed(1.0)
+        out.state = "failed"
+        out.reason = (f"{problem} at step {len(graph.actions)} of the episode; "
+                      + ("the launcher respawned it" if respawned else "it was not respawned")
+                      + (" and it is ready for a new command" if name == "policy_node" and ready else "")
+                      + f"; no new action after its death: {out.actions_after_death == 0}"
+                      + (f"; arm speed {out.arm_speed_after_s:.4f} rad/s {args.hold_check_s:.0f} s later" if out.arm_speed_after_s is not None else "")
+                      + "; the episode was abandoned (the respawned policy does not resume a command)")
+    else:
+        out.state, out.reason = "failed", f"no end of the episode within {args.timeout:.0f} s (wall)"
     time.sleep(2.0)  # the last frames and heatmaps in flight, and the end state in the GIF
     return out, command
 
@@ -201,10 +207,10 @@ def write_outputs(client: DemoClient, out_dir: Path, outcome: Outcome, command: 
 
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {}
+    episode = dict(client.graph.episode or {})
+    statuses = list(client.graph.statuses)
+    actions = [a for a in client.graph.actions if a.get("command") == command]
     with client.lock:
-        episode = dict(client.episode or {})
-        statuses = [s for _, s in client.statuses]
-        actions = [a for _, a in client.actions if a.get("command") == command]
         views, heatmaps = dict(client.views), dict(client.heatmaps)
         frame_set, front, config = client.frame_set, list(client.front), client.views_config
     if frame_set is not None:
@@ -284,21 +290,8 @@ def write_outputs(client: DemoClient, out_dir: Path, outcome: Outcome, command: 
 def main(argv=None, during_episode=None) -> int:
     """`rvt-ros demo ARGS`; during_episode: see run_episode. Returns the exit code."""
     parser = argparse.ArgumentParser(prog="rvt-ros demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
-    parser.add_argument("--task", default=DEFAULT_TASK, help=f"task (default {DEFAULT_TASK})")
-    parser.add_argument("--variation", type=int, default=DEFAULT_VARIATION, help=f"variation (default {DEFAULT_VARIATION})")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"scene seed (default {DEFAULT_SEED})")
-    parser.add_argument("--command", default="", help="language command (default: the scene's description)")
-    parser.add_argument("--checkpoint", default="", help="checkpoint directory (default: the shipped one)")
-    parser.add_argument("--allow-untrained", action="store_true", help="run a random model when there is no checkpoint")
-    parser.add_argument("--untrained", action="store_true", help="run a random model even when a checkpoint ships (checks the failure path)")
-    parser.add_argument("--timeout", type=float, default=900.0, help="wall s for the episode (default 900)")
-    parser.add_argument("--startup-timeout", type=float, default=240.0, help="wall s for the graph to come up (default 240)")
-    parser.add_argument("--record", default="", help="also record the run into bags under this folder (recorder_node)")
-    parser.add_argument("--set", action="append", metavar="NODE.PARAM:=VALUE", help="extra parameter override (repeatable)")
-    parser.add_argument("--respawn-timeout", type=float, default=180.0, help=argparse.SUPPRESS)
-    parser.add_argument("--hold-check-s", type=float, default=5.0, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    add_arguments(parser, DemoConfig)
+    args = from_arguments(DemoConfig, parser.parse_args(argv))
 
     def say(text: str) -> None:
         print(f"demo: {text}", flush=True)

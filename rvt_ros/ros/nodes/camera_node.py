@@ -16,6 +16,7 @@ robot_visual ("simple" | "full", simple: see rvt_ros.sim.panda.ROBOT_VISUALS), u
 """
 from __future__ import annotations
 
+import functools
 import threading
 
 import numpy as np
@@ -94,14 +95,14 @@ class CameraNode(Node):
         self.sim_state = SimStateListener(self, callback_group=state_group)
         self.pubs = {}
         for spec in self.specs:
-            base = f"/cameras/{spec.name}"
+            topic = functools.partial(topics.camera_topic, spec.name)
             self.pubs[spec.name] = (
-                self.create_publisher(Image, f"{base}/color/image_raw", RELIABLE_SHALLOW),
-                self.create_publisher(Image, f"{base}/depth/image_raw", RELIABLE_SHALLOW),
-                self.create_publisher(CameraInfo, f"{base}/camera_info", LATCHED),
-                self.create_publisher(PoseStamped, f"{base}/pose", LATCHED),
+                self.create_publisher(Image, topic("color"), RELIABLE_SHALLOW),
+                self.create_publisher(Image, topic("depth"), RELIABLE_SHALLOW),
+                self.create_publisher(CameraInfo, topic("camera_info"), LATCHED),
+                self.create_publisher(PoseStamped, topic("pose"), LATCHED),
             )
-        self.create_service(Trigger, "/cameras/capture", self.on_capture, callback_group=render_group)
+        self.create_service(Trigger, topics.CAMERA_CAPTURE, self.on_capture, callback_group=render_group)
         rate = float(self.get_parameter("rate_hz").value)
         if rate > 0:
             self.create_timer(1.0 / rate, self.on_timer, callback_group=render_group)

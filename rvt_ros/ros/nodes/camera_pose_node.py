@@ -50,7 +50,7 @@ class CameraPoseNode(Node):
         for name, default in (
             ("calibration_file", ""), ("cameras", [""]), ("camera", ""), ("parent", franka.BASE_FRAME),
             ("translation", [0.0, 0.0, 0.0]), ("rotation_xyzw", [0.0, 0.0, 0.0, 1.0]),
-            ("pose_topic", "/cameras/{name}/pose"), ("stamp_topic", "/cameras/{name}/depth/image_raw"),
+            ("pose_topic", topics.camera_topic("{name}", "pose")), ("stamp_topic", topics.camera_topic("{name}", "depth")),
             ("joint_states_topic", topics.JOINT_STATES), ("joint_names", list(franka.ARM_JOINTS)),
             ("max_gap_s", 0.1), ("history_s", 2.0),
         ):

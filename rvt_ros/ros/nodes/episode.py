@@ -46,7 +46,7 @@ class EpisodeNode(Node):
         super().__init__(name)
         self.declare_parameter("views_timeout_s", 10.0)
         self.declare_parameter("executor_timeout_s", 120.0)
-        self.declare_parameter("capture_service", "/cameras/capture")
+        self.declare_parameter("capture_service", topics.CAMERA_CAPTURE)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         self.views_timeout_s = float(p("views_timeout_s"))
         self.executor_timeout_s = float(p("executor_timeout_s"))

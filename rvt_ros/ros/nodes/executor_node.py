@@ -12,10 +12,12 @@ topic interface (the sim emulates it), so a real Panda only needs the controller
 Parameters: backend ("sim" | "ros2_control"); arm_topic, hand_topic (default: the backend's);
 action_topic (/rvt/action), joint_states_topic (/joint_states), points_topic (/rvt/points);
 dry_run (false: plan and publish the path, never move); speed_scale, accel_scale, jerk_scale
-(fractions of the Franka limits: 0.5, 0.3, 0.05); workspace_center, workspace_size (the sim table
-cube) and workspace_margin_m (0.05); max_translation_m (0.6) and max_rotation_deg (180): per-keyframe
-jump caps; approach_m (0.08, along the tool axis); safe_height_m (0.35, detours); send_accelerations
-(false: positions + velocities, cubic interpolation); tick_hz (100, done detection); use_sim_time.
+(fractions of the Franka limits; control.trajectory.Limits); workspace_center, workspace_size (the
+sim table cube) and workspace_margin_m; max_translation_m and max_rotation_deg: per-keyframe jump
+caps (control.safety.SafetyConfig); approach_m (along the tool axis) and safe_height_m (detours;
+control.planner.PlannerConfig); send_accelerations (false: positions + velocities, cubic
+interpolation); tick_hz (100, done detection); use_sim_time. The defaults are those dataclasses'
+(`ros2 param get /executor_node NAME` shows the value in use).
 The first joint state publishes an idle status with reason "ready: joint states received".
 """
 from __future__ import annotations
@@ -58,6 +60,8 @@ class ExecutorNode(Node):
     def __init__(self):
         super().__init__("executor_node")
         P = self.declare_parameter
+        # the library's defaults, written once in its config dataclasses
+        safety, planner, limits = SafetyConfig(), PlannerConfig(), Limits()
         P("backend", "sim")
         P("arm_topic", "")
         P("hand_topic", "")
@@ -65,16 +69,16 @@ class ExecutorNode(Node):
         P("joint_states_topic", topics.JOINT_STATES)
         P("points_topic", topics.POINTS)
         P("dry_run", False)
-        P("speed_scale", 0.5)
-        P("accel_scale", 0.3)
-        P("jerk_scale", 0.05)
-        P("workspace_center", list(Workspace.sim_table().center))
-        P("workspace_size", Workspace.sim_table().size)
-        P("workspace_margin_m", 0.05)
-        P("max_translation_m", 0.6)
-        P("max_rotation_deg", 180.0)
-        P("approach_m", 0.08)
-        P("safe_height_m", 0.35)
+        P("speed_scale", limits.speed_scale)
+        P("accel_scale", limits.accel_scale)
+        P("jerk_scale", limits.jerk_scale)
+        P("workspace_center", [float(c) for c in safety.workspace.center])
+        P("workspace_size", float(safety.workspace.size))
+        P("workspace_margin_m", safety.margin_m)
+        P("max_translation_m", safety.max_translation_m)
+        P("max_rotation_deg", safety.max_rotation_deg)
+        P("approach_m", planner.approach_m)
+        P("safe_height_m", planner.safe_height_m)
         P("send_accelerations", False)
         P("tick_hz", 100.0)
         g = lambda k: self.get_parameter(k).value  # noqa: E731

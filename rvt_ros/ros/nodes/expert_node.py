@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from sensor_msgs.msg import Image
 
-from rvt_ros.core import franka
+from rvt_ros.core import franka, topics
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import Observation
@@ -47,7 +47,7 @@ class ExpertNode(EpisodeNode):
         self.mirror = Mirror()
         self.sim_state = SimStateListener(self, keep=_KEEP_STATES)
         camera = str(p("camera"))
-        self.create_subscription(Image, f"/cameras/{camera}/depth/image_raw", self.on_frame, RELIABLE_SHALLOW,
+        self.create_subscription(Image, topics.camera_topic(camera, "depth"), self.on_frame, RELIABLE_SHALLOW,
                                  callback_group=self.obs_group)
         self.get_logger().info(f"expert ready: frame sets from camera {camera!r}, max_steps {self._max_steps}")
         self.publish_status()

@@ -129,13 +129,12 @@ class FusionNode(Node):
         # All camera callbacks in one mutually exclusive group: a frame set is fused inline, in order.
         group = MutuallyExclusiveCallbackGroup()
         for name in cameras:
-            base = f"/cameras/{name}"
-            self.create_subscription(Image, f"{base}/color/image_raw", lambda m, n=name: self.on_image(n, "color", m), RELIABLE, callback_group=group)
-            self.create_subscription(Image, f"{base}/depth/image_raw", lambda m, n=name: self.on_image(n, "depth", m), RELIABLE, callback_group=group)
+            self.create_subscription(Image, topics.camera_topic(name, "color"), lambda m, n=name: self.on_image(n, "color", m), RELIABLE, callback_group=group)
+            self.create_subscription(Image, topics.camera_topic(name, "depth"), lambda m, n=name: self.on_image(n, "depth", m), RELIABLE, callback_group=group)
             # camera_info volatile: it matches latched (our sim) and volatile (most real drivers)
             # publishers alike, and both send it with every frame.
-            self.create_subscription(CameraInfo, f"{base}/camera_info", lambda m, n=name: self.on_info(n, m), RELIABLE, callback_group=group)
-            self.create_subscription(PoseStamped, f"{base}/pose", lambda m, n=name: self.on_pose(n, m), LATCHED, callback_group=group)
+            self.create_subscription(CameraInfo, topics.camera_topic(name, "camera_info"), lambda m, n=name: self.on_info(n, m), RELIABLE, callback_group=group)
+            self.create_subscription(PoseStamped, topics.camera_topic(name, "pose"), lambda m, n=name: self.on_pose(n, m), LATCHED, callback_group=group)
         self.create_timer(1.0, self.on_timer, callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info(f"fusing {cameras} into {self.renderer}")
         self.publish_status("waiting", self.assembler.health()["message"])

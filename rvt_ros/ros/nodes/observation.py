@@ -29,7 +29,7 @@ FINAL = ("succeeded", "failed", "stopped")
 
 
 class ObservationWaiter:
-    def __init__(self, node: Node, callback_group=None, capture_service: str = "/cameras/capture",
+    def __init__(self, node: Node, callback_group=None, capture_service: str = topics.CAMERA_CAPTURE,
                  status_topic: str = topics.EXECUTOR_STATUS):
         self.node = node
         self.lock = threading.Lock()

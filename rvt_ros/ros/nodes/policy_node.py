@@ -117,7 +117,7 @@ class PolicyNode(EpisodeNode):
             if not isinstance(config, dict):
                 raise ValueError("not a JSON object")
         except ValueError as e:
-            self.views_config, self.views_config_problem = None, f"/rvt/virtual_views/config is not a JSON object: {e}"
+            self.views_config, self.views_config_problem = None, f"{topics.VIRTUAL_VIEWS_CONFIG} is not a JSON object: {e}"
         else:
             diffs = config_differences(self.expected_config, config)
             self.views_config = config

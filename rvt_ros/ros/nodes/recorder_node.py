@@ -41,8 +41,8 @@ DEFAULT_TOPICS = [
     topics.JOINT_STATES,
     topics.OBJECT_POSES,
     topics.OBJECT_JOINTS,
-    "/cameras/*/color/image_raw",
-    "/cameras/*/depth/image_raw",
+    topics.camera_topic("*", "color"),
+    topics.camera_topic("*", "depth"),
     topics.COMMAND,
     topics.ACTION,
     topics.EXECUTOR_STATUS,
@@ -50,7 +50,7 @@ DEFAULT_TOPICS = [
     topics.HAND_TRAJECTORY,
 ]
 #: Always recorded, whatever `topics` says.
-ALWAYS_TOPICS = ["/cameras/*/camera_info", "/cameras/*/pose", topics.EPISODE]
+ALWAYS_TOPICS = [topics.camera_topic("*", "camera_info"), topics.camera_topic("*", "pose"), topics.EPISODE]
 #: Topics that clients publish to, by hand or once (`rvt-ros say`, teleoperation): subscribed at start
 #: with their contract's type, before any node announces them, so the first message finds us matched.
 CLIENT_TOPICS = {topics.COMMAND: "std_msgs/msg/String", topics.ACTION: "std_msgs/msg/String"}
@@ -66,15 +66,16 @@ def message_class(msgtype: str):
 class RecorderNode(Node):
     def __init__(self):
         super().__init__("recorder_node")
-        self.declare_parameter("out_dir", "bags")
+        defaults = RecorderConfig()  # written once, in data.recording
+        self.declare_parameter("out_dir", defaults.out_dir)
         self.declare_parameter(
             "topics", list(DEFAULT_TOPICS),
             ParameterDescriptor(description="topic names or patterns (list, or comma-separated string)", dynamic_typing=True),
         )
-        self.declare_parameter("compression", "storage")
-        self.declare_parameter("split_on_episode", True)
-        self.declare_parameter("episode_wait_s", 2.0)
-        self.declare_parameter("flush_interval_s", 1.0)
+        self.declare_parameter("compression", defaults.compression)
+        self.declare_parameter("split_on_episode", defaults.split_on_episode)
+        self.declare_parameter("episode_wait_s", defaults.episode_wait_s)
+        self.declare_parameter("flush_interval_s", defaults.flush_interval_s)
         self.declare_parameter("discovery_period_s", 0.5)
         p = lambda n: self.get_parameter(n).value  # noqa: E731
         wanted = p("topics")
@@ -84,8 +85,8 @@ class RecorderNode(Node):
         compression = str(p("compression"))
 
         if compression not in COMPRESSION:
-            self.get_logger().error(f"compression {compression!r} not in {sorted(COMPRESSION)}; using 'storage'")
-            compression = "storage"
+            self.get_logger().error(f"compression {compression!r} not in {sorted(COMPRESSION)}; using {defaults.compression!r}")
+            compression = defaults.compression
         self.config = RecorderConfig(
             out_dir=str(p("out_dir")), compression=compression, split_on_episode=bool(p("split_on_episode")),
             episode_wait_s=float(p("episode_wait_s")), flush_interval_s=float(p("flush_interval_s")),
@@ -235,10 +236,11 @@ def main(args=None):
 def record(argv: list[str] | None = None) -> int:
     """`rvt-ros record`: run recorder_node in this process until Ctrl-C."""
     ap = argparse.ArgumentParser(prog="rvt-ros record", description="record topics into rosbag2 MCAP bags, one per episode")
-    ap.add_argument("-o", "--out", default="bags", help="folder for the bag folders (default bags)")
+    ap.add_argument("-o", "--out", default=RecorderConfig.out_dir, help=f"folder for the bag folders (default {RecorderConfig.out_dir})")
     ap.add_argument("--topics", nargs="+", help=f"topic names or patterns (default: {' '.join(DEFAULT_TOPICS)}); "
                     f"{' '.join(ALWAYS_TOPICS)} are always recorded")
-    ap.add_argument("--compression", default="storage", choices=["storage", "message", "file", "none"])
+    ap.add_argument("--compression", default=RecorderConfig.compression, choices=sorted(COMPRESSION),
+                    help=f"(default {RecorderConfig.compression})")
     ap.add_argument("--no-split", action="store_true", help="one bag for everything, not one per /sim/episode")
     ap.add_argument("--use-sim-time", action="store_true", help="stamp log times with /clock (with a sim)")
     args = ap.parse_args(argv)
