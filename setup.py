@@ -17,6 +17,9 @@ NODES = [
     "camera_pose_node",
 ]
 
+SHIPPED = "rvt_suite_cpu"  # rvt_ros.policy.shipped.SHIPPED_NAME (setup.py cannot import the package)
+CHECKPOINT_FILES = ["config.json", "model.safetensors", "README.md", "train_config.yaml"]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -26,6 +29,8 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/msg_schemas", glob("msg_schemas/*.json")),
+        # The shipped checkpoint, where rvt_ros.policy.shipped looks after $RVT_ROS_CHECKPOINT.
+        (f"share/{PACKAGE}/checkpoints/{SHIPPED}", [f"checkpoints/{SHIPPED}/{f}" for f in CHECKPOINT_FILES]),
     ],
     python_requires=">=3.10",
     install_requires=[

@@ -1,11 +1,8 @@
-# The low-cube model's recipe (configs/train_cpu_low_cube.yaml: cpu preset, lr 3e-3, 300 warm-up steps,
-# seed 0, the lower cube) made wider: attention 256 in 4 heads of 64, 32-channel image, proprio and
-# decoder features. 4.8 M parameters; on 2 cores 8 training samples/s in `rvt-ros bench train --config`
-# (synthetic clouds), a median 8.9 on the suite's bags (its first 7000 steps). The 40000-step schedule
-# is fixed, so a run continues with --resume alone (add --first-decision-share 0.3 from step 19000 on,
-# as the low-cube run did).
-# Its steps 7000, 14000 and 28000: 18 %, 25 % and 66 % of 200 episodes (the low-cube run's: 14.5 %,
-# 24.5 % and 35 %). Step 28000 is the shipped model (README, "The shipped model").
+# The recipe of the shipped model's first run (checkpoints/rvt_suite_cpu/README.md): the cpu preset
+# made wider (attention 256 in 4 heads of 64; 32-channel image, proprio and decoder features; 4.8 M
+# parameters), the workspace cube lowered to z 0.185 m so that its floor stays below the table under
+# the augmentation's shifts, LAMB at lr 3e-3 with 300 warm-up steps and a fixed 40000-step cosine
+# schedule, so a stopped run continues with --resume alone.
 preset: cpu
 model:
   attention_dim: 256
@@ -22,5 +19,5 @@ checkpoint_every: 1000
 seed: 0
 workspace_center: [0.55, 0.0, 0.185]
 # follow_held_yaw false: every label yaw-canonicalized, the rule this recipe's runs used
-# (docs/experiments.md, "Held turns keep their direction").
+# (docs/experiments/E008).
 augmentation: {follow_held_yaw: false}

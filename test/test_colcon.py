@@ -108,6 +108,13 @@ def test_colcon_installs_scripts_data_and_the_ament_index_entry(colcon_ws):
     assert Path(module).is_relative_to(site), "the workspace's rvt_ros must shadow the editable one"
     assert (Path(module).parent / "config" / "fastdds.xml").is_file()
     assert (Path(module).parent / "profiles" / "sim_cameras.yaml").is_file()
+    # the shipped checkpoint is installed, and the installed package finds it there
+    shipped = install / "share" / "rvt_ros" / "checkpoints" / "rvt_suite_cpu"
+    assert (shipped / "model.safetensors").is_file() and (shipped / "README.md").is_file()
+    found = in_workspace(ws, f"{sys.executable} -c 'from rvt_ros.policy.shipped import default_checkpoint; print(*default_checkpoint(), sep=\"|\")'",
+                         {k: v for k, v in env.items() if k != "RVT_ROS_CHECKPOINT"}, capture_output=True, timeout=60)
+    assert found.returncode == 0, found.stderr
+    assert found.stdout.strip() == f"{shipped}|installed with the package"
 
 
 def test_camera_node_from_install_answers_the_installed_tool(colcon_ws, ros_env, tmp_path):

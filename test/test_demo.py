@@ -3,6 +3,7 @@ command, pictures and a summary. With the shipped checkpoint (checkpoints/) the 
 succeeds; with --allow-untrained the episode is expected to fail, and the tests check that the
 failure is reported with its reason and that every picture is still written."""
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,30 +12,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rvt_ros.ros.demo import DemoConfig, find_checkpoint
+from rvt_ros.policy.shipped import default_checkpoint
+from rvt_ros.ros.launcher import Profile
 
 
 def run_demo(ros_env, out, *extra, timeout=900, command=("-m", "rvt_ros.cli", "demo")):
     return subprocess.run([sys.executable, *command, "--out", str(out), *extra], env=ros_env, capture_output=True, text=True,
                           timeout=timeout)
-
-
-def test_find_checkpoint_prefers_the_named_shipped_folders_and_skips_the_archive(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    for name in ("archive/a_old", "a_first_sorted", "rvt_suite_cpu"):
-        (tmp_path / "checkpoints" / name).mkdir(parents=True)
-        (tmp_path / "checkpoints" / name / "config.json").write_text("{}")
-    assert find_checkpoint() == tmp_path / "checkpoints" / "rvt_suite_cpu"
-    (tmp_path / "checkpoints" / "sim_demo").mkdir()
-    (tmp_path / "checkpoints" / "sim_demo" / "config.json").write_text("{}")
-    assert find_checkpoint() == tmp_path / "checkpoints" / "sim_demo"
-    for name in ("sim_demo", "rvt_suite_cpu"):
-        (tmp_path / "checkpoints" / name / "config.json").unlink()
-    assert find_checkpoint() == tmp_path / "checkpoints" / "a_first_sorted"
-
-
-def test_the_shipped_checkpoint_is_the_one_the_readme_describes():
-    assert find_checkpoint() == Path(__file__).resolve().parents[1] / "checkpoints" / "rvt_suite_cpu"
 
 
 def test_demo_without_a_checkpoint_refuses_unless_allowed(ros_env, tmp_path):
@@ -46,7 +30,7 @@ def test_demo_without_a_checkpoint_refuses_unless_allowed(ros_env, tmp_path):
 @pytest.mark.slow
 @pytest.mark.ci
 def test_demo_with_the_shipped_checkpoint_succeeds_and_its_heatmaps_peak_at_the_keyframes(ros_env, tmp_path):
-    checkpoint = find_checkpoint()
+    checkpoint, _ = default_checkpoint()
     assert checkpoint is not None, "no checkpoint ships under checkpoints/"
     out = tmp_path / "demo"
     result = run_demo(ros_env, out)  # the documented defaults: task, variation, seed, shipped model
@@ -54,7 +38,8 @@ def test_demo_with_the_shipped_checkpoint_succeeds_and_its_heatmaps_peak_at_the_
     assert result.returncode == 0, log
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] and not summary["untrained"] and summary["checkpoint"] == str(checkpoint)
-    assert (summary["task"], summary["variation"], summary["seed"]) == (DemoConfig.task, DemoConfig.variation, DemoConfig.seed)
+    scene = Profile.load("sim_demo").nodes[0].parameters
+    assert (summary["task"], summary["variation"], summary["seed"]) == (scene["task"], scene["variation"], scene["seed"])
     assert "SUCCEEDED" in result.stdout and summary["node_deaths"] == {}
     assert summary["actions"] >= 2 and all(v is not None and v > 0 for v in summary["decision_latency_s"])
     # RVT working: the translation heatmaps peak where the predicted keyframe projects. A view can
@@ -112,3 +97,40 @@ def test_killing_the_policy_mid_episode_holds_the_arm_and_reports_why(ros_env, t
     assert summary["actions_after_node_death"] == 0
     assert summary["arm_speed_after_node_death_rad_s"] is not None and summary["arm_speed_after_node_death_rad_s"] < 1e-3
     assert "died" in result.stdout and summary["reason"] in result.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+@pytest.mark.timeout(600)
+def test_launching_sim_demo_and_saying_its_command_moves_the_arm_with_the_shipped_checkpoint(ros_env, ros_client, tmp_path):
+    """README's first ROS commands, as written: `rvt-ros launch sim_demo`, then `rvt-ros say "..."`.
+    No checkpoint is named: policy_node and fusion_node find the shipped one, and the arm moves."""
+    import signal
+
+    from conftest import Rec, wait_for
+    from std_msgs.msg import String
+
+    from rvt_ros.core import schemas, topics
+    from rvt_ros.ros.qos import latched
+
+    statuses = Rec(ros_client, String, topics.POLICY_STATUS, latched(100), lambda m: schemas.parse("policy_status", m.data))
+    executor = Rec(ros_client, String, topics.EXECUTOR_STATUS, latched(100), lambda m: json.loads(m.data))
+    log = open(tmp_path / "launch.log", "w")
+    launch = subprocess.Popen([sys.executable, "-m", "rvt_ros.cli", "launch", "sim_demo"], env=ros_env, stdout=log,
+                              stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        idle = wait_for(lambda: next((s for s in statuses.all() if s["state"] == "idle"), None), 300,
+                        what=f"policy_node idle; {(tmp_path / 'launch.log').read_text()[-3000:]}")
+        checkpoint, _ = default_checkpoint()
+        assert idle["checkpoint"] == str(checkpoint)
+        said = subprocess.run([sys.executable, "-m", "rvt_ros.cli", "say", "turn the left tap clockwise"], env=ros_env,
+                              capture_output=True, text=True, timeout=120)
+        assert said.returncode == 0, said.stdout + said.stderr
+        moved = wait_for(lambda: next((s for s in executor.all() if s["state"] == "succeeded" and s.get("id")), None), 300,
+                         what="an action executed")
+        assert any(s["command"] == "turn the left tap clockwise" and s["state"] == "executing" for s in statuses.all()), moved
+        fusion_log = (tmp_path / "launch.log").read_text()
+        assert "renderer and cameras from checkpoint" in fusion_log
+    finally:
+        os.killpg(launch.pid, signal.SIGINT)
+        launch.wait(timeout=60)

@@ -81,7 +81,7 @@ class FakeGraph:
 @pytest.fixture
 def graph(launch_node, ros_client):
     def start(listen_actions=True, **params):
-        node = launch_node("policy_node", **{"allow_untrained": True, "capture_service": "none", **params})
+        node = launch_node("policy_node", **{"checkpoint": "none", "allow_untrained": True, "capture_service": "none", **params})
         g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE), listen_actions)
         g.proc = node
         return g
@@ -267,7 +267,7 @@ def test_missing_checkpoint_is_an_error_status_and_never_acts(launch_node, ros_c
 
 
 def test_no_checkpoint_and_no_allow_untrained_is_an_error(launch_node, ros_client):
-    node = launch_node("policy_node", capture_service="none")
+    node = launch_node("policy_node", checkpoint="none", capture_service="none")
     g = FakeGraph(ros_client, OrthoRenderer(Workspace.sim_table(), image_size=CPU_SIZE))
     s = g.wait_state("error", timeout=STARTUP_S)
     assert "allow_untrained" in s["reason"]

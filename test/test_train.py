@@ -22,11 +22,6 @@ from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_t
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 
-
-def repo_config(name: str) -> T.TrainConfig:
-    """configs/<name>.yaml, loaded."""
-    return T.TrainConfig.load(str(CONFIGS / f"{name}.yaml"))
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
@@ -324,49 +319,10 @@ def test_config_presets_yaml_and_lr_scaling(tmp_path):
 def test_shipped_wide_config_loads_and_builds_its_model():
     from rvt_ros.policy.mvt import MVT
 
-    c = repo_config("train_cpu_wide")
+    c = T.TrainConfig.load(str(CONFIGS / "train_cpu_wide.yaml"))
     assert (c.preset, c.steps, c.learning_rate) == ("cpu", 40000, pytest.approx(3e-3))
     model = MVT(c.model_config)  # the preset and overrides, as Trainer merges them
     assert 4.5e6 < sum(p.numel() for p in model.parameters()) < 5.0e6  # the 4.8 M its comment says
-
-
-def test_low_cube_config_keeps_the_table_inside_under_every_z_shift():
-    c = repo_config("train_cpu_low_cube")
-    assert c.workspace.lower[2] < -c.augmentation_config.translation_m  # the table top (z = 0) stays above the bottom face
-    assert (c.preset, c.steps, c.warmup_steps, c.learning_rate) == ("cpu", 8000, 300, pytest.approx(3e-3))
-
-
-def changed_keys(config, reference) -> dict:
-    """The entries of config.to_dict() that differ from reference's (within the nested dicts too)."""
-    def diff(mine: dict, theirs: dict) -> dict:
-        return {k: diff(v, theirs.get(k, {})) if isinstance(v, dict) and isinstance(theirs.get(k), dict) else v
-                for k, v in mine.items() if theirs.get(k) != v}
-    return diff(config.to_dict(), reference.to_dict())
-
-
-def test_first_decisions_config_is_the_low_cube_run_but_for_its_sampling():
-    low, first = repo_config("train_cpu_low_cube"), repo_config("train_cpu_first_decisions")
-    assert first.first_decision_share == pytest.approx(0.3) and low.first_decision_share == 0
-    assert changed_keys(first, low) == {"first_decision_share": 0.3}
-
-
-def test_drawer_diagnostic_config_is_the_low_cube_recipe_shortened_and_first_decision_heavy():
-    low, drawers = repo_config("train_cpu_low_cube"), repo_config("train_cpu_drawer_first_decisions")
-    assert changed_keys(drawers, low) == {"steps": 2000, "eval_every": 500, "first_decision_share": pytest.approx(0.9)}
-
-
-@pytest.mark.parametrize("name, base, change", [
-    ("train_cpu_drawer_words", "train_cpu_drawer_first_decisions", {"text_encoder": {"name": "minilm", "layers": [0, 6]}}),
-    ("train_cpu_drawer_no_yaw", "train_cpu_drawer_first_decisions", {"augmentation": {"yaw_deg": 0.0}}),
-    ("train_cpu_no_yaw", "train_cpu_low_cube", {"augmentation": {"yaw_deg": 0.0}}),
-    ("train_cpu_wide", "train_cpu_low_cube", {"steps": 40000, "model": {
-        "attention_dim": 256, "attention_heads": 4, "image_channels": 32, "proprio_channels": 32,
-        "decoder_channels": 32, "head_hidden": [128, 64]}}),
-])
-def test_each_derived_config_changes_only_what_its_comment_says_of_its_base(name, base, change):
-    config, reference = repo_config(name), repo_config(base)
-    assert changed_keys(config, reference) == change
-    assert config.augmentation_config.translation_m == reference.augmentation_config.translation_m
 
 
 @pytest.mark.timeout(600)
@@ -374,7 +330,9 @@ def test_augmentation_coverage_counts_the_table_crops_of_each_cube(bags, cache, 
     coverage = augmentation_coverage
     args = ["--data", str(bags), "--cache-dir", str(cache), "--repeats", "20"]
     default = coverage.main([*args, "--out", str(tmp_path / "default.json")])["tasks"]["all"]
-    low = coverage.main([*args, "--config", str(CONFIGS / "train_cpu_low_cube.yaml")])["tasks"]["all"]
+    low_cube = tmp_path / "low_cube.yaml"  # the cube 13 cm lower: its floor below the table under every z shift
+    low_cube.write_text("preset: cpu\nworkspace_center: [0.55, 0.0, 0.185]\nworkspace_size_m: 0.65\n")
+    low = coverage.main([*args, "--config", str(low_cube)])["tasks"]["all"]
     assert default["samples"] == low["samples"] == 20 * 8  # 2 episodes of 4 keyframes
     assert 0.2 < default["table_cropped"] < 0.7  # P(z shift < -1 cm) = 0.46 under +-12.5 cm
     assert low["table_cropped"] == 0.0

@@ -1,5 +1,5 @@
-"""README's "Record your own demonstrations" walked through as a user types it, in real processes:
-`rvt-ros launch expert_demo`, `rvt-ros record` beside it (started before and after the graph), two
+"""README's "Record demonstrations" (docs/training.md in full) walked through as a user types it,
+in real processes: `rvt-ros launch expert_demo`, `rvt-ros record` beside it (started before and after the graph), two
 episodes each started with `rvt-ros say` (a reset and a new seed between them), Ctrl-C on the
 recorder, `rvt-ros bag info` on the glob of its bags, and a few training steps on them.
 

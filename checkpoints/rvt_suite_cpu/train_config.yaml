@@ -1,6 +1,7 @@
-# A fine-tune of the wide run's step 28000 (checkpoints/archive/rvt_suite_cpu_28000, shipped here until
-# 2026-12-22, then at checkpoints/rvt_suite_cpu) on the 800 bags with the slide expert's first stop.
-# README, "The shipped model".
+# The fine-tune that made this checkpoint (README.md beside it): the wide run's step 28000
+# (configs/train_cpu_wide.yaml) fine-tuned for 2000 steps. init_from names that parent where it was
+# kept; it left the tree, and `git checkout 128141d -- checkpoints/archive/rvt_suite_cpu_28000`
+# brings it back.
 preset: cpu
 model:
   attention_dim: 256

@@ -2,7 +2,7 @@
 
 bf16 autocast halves the time of a training step on a CPU with AVX-512 BF16 or AMX, and on GPUs
 with bf16 units. On other CPUs (AVX2-only laptops and servers) torch emulates it, and the same
-step was 6-14x slower than fp32 (README, "Benchmarks"). "auto" picks per device.
+step was 6-14x slower than fp32 (docs/benchmarks.md). "auto" picks per device.
 """
 from __future__ import annotations
 

@@ -1,8 +1,7 @@
 # The whole policy graph with an UNTRAINED cpu-preset model (interface tests, latency benchmarks):
-# `rvt-ros launch policy_untrained`, then send a goal: `rvt-ros command "stack 2 red blocks"` (or
+# `rvt-ros launch policy_untrained`, then send a goal: `rvt-ros say "stack 2 red blocks"` (or
 # publish std_msgs/String on /rvt/command). The actions are random: the executor refuses many.
-# For a trained model use policy_node.checkpoint:=DIR and fusion_node.checkpoint:=DIR instead, so
-# the views match the checkpoint's renderer (policy_node refuses views that do not).
+# For the trained model: the sim_demo profile.
 description: sim_node + camera_node + fusion_node (110 px, the cpu preset) + executor_node + policy_node (allow_untrained)
 nodes:
   - name: sim_node
@@ -22,5 +21,6 @@ nodes:
   - name: executor_node
   - name: policy_node
     parameters:
+      checkpoint: none
       allow_untrained: true
       precision: fp32

@@ -1,7 +1,9 @@
 # A real Panda with fixed cameras and a wrist camera, all poses from one calibration file
-# (rvt_ros.perception.calibration; procedure in the README, "Run on a real robot"):
+# (rvt_ros.perception.calibration; procedure in docs/real-robot.md):
 #   rvt-ros launch real_panda camera_pose_node.calibration_file:=calib.yaml \
 #       policy_node.checkpoint:=DIR fusion_node.checkpoint:=DIR
+# (a model trained on this robot's cameras; without them both nodes use the shipped sim-trained
+# checkpoint, which has never seen a real scene, and log it)
 # camera_pose_node publishes the fixed cameras' extrinsics latched and the wrist camera's pose at
 # every depth image stamp (FK of panda_hand from /joint_states, interpolated, times the hand-eye
 # transform). Camera drivers and ros2_control are not launched here (see real_single_camera.yaml for

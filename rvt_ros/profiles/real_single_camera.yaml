@@ -9,7 +9,8 @@
 #     -r /camera/camera/aligned_depth_to_color/image_raw:=/cameras/front/depth/image_raw \
 #     -r /camera/camera/color/camera_info:=/cameras/front/camera_info
 # Depth must be registered to the colour image (one K): 16UC1 millimetres (0 = no return) or 32FC1
-# metres. The checkpoint must have been trained with this one camera (`rvt-ros train --cameras front`):
+# metres. The checkpoint must have been trained with this one camera (`rvt-ros train --cameras front`;
+# the shipped one, used when none is named, has four simulated cameras and will wait for them):
 # fusion_node takes the camera list from the checkpoint. Keep the executor's workspace cube equal to
 # the checkpoint's. dry_run is TRUE: the executor plans and publishes /executor/planned_path but
 # never sends a trajectory. Set executor_node.dry_run:=false only after checking the paths in RViz.

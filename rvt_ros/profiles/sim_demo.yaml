@@ -1,17 +1,17 @@
 # The demo graph (`make demo` / `rvt-ros demo` launches it, sends the task's command and writes
-# pictures): `rvt-ros launch sim_demo policy_node.checkpoint:=DIR fusion_node.checkpoint:=DIR`,
-# then `rvt-ros say "stack 2 red blocks"` (or publish std_msgs/String on /rvt/command).
-# Give the same checkpoint to fusion_node, so the virtual views match its renderer (policy_node
-# refuses views that do not). Without a trained checkpoint: policy_node.allow_untrained:=true
-# fusion_node.image_size:=110 (a random cpu-preset model: it will not succeed).
+# pictures): `rvt-ros launch sim_demo`, then `rvt-ros say "turn the left tap clockwise"` (or
+# publish std_msgs/String on /rvt/command). Both policy_node and fusion_node use the shipped checkpoint
+# (checkpoint "": $RVT_ROS_CHECKPOINT, else the installed one, else the source tree's; each logs
+# which). Another: policy_node.checkpoint:=DIR fusion_node.checkpoint:=DIR, the same for both, so
+# the virtual views match its renderer (policy_node refuses views that do not).
 # Record the run beside it with `rvt-ros record -o bags --use-sim-time` (same ROS_DOMAIN_ID).
 description: sim_node + camera_node + fusion_node + policy_node (checkpoint) + executor_node
 nodes:
   - name: sim_node
-    parameters:
-      task: stack_blocks
-      variation: 0
-      seed: 0
+    parameters:  # a validation scene the shipped checkpoint solves: "turn the left tap clockwise"
+      task: turn_tap
+      variation: 1
+      seed: 100001
     required: true
   - name: camera_node
     parameters:
@@ -22,7 +22,6 @@ nodes:
   - name: fusion_node
     parameters:
       checkpoint: ""
-      image_size: 110
     respawn: true
   - name: policy_node
     parameters:

@@ -33,7 +33,8 @@ def ros_overrides(config: EvalConfig, checkpoint_config: dict, first) -> list[st
     if config.checkpoint:
         out += [f"fusion_node.checkpoint:={config.checkpoint}", f"policy_node.checkpoint:={config.checkpoint}"]
     else:
-        out += ["policy_node.allow_untrained:=true", f"fusion_node.image_size:={checkpoint_config['renderer']['image_size']}"]
+        out += ["policy_node.checkpoint:=none", "policy_node.allow_untrained:=true",
+                "fusion_node.checkpoint:=none", f"fusion_node.image_size:={checkpoint_config['renderer']['image_size']}"]
     return out
 
 

@@ -8,7 +8,7 @@ The scenes are those `rvt-ros eval` runs for these seeds (variation by EvalConfi
 the step cap is the evaluation's (25 keyframes, the expert's included), and each episode runs as
 an eval worker's does (one torch thread, the shared EpisodeRunner). K = 0 is the plain policy.
 Why: an evaluation says a task fails; this says whether a correct start would have saved it, e.g.
-slide_block_to_target, whose first keyframe alone picks the target (README, "What limits it").
+slide_block_to_target, whose first keyframe alone picks the target (docs/experiments/E004).
 Prints the success per K and writes the episodes (who decided each keyframe, how it ended) as JSON.
 """
 from __future__ import annotations

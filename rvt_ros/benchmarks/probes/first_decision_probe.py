@@ -11,7 +11,7 @@ For a slide_block_to_target decision whose demonstrated keyframe lies at the run
 expert's, for the asked target, within RUN_UP_MM in x and y: above it, or down behind the block),
 it also asks which run-up point, the asked target's or the other one's, the prediction is nearer.
 Why: a first decision that is wrong on the training demonstrations is a fitting problem, not one
-of new scenes (docs/experiments.md, "slide_block_to_target: slide sampled four times as often").
+of new scenes (docs/experiments/E018).
 --data takes bag folders as well as single bags; name only the tasks wanted, since every bag named
 is read.
 """

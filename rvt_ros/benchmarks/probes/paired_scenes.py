@@ -7,7 +7,7 @@ demonstrations of `rvt-ros generate` show the same scene with different commands
 model can learn each training scene's target without reading its command. Here the layout comes
 from the seed alone (variation 0's layout of that seed), and every variation of each seed is
 recorded, variation k into <out>/v<k> (generate counts the bags of a seed in its folder as done).
-For training, it made no clear difference to the drawer diagnostic (docs/experiments.md, "Paired scenes"); as
+For training, it made no clear difference to the drawer diagnostic (docs/experiments/E005); as
 probe data it gives every scene under each of its commands.
 
 The bags' /sim/episode still names (task, variation, seed), and the rest of rvt_ros rebuilds that

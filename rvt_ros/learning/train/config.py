@@ -44,7 +44,7 @@ class TrainConfig:
     text_encoder: str | dict = "minilm"  # a name, or make_text_encoder's dict, e.g. {name: minilm, layers: [0, 6]}
     heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given (and >= 10 episodes)
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
-    # that only the command decides (README, "What limits it"); 0 = uniform.
+    # that only the command decides (docs/experiments/E004); 0 = uniform.
     first_decision_share: float = field(default=0.0, metadata={"help": "share of each task's draws from first decisions; may change on --resume"})
     # Relative sampling weight of a task, by name; unnamed tasks weigh 1. {} = uniform over tasks.
     task_weights: dict = field(default_factory=dict)

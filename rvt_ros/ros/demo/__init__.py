@@ -2,6 +2,6 @@
 (`run` describes it). The package: `client` (the demo's rclpy node), `figures` (pictures and the
 GIF), `run` (the run and the command line).
 """
-from rvt_ros.ros.demo.run import DemoConfig, find_checkpoint, main
+from rvt_ros.ros.demo.run import DemoConfig, main
 
-__all__ = ["DemoConfig", "find_checkpoint", "main"]
+__all__ = ["DemoConfig", "main"]

@@ -14,11 +14,10 @@ stops the graph and writes under --out:
 Exit code 0 when the task succeeded; otherwise 1 with the reason printed (the episode failed, a
 node died, the graph did not come up), 2 for a usage error.
 
-Defaults: task turn_tap, variation 1 ("turn the left tap clockwise"), seed 100001 (not a training
-seed); --task/--variation/--seed pick another scene, --command sends another text than the scene's
-description. The checkpoint is --checkpoint DIR, else the shipped one (checkpoints/sim_demo, else
-checkpoints/rvt_suite_cpu, else the first checkpoints/*/ with a config.json, looked up in the
-working directory and beside the package). Without one the demo
+Defaults: the sim_demo profile's scene (turn_tap, variation 1, "turn the left tap clockwise", seed
+100001, a validation seed); --task/--variation/--seed pick another scene, --command sends another
+text than the scene's description. The checkpoint is --checkpoint DIR, else the shipped one (rvt_ros.policy.shipped:
+$RVT_ROS_CHECKPOINT, the installed package, the source tree). Without one the demo
 refuses to run unless --allow-untrained: then it runs a random cpu-preset model and says so; that
 model will not succeed, so the exit code is 1 with reason "...". --untrained runs the random model
 even when a checkpoint ships.
@@ -37,30 +36,29 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import rvt_ros
 from rvt_ros.core import topics
 from rvt_ros.core.arguments import add_arguments, from_arguments
 from rvt_ros.episode.loop import FINAL_STATES
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.mvt import MVTConfig
+from rvt_ros.policy.shipped import NO_CHECKPOINT, resolve_checkpoint
 from rvt_ros.ros.demo.client import DemoClient
 from rvt_ros.ros.demo.figures import contact_sheet, step_figure, write_gif
 from rvt_ros.ros.driver import GraphNotReady
 from rvt_ros.ros.launcher import Launcher, NodeSpec, Profile
 
 PROFILE = "sim_demo"
-SHIPPED_CHECKPOINTS = ("sim_demo", "rvt_suite_cpu")  # looked for first, in this order
 
 
 @dataclass
 class DemoConfig:
-    """`rvt-ros demo`'s flags (core.arguments derives them). The default scene is a validation seed
-    that the shipped checkpoint solves, in process and through ROS."""
+    """`rvt-ros demo`'s flags (core.arguments derives them). The scene not given is the sim_demo
+    profile's (a validation scene the shipped checkpoint solves, in process and through ROS)."""
 
     out: str = field(default="demo_output", metadata={"help": "output folder"})
-    task: str = field(default="turn_tap", metadata={"help": "task"})
-    variation: int = field(default=1, metadata={"help": "variation"})
-    seed: int = field(default=100001, metadata={"help": "scene seed"})
+    task: str | None = field(default=None, metadata={"help": "task (default: the sim_demo profile's)"})
+    variation: int | None = field(default=None, metadata={"help": "variation (default: the profile's)"})
+    seed: int | None = field(default=None, metadata={"help": "scene seed (default: the profile's)"})
     command: str = field(default="", metadata={"help": "language command (default: the scene's description)"})
     checkpoint: str = field(default="", metadata={"help": "checkpoint directory (default: the shipped one)"})
     allow_untrained: bool = field(default=False, metadata={"help": "run a random model when there is no checkpoint"})
@@ -74,29 +72,15 @@ class DemoConfig:
     hold_check_s: float = field(default=5.0, metadata={"hidden": True})  # then how long the arm must hold still
 
 
-def find_checkpoint() -> Path | None:
-    """The shipped checkpoint: checkpoints/sim_demo, else checkpoints/rvt_suite_cpu, else the first
-    checkpoints/*/config.json (checkpoints/archive/ is not looked in), in the working directory,
-    then beside the package (a source checkout)."""
-    roots = [Path.cwd() / "checkpoints", Path(rvt_ros.__file__).resolve().parents[1] / "checkpoints"]
-    for root in roots:
-        for name in SHIPPED_CHECKPOINTS:
-            if (root / name / "config.json").is_file():
-                return root / name
-        if root.is_dir():
-            found = sorted(p.parent for p in root.glob("*/config.json"))
-            if found:
-                return found[0]
-    return None
-
-
 def build_profile(args: DemoConfig, checkpoint: Path | None) -> tuple[Profile, list[str]]:
     profile = Profile.load(PROFILE)
-    overrides = [f"sim_node.task:={args.task}", f"sim_node.variation:={args.variation}", f"sim_node.seed:={args.seed}"]
+    overrides = [f"sim_node.{name}:={value}" for name, value in (("task", args.task), ("variation", args.variation), ("seed", args.seed))
+                 if value is not None]
     if checkpoint is not None:
         overrides += [f"policy_node.checkpoint:={checkpoint}", f"fusion_node.checkpoint:={checkpoint}"]
     else:
-        overrides += ["policy_node.allow_untrained:=true", f"fusion_node.image_size:={MVTConfig.preset('cpu').image_size}"]
+        overrides += ["policy_node.checkpoint:=none", "policy_node.allow_untrained:=true",
+                      "fusion_node.checkpoint:=none", f"fusion_node.image_size:={MVTConfig.preset('cpu').image_size}"]
     if args.record:
         profile.nodes.append(NodeSpec("recorder_node", parameters={"out_dir": str(Path(args.record).resolve())}))
     return profile, overrides + list(args.set)
@@ -296,24 +280,24 @@ def main(argv=None, during_episode=None) -> int:
     def say(text: str) -> None:
         print(f"demo: {text}", flush=True)
 
-    if args.untrained:
-        checkpoint = None
-    elif args.checkpoint:
-        checkpoint = Path(args.checkpoint).resolve()
-        if not (checkpoint / "config.json").is_file():
-            say(f"FAILED: --checkpoint {args.checkpoint}: no config.json there")
-            return 2
-    else:
-        checkpoint = find_checkpoint()
+    try:
+        checkpoint, found = resolve_checkpoint(NO_CHECKPOINT if args.untrained else args.checkpoint)
+    except ValueError as e:  # a $RVT_ROS_CHECKPOINT without a config.json
+        say(f"FAILED: {e}")
+        return 2
+    if checkpoint is not None and not (checkpoint / "config.json").is_file():
+        say(f"FAILED: --checkpoint {args.checkpoint}: no config.json there")
+        return 2
     if checkpoint is None and not (args.allow_untrained or args.untrained):
-        say("FAILED: no checkpoint: pass --checkpoint DIR (a trained model, `rvt-ros train`), "
+        say(f"FAILED: {found}: pass --checkpoint DIR (a trained model, `rvt-ros train`), "
             "or --allow-untrained to run the graph with a random model")
         return 2
     if checkpoint is None:
         say("*** NO TRAINED CHECKPOINT: running an UNTRAINED (random) model. The graph, the pictures and the "
             "summary are real, but the episode will NOT succeed. ***")
     else:
-        say(f"checkpoint {checkpoint}")
+        checkpoint = checkpoint.resolve()
+        say(f"checkpoint {checkpoint} ({found})")
     profile, overrides = build_profile(args, checkpoint)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -13,8 +13,9 @@ Publishes, each stamped with the frame set's stamp (its oldest image):
 - /fusion/status (latched String JSON, schema fusion_status) on every frame set and every second.
 
 Renderer settings: from `checkpoint` (a directory whose config.json has a "renderer" key holding
-OrthoRenderer.to_config(), and optionally "cameras") when set, else from image_size,
-workspace_center, workspace_size and splat_radius_px. A bad checkpoint is logged as an error and
+OrthoRenderer.to_config(), and optionally "cameras"; "" = the shipped one, found as policy_node
+finds it), else ("none", the default) from image_size, workspace_center, workspace_size and
+splat_radius_px. A bad checkpoint is logged as an error and
 reported on /fusion/status (state error, every second); the node then fuses nothing.
 Frame sets: see rvt_ros.perception.fusion.FrameSetAssembler (slop_s, stale_after_s, allow_partial).
 Staleness compares stamps with this node's clock: run it with use_sim_time under the sim.
@@ -41,6 +42,7 @@ from rvt_ros.core.transforms import pose_message_matrix
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.fusion import FrameSet, FrameSetAssembler, fuse
 from rvt_ros.perception.render import OrthoRenderer, rgb_mosaic, stack_views
+from rvt_ros.policy.shipped import NO_CHECKPOINT, resolve_checkpoint
 from rvt_ros.ros.common import json_msg, numpy_to_image, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.pointcloud import points_to_cloud
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
@@ -75,7 +77,9 @@ class FusionNode(Node):
     def __init__(self):
         super().__init__("fusion_node")
         self.declare_parameter("cameras", DEFAULT_CAMERAS)
-        self.declare_parameter("checkpoint", "")
+        # "none": the renderer from the parameters below; "" the shipped checkpoint's, as policy_node
+        # finds it (the profiles that run a policy say ""); a folder: that checkpoint's
+        self.declare_parameter("checkpoint", NO_CHECKPOINT)
         self.declare_parameter("image_size", 220)
         self.declare_parameter("workspace_center", list(Workspace.sim_table().center))
         self.declare_parameter("workspace_size", Workspace.sim_table().size)
@@ -101,8 +105,13 @@ class FusionNode(Node):
 
         cameras = list(p("cameras"))
         try:
-            if p("checkpoint"):
-                self.renderer, ckpt_cameras = renderer_from_checkpoint(p("checkpoint"))
+            setting = str(p("checkpoint")).strip()
+            checkpoint, found = resolve_checkpoint(setting)
+            if checkpoint is None and setting != NO_CHECKPOINT:
+                raise ValueError(found)
+            if checkpoint is not None:
+                self.get_logger().info(f"renderer and cameras from checkpoint {checkpoint} ({found})")
+                self.renderer, ckpt_cameras = renderer_from_checkpoint(str(checkpoint))
                 if ckpt_cameras and ckpt_cameras != cameras:
                     self.get_logger().info(f"cameras from the checkpoint: {ckpt_cameras} (parameter said {cameras})")
                     cameras = ckpt_cameras

@@ -13,8 +13,9 @@ Subscribes /rvt/command, /rvt/virtual_views (32FC7) + /rvt/virtual_views/config 
 whose renderer config differs from the checkpoint's are refused with the differences),
 /joint_states (finger positions for proprio), /executor/status, /sim/episode.
 
-Parameters: checkpoint (directory; required unless allow_untrained), allow_untrained (false; true:
-a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (1),
+Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped says: $RVT_ROS_CHECKPOINT,
+the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
+true: with no checkpoint, a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (1),
 test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
 plus rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service. A missing or bad
 checkpoint leaves the node up in state "error", refusing every command.
@@ -38,6 +39,7 @@ from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import Observation
 from rvt_ros.perception.render import config_differences, unstack_views
 from rvt_ros.policy.agent import Agent
+from rvt_ros.policy.shipped import CHECKPOINT_ENV, resolve_checkpoint
 from rvt_ros.ros.common import numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
@@ -65,16 +67,18 @@ class PolicyNode(EpisodeNode):
         if int(p("torch_threads")) > 0:
             torch.set_num_threads(int(p("torch_threads")))
         self.agent = None
-        self.ckpt_name = str(p("checkpoint")) or ("untrained" if p("allow_untrained") else "")
+        self.ckpt_name = str(p("checkpoint"))  # what was asked for, until it loads
         self.views_config: dict | None = None
         self.views_config_problem: str | None = "no /rvt/virtual_views/config received yet"
         try:
-            checkpoint = str(p("checkpoint"))
-            if not (checkpoint or p("allow_untrained")):
-                raise ValueError("no checkpoint: set checkpoint:=DIR (or allow_untrained:=true for interface tests)")
+            checkpoint, found = resolve_checkpoint(self.ckpt_name)
+            if checkpoint is None and not p("allow_untrained"):
+                raise ValueError(f"no checkpoint ({found}): set checkpoint:=DIR or ${CHECKPOINT_ENV} "
+                                 "(or checkpoint:=none allow_untrained:=true for interface tests)")
             shifts = int(p("test_time_shifts")) or None  # the parameter's 0 is "the checkpoint's", None from here on
             self.agent = Agent.load(checkpoint, str(p("precision")), shifts)
-            self.ckpt_name = checkpoint or "untrained"
+            self.ckpt_name = str(checkpoint) if checkpoint else "untrained"
+            self.get_logger().info(f"checkpoint: {self.ckpt_name} ({found})")
             self.expected_config = self.agent.renderer.to_config()
             c = self.agent.model.config
             self.view_shape = (c.num_views * c.image_size, c.image_size, c.in_channels)

@@ -33,7 +33,7 @@ FINGER_HALF_M = 0.01
 APPROACH_M = 0.10
 #: Expert: the yaw of its stop over the asked target, that of franka.Q_READY's tool, rad. A yaw
 #: that is the same in every scene: the policy keeps a yaw well and reads an object's poorly
-#: (docs/experiments.md, "Orientations: read off the gripper, not the scene").
+#: (docs/experiments/E015).
 STOP_YAW_RAD = 0.0
 #: perturbed_expert: how far its run-up is turned about the block, either way, deg.
 RUN_UP_ERROR_DEG = (25.0, 60.0)
