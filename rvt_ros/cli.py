@@ -14,6 +14,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "echo": ("rvt_ros.ros.tools:echo", "print messages of a topic (images summarized)"),
     "param": ("rvt_ros.ros.tools:param", "set a node parameter: NODE NAME VALUE"),
     "reset": ("rvt_ros.ros.tools:reset", "reset the sim (/sim/reset)"),
+    "diag": ("rvt_ros.ros.tools:diag", "the latest /diagnostics status of every node"),
+    "lifecycle": ("rvt_ros.ros.tools:lifecycle", "read or change a managed node's lifecycle state: NODE [get|configure|activate|...]"),
     "demo": ("rvt_ros.ros.demo.run:main", "run the main job and write pictures under demo_output/"),
     "calibrate": ("rvt_ros.perception.calibration:main", "solve a hand-eye calibration from stations (fixed or wrist camera)"),
     "views": ("rvt_ros.ros.views_tool:main", "write a PNG of the 5 virtual views (live topic or bag)"),

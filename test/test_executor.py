@@ -4,6 +4,7 @@ partial joint states."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -27,10 +28,12 @@ class Loop:
         self.t = 0.0
         self.finger_stop_m = finger_stop_m  # an object between the fingers stops them here
         self.outs: list = []
+        self.trace: list = []  # (t, the arm set point's velocity (7,)) at every feed
         self.feed()
 
     def feed(self):
         q, dq = self.arm.sample(self.t)
+        self.trace.append((self.t, dq))
         f, df = self.hand.sample(self.t)
         if self.finger_stop_m is not None and f[0] <= self.finger_stop_m:
             f, df = np.full(2, self.finger_stop_m), np.zeros(2)  # the object keeps them apart
@@ -49,7 +52,10 @@ class Loop:
         msg = {"id": "a1", "stamp": self.t, "position": [0.5, 0.1, 0.2], "quaternion": DOWN,
                "gripper_open": True, "ignore_collisions": True, "source": "test"}
         msg.update(fields)
-        self.handle(self.ex.action(json.dumps(msg), self.t))
+        wall0 = time.perf_counter()
+        outs = self.ex.action(json.dumps(msg), self.t)
+        self.t += time.perf_counter() - wall0  # sim time runs on while the executor plans, as under ROS
+        self.handle(outs)
 
     def run(self, until_s: float, dt: float = 0.01):
         end = self.t + until_s
@@ -172,13 +178,37 @@ def test_stale_joint_states_are_refused():
     assert not any(isinstance(o, ArmGoal) for o in outs)
 
 
-def test_an_action_while_busy_is_refused_and_the_first_completes(executor):
+#: Slack on the acceleration limits when a replacing trajectory's brake is checked through the
+#: sampled set point: finite differences over 10 ms steps of a jerk-limited profile.
+ACCEL_SLACK = 1.05
+
+
+def test_an_action_while_moving_replaces_the_running_one_without_a_jump_in_velocity(executor):
+    loop = Loop(executor)
+    loop.act(id="first", position=[0.5, 0.15, 0.15])
+    loop.run(0.4)
+    assert loop.ex.active.id == "first" and np.abs(loop.arm.sample(loop.t)[1]).max() > 0.05  # moving
+    loop.act(id="second", position=[0.4, -0.1, 0.3])
+    first = [s for s in loop.statuses() if s["id"] == "first"]
+    assert first[-1]["state"] == "stopped" and first[-1]["reason"] == "preempted by action 'second'"
+    loop.run(20.0)
+    final = loop.statuses()[-1]
+    assert final["id"] == "second" and final["state"] == "succeeded" and final["reached"], final
+    times = np.array([t for t, _ in loop.trace])
+    velocities = np.array([dq for _, dq in loop.trace])
+    accel = np.abs(np.diff(velocities, axis=0)) / np.diff(times)[:, None]
+    assert (accel <= franka.DDQ_MAX * ACCEL_SLACK).all(), (accel / franka.DDQ_MAX).max()
+
+
+def test_a_refused_action_leaves_the_running_one_alone(executor):
     loop = Loop(executor)
     loop.act(id="first", position=[0.5, 0.15, 0.15])
     loop.run(0.3)
-    loop.act(id="second", position=[0.4, -0.1, 0.3])
-    busy = [s for s in loop.statuses() if s["id"] == "second"]
-    assert busy[-1]["state"] == "failed" and "busy" in busy[-1]["reason"]
+    loop.handle(executor.action("{not json", loop.t))
+    loop.act(id="far", position=[1.5, 0.0, 0.2])  # outside the workspace
+    refused = [s for s in loop.statuses() if s["id"] in ("", "far")]
+    assert [s["state"] for s in refused] == ["failed", "failed"]
+    assert loop.statuses()[-1]["id"] == "first" and loop.statuses()[-1]["state"] == "executing"
     assert sum(isinstance(o, ArmGoal) for o in loop.outs) == 1
     loop.run(20.0)
     assert loop.statuses()[-1]["id"] == "first" and loop.statuses()[-1]["state"] == "succeeded"
@@ -255,3 +285,21 @@ def test_an_arm_still_moving_after_the_settle_timeout_fails():
     final = loop.statuses()[-1]
     assert final["state"] == "failed" and "did not settle" in final["reason"], final
     assert not any(isinstance(o, HandGoal) for o in loop.outs)
+
+
+def test_a_stop_while_a_replacing_trajectory_still_brakes_stays_smooth(executor):
+    loop = Loop(executor)
+    loop.act(id="first", position=[0.5, 0.15, 0.15])
+    loop.run(0.4)
+    loop.act(id="second", position=[0.4, -0.1, 0.3])
+    loop.run(0.15)  # inside the brake that precedes the second plan
+    loop.handle(executor.stop(loop.t))
+    assert loop.statuses()[-1]["id"] == "second" and loop.statuses()[-1]["state"] == "stopped"
+    for _ in range(200):
+        loop.t += 0.01
+        loop.feed()
+    times = np.array([t for t, _ in loop.trace])
+    velocities = np.array([dq for _, dq in loop.trace])
+    accel = np.abs(np.diff(velocities, axis=0)) / np.diff(times)[:, None]
+    assert (accel <= franka.DDQ_MAX * ACCEL_SLACK).all(), (accel / franka.DDQ_MAX).max()
+    assert np.abs(velocities[-1]).max() < 1e-6  # at rest, held

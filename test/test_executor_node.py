@@ -298,3 +298,36 @@ def test_pick_and_lift_with_the_sensed_cloud(launch_node, ros_client):
     rig.go(pos + [0, 0, 0.15], grasp, gripper_open=False, ignore_collisions=False)
     lifted = rig.block_poses()[name][0]
     assert lifted[2] > pos[2] + 0.1, f"block at {lifted}, started at {pos}"
+
+
+#: /joint_states velocities are the physics engine's, of an arm tracking its set point under PD
+#: control, so they carry a little noise on top of the commanded profile: slack on the limit per
+#: sample, as a fraction of it plus an absolute rad/s.
+ACCEL_TOLERANCE, VELOCITY_NOISE_RAD_S = 0.10, 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_a_new_action_while_moving_replaces_the_running_one_smoothly(launch_node, ros_client):
+    rig = Rig(launch_node, ros_client)
+    first = rig.send([0.6, -0.25, 0.1], down())
+    wait_for(lambda: any(s["state"] == "executing" for s in rig.statuses(first)), 60, what="executing")
+    wait_for(lambda: np.abs(np.array(rig.joints.last().velocity[:7])).max() > 0.3, 60, what="the arm moving fast")
+    t_switch = stamp_to_sec(rig.joints.last().header.stamp)
+    second = rig.send([0.45, 0.15, 0.3], down(20))
+    assert rig.wait_done(second)["state"] == "succeeded"
+    ended = rig.wait_done(first, 5)
+    assert ended["state"] == "stopped" and ended["reason"] == f"preempted by action {second!r}"
+    wait_for(lambda: stamp_to_sec(rig.joints.last().header.stamp) >= rig.wait_done(second)["settled_stamp"], 30, what="settled joint states")
+    dp, dr = rig.ik.pose_error(rig.q(), [0.45, 0.15, 0.3], down(20))
+    assert dp < 0.005 and dr < 3.0, (dp, dr)  # the second goal is reached
+    samples = [(stamp_to_sec(js.header.stamp), rig.q(js), np.array([dict(zip(js.name, js.velocity))[j] for j in franka.ARM_JOINTS]))
+               for _, js in rig.joints.stamped()]
+    samples = [s for s in samples if s[0] >= t_switch - 0.5]
+    t = np.array([s[0] for s in samples])
+    v = np.stack([s[2] for s in samples])
+    dt = np.diff(t)[:, None]
+    ok = dt[:, 0] > 0
+    limit = franka.DDQ_MAX * dt * (1 + ACCEL_TOLERANCE) + VELOCITY_NOISE_RAD_S
+    jumps = np.abs(np.diff(v, axis=0)) - limit
+    assert len(t) > 100 and (jumps[ok] <= 0).all(), f"velocity jump {jumps[ok].max():.3f} rad/s over the limit"

@@ -302,3 +302,37 @@ def test_untrained_policy_in_the_full_graph(ros_domain, ros_client, tmp_path):
         else:
             f = g.wait_state("failed", n, timeout=30)
             assert f["reason"].startswith("executor failed")
+
+
+def test_a_new_command_preempts_the_running_episode_and_a_refused_one_does_not(graph):
+    g = graph()
+    g.publish_config()
+    g.executor("", "idle", None)
+    g.wait_state("idle", timeout=STARTUP_S, what="policy_node ready (idle)")
+    g.wait_connected()
+    n = len(g.status.all())
+    g.command("stack 2 red blocks")
+    g.wait_state("waiting_for_views", n)
+    t0 = g.wait_state("waiting_for_views", n)["settled_stamp"]
+    g.send_views(t0 + 0.05)
+    first = wait_for(lambda: g.actions.last(), 60, what="the first episode's action")
+    g.wait_state("executing", n)
+    g.executor(first["id"], "executing", None)  # the arm is moving for it
+    m = len(g.status.all())
+    g.command("   ")  # refused: the running episode goes on
+    refused = wait_for(lambda: next((s for s in g.status.all()[m:] if "rejected command" in s["reason"]), None), 20, what="rejection")
+    assert refused["state"] == "executing" and refused["command"] == "stack 2 red blocks"
+    m = len(g.status.all())
+    g.command("stack 2 blue blocks")
+    ended = g.wait_state("stopped", m)
+    assert ended["command"] == "stack 2 red blocks" and ended["reason"] == "preempted by command 'stack 2 blue blocks'"
+    new = g.wait_state("waiting_for_views", m)
+    assert new["command"] == "stack 2 blue blocks" and new["step"] == 0
+    g.send_views(g.now() + 0.05)
+    time.sleep(1.0)
+    assert g.actions.last()["id"] == first["id"]  # no decision while the preempted action still moves the arm
+    g.executor(first["id"], "stopped", None)  # the executor stopped it
+    g.send_views(g.now() + 0.1)
+    second = wait_for(lambda: g.actions.last() if g.actions.last()["id"] != first["id"] else None, 60, what="the new episode's action")
+    assert second["command"] == "stack 2 blue blocks" and second["step"] == 0
+    assert g.proc.alive()

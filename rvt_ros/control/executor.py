@@ -10,6 +10,11 @@
 An action is: validate (schema, safety) -> plan (planner.py) -> the arm trajectory -> wait until
 the trajectory time has elapsed and the joints have been still for a short hold -> the gripper goal
 -> wait until the fingers stop -> succeeded, with the remaining pose error and settled_stamp.
+A valid action that arrives while another runs replaces it, as joint_trajectory_controller does
+with a new goal: the running one ends "stopped" (reason "preempted by action ..."), the arm brakes,
+jerk-limited, from where it is commanded to be when the new goal starts, and the new plan starts
+where the brake ends, in one trajectory. An action refused (malformed, unsafe, unplannable)
+leaves the running one alone.
 Times (now_s, stamps) are the node's clock: sim time under use_sim_time.
 """
 from __future__ import annotations
@@ -24,7 +29,7 @@ import numpy as np
 from rvt_ros.control import gripper, safety
 from rvt_ros.control.ik import PandaIK
 from rvt_ros.control.planner import MotionPlanner, Plan, PlanError, PlannerConfig
-from rvt_ros.control.trajectory import TrajectoryError, joint_move, stopping
+from rvt_ros.control.trajectory import JointTrajectory, TrajectoryError, joint_move, stopping
 from rvt_ros.core import franka, schemas
 
 
@@ -103,8 +108,16 @@ class _Active:
     hand_start_s: float = 0.0
     hand_end_s: float = 0.0
     q_start: np.ndarray | None = None
+    sent: ArmGoal | None = None  # the arm trajectory sent for it (times from sent_s), a brake included
+    sent_s: float = 0.0
+    replaced: "_Active | None" = None  # the action it replaced: its motion runs on until the brake's start
     moved: bool = False
     timings: dict = field(default_factory=dict)
+
+
+#: How far ahead (s) a replacing trajectory starts, covering its planning and its transport: the
+#: brake begins from the running trajectory's commanded state at that time, never behind it.
+PREEMPT_LOOKAHEAD_S = 0.25
 
 
 def _since(since_s: float | None, now_s: float, holds: bool) -> float | None:
@@ -210,6 +223,14 @@ class Executor:
         self.active = None
         return out
 
+    def _refuse(self, now_s: float, reason: str, action_id: str) -> list:
+        """A new action failed before it replaced anything: the running one (if any) goes on."""
+        running = self.active
+        out = [self._status("failed", now_s, reason, action_id=action_id, remaining_error=None, settled_stamp=None)]
+        if running is not None:  # the node's state is the running action's again
+            out.append(self._status(self.state_of_active(), now_s, "", action_id=running.id))
+        return out
+
     def _remaining_error(self) -> dict | None:
         a = self.active
         if a is None or not self.has_state:
@@ -234,36 +255,51 @@ class Executor:
                 aid = str(json.loads(text).get("id", ""))
             except Exception:  # noqa: BLE001 - any garbage is just "no id"
                 pass
-            return self._fail(now_s, f"malformed action: {e}", aid)
+            return self._refuse(now_s, f"malformed action: {e}", aid)
         aid = msg["id"]
-        if self.active is not None:
-            return [self._status("failed", now_s, f"busy: action {self.active.id!r} is still running", action_id=aid)] + [
-                self._status(self.state_of_active(), now_s, "", action_id=self.active.id)
-            ]
         if not self.has_state:
-            return self._fail(now_s, "no /joint_states received yet", aid)
+            return self._refuse(now_s, "no /joint_states received yet", aid)
         if self._js_time is not None and now_s - self._js_time > self.config.stale_joint_states_s:
-            return self._fail(now_s, f"joint states are stale: the last came {now_s - self._js_time:.2f} s ago", aid)
-        q0 = self.q()
+            return self._refuse(now_s, f"joint states are stale: the last came {now_s - self._js_time:.2f} s ago", aid)
+        replaced = self.active
+        lookahead = PREEMPT_LOOKAHEAD_S
+        brake = self._brake(replaced, now_s + lookahead) if replaced is not None else None
+        q0 = brake.positions[-1] if brake is not None else self.q()
         p_now, quat_now = self.ik.forward(q0)
         try:
             quat = safety.check_target(msg["position"], msg["quaternion"], p_now, quat_now, self.config.safety)
         except safety.SafetyError as e:
-            return self._fail(now_s, e.reason, aid)
-        self.active = a = _Active(aid, np.asarray(msg["position"], dtype=float), quat, bool(msg["gripper_open"]), received_wall=wall0)
-        out = [self._status("planning", now_s, action_id=aid)]
-        if on_planning is not None:
-            on_planning(out)
+            return self._refuse(now_s, e.reason, aid)
+        if replaced is None:
+            out = [self._status("planning", now_s, action_id=aid)]
+            if on_planning is not None:
+                on_planning(out)
+                out = []
+        else:
             out = []
         finger_now = float(np.mean(self.fingers()[0]))
-        try:
-            plan = self.planner.plan(
-                q0, a.position, quat, ignore_collisions=bool(msg["ignore_collisions"]), cloud=self._cloud, finger_m=finger_now,
-                cloud_q=self._cloud_q
-            )
+
+        def plan_from(q_start):
+            plan = self.planner.plan(q_start, np.asarray(msg["position"], dtype=float), quat, ignore_collisions=bool(msg["ignore_collisions"]),
+                                     cloud=self._cloud, finger_m=finger_now, cloud_q=self._cloud_q)
             safety.check_trajectory(plan.trajectory.positions, plan.trajectory.velocities)
+            return plan
+        try:
+            plan = plan_from(q0)
+            late = time.perf_counter() - wall0 + 0.03 - lookahead
+            if brake is not None and late > 0:  # planning outran the lookahead: brake later, plan again
+                lookahead += 2 * late + 0.05
+                brake = self._brake(replaced, now_s + lookahead)
+                q0 = brake.positions[-1]
+                plan = plan_from(q0)
         except (PlanError, safety.SafetyError) as e:
-            return out + self._fail(now_s, e.reason, aid)
+            return out + self._refuse(now_s, e.reason, aid)
+        if replaced is not None:
+            out += self._end_replaced(replaced, now_s, aid)
+        self.active = a = _Active(aid, np.asarray(msg["position"], dtype=float), quat, bool(msg["gripper_open"]), received_wall=wall0,
+                                  replaced=replaced if brake is not None else None)
+        if replaced is not None:
+            out.append(self._status("planning", now_s, action_id=aid))
         a.plan = plan
         a.timings["planning_s"] = plan.planning_s
         out.append(PathMarker(plan.tool_path))
@@ -273,9 +309,26 @@ class Executor:
             self.active = None
             return out
         tr = plan.trajectory
-        a.start_s = float(now_s)
+        # the goal goes out after planning, and the controller starts it on receipt
+        elapsed = time.perf_counter() - wall0
+        a.start_s = float(now_s) + elapsed
         a.q_start = q0
-        if len(tr.times_s) > 1:
+        if brake is not None:
+            # one trajectory: the brake from the running motion's state at the lookahead, then the plan
+            # Its first point, the brake's start, lies at now_s + lookahead; the controller blends
+            # into it from where the running motion is at receipt.
+            offset = max(0.0, lookahead - elapsed)
+            end = offset + float(brake.times_s[-1])
+            times = np.concatenate([brake.times_s + offset, tr.times_s[1:] + end])
+            positions = np.clip(np.concatenate([brake.positions, tr.positions[1:]]), franka.Q_MIN, franka.Q_MAX)
+            a.sent = ArmGoal(times, positions, np.concatenate([brake.velocities, tr.velocities[1:]]),
+                             np.concatenate([brake.accelerations, tr.accelerations[1:]]))
+            a.sent_s = float(now_s) + elapsed
+            out.append(a.sent)
+            a.start_s = a.sent_s + end
+            a.timings["lead_in_s"] = end
+            self._arm_target = tr.positions[-1].copy()
+        elif len(tr.times_s) > 1:
             # The first sample is the current state: the controller starts from its own set point.
             # If contact held the arm away from that set point, give the first segment time.
             lead = 0.0
@@ -284,7 +337,9 @@ class Executor:
                 lead = max(0.0, float(np.max(gap / (0.5 * franka.DQ_MAX))) - float(tr.times_s[1]))
             a.start_s += lead
             a.timings["lead_in_s"] = lead
-            out.append(ArmGoal(tr.times_s[1:] + lead, tr.positions[1:], tr.velocities[1:], tr.accelerations[1:]))
+            a.sent = ArmGoal(tr.times_s[1:] + lead, tr.positions[1:], tr.velocities[1:], tr.accelerations[1:])
+            a.sent_s = float(now_s) + elapsed
+            out.append(a.sent)
             self._arm_target = tr.positions[-1].copy()
         a.timings["latency_s"] = time.perf_counter() - wall0
         out.append(self._status("executing", now_s))
@@ -353,6 +408,38 @@ class Executor:
         self.active = None
         return out
 
+    def _commanded(self, a: _Active, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, dq, ddq) (7,) each that the trajectory sent for a commands at time t_s (s, the node's
+        clock), a brake before its plan included; clamped to the trajectory's first and last point."""
+        g = a.sent
+        if a.replaced is not None and a.replaced.sent is not None and t_s < a.sent_s + g.times_s[0]:
+            return self._commanded(a.replaced, t_s)  # the controller still blends out of the replaced motion
+        t = float(np.clip(t_s - a.sent_s, g.times_s[0], g.times_s[-1]))
+        return tuple(np.array([np.interp(t, g.times_s, x[:, j]) for j in range(7)]) for x in (g.positions, g.velocities, g.accelerations))
+
+    def _brake(self, a: _Active, t_s: float) -> JointTrajectory:
+        """A jerk-limited stop from a's commanded state at t_s (times from 0 at t_s); at rest where
+        the arm is (held at the set point) when a's arm no longer moves (gripper phase, dry run)."""
+        if a.plan is None or a.sent is None or a.phase != "arm" or self.config.dry_run:
+            q = self._arm_target if self._arm_target is not None else self.q()
+            return JointTrajectory(np.array([0.0]), q[None].copy(), np.zeros((1, 7)), np.zeros((1, 7)))
+        q, dq, ddq = self._commanded(a, t_s)
+        try:
+            return stopping(q, dq, ddq)
+        except TrajectoryError:
+            return JointTrajectory(np.array([0.0, 0.2]), np.stack([q, q]), np.zeros((2, 7)), np.zeros((2, 7)))
+
+    def _end_replaced(self, a: _Active, now_s: float, by: str) -> list:
+        """a ends "stopped", replaced by action `by`; fingers still moving stop where they are."""
+        out: list = []
+        if a.phase == "gripper":
+            p, _ = self.fingers()
+            out.append(HandGoal(np.array([0.05]), np.full((1, 2), float(np.mean(p)))))
+            self._hand_target_m = float(np.mean(p))
+        out.append(self._status("stopped", now_s, f"preempted by action {by!r}", action_id=a.id, remaining_error=self._remaining_error()))
+        self.active = None
+        return out
+
     def _stalled(self, a: _Active) -> bool:
         """The joints stayed within stall_rad over the last stall_window_s (it takes a full window)."""
         cfg = self.config
@@ -376,20 +463,13 @@ class Executor:
         a = self.active
         out: list = []
         if a is not None and a.plan is not None and a.phase == "arm" and not self.config.dry_run:
-            tr = a.plan.trajectory
             # Start the stop from where the commanded motion will be a little later, so that the
             # message's transport delay never makes the controller step backwards.
             lookahead_s = 0.03
-            t = float(np.clip(now_s - a.start_s + lookahead_s, 0.0, tr.duration_s))
-            q, dq, ddq = (np.array([np.interp(t, tr.times_s, x[:, j]) for j in range(7)]) for x in (tr.positions, tr.velocities, tr.accelerations))
-            try:
-                st = stopping(q, dq, ddq)
-                pos = np.clip(st.positions, franka.Q_MIN, franka.Q_MAX)
-                out.append(ArmGoal(st.times_s + lookahead_s, pos, st.velocities, st.accelerations))
-                self._arm_target = pos[-1].copy()
-            except TrajectoryError:
-                out.append(ArmGoal(np.array([0.2]), q[None], np.zeros((1, 7)), np.zeros((1, 7))))
-                self._arm_target = q.copy()
+            st = self._brake(a, now_s + lookahead_s)
+            pos = np.clip(st.positions, franka.Q_MIN, franka.Q_MAX)
+            out.append(ArmGoal(st.times_s + lookahead_s, pos, st.velocities, st.accelerations))
+            self._arm_target = pos[-1].copy()
         elif a is not None and a.phase == "gripper":
             p, _ = self.fingers()
             out.append(HandGoal(np.array([0.05]), np.full((1, 2), float(np.mean(p)))))

@@ -167,8 +167,10 @@ def joint_move(q0, q1, limits: Limits | None = None, dq0=None, ddq0=None, dt_s: 
 
 def stopping(q, dq, ddq=None, limits: Limits | None = None, dt_s: float = 0.01) -> JointTrajectory:
     """Jerk-limited stop from a moving state: ends at rest wherever that takes it, (N,7)."""
-    # Stopping uses the full datasheet acceleration and a larger jerk: stop fast, but smoothly.
-    limits = limits or Limits(speed_scale=1.0, accel_scale=1.0, jerk_scale=0.2)
+    # Stopping uses nearly the full datasheet acceleration and a larger jerk: stop fast, but
+    # smoothly. The 10 % left is headroom for the controller's blend from its set point into the
+    # stop's first point (measured: up to 8 % over the profile's own peak).
+    limits = limits or Limits(speed_scale=1.0, accel_scale=0.9, jerk_scale=0.2)
     inp = _ruckig_input(q, dq, ddq, limits)
     inp.control_interface = ControlInterface.Velocity
     inp.target_velocity = [0.0] * 7

@@ -32,6 +32,8 @@ PLANNED_PATH = "/executor/planned_path"
 EXECUTOR_STOP = "/executor/stop"  # service
 # the recorder
 RECORDER_STATUS = "/recorder/status"
+# every node
+DIAGNOSTICS = "/diagnostics"
 
 CAMERA_KINDS = ("color", "depth", "camera_info", "pose")
 _CAMERA_SUFFIX = {"color": "color/image_raw", "depth": "depth/image_raw"}

@@ -87,7 +87,8 @@ class PolicyGraph:
         /rvt/command has matched and every predicate in `also` ({what: predicate}) holds. Raises
         GraphNotReady at once when the policy reports "error" (it cannot act), or with what is missing
         after timeout_s. on_poll() runs at every poll; it may raise."""
-        conditions = {f"{topics.POLICY_STATUS} idle": lambda: (self.last_status or {}).get("state") == "idle",
+        conditions = {f"{topics.POLICY_STATUS} idle and active": lambda: (self.last_status or {}).get("state") == "idle"
+                      and (self.last_status or {}).get("lifecycle", "active") == "active",
                       topics.EPISODE: lambda: bool(self.episodes),
                       f"every {topics.COMMAND} subscriber matched": self.matched, **(also or {})}
 

@@ -17,6 +17,8 @@ import time
 import numpy as np
 import rclpy
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.duration import Duration
@@ -28,9 +30,9 @@ from std_srvs.srv import Trigger
 
 from rvt_ros.core import topics as topic_names  # tools.topics is the `rvt-ros topics` command
 from rvt_ros.core.images import decode_image
+from rvt_ros.ros.diagnostics import ERROR, LEVEL_NAMES, PERIOD_S, STALE
 from rvt_ros.ros.env import node_env
-from rvt_ros.ros.qos import RELIABLE
-
+from rvt_ros.ros.qos import RELIABLE, reliable
 
 
 # ------------------------------------------------------------------------------------------ plumbing
@@ -214,6 +216,61 @@ def topics(argv: list[str]) -> int:
 
 
 # --------------------------------------------------------------------------------------------- echo
+def diag(argv: list[str]) -> int:
+    """The latest /diagnostics status of every node, as a table; exit 1 if any is ERROR or STALE."""
+    parser = argparse.ArgumentParser(prog="rvt-ros diag", description="Print the latest /diagnostics status of every node.")
+    parser.add_argument("--wait", type=float, default=3 * PERIOD_S, help=f"seconds to listen (default {3 * PERIOD_S:g})")
+    parser.add_argument("-v", "--verbose", action="store_true", help="also print each status's values")
+    args = parser.parse_args(argv)
+    latest: dict[str, object] = {}
+    with ros_client("diag") as (node, executor):
+        node.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS, lambda m: latest.update({st.name: st for st in m.status}), reliable(50))
+        spin_until(executor, lambda: False, args.wait)
+    if not latest:
+        return _err(f"no {topic_names.DIAGNOSTICS} within {args.wait:g} s (ROS_DOMAIN_ID={_domain()}); is a graph running?")
+    width = max(len(name) for name in latest)
+    for name in sorted(latest):
+        st = latest[name]
+        print(f"{name.ljust(width)}  {LEVEL_NAMES.get(st.level, '?'):<5}  {st.message}")
+        if args.verbose:
+            for kv in st.values:
+                print(f"{'':{width}}    {kv.key} = {kv.value}")
+    return 1 if any(st.level in (ERROR, STALE) for st in latest.values()) else 0
+
+
+LIFECYCLE_VERBS = ("get", "configure", "activate", "deactivate", "cleanup", "shutdown")
+
+
+def lifecycle(argv: list[str]) -> int:
+    """Read or change a managed node's lifecycle state (its ~/get_state and ~/change_state services)."""
+    parser = argparse.ArgumentParser(prog="rvt-ros lifecycle", description="Read or change a managed node's lifecycle state.")
+    parser.add_argument("node", help="node name, e.g. policy_node")
+    parser.add_argument("verb", nargs="?", default="get", choices=LIFECYCLE_VERBS, help="get (default) or a transition")
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the node's services (default 10)")
+    args = parser.parse_args(argv)
+    node_name = "/" + args.node.lstrip("/")
+    with ros_client("lifecycle") as (node, executor):
+        got = _call(node, executor, GetState, f"{node_name}/get_state", GetState.Request(), args.timeout)
+        if got is None:
+            return 1
+        before = got.current_state.label
+        if args.verb == "get":
+            print(f"{args.node}: {before}")
+            return 0
+        label = f"{before}_shutdown" if args.verb == "shutdown" else args.verb
+        request = ChangeState.Request()
+        request.transition.label = label
+        answer = _call(node, executor, ChangeState, f"{node_name}/change_state", request, args.timeout)
+        if answer is None:
+            return 1
+        after = _call(node, executor, GetState, f"{node_name}/get_state", GetState.Request(), args.timeout)
+        now = after.current_state.label if after is not None else "?"
+        if not answer.success:
+            return _err(f"{args.node}: {args.verb} refused or failed in state {before!r}; now {now!r} (its log and /diagnostics say why)")
+        print(f"{args.node}: {before} -> {now}")
+        return 0
+
+
 def summarize_array(a: np.ndarray) -> str:
     """'shape (H, W, C) dtype min .. max mean ..', NaNs counted (NaN means "no return" in depth)."""
     text = f"shape {tuple(a.shape)} {a.dtype}"
@@ -282,11 +339,11 @@ def _subscriber_qos(node, topic: str) -> QoSProfile:
     """A QoS that matches every publisher of `topic`: transient-local if they all are (so a latched
     message arrives), reliable if they all are."""
     infos = node.get_publishers_info_by_topic(topic)
-    reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+    all_reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
     latched = bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
     return QoSProfile(
         depth=10,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        reliability=ReliabilityPolicy.RELIABLE if all_reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
 

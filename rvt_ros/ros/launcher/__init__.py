@@ -15,6 +15,9 @@ A profile is YAML (shipped ones live in rvt_ros/profiles/<name>.yaml)::
         respawn_delay: 1.0   # seconds before the restart (default 1.0)
         required: false      # stop the whole launch when this node exits for good (default false)
         args: []             # extra command-line arguments placed before --ros-args
+        active: true         # a managed node (policy_node, executor_node, expert_node) comes up
+                             # active, after a respawn too; false holds it configured but inactive
+                             # until `rvt-ros lifecycle NAME activate`
 
 Library use (tests, `make demo`)::
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import yaml
 
 SIM_EXECUTABLE = "sim_node"
-_NODE_KEYS = {"name", "executable", "parameters", "respawn", "respawn_delay", "required", "args"}
+_NODE_KEYS = {"name", "executable", "parameters", "respawn", "respawn_delay", "required", "args", "active"}
 _PROFILE_KEYS = {"description", "use_sim_time", "nodes"}
 
 
@@ -24,6 +24,7 @@ class NodeSpec:
     respawn_delay: float = 1.0
     required: bool = False
     args: list = dataclasses.field(default_factory=list)
+    active: bool = True  # a managed node: active at start and after a respawn; false: configured, inactive
 
     def __post_init__(self):
         self.executable = self.executable or self.name
@@ -95,6 +96,7 @@ class Profile:
                     respawn_delay=float(entry.get("respawn_delay", 1.0)),
                     required=bool(entry.get("required", False)),
                     args=[str(a) for a in args],
+                    active=bool(entry.get("active", True)),
                 )
             )
         names = [n.name for n in nodes]
@@ -119,8 +121,11 @@ class Profile:
             self.node(node).parameters[param] = value
 
     def node_parameters(self, spec: NodeSpec) -> dict:
-        """The parameters `spec` starts with: its own, plus use_sim_time where the profile asks."""
+        """The parameters `spec` starts with: its own, plus use_sim_time where the profile asks, and
+        autostart false for a managed node the profile holds inactive (ros.nodes.managed)."""
         params = dict(spec.parameters)
+        if not spec.active:
+            params.setdefault("autostart", False)
         if self.use_sim_time == "auto":
             sim_in_graph = any(n.executable == SIM_EXECUTABLE for n in self.nodes)
             # sim_node publishes /clock, so it runs on wall time itself.

@@ -30,6 +30,7 @@ from std_srvs.srv import Trigger
 
 from rvt_ros.core import topics
 from rvt_ros.ros.common import numpy_to_image, parse_json_msg, pose_stamped, run, sec_to_stamp
+from rvt_ros.ros.diagnostics import OK, WARN, Diagnostics, Health, Rate
 from rvt_ros.ros.nodes.sim_state import SimStateListener
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
@@ -93,6 +94,9 @@ class CameraNode(Node):
         render_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(String, topics.EPISODE, self.on_episode, LATCHED, callback_group=state_group)
         self.sim_state = SimStateListener(self, callback_group=state_group)
+        self.frame_rate = Rate()
+        self.rate_hz = float(self.get_parameter("rate_hz").value)
+        self.diagnostics = Diagnostics(self, self.diagnose, "simulated RGB-D cameras", callback_group=state_group)
         self.pubs = {}
         for spec in self.specs:
             topic = functools.partial(topics.camera_topic, spec.name)
@@ -152,7 +156,20 @@ class CameraNode(Node):
             info.publish(camera_info(spec, f.K, stamp))
             pose.publish(pose_stamped(f.pose, state.time_s))
         self.last_rendered_ns = key
+        self.frame_rate.tick()
         return state
+
+    def diagnose(self) -> Health:
+        """WARN while no scene is mirrored, or, streaming, when the newest frame set is older than
+        twice the period (rendering falls behind)."""
+        hz, age = self.frame_rate.rate_hz(), self.frame_rate.age_s()
+        values = {"cameras": ",".join(s.name for s in self.specs), "size_px": f"{self.specs[0].width}x{self.specs[0].height}",
+                  "rate_hz": self.rate_hz, "frame_sets_hz": hz, "frame_set_age_s": age}
+        if self.mirror.scene is None:
+            return Health(WARN, f"no scene mirrored yet (waiting for {topics.EPISODE})", values)
+        if self.rate_hz > 0 and (age is None or age > 2.0 / self.rate_hz):
+            return Health(WARN, "no frame set yet" if age is None else f"newest frame set {age:.2f} s old at {self.rate_hz:g} Hz", values)
+        return Health(OK, f"{len(self.specs)} camera(s), {hz:.1f} frame sets/s", values)
 
     def on_timer(self) -> None:
         self.capture(force=False)

@@ -36,6 +36,7 @@ from rvt_ros.core import franka, topics
 from rvt_ros.core.transforms import pose_matrix
 from rvt_ros.perception.calibration import CameraExtrinsic, JointHistory, load_calibration, wrist_camera_pose
 from rvt_ros.ros.common import pose_stamped, run, stamp_to_sec
+from rvt_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics, Health, Rate
 from rvt_ros.ros.qos import LATCHED, reliable
 
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -58,10 +59,15 @@ class CameraPoseNode(Node):
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         self.lock = threading.Lock()
         self.cams: dict[str, CameraExtrinsic] = {}
+        self.error: str | None = None
+        self.pose_rates: dict[str, Rate] = {}
+        self.joints_rate = Rate()
+        self.diagnostics = Diagnostics(self, self.diagnose, "camera poses")
         try:
             self.cams = self._calibration(p)
         except ValueError as e:
-            self.get_logger().error(f"no camera poses: {e}")
+            self.error = f"no camera poses: {e}"
+            self.get_logger().error(self.error)
             return
         self.joint_names = [str(j) for j in p("joint_names")]
         self.history = JointHistory(keep_s=float(p("history_s")), max_gap_s=float(p("max_gap_s")))
@@ -84,6 +90,25 @@ class CameraPoseNode(Node):
             self.create_subscription(JointState, str(p("joint_states_topic")), self.on_joints, _JOINTS)
         fixed = [n for n, c in self.cams.items() if c.fixed]
         self.get_logger().info(f"fixed cameras {fixed} (latched); wrist cameras {list(self.pending)} (FK at each image stamp)")
+
+    def diagnose(self) -> Health:
+        """ERROR without a calibration; WARN while a wrist camera waits for joint states or poses."""
+        values = {"fixed": ",".join(n for n, c in self.cams.items() if c.fixed),
+                  "wrist": ",".join(n for n, c in self.cams.items() if not c.fixed)}
+        if self.error is not None:
+            return Health(ERROR, self.error, values)
+        waiting = []
+        for name, cam in self.cams.items():
+            if not cam.fixed:
+                rate = self.pose_rates.get(name)
+                values[f"{name}_poses_hz"] = rate.rate_hz() if rate is not None else 0.0
+                if rate is None:
+                    waiting.append(f"{name}: no pose yet")
+        if any(not c.fixed for c in self.cams.values()):
+            values["joint_states_age_s"] = self.joints_rate.age_s()
+            if self.joints_rate.age_s() is None:
+                waiting.insert(0, "no joint states yet")
+        return Health(WARN, "; ".join(waiting), values) if waiting else Health(OK, f"{len(self.cams)} camera pose(s)", values)
 
     def _calibration(self, p) -> dict[str, CameraExtrinsic]:
         if p("calibration_file"):
@@ -108,6 +133,7 @@ class CameraPoseNode(Node):
         except (ValueError, IndexError):
             return  # a partial message (e.g. the gripper's) without the arm joints
         stamp = stamp_to_sec(msg.header.stamp)
+        self.joints_rate.tick()
         with self.lock:
             self.history.add(stamp, q)
             for name in self.pending:
@@ -127,6 +153,7 @@ class CameraPoseNode(Node):
             if q is not None:
                 base_T_hand = self.ik.link_poses(q)[franka.HAND_FRAME]
                 self.pubs[name].publish(pose_stamped(wrist_camera_pose(base_T_hand, self.cams[name].matrix), stamp))
+                self.pose_rates.setdefault(name, Rate()).tick()
             elif newest is None or stamp > newest:
                 keep.append(stamp)  # the arm's state at that moment has not arrived yet
             else:

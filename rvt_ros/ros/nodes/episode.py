@@ -2,10 +2,16 @@
 
 Subscribes /rvt/command (std_msgs/String), /sim/episode (latched), /joint_states, /executor/status
 (via ObservationWaiter); publishes /rvt/action (schema keyframe_action) and /rvt/status (latched,
-schema policy_status) at each transition; serves /rvt/stop (std_srvs/Trigger). A new scene on
+schema policy_status) at each transition; serves /rvt/stop (std_srvs/Trigger). A valid command
+while an episode runs preempts it: the running one ends "stopped" (reason "preempted by command
+..."), the executor is asked to stop, and the new one starts from a frame set taken after the
+command; a command refused (empty, malformed, one the policy cannot act on) changes nothing. A new scene on
 /sim/episode (a reset) stops a running loop and leaves the node idle on it; the status's
 episode_start_stamp says which scene the node has heard of, so a client that resets the sim can send
 its command once the reset was heard (views before the scene's start are never used).
+
+A managed node (ros.nodes.managed): it takes commands only while active; deactivate ends a
+running episode ("stopped", the arm braked); /rvt/status says the lifecycle state.
 
 A subclass supplies the decider and calls `observation(stamp_s, build)` when a frame set (or views)
 stamped stamp_s arrives; build() -> Observation runs only if the loop wants that stamp, and may raise
@@ -20,7 +26,6 @@ import threading
 import time
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -29,6 +34,8 @@ from rvt_ros.core import franka, topics
 from rvt_ros.episode.loop import EpisodeLoop, Observation
 from rvt_ros.policy.text import TextEncoderError, validate_command
 from rvt_ros.ros.common import json_msg, parse_json_msg
+from rvt_ros.ros.diagnostics import ERROR, OK, WARN, Counter, Diagnostics, Health
+from rvt_ros.ros.nodes.managed import SUCCESS, ManagedNode
 from rvt_ros.ros.nodes.observation import ObservationWaiter
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 
@@ -39,7 +46,7 @@ class ObservationRejected(ValueError):
     """This frame set cannot be decided on (malformed, or its state is unknown); wait for the next."""
 
 
-class EpisodeNode(Node):
+class EpisodeNode(ManagedNode):
     source = "policy"
 
     def __init__(self, name: str):
@@ -72,6 +79,8 @@ class EpisodeNode(Node):
         self.create_service(Trigger, topics.POLICY_STOP, self.on_stop, callback_group=cb)
         self.executor_stop = self.create_client(Trigger, topics.EXECUTOR_STOP, callback_group=cb)
         self.create_timer(0.1, self.on_timer, callback_group=cb)
+        self.counts = Counter()
+        self.diagnostics = Diagnostics(self, self.diagnose, "episode loop", callback_group=cb)
 
     # ---- to be provided by subclasses --------------------------------------------------------------
     def make_decider(self):
@@ -112,13 +121,33 @@ class EpisodeNode(Node):
             "decision_latency_s": self.last_latency_s,
             "checkpoint": self.checkpoint_name(),
             "episode_start_stamp": self.episode.get("start_stamp") if self.episode else None,
+            "lifecycle": self.lifecycle_state(),
         }
         self.last_status = msg
+        if reason.startswith("rejected command") or reason.startswith("command refused"):
+            self.counts.add("commands_refused")
+        elif reason.startswith("rejected views"):
+            self.counts.add("views_rejected")
         self.pub_status.publish(json_msg("policy_status", msg))
         if state in ("failed", "error") or (reason and state == "idle"):
             self.get_logger().warning(f"{state}: {reason}")
         elif state in ("succeeded", "stopped"):
             self.get_logger().info(f"{state}: {reason}")
+
+    def diagnose(self) -> Health:
+        """ERROR when the node cannot act; WARN while it is not active, or holds an action for want
+        of an executor."""
+        st = dict(self.last_status)
+        lifecycle = self.lifecycle_state()
+        values = {"lifecycle": lifecycle, "state": st.get("state", "starting"), "step": st.get("step", 0), "command": st.get("command", ""),
+                  "decision_latency_s": st.get("decision_latency_s"), "checkpoint": self.checkpoint_name(), **self.counts.snapshot()}
+        if self.error is not None:
+            return Health(ERROR, self.error, values)
+        if lifecycle != "active":
+            return Health(WARN, f"{lifecycle}: takes no command" + (f"; {self.transition_refused}" if self.transition_refused else ""), values)
+        if st.get("reason") == NO_EXECUTOR:
+            return Health(WARN, NO_EXECUTOR, values)
+        return Health(OK, f"{values['state']}" + (f": {values['command']!r}, step {values['step']}" if values["command"] else ""), values)
 
     def _episode_key(self, ep: dict | None):
         return None if ep is None else (ep["task"], ep["variation"], ep["seed"], ep.get("start_stamp"))
@@ -176,23 +205,30 @@ class EpisodeNode(Node):
             except TextEncoderError as e:
                 self.publish_status(self.loop.state if self.loop and self.loop.running else "idle", f"rejected command: {e}")
                 return
-            if self.loop is not None and self.loop.running:
-                self.publish_status(self.loop.state, f"rejected command {text!r}: busy with {self.loop.command!r} (call /rvt/stop first)")
+            if self.lifecycle_state() != "active":
+                state = self.lifecycle_state()
+                self.publish_status("idle", f"rejected command {text!r}: {self.get_name()} is {state}, not active "
+                                    f"(rvt-ros lifecycle {self.get_name()} {'activate' if state == 'inactive' else 'configure'})")
                 return
-            if self.waiter.executor_busy:
+            running = self.loop if self.loop is not None and self.loop.running else None
+            if running is None and self.waiter.executor_busy:  # an action this node did not send
                 self.publish_status("idle", f"rejected command {text!r}: the executor is busy with action {self.waiter.status['id']!r}")
                 return
+            try:
+                decider = self.make_decider()
+            except ValueError as e:
+                self.publish_status(running.state if running else "idle", f"rejected command {text!r}: {e}")
+                return
             now = self.now_s()
+            if running is not None:
+                # a new command replaces the running episode (nav2's and ros2_control's rule for a
+                # new goal): it ends stopped, the arm brakes, and the new one starts from a fresh view
+                self._end_episode(f"preempted by command {text!r}")
             settled = self.waiter.settled_stamp
             # Views must postdate the settled arm and the scene's reset: this node's sim clock may
             # lag the reset that a client made before sending the command.
             scene_start = float(self.episode.get("start_stamp", now)) if self.episode else now
             start = max(now, scene_start, settled if settled is not None else now)
-            try:
-                decider = self.make_decider()
-            except ValueError as e:
-                self.publish_status("idle", f"rejected command {text!r}: {e}")
-                return
             self.loop = EpisodeLoop(decider, text, self.max_steps, start_s=start)
             self.loop_episode_key = self._episode_key(self.episode)
             self.loop_start_s = start
@@ -252,6 +288,33 @@ class EpisodeNode(Node):
                 self._wait_for_views(now)
             else:
                 self.publish_status()
+
+    # ---- lifecycle -----------------------------------------------------------------------------
+    def transitioned(self) -> None:
+        self.publish_status()
+
+    def on_configure(self, state):
+        return SUCCESS
+
+    def on_deactivate(self, state):
+        """End a running episode (stopped, the arm braked); new commands are refused from here on."""
+        self._end_episode("deactivated (lifecycle)")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        return SUCCESS
+
+    def _end_episode(self, reason: str) -> None:
+        with self.lock:
+            loop = self.loop
+            if loop is None or not loop.running:
+                return
+            executing = loop.state == "executing"
+            loop.stop(reason, self.now_s())
+            self.waiter.cancel()
+            self.publish_status()
+        if executing and self.executor_stop.service_is_ready():
+            self.executor_stop.call_async(Trigger.Request())
 
     def on_stop(self, request, response):
         with self.lock:

@@ -22,13 +22,13 @@ The first joint state publishes an idle status with reason "ready: joint states 
 """
 from __future__ import annotations
 
+import json
 import threading
 
 import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -43,6 +43,8 @@ from rvt_ros.core import topics
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.ros.common import json_msg, run
+from rvt_ros.ros.diagnostics import ERROR, OK, WARN, Counter, Diagnostics, Health, Rate
+from rvt_ros.ros.nodes.managed import FAILURE, SUCCESS, ManagedNode
 from rvt_ros.ros.nodes.pointcloud import cloud_to_points
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
@@ -56,7 +58,7 @@ def _duration(t: float) -> Duration:
     return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-class ExecutorNode(Node):
+class ExecutorNode(ManagedNode):
     def __init__(self):
         super().__init__("executor_node")
         P = self.declare_parameter
@@ -88,20 +90,8 @@ class ExecutorNode(Node):
             raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {backend!r}")
         arm_topic = g("arm_topic") or BACKENDS[backend][0]
         hand_topic = g("hand_topic") or BACKENDS[backend][1]
-        limits = Limits(speed_scale=g("speed_scale"), accel_scale=g("accel_scale"), jerk_scale=g("jerk_scale"))
-        cfg = ExecutorConfig(
-            safety=SafetyConfig(
-                workspace=Workspace(center=tuple(g("workspace_center")), size=g("workspace_size")),
-                margin_m=g("workspace_margin_m"),
-                max_translation_m=g("max_translation_m"),
-                max_rotation_deg=g("max_rotation_deg"),
-            ),
-            planner=PlannerConfig(approach_m=g("approach_m"), safe_height_m=g("safe_height_m"), limits=limits),
-            dry_run=bool(g("dry_run")),
-        )
         self.send_acc = bool(g("send_accelerations"))
-        self.ex = Executor(cfg)
-        self.ex.warm_up()
+        self.ex: Executor | None = None  # made by configure
         self.lock = threading.Lock()
         cb = ReentrantCallbackGroup()
         # Joint states in their own exclusive group: handled one at a time, in arrival order, so a
@@ -116,22 +106,81 @@ class ExecutorNode(Node):
         self.create_subscription(PointCloud2, g("points_topic"), self.on_points, RELIABLE_SHALLOW, callback_group=cb)
         self.create_service(Trigger, topics.EXECUTOR_STOP, self.on_stop, callback_group=cb)
         self.create_timer(1.0 / g("tick_hz"), self.on_tick, callback_group=cb)
-        self.emit([self.ex.idle_status(self.now())])
-        self.get_logger().info(f"executor ready: backend {backend}, arm {arm_topic}, hand {hand_topic}, dry_run {cfg.dry_run}")
+        self.joints_rate = Rate()
+        self.counts = Counter()
+        self.last_final: dict | None = None
+        self.diagnostics = Diagnostics(self, self.diagnose, "keyframe executor", callback_group=cb)
+        self.get_logger().info(f"executor: backend {backend}, arm {arm_topic}, hand {hand_topic}")
+        self.autostart()
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    def on_configure(self, state):
+        """Build the executor from the parameters (IK, limits, safety) and warm its planner up."""
+        g = lambda k: self.get_parameter(k).value  # noqa: E731
+        limits = Limits(speed_scale=g("speed_scale"), accel_scale=g("accel_scale"), jerk_scale=g("jerk_scale"))
+        try:
+            cfg = ExecutorConfig(
+                safety=SafetyConfig(
+                    workspace=Workspace(center=tuple(g("workspace_center")), size=g("workspace_size")),
+                    margin_m=g("workspace_margin_m"),
+                    max_translation_m=g("max_translation_m"),
+                    max_rotation_deg=g("max_rotation_deg"),
+                ),
+                planner=PlannerConfig(approach_m=g("approach_m"), safe_height_m=g("safe_height_m"), limits=limits),
+                dry_run=bool(g("dry_run")),
+            )
+            ex = Executor(cfg)
+            ex.warm_up()
+        except (ValueError, TypeError) as e:
+            self.get_logger().error(f"cannot configure the executor: {e}")
+            return FAILURE
+        with self.lock:
+            self.ex = ex
+        self.get_logger().info(f"executor configured: dry_run {cfg.dry_run}")
+        return SUCCESS
+
+    def on_deactivate(self, state):
+        """Brake the arm (jerk-limited) if it moves; actions are refused from here on."""
+        with self.lock:
+            outs = self.ex.stop(self.now()) if self.ex.active is not None else []
+        self.emit(outs)
+        return super().on_deactivate(state)
+
+    def transitioned(self) -> None:
+        """The idle status of the state reached (none while an action runs: its own says enough)."""
+        ex = self.ex
+        if ex is None or ex.active is not None:
+            return
+        lifecycle = self.lifecycle_state()
+        if lifecycle == "active":
+            reason = "ready: joint states received" if ex.has_state else "waiting for joint states"
+        else:
+            reason = f"{lifecycle}: no action is taken"
+        self.emit([ex.idle_status(self.now(), reason)])
+
+    def on_cleanup(self, state):
+        with self.lock:
+            self.ex = None
+        return SUCCESS
 
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
     # --- inputs ---------------------------------------------------------------------------------
     def on_joints(self, msg: JointState) -> None:
+        self.joints_rate.tick()
+        if self.ex is None:
+            return
         ready = self.ex.has_state
         self.ex.joint_state(list(msg.name), list(msg.position), list(msg.velocity), self.now())
-        if not ready and self.ex.has_state and self.ex.active is None:
+        if not ready and self.ex.has_state and self.ex.active is None and self.lifecycle_state() == "active":
             self.emit([self.ex.idle_status(self.now(), "ready: joint states received")])
 
     def on_points(self, msg: PointCloud2) -> None:
         if msg.header.frame_id not in ("", BASE_FRAME):
             self.get_logger().error(f"ignored /rvt/points in frame {msg.header.frame_id!r}: expected {BASE_FRAME}")
+            return
+        if self.ex is None:
             return
         try:
             self.ex.points(cloud_to_points(msg)[0].astype(float))
@@ -140,12 +189,23 @@ class ExecutorNode(Node):
 
     def on_action(self, msg: String) -> None:
         with self.lock:
+            if self.lifecycle_state() != "active":
+                try:
+                    aid = str(json.loads(msg.data).get("id", ""))
+                except (ValueError, AttributeError):
+                    aid = ""
+                reason = f"{self.get_name()} is {self.lifecycle_state()}, not active: no action is taken"
+                self.pub_status.publish(json_msg("executor_status", {"id": aid, "state": "failed", "reason": reason, "stamp": self.now(),
+                                                                     "lifecycle": self.lifecycle_state()}))
+                self.get_logger().warn(f"action {aid!r} refused: {reason}")
+                self.counts.add("actions_refused_inactive")
+                return
             outs = self.ex.action(msg.data, self.now(), on_planning=self.emit)
         self.emit(outs)
 
     def on_tick(self) -> None:
-        if not self.lock.acquire(blocking=False):
-            return  # planning in progress
+        if self.ex is None or not self.lock.acquire(blocking=False):
+            return  # unconfigured, or planning in progress
         try:
             outs = self.ex.tick(self.now())
         finally:
@@ -153,6 +213,9 @@ class ExecutorNode(Node):
         self.emit(outs)
 
     def on_stop(self, request, response):
+        if self.ex is None:
+            response.success, response.message = True, "unconfigured: nothing moves"
+            return response
         with self.lock:
             outs = self.ex.stop(self.now())
         self.emit(outs)
@@ -172,7 +235,29 @@ class ExecutorNode(Node):
                 m = o.message
                 if m["state"] in ("failed", "stopped"):
                     self.get_logger().warn(f"action {m['id']!r}: {m['state']}: {m['reason']}")
-                self.pub_status.publish(json_msg("executor_status", m))
+                if m["state"] in ("succeeded", "failed", "stopped"):
+                    self.counts.add(f"actions_{m['state']}")
+                    self.last_final = m
+                self.pub_status.publish(json_msg("executor_status", {**m, "lifecycle": self.lifecycle_state()}))
+
+    def diagnose(self) -> Health:
+        """ERROR without joint states or with stale ones (actions are refused then); WARN when they
+        come slower than 50 Hz; the state and the last action's timings otherwise."""
+        age, rate = self.joints_rate.age_s(), self.joints_rate.rate_hz()
+        last = self.last_final or {}
+        ex, lifecycle = self.ex, self.lifecycle_state()
+        values = {"lifecycle": lifecycle, "state": ex.state if ex else "unconfigured", "joint_states_hz": rate, "joint_states_age_s": age,
+                  "dry_run": ex.config.dry_run if ex else None,
+                  **{f"last_{k}": v for k, v in (last.get("timings") or {}).items()}, **self.counts.snapshot()}
+        if lifecycle != "active":
+            return Health(WARN, f"{lifecycle}: takes no action" + (f"; {self.transition_refused}" if self.transition_refused else ""), values)
+        if age is None:
+            return Health(ERROR, "no /joint_states received", values)
+        if age > ex.config.stale_joint_states_s:
+            return Health(ERROR, f"/joint_states stale: the last came {age:.2f} s ago (actions are refused)", values)
+        if rate < 50.0:
+            return Health(WARN, f"/joint_states at {rate:.0f} Hz (>= 50 expected)", values)
+        return Health(OK, ex.state + (f" ({last['id']!r} {last['state']})" if last else ""), values)
 
     @staticmethod
     def _trajectory(names, times, positions, velocities=None, accelerations=None) -> JointTrajectory:

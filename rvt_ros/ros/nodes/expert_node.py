@@ -51,6 +51,7 @@ class ExpertNode(EpisodeNode):
                                  callback_group=self.obs_group)
         self.get_logger().info(f"expert ready: frame sets from camera {camera!r}, max_steps {self._max_steps}")
         self.publish_status()
+        self.autostart()
 
     @property
     def max_steps(self) -> int:

@@ -44,6 +44,7 @@ from rvt_ros.perception.fusion import FrameSet, FrameSetAssembler, fuse
 from rvt_ros.perception.render import OrthoRenderer, rgb_mosaic, stack_views
 from rvt_ros.policy.shipped import NO_CHECKPOINT, resolve_checkpoint
 from rvt_ros.ros.common import json_msg, numpy_to_image, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics, Health, Rate
 from rvt_ros.ros.nodes.pointcloud import points_to_cloud
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
@@ -98,6 +99,8 @@ class FusionNode(Node):
         self.cam_points: dict[str, int] = {}
         self.lock = threading.Lock()
         self.error = None
+        self.frame_rates: dict[str, Rate] = {}  # per camera, its depth images
+        self.diagnostics = Diagnostics(self, self.diagnose, "fusion and virtual views", callback_group=MutuallyExclusiveCallbackGroup())
         if int(p("torch_threads")) > 0:
             torch.set_num_threads(int(p("torch_threads")))
         self.device = torch.device(p("device"))
@@ -173,6 +176,28 @@ class FusionNode(Node):
         }
         self.pub_status.publish(json_msg("fusion_status", msg))
 
+    def diagnose(self) -> Health:
+        """ERROR when it cannot fuse; WARN while a camera is missing or its newest frame is older
+        than twice its period, or the last frame set was partial or empty."""
+        values = {"state": self.last["state"], "points": self.last["points"], "fuse_ms": self.last["fuse_ms"],
+                  "render_ms": self.last["render_ms"]}
+        if self.error is not None:
+            return Health(ERROR, self.error, values)
+        late = []
+        for name in self.cameras:
+            rate = self.frame_rates.get(name)
+            hz, age = (rate.rate_hz(), rate.age_s()) if rate is not None else (0.0, None)
+            values[f"{name}_frames_hz"], values[f"{name}_frame_age_s"] = hz, age
+            if age is None:
+                late.append(f"{name}: no frame yet")
+            elif hz > 0 and age > 2.0 / hz:
+                late.append(f"{name}: newest frame {age:.2f} s old at {hz:.1f} Hz")
+        if late:
+            return Health(WARN, "; ".join(late), values)
+        if self.last["state"] in ("partial", "empty"):
+            return Health(WARN, self.last["message"], values)
+        return Health(OK, self.last["message"], values)
+
     # ---------------------------------------------------------------- callbacks
     def on_info(self, name: str, msg: CameraInfo) -> None:
         K = np.asarray(msg.k, dtype=float).reshape(3, 3)
@@ -192,6 +217,8 @@ class FusionNode(Node):
         self.try_fuse()
 
     def on_image(self, name: str, kind: str, msg: Image) -> None:
+        if kind == "depth":
+            self.frame_rates.setdefault(name, Rate()).tick()
         try:
             array = camera_image(msg, kind)  # colour -> RGB whatever the driver's encoding
         except ValueError as e:

@@ -62,6 +62,7 @@ class ObservationWaiter:
 
     @property
     def executor_busy(self) -> bool:
+        """The last /executor/status is planning or executing."""
         s = self.status
         return s is not None and s["state"] in ("planning", "executing")
 
@@ -90,9 +91,10 @@ class ObservationWaiter:
             self.capture.call_async(Trigger.Request())  # the answer is the frame set itself
 
     def offer(self, stamp_s: float) -> bool:
-        """True (once) when a frame set stamped stamp_s satisfies the armed wait."""
+        """True (once) when a frame set stamped stamp_s satisfies the armed wait, and no action is
+        moving the arm (a preempted one still braking)."""
         with self.lock:
-            if self.after_s is None:
+            if self.after_s is None or self.executor_busy:
                 return False
             if stamp_s > self.after_s:
                 self.after_s = None

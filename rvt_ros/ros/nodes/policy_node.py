@@ -17,8 +17,10 @@ Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped sa
 the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
 true: with no checkpoint, a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (1),
 test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
-plus rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service. A missing or bad
-checkpoint leaves the node up in state "error", refusing every command.
+plus rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service, and autostart
+(ros.nodes.managed). A managed node: configure loads, checks and warms up the model; activate takes
+commands; deactivate ends a running episode; cleanup frees the model. A missing or bad checkpoint
+fails configure: the node stays up, unconfigured, in state "error", refusing every command.
 """
 from __future__ import annotations
 
@@ -42,6 +44,7 @@ from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.shipped import CHECKPOINT_ENV, resolve_checkpoint
 from rvt_ros.ros.common import numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
+from rvt_ros.ros.nodes.managed import FAILURE
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 
 
@@ -70,6 +73,20 @@ class PolicyNode(EpisodeNode):
         self.ckpt_name = str(p("checkpoint"))  # what was asked for, until it loads
         self.views_config: dict | None = None
         self.views_config_problem: str | None = "no /rvt/virtual_views/config received yet"
+        self.views_config_text: str | None = None
+        self.pub_target = self.create_publisher(PoseStamped, topics.TARGET_POSE, RELIABLE_SHALLOW)
+        self.pub_heatmaps = self.create_publisher(Image, topics.HEATMAPS, RELIABLE_SHALLOW)
+        self.create_subscription(String, topics.VIRTUAL_VIEWS_CONFIG, self.on_views_config, LATCHED, callback_group=self.obs_group)
+        self.create_subscription(Image, topics.VIRTUAL_VIEWS, self.on_views, RELIABLE_SHALLOW, callback_group=self.obs_group)
+        self.publish_status()
+        self.autostart()
+
+    def on_configure(self, state):
+        """Load the checkpoint (or the untrained model), check it and warm it up. A failure leaves
+        the node unconfigured, in state "error" with the reason."""
+        p = lambda k: self.get_parameter(k).value  # noqa: E731
+        self.error = None
+        self.ckpt_name = str(p("checkpoint"))
         try:
             checkpoint, found = resolve_checkpoint(self.ckpt_name)
             if checkpoint is None and not p("allow_untrained"):
@@ -85,15 +102,19 @@ class PolicyNode(EpisodeNode):
         except Exception as e:  # noqa: BLE001 - any load failure: stay up, never act
             self.error = f"cannot load the policy: {type(e).__name__}: {e}"
             self.get_logger().error(self.error)
-        self.pub_target = self.create_publisher(PoseStamped, topics.TARGET_POSE, RELIABLE_SHALLOW)
-        self.pub_heatmaps = self.create_publisher(Image, topics.HEATMAPS, RELIABLE_SHALLOW)
-        self.create_subscription(String, topics.VIRTUAL_VIEWS_CONFIG, self.on_views_config, LATCHED, callback_group=self.obs_group)
-        self.create_subscription(Image, topics.VIRTUAL_VIEWS, self.on_views, RELIABLE_SHALLOW, callback_group=self.obs_group)
-        if self.agent is not None:
-            self._warm_up()
-            self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}, "
-                                   f"{len(self.agent.shift_moves)} shifted copies per decision")
-        self.publish_status()
+            self.agent = None
+            return FAILURE
+        self._warm_up()
+        if self.views_config_text is not None:
+            self._check_views_config()
+        self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}, "
+                               f"{len(self.agent.shift_moves)} shifted copies per decision")
+        return super().on_configure(state)
+
+    def on_cleanup(self, state):
+        """Free the model; configure loads it again."""
+        self.agent = None
+        return super().on_cleanup(state)
 
     def _warm_up(self) -> None:
         """One forward on empty views: the first real decision then pays no lazy initialization."""
@@ -114,10 +135,13 @@ class PolicyNode(EpisodeNode):
 
     # ---- views -------------------------------------------------------------------------------------
     def on_views_config(self, msg: String) -> None:
-        if self.agent is None:
-            return
+        self.views_config_text = msg.data  # kept: a latched config can come before configure
+        if self.agent is not None:
+            self._check_views_config()
+
+    def _check_views_config(self) -> None:
         try:
-            config = json.loads(msg.data)
+            config = json.loads(self.views_config_text)
             if not isinstance(config, dict):
                 raise ValueError("not a JSON object")
         except ValueError as e:

@@ -34,6 +34,7 @@ from rvt_ros.core import topics
 from rvt_ros.data.bag import COMPRESSION, typestore
 from rvt_ros.data.recording import EpisodeRecorder, RecorderConfig
 from rvt_ros.ros.common import json_msg, run
+from rvt_ros.ros.diagnostics import OK, WARN, Diagnostics, Health
 from rvt_ros.ros.qos import LATCHED
 
 #: Recorded by default: everything a demonstration needs to become training samples, and to replay.
@@ -112,6 +113,7 @@ class RecorderNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(max(0.05, float(p("discovery_period_s"))), self.discover, callback_group=timer_group, clock=steady)
         self.create_timer(1.0, self.publish_status, callback_group=timer_group, clock=steady)
+        self.diagnostics = Diagnostics(self, self.diagnose, "bag recorder", callback_group=timer_group)
         self.get_logger().info(f"recording {self.patterns} into {self.config.out_dir}/ ({compression} compression)")
 
     # --- discovery ------------------------------------------------------------------------------
@@ -221,6 +223,19 @@ class RecorderNode(Node):
         status["queue"] = self.queue.qsize()
         status["stamp"] = self.get_clock().now().nanoseconds * 1e-9
         self.pub_status.publish(json_msg("recorder_status", status))
+
+    def diagnose(self) -> Health:
+        """WARN after a write error or with a backlog of over 1000 messages; the bag otherwise."""
+        with self.status_lock:
+            st = dict(self.last_status)
+        queue = self.queue.qsize()
+        values = {"state": st["state"], "bag": st["bag"] or "", "received": st["received"], "written": st["written"],
+                  "queue": queue, "bags_closed": len(st["closed_bags"]), "errors": len(st["errors"])}
+        if st["errors"]:
+            return Health(WARN, f"write error: {st['errors'][-1]}", values)
+        if queue > 1000:
+            return Health(WARN, f"{queue} messages wait to be written", values)
+        return Health(OK, f"{st['state']}" + (f" {st['bag']}" if st["bag"] else ""), values)
 
     def close(self) -> None:
         self.running = False

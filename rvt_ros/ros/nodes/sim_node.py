@@ -30,6 +30,7 @@ from trajectory_msgs.msg import JointTrajectory
 from rvt_ros.core import topics
 from rvt_ros.core.franka import BASE_FRAME, GRIP_FORCE_N
 from rvt_ros.ros.common import json_msg, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.diagnostics import OK, WARN, Counter, Diagnostics, Health, Rate
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.world import PHYSICS_HZ, World
@@ -102,6 +103,9 @@ class SimNode(Node):
             JointTrajectory, topics.HAND_TRAJECTORY, lambda m: self.on_trajectory("hand", m), RELIABLE
         )
         self.create_service(Trigger, topics.SIM_RESET, self.on_reset)
+        self.state_rate = Rate()
+        self.counts = Counter()
+        self.diagnostics = Diagnostics(self, self.diagnose, "physics")
         self.publish_episode()
 
         self.running = True
@@ -139,6 +143,7 @@ class SimNode(Node):
                 next_wall = time.monotonic()  # far behind (loaded machine): run slower, never burst
 
     def publish_state(self, snap) -> None:
+        self.state_rate.tick()
         stamp = sec_to_stamp(snap.time_s)
         self.pub_clock.publish(Clock(clock=stamp))
         js = JointState()
@@ -183,9 +188,22 @@ class SimNode(Node):
                 now = self.world.time_s
         except (TrajectoryError, ValueError) as e:
             self.get_logger().error(f"rejected trajectory: {e}")
+            self.counts.add(f"{which}_trajectories_rejected")
             self.pub_events.publish(String(data=f"{name}: rejected: {e}"))
             return
         self.pub_events.publish(String(data=f"{name}: accepted {len(msg.points)} points at {now:.4f} s"))
+
+    def diagnose(self) -> Health:
+        """WARN when the state topics come at under 80 % of their rate (physics slower than asked)."""
+        s = self.world.scene.task
+        expected = PHYSICS_HZ / self.steps_per_publish * self.rtf
+        rate = self.state_rate.rate_hz()
+        values = {"task": s.task, "variation": s.variation, "seed": s.seed, "success": self.success,
+                  "state_hz": rate, "state_hz_expected": expected, **self.counts.snapshot()}
+        message = f"{s.task} v{s.variation} seed {s.seed}" + (", succeeded" if self.success else "")
+        if rate < 0.8 * expected:
+            return Health(WARN, f"state at {rate:.0f} Hz of {expected:.0f} (physics slower than real time x {self.rtf:g}); {message}", values)
+        return Health(OK, message, values)
 
     # --- services -----------------------------------------------------------------------------
     def on_reset(self, request, response):
