@@ -119,7 +119,7 @@ def test_launching_sim_demo_and_saying_its_command_moves_the_arm_with_the_shippe
     launch = subprocess.Popen([sys.executable, "-m", "rvt_ros.cli", "launch", "sim_demo"], env=ros_env, stdout=log,
                               stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        idle = wait_for(lambda: next((s for s in statuses.all() if s["state"] == "idle"), None), 300,
+        idle = wait_for(lambda: next((s for s in statuses.all() if s["state"] == "idle" and s.get("lifecycle") == "active"), None), 300,
                         what=f"policy_node idle; {(tmp_path / 'launch.log').read_text()[-3000:]}")
         checkpoint, _ = default_checkpoint()
         assert idle["checkpoint"] == str(checkpoint)

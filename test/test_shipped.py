@@ -96,7 +96,7 @@ def test_policy_node_without_a_checkpoint_parameter_uses_the_environment_variabl
     ros_client.create_subscription(String, topics.POLICY_STATUS, lambda m: statuses.append(schemas.parse("policy_status", m.data)), LATCHED)
     node = NodeProcess("policy_node", {**ros_env, CHECKPOINT_ENV: str(folder)}, {"capture_service": "none"}, tmp_path)
     try:
-        status = wait_for(lambda: statuses[-1] if statuses else None, 120, what="/rvt/status")
+        status = wait_for(lambda: next((s for s in statuses if s.get("lifecycle") == "active"), None), 120, what="/rvt/status, active")
         assert status["state"] == "idle" and status["checkpoint"] == str(folder.resolve()), status
         assert f"${CHECKPOINT_ENV}" in node.log()
     finally:

@@ -9,6 +9,7 @@ checkpoint.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -91,6 +92,9 @@ class Agent:
         self.device = next(model.parameters()).device
         self.last_output: MVTOutput | None = None  # for /rvt/heatmaps
         self.last_views: torch.Tensor | None = None
+        # wall s of the last act_views' stages: the command's tokens, the shifted copies, the
+        # model's forward pass, combining the copies and decoding the keyframe
+        self.last_timings: dict[str, float] = {}
 
     @property
     def max_steps(self) -> int:
@@ -153,15 +157,21 @@ class Agent:
         proprio = torch.as_tensor(np.asarray(proprio, dtype=np.float32), device=self.device)
         if proprio.shape != (c.proprio_dim,) or not bool(torch.isfinite(proprio).all()):
             raise ValueError(f"proprio must be {c.proprio_dim} finite values ({', '.join(self.proprio.fields)}), got {proprio.tolist()}")
+        t0 = time.perf_counter()
         language = self.text_encoder.encode(command)  # raises TextEncoderError on a bad command
+        t1 = time.perf_counter()
         K = len(self.shift_moves)
         copies = shifted_copies(views, self.shift_moves, self.renderer)  # (K, V, 7, S, S)
+        t2 = time.perf_counter()
         with torch.no_grad():
             output = self.model(
                 copies, proprio[None].expand(K, -1), language.tokens[None].to(self.device).expand(K, -1, -1),
                 language.mask[None].to(self.device).expand(K, -1), precision=self.precision,
             )
+        t3 = time.perf_counter()
         if K > 1:
             output = combine(output, self.shift_moves, self.renderer)
         self.last_output, self.last_views = output, views
-        return output_to_action(output, self.renderer)
+        action = output_to_action(output, self.renderer)
+        self.last_timings = {"text_s": t1 - t0, "copies_s": t2 - t1, "model_s": t3 - t2, "decode_s": time.perf_counter() - t3}
+        return action

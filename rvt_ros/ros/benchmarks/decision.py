@@ -1,73 +1,182 @@
-"""policy_node decision latency in a live graph: settled (or command) -> /rvt/action published.
+"""`rvt-ros bench decision`: how long the policy takes to act, through the launched graph, stage by stage.
 
-    rvt-ros bench decision [--samples 6] [--profile policy_untrained] [--out bench_output] [NODE.PARAM:=VALUE ...]
-    decision_latency(samples=6) -> list[dict]   (for `rvt-ros bench model`)
+    rvt-ros bench decision [--samples 12] [--checkpoint DIR] [--test-time-shifts K] [--untrained]
+                           [--scenes turn_tap:1:100001 ...] [--out bench_output] [NODE.PARAM:=VALUE ...]
 
-Starts the profile (sim_node + camera_node + fusion_node + executor_node + policy_node, untrained
-cpu preset by default) with the Launcher, sends commands, and reads `decision_latency_s` from
-/rvt/status at each action: the wall time from the moment the policy began waiting (the
-executor's settled status, or the command for step 0) to the action published. It includes the
-capture request, rendering the cameras, fusion, the virtual views, transport, inference and
-decoding. The untrained model's random actions often fail in the executor; the loop then ends
-and the next command starts a new one, so every sample is a real wait-decide-publish cycle.
+By default it measures what ships: the `sim_demo` graph (sim, cameras, fusion, policy, executor as
+processes) with the shipped checkpoint and its inference settings, on validation scenes the model
+solves. Each scene is reset, its command sent, and the episode followed to its end; every
+decision's /rvt/status `timings` (policy_node's stages) and the /fusion/status of its frame set are
+read back. Two kinds of decision:
+- "command -> first action": the wait starts when the command arrives;
+- "settled -> next action": it starts at the executor's `succeeded` status of the previous action.
+Stages (wall ms): `capture + cameras + transport` (from the wait's start to the views' arrival,
+less fusion's work), `fuse`, `render` (fusion_node), `views decode`, `text`, `shifted copies`,
+`model`, `combine + decode`, `publish`. The table gives the median and 90th percentile of each; the
+JSON keeps every decision, and `decision.png` stacks the medians.
 """
 from __future__ import annotations
 
+import json
 import statistics
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+from matplotlib.figure import Figure
+from std_msgs.msg import String
+
+from rvt_ros.core import topics
 from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.launcher import Launcher
+from rvt_ros.ros.qos import latched
 from rvt_ros.ros.tools import ros_client
 
 STATUS_DEPTH = 200
-
-
-def decision_latency(samples: int = 6, profile: str = "policy_untrained", overrides=(), timeout_s: float = 300.0,
-                     command: str = "stack 2 red blocks") -> list[dict]:
-    """-> one row per action: {"step", "kind" ("after settled" | "after command"), "latency_ms",
-    "episode_end" (the state and reason that ended its episode, on the episode's last row)}."""
-    rows: list[dict] = []
-    with Launcher(profile, overrides=overrides, output="log") as launch, launch.joined(), ros_client("bench_decision") as (node, executor):
-        graph = PolicyGraph(node, executor, history=STATUS_DEPTH)
-        deadline = time.monotonic() + timeout_s
-        graph.wait_ready(timeout_s)
-        seen_actions: set[str] = set()
-        while len(rows) < samples:
-            mark = graph.send(command)
-            end = graph.follow(mark, max(0.0, deadline - time.monotonic()))
-            if end is None:
-                raise TimeoutError(f"bench decision: timed out (logs in {launch.log_dir})")
-            for s in graph.statuses_since(mark):
-                if s["state"] == "executing" and s["action_id"] not in seen_actions and s["decision_latency_s"] is not None:
-                    seen_actions.add(s["action_id"])
-                    rows.append({"step": s["step"], "kind": "after settled" if s["step"] > 0 else "after command",
-                                 "latency_ms": round(s["decision_latency_s"] * 1e3, 1)})
-            if rows:
-                rows[-1]["episode_end"] = f"{end['state']}: {end['reason'][:60]}"
-            time.sleep(1.0)  # let the arm come to rest before the next command
-    for r in rows:
-        r.setdefault("episode_end", "")
-    return rows[:samples]
+#: (label, the /rvt/status timings key or the fusion key, in ms); "capture + cameras + transport" is the rest of the wait
+STAGES = (("capture + cameras + transport", None), ("fuse", "fuse_ms"), ("render", "render_ms"), ("views decode", "views_decode_s"),
+          ("text", "text_s"), ("shifted copies", "copies_s"), ("model", "model_s"), ("combine + decode", "decode_s"),
+          ("publish", "publish_s"))
+KINDS = ("command -> first action", "settled -> next action")
 
 
 @dataclass
 class DecisionBenchConfig(BenchConfig):
-    samples: int = field(default=6, metadata={"help": "decisions to time"})
-    profile: str = field(default="policy_untrained", metadata={"help": "launch profile of the graph"})
+    samples: int = field(default=12, metadata={"help": "decisions to time (over the scenes, in turn)"})
+    checkpoint: str = field(default="", metadata={"help": "checkpoint folder (default: the shipped one)"})
+    test_time_shifts: int = field(default=0, metadata={"help": "copies of the scene per decision (0: the checkpoint's)"})
+    untrained: bool = field(default=False, metadata={"help": "a random cpu-preset model instead (one copy)"})
+    scenes: list = field(default_factory=lambda: ["turn_tap:1:100001", "open_drawer:0:100000", "put_item_in_drawer:0:100000"],
+                         metadata={"help": "TASK:VARIATION:SEED validation scenes, in turn"})
+    profile: str = field(default="sim_demo", metadata={"help": "launch profile of the graph"})
     overrides: list = field(default_factory=list, metadata={"positional": True, "metavar": "NODE.PARAM:=VALUE",
-                                                            "help": "parameter overrides of the profile"})
+                                                            "help": "parameter overrides of the profile (after the ones above)"})
+    episode_timeout_s: float = field(default=600.0, metadata={"help": "wall s per episode"})
+
+
+def graph_overrides(config: DecisionBenchConfig) -> list[str]:
+    """The profile overrides that select the model: the shipped one (nothing to say), another, or none."""
+    if config.untrained:
+        return ["policy_node.checkpoint:=none", "policy_node.allow_untrained:=true", "fusion_node.checkpoint:=none", "fusion_node.image_size:=110"]
+    out = [f"policy_node.checkpoint:={config.checkpoint}", f"fusion_node.checkpoint:={config.checkpoint}"] if config.checkpoint else []
+    return out + ([f"policy_node.test_time_shifts:={config.test_time_shifts}"] if config.test_time_shifts else [])
+
+
+def stage_row(status: dict, fusion: dict | None) -> dict:
+    """One decision's stages in ms, from its /rvt/status (timings) and its frame set's /fusion/status."""
+    t = status.get("timings") or {}
+    row = {"kind": KINDS[0] if status["step"] == 0 else KINDS[1], "step": status["step"],
+           "total": 1e3 * status["decision_latency_s"] if status.get("decision_latency_s") is not None else None}
+    fuse = fusion.get("fuse_ms") if fusion else None
+    render = fusion.get("render_ms") if fusion else None
+    for label, key in STAGES:
+        if key is None:
+            wait = 1e3 * t["wait_views_s"] if "wait_views_s" in t else None
+            row[label] = None if wait is None else max(0.0, wait - (fuse or 0.0) - (render or 0.0))
+        elif key.endswith("_ms"):
+            row[label] = fusion.get(key) if fusion else None
+        else:
+            row[label] = 1e3 * t[key] if key in t else None
+    return row
+
+
+def frame_set_status(fusion: dict, stamp: float | None) -> dict | None:
+    """The /fusion/status of the frame set stamped `stamp` (s; within 1 ms: the views' stamp went
+    through a message header), or None."""
+    if stamp is None or not fusion:
+        return None
+    near = min((k for k in fusion if k is not None), key=lambda k: abs(k - stamp), default=None)
+    return fusion[near] if near is not None and abs(near - stamp) < 1e-3 else None
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Per kind: the median and the 90th percentile of every stage and of the total, ms."""
+    out = []
+    for kind in KINDS:
+        mine = [r for r in rows if r["kind"] == kind]
+        if not mine:
+            continue
+        for stat, fn in (("median", np.median), ("p90", lambda v: np.percentile(v, 90))):
+            entry = {"kind": kind, "stat": stat, "n": len(mine)}
+            for label in ["total", *(s for s, _ in STAGES)]:
+                values = [r[label] for r in mine if r.get(label) is not None]
+                entry[label] = round(float(fn(values)), 1) if values else None
+            out.append(entry)
+    return out
+
+
+def chart(summary: list[dict], path, title: str) -> None:
+    """A stacked bar per kind of the median stages (ms)."""
+    medians = [s for s in summary if s["stat"] == "median"]
+    fig = Figure(figsize=(9, 4.5))
+    ax = fig.subplots()
+    for i, s in enumerate(medians):
+        left = 0.0
+        for j, (label, _) in enumerate(STAGES):
+            width = s.get(label) or 0.0
+            ax.barh(i, width, left=left, color=f"C{j}", label=label if i == 0 else None)
+            left += width
+        ax.text(left, i, f"  {s['total']:.0f} ms total (median, {s['n']} decisions)", va="center", fontsize=8)
+    ax.set_yticks(range(len(medians)), [s["kind"] for s in medians])
+    ax.set_xlabel("wall ms (median of each stage)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def decision_stages(config: DecisionBenchConfig, log=print) -> list[dict]:
+    """Run the scenes in turn until config.samples decisions; -> one stage_row per decision."""
+    rows: list[dict] = []
+    scenes = [(t, int(v), int(s)) for t, v, s in (x.split(":") for x in config.scenes)]
+    overrides = graph_overrides(config) + list(config.overrides)
+    fusion: dict[float, dict] = {}
+    with Launcher(config.profile, overrides=overrides, output="log") as launch, launch.joined(), \
+            ros_client("bench_decision") as (node, executor):
+        graph = PolicyGraph(node, executor, history=STATUS_DEPTH)
+        node.create_subscription(String, topics.FUSION_STATUS, lambda m: fusion.update({json.loads(m.data).get("frame_set_stamp"): json.loads(m.data)}),
+                                 latched(100))
+        graph.wait_ready(300.0)
+        log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}")
+        k = 0
+        while len(rows) < config.samples:
+            task, variation, seed = scenes[k % len(scenes)]
+            k += 1
+            episode = graph.reset_scene(task, variation, seed)
+            mark = graph.send(episode["description"])
+            seen: set[str] = set()
+
+            def collect() -> bool:
+                for s in graph.statuses_since(mark):
+                    if s["state"] == "executing" and s["action_id"] and s["action_id"] not in seen and s.get("timings"):
+                        seen.add(s["action_id"])
+                        rows.append(stage_row(s, frame_set_status(fusion, s.get("observation_stamp"))))
+                if len(rows) >= config.samples:
+                    graph.stop()
+                    return True
+                return False
+            end = graph.follow(mark, config.episode_timeout_s, episode["description"], on_poll=collect)
+            collect()
+            log(f"  {task} v{variation} s{seed}: {len(seen)} decision(s), {end['state'] if end else 'timed out'}")
+            graph.spin_until(lambda: graph.last_status and graph.last_status["state"] not in ("executing", "deciding", "waiting_for_views"), 30.0)
+            time.sleep(1.0)  # the arm at rest before the next scene
+    return rows[: config.samples]
 
 
 def main(argv=None) -> int:
-    a = parse_bench(DecisionBenchConfig, argv, "decision", __doc__.split("\n\n")[0])
-    rows = decision_latency(a.samples, a.profile, a.overrides)
-    lat = [r["latency_ms"] for r in rows]
-    print_table("policy_node decision latency (settled/command -> /rvt/action), wall ms", rows)
-    print(f"median {statistics.median(lat):.0f} ms, min {min(lat):.0f} ms, max {max(lat):.0f} ms over {len(lat)} actions")
-    print(f"wrote {write_json(a.result_path('decision'), 'decision', rows, median_ms=statistics.median(lat))}")
+    config = parse_bench(DecisionBenchConfig, argv, "decision", __doc__.split("\n\n")[0])
+    rows = decision_stages(config)
+    summary = summarize(rows)
+    what = "untrained cpu preset" if config.untrained else (config.checkpoint or "the shipped checkpoint")
+    shifts = 1 if config.untrained else (config.test_time_shifts or "the checkpoint's")
+    title = f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}"
+    print_table(f"{title}; wall ms", summary)
+    totals = {kind: statistics.median([r["total"] for r in rows if r["kind"] == kind and r["total"] is not None] or [float("nan")]) for kind in KINDS}
+    path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=totals,
+                      overrides=graph_overrides(config) + list(config.overrides), scenes=config.scenes)
+    chart(summary, config.result_path("decision").with_suffix(".png"), title)
+    print(f"wrote {path} and {config.result_path('decision').with_suffix('.png')}")
     return 0
 
 

@@ -68,6 +68,7 @@ class EpisodeNode(ManagedNode):
         self.phase_since = 0.0  # node clock when the current wait began
         self.last_status: dict = {}
         self.last_latency_s: float | None = None
+        self.last_timings: dict[str, float] = {}  # the last decision's stages, wall s (/rvt/status timings)
         self.obs_group = MutuallyExclusiveCallbackGroup()  # decisions, one at a time
         cb = ReentrantCallbackGroup()
         self.pub_action = self.create_publisher(String, topics.ACTION, RELIABLE)
@@ -96,6 +97,10 @@ class EpisodeNode(ManagedNode):
     def published(self, action: dict, obs: Observation) -> None:
         """Hook after /rvt/action went out (policy_node: target pose, heatmaps)."""
 
+    def decider_timings(self) -> dict[str, float]:
+        """Wall s of the last decision's own stages (policy_node: the agent's); {} if none."""
+        return {}
+
     # ---- helpers -----------------------------------------------------------------------------------
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -122,6 +127,7 @@ class EpisodeNode(ManagedNode):
             "checkpoint": self.checkpoint_name(),
             "episode_start_stamp": self.episode.get("start_stamp") if self.episode else None,
             "lifecycle": self.lifecycle_state(),
+            "timings": self.last_timings,
         }
         self.last_status = msg
         if reason.startswith("rejected command") or reason.startswith("command refused"):
@@ -255,21 +261,30 @@ class EpisodeNode(ManagedNode):
             if not self.waiter.offer(stamp_s):
                 return False
             armed_wall = self.waiter.armed_wall
+            arrived = time.perf_counter()
             try:
                 obs = build()
             except ObservationRejected as e:
                 self.publish_status("waiting_for_views", f"rejected views at {stamp_s:.3f}: {e}")
                 self.waiter.arm(loop.observation_after, request_capture=False)
                 return False
+            built = time.perf_counter()
             now = self.now_s()
             self.publish_status("deciding", "")
+            decide_start = time.perf_counter()
             action = loop.decide(obs, now)
             if action is None:
                 self.publish_status()
                 return False
+            decided = time.perf_counter()
             self.waiter.expect(action["id"], self.on_executed)
             self.pub_action.publish(json_msg("keyframe_action", action))
-            self.last_latency_s = time.perf_counter() - armed_wall if armed_wall is not None else None
+            published = time.perf_counter()
+            self.last_latency_s = published - armed_wall if armed_wall is not None else None
+            self.last_timings = {"wait_views_s": arrived - armed_wall if armed_wall is not None else None,
+                                 "views_decode_s": built - arrived, "decide_s": decided - decide_start, **self.decider_timings(),
+                                 "publish_s": published - decided}
+            self.last_timings = {k: v for k, v in self.last_timings.items() if v is not None}
             self.phase_since = self.now_s()
             self.published(action, obs)
             self.publish_status()

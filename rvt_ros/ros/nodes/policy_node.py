@@ -130,6 +130,9 @@ class PolicyNode(EpisodeNode):
     def checkpoint_name(self) -> str:
         return self.ckpt_name
 
+    def decider_timings(self) -> dict[str, float]:
+        return dict(self.agent.last_timings) if self.agent is not None else {}
+
     def make_decider(self):
         return AgentDecider(self.agent)
 
