@@ -15,7 +15,9 @@ nodes:
     required: true
   - name: camera_node
     parameters:
-      rate_hz: 5.0
+      # on request only (/cameras/capture): the policy asks when it waits for views, so nothing
+      # renders while it decides (bench decision: ~20 % faster decisions than at 5 Hz)
+      rate_hz: 0.0
       width: 128
       height: 128
     respawn: true

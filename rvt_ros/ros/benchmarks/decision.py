@@ -109,7 +109,7 @@ def summarize(rows: list[dict]) -> list[dict]:
 def chart(summary: list[dict], path, title: str) -> None:
     """A stacked bar per kind of the median stages (ms)."""
     medians = [s for s in summary if s["stat"] == "median"]
-    fig = Figure(figsize=(9, 4.5))
+    fig = Figure(figsize=(11, 4.5))
     ax = fig.subplots()
     for i, s in enumerate(medians):
         left = 0.0
@@ -119,9 +119,10 @@ def chart(summary: list[dict], path, title: str) -> None:
             left += width
         ax.text(left, i, f"  {s['total']:.0f} ms total (median, {s['n']} decisions)", va="center", fontsize=8)
     ax.set_yticks(range(len(medians)), [s["kind"] for s in medians])
+    ax.set_xlim(0, 1.45 * max((s["total"] or 0.0) for s in medians) + 1.0)
     ax.set_xlabel("wall ms (median of each stage)")
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
@@ -141,6 +142,8 @@ def decision_stages(config: DecisionBenchConfig, log=print) -> list[dict]:
         log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}")
         k = 0
         while len(rows) < config.samples:
+            if k >= 3 * len(scenes):
+                raise RuntimeError(f"bench decision: {len(rows)} decision(s) after {k} episodes (logs in {launch.log_dir})")
             task, variation, seed = scenes[k % len(scenes)]
             k += 1
             episode = graph.reset_scene(task, variation, seed)
@@ -158,7 +161,8 @@ def decision_stages(config: DecisionBenchConfig, log=print) -> list[dict]:
                 return False
             end = graph.follow(mark, config.episode_timeout_s, episode["description"], on_poll=collect)
             collect()
-            log(f"  {task} v{variation} s{seed}: {len(seen)} decision(s), {end['state'] if end else 'timed out'}")
+            how = "stopped: enough decisions" if len(rows) >= config.samples else (f"{end['state']}: {end['reason']}" if end else "timed out")
+            log(f"  {task} v{variation} s{seed}: {len(seen)} decision(s), {how}")
             graph.spin_until(lambda: graph.last_status and graph.last_status["state"] not in ("executing", "deciding", "waiting_for_views"), 30.0)
             time.sleep(1.0)  # the arm at rest before the next scene
     return rows[: config.samples]

@@ -14,6 +14,7 @@ from rclpy.executors import MultiThreadedExecutor
 from sensor_msgs.msg import Image as ImageMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
 
 from rvt_ros.core import franka, topics
 from rvt_ros.core.images import decode_image
@@ -23,6 +24,8 @@ from rvt_ros.ros.env import node_env
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
+#: Frame sets per second asked for the GIF while the arm moves.
+GIF_HZ = 5.0
 #: Views not (yet) decided from are kept for this much of their stamps' time, s.
 VIEWS_KEPT_S = 30.0
 
@@ -56,6 +59,11 @@ class DemoClient:
         for name in self.cameras:
             for kind in ("color", "depth"):
                 s(ImageMsg, topics.camera_topic(name, kind), lambda m, n=name, k=kind: self._on_image(n, k, m), RELIABLE_SHALLOW)
+        # The cameras render on request (sim_demo): frames for the GIF are asked for while the arm
+        # moves, and until the first views, never while the policy decides.
+        self.capture = self.node.create_client(Trigger, topics.CAMERA_CAPTURE)
+        self._capturing = None
+        self.node.create_timer(1.0 / GIF_HZ, self._on_capture_timer)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
@@ -67,6 +75,13 @@ class DemoClient:
         rclpy.shutdown(context=self.context)
 
     # ---- callbacks --------------------------------------------------------------------------
+    def _on_capture_timer(self) -> None:
+        with self.lock:
+            moving = (self.executor_status or {}).get("state") == "executing"
+            wanted = moving or not self.views
+        if wanted and self.capture.service_is_ready() and (self._capturing is None or self._capturing.done()):
+            self._capturing = self.capture.call_async(Trigger.Request())
+
     def _on_executor(self, msg) -> None:
         with self.lock:
             self.executor_status = json.loads(msg.data)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from sensor_msgs.msg import JointState
@@ -69,6 +70,7 @@ class EpisodeNode(ManagedNode):
         self.last_status: dict = {}
         self.last_latency_s: float | None = None
         self.last_timings: dict[str, float] = {}  # the last decision's stages, wall s (/rvt/status timings)
+        self.sent_ids: deque = deque(maxlen=50)  # the ids of the actions this node sent
         self.obs_group = MutuallyExclusiveCallbackGroup()  # decisions, one at a time
         cb = ReentrantCallbackGroup()
         self.pub_action = self.create_publisher(String, topics.ACTION, RELIABLE)
@@ -217,8 +219,9 @@ class EpisodeNode(ManagedNode):
                                     f"(rvt-ros lifecycle {self.get_name()} {'activate' if state == 'inactive' else 'configure'})")
                 return
             running = self.loop if self.loop is not None and self.loop.running else None
-            if running is None and self.waiter.executor_busy:  # an action this node did not send
-                self.publish_status("idle", f"rejected command {text!r}: the executor is busy with action {self.waiter.status['id']!r}")
+            busy_with = self.waiter.status["id"] if self.waiter.executor_busy else None
+            if running is None and busy_with is not None and busy_with not in self.sent_ids:  # another client's action
+                self.publish_status("idle", f"rejected command {text!r}: the executor is busy with action {busy_with!r}")
                 return
             try:
                 decider = self.make_decider()
@@ -230,6 +233,9 @@ class EpisodeNode(ManagedNode):
                 # a new command replaces the running episode (nav2's and ros2_control's rule for a
                 # new goal): it ends stopped, the arm brakes, and the new one starts from a fresh view
                 self._end_episode(f"preempted by command {text!r}")
+            elif busy_with is not None and self.executor_stop.service_is_ready():
+                # the last action of an episode that ended (a success seen mid-move): brake it too
+                self.executor_stop.call_async(Trigger.Request())
             settled = self.waiter.settled_stamp
             # Views must postdate the settled arm and the scene's reset: this node's sim clock may
             # lag the reset that a client made before sending the command.
@@ -252,6 +258,7 @@ class EpisodeNode(ManagedNode):
         with self.lock:
             loop = self.loop
             if loop is None or not loop.accepts(stamp_s) or not self.waiter.armed:
+                self.frame_set_unused(stamp_s)
                 return False
             if self.pub_action.get_subscription_count() == 0:
                 # DDS drops a reliable message sent before it matched the executor's subscription
@@ -278,6 +285,7 @@ class EpisodeNode(ManagedNode):
                 return False
             decided = time.perf_counter()
             self.waiter.expect(action["id"], self.on_executed)
+            self.sent_ids.append(action["id"])
             self.pub_action.publish(json_msg("keyframe_action", action))
             published = time.perf_counter()
             self.last_latency_s = published - armed_wall if armed_wall is not None else None
@@ -289,6 +297,13 @@ class EpisodeNode(ManagedNode):
             self.published(action, obs)
             self.publish_status()
             return True
+
+    def frame_set_unused(self, stamp_s: float) -> None:
+        """A frame set the waiting loop cannot use (taken before the arm settled): ask for a fresh
+        one at once, rather than at the next camera period or the capture retry."""
+        loop = self.loop
+        if loop is not None and loop.state == "waiting_for_views" and stamp_s <= loop.observation_after:
+            self.waiter.retry_capture(after_s=0.05)
 
     def on_executed(self, status: dict) -> None:
         with self.lock:
@@ -351,6 +366,8 @@ class EpisodeNode(ManagedNode):
             loop = self.loop
             if loop is None or not loop.running:
                 return
+            if loop.state == "waiting_for_views":
+                self.waiter.retry_capture()
             now = self.now_s()
             waited = now - self.phase_since
             if loop.state == "waiting_for_views" and waited > self.views_timeout_s:

@@ -85,6 +85,12 @@ class ObservationWaiter:
         if request_capture:
             self._request_capture()
 
+    def retry_capture(self, after_s: float = 0.5) -> None:
+        """Ask for a frame set again when the armed wait has had none for after_s (wall): a camera
+        that renders only on request may have been asked before it had the scene (a reset)."""
+        if self.armed and not self.executor_busy and time.perf_counter() - self._last_capture > after_s:
+            self._request_capture()
+
     def _request_capture(self) -> None:
         self._last_capture = time.perf_counter()
         if self.capture is not None and self.capture.service_is_ready():

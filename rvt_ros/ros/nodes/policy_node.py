@@ -164,6 +164,7 @@ class PolicyNode(EpisodeNode):
         with self.lock:
             loop = self.loop
             if loop is None or not loop.accepts(stamp) or self.agent is None:
+                self.frame_set_unused(stamp)
                 return
             if self.views_config_problem is not None:
                 loop.fail(f"views refused: {self.views_config_problem}", self.now_s())
