@@ -3,8 +3,9 @@
 It rebuilds the scene from /sim/episode, pairs /joint_states, /sim/object_poses and
 /sim/object_joints by their (identical) stamp into one snapshot, and renders the newest complete
 snapshot at rate_hz (on the node's clock: sim time under use_sim_time). Every image of a frame set
-carries the snapshot's stamp. /cameras/capture (std_srvs/Trigger) renders a frame set now and
-answers its stamp in `message` (seconds, as text).
+carries the snapshot's stamp. /cameras/capture (std_srvs/Trigger) renders a frame set of the first
+snapshot from after the request (waiting up to CAPTURE_WAIT_S for it) and answers its stamp in
+`message` (seconds, as text).
 
 Per camera <name>: /cameras/<name>/color/image_raw (rgb8), /cameras/<name>/depth/image_raw
 (32FC1 m, NaN = no return), /cameras/<name>/camera_info and /cameras/<name>/pose (PoseStamped,
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import threading
+import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -53,6 +55,9 @@ def camera_info(spec, K: np.ndarray, stamp) -> CameraInfo:
     msg.p = P.reshape(-1).tolist()
     return msg
 
+
+#: Longest wait (wall s) of a capture request for a sim state from after the request.
+CAPTURE_WAIT_S = 0.1
 
 class CameraNode(Node):
     def __init__(self):
@@ -175,6 +180,15 @@ class CameraNode(Node):
         self.capture(force=False)
 
     def on_capture(self, request, response):
+        # The asker wants a frame set from after its request (a settled arm, a new command): wait
+        # for a sim state that new (states come at 120 Hz; at most CAPTURE_WAIT_S), then render.
+        asked = self.get_clock().now().nanoseconds * 1e-9
+        deadline = time.monotonic() + CAPTURE_WAIT_S
+        while time.monotonic() < deadline:
+            latest = self.sim_state.latest
+            if latest is not None and latest.time_s >= asked:
+                break
+            time.sleep(0.005)
         state = self.capture(force=True)
         if state is None:
             response.success, response.message = False, "no sim state or episode received yet"
