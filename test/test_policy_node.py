@@ -69,6 +69,18 @@ class FakeGraph:
     def command(self, text: str):
         self.pub_cmd.publish(String(data=text))
 
+    def wait_active(self, timeout: float = 120.0) -> dict:
+        """The node configured and active, idle (a status from before its configure says idle too)."""
+        return wait_for(lambda: next((s for s in self.status.all() if s["state"] == "idle" and s.get("lifecycle") == "active"), None),
+                        timeout, what=f"policy_node idle and active; got {[(s['state'], s.get('lifecycle')) for s in self.status.all()]}")
+
+    def ready(self) -> None:
+        """The views config and an idle executor published, the node active, every topic matched."""
+        self.publish_config()
+        self.executor("", "idle", None)
+        self.wait_active()
+        self.wait_connected()
+
     def wait_state(self, state: str, since: int = 0, timeout: float = 30.0, what: str = "") -> dict:
         return wait_for(lambda: next((s for s in self.status.all()[since:] if s["state"] == state), None), timeout,
                         what=what or f"/rvt/status {state}; got {[(s['state'], s['reason']) for s in self.status.all()[since:]]}")
@@ -90,10 +102,7 @@ def graph(launch_node, ros_client):
 
 def test_command_views_action_loop_and_stop(graph):
     g = graph()
-    g.publish_config()
-    g.executor("", "idle", None)
-    g.wait_state("idle", timeout=STARTUP_S, what="policy_node ready (idle)")
-    g.wait_connected()
+    g.ready()
     n = len(g.status.all())
     g.command("stack 2 red blocks")
     wait = g.wait_state("waiting_for_views", n)
@@ -153,7 +162,7 @@ def _sim_episode(variation: int, start_s: float) -> String:
 def test_executor_failure_ends_the_loop_a_new_command_starts_over_and_a_reset_stops_it(graph):
     g = graph()
     g.publish_config()
-    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_active(STARTUP_S)
     g.wait_connected()
     pub_episode = g.node.create_publisher(String, "/sim/episode", LATCHED)
     wait_for(lambda: pub_episode.get_subscription_count() > 0, 30, what="policy_node on /sim/episode")
@@ -194,7 +203,7 @@ def test_no_action_is_sent_before_an_executor_subscribes(graph):
     # A reliable message published before DDS matched a subscription is lost: the policy waits.
     g = graph(listen_actions=False)
     g.publish_config()
-    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_active(STARTUP_S)
     g.wait_connected()
     g.command("open the drawer")
     t0 = g.wait_state("waiting_for_views")["settled_stamp"]
@@ -213,7 +222,7 @@ def test_no_action_is_sent_before_an_executor_subscribes(graph):
 def test_malformed_commands_and_views_are_rejected_and_the_node_stays_up(graph):
     g = graph()
     g.publish_config()
-    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_active(STARTUP_S)
     g.wait_connected()
     for bad, why in (("   ", "empty"), ("x" * 5000, "too long"), ("stack\x1b[31mblocks", "non-printable")):
         n = len(g.status.all())
@@ -240,7 +249,7 @@ def test_views_with_another_renderer_config_are_refused(graph):
     g = graph()
     other = OrthoRenderer(Workspace.sim_table(), image_size=220).to_config()
     g.publish_config(other)
-    g.wait_state("idle", timeout=STARTUP_S)
+    g.wait_active(STARTUP_S)
     g.wait_connected()
     n = len(g.status.all())
     g.command("stack 2 red blocks")
@@ -283,7 +292,7 @@ def test_untrained_policy_in_the_full_graph(ros_domain, ros_client, tmp_path):
     execs = Rec(ros_client, String, "/executor/status", STATUS_QOS, lambda m: schemas.parse("executor_status", m.data))
     overrides = ["camera_node.cameras:=[front, wrist]", "fusion_node.cameras:=[front, wrist]", "camera_node.width:=64", "camera_node.height:=64"]
     with Launcher("policy_untrained", overrides=overrides, domain_id=ros_domain, log_dir=tmp_path, output="log"):
-        g.wait_state("idle", timeout=STARTUP_S, what="policy_node ready")
+        g.wait_active(STARTUP_S)
         wait_for(lambda: g.pub_cmd.get_subscription_count() > 0, 30, what="policy_node subscribed")
         n = len(g.status.all())
         g.command("stack 2 red blocks")
@@ -306,10 +315,7 @@ def test_untrained_policy_in_the_full_graph(ros_domain, ros_client, tmp_path):
 
 def test_a_new_command_preempts_the_running_episode_and_a_refused_one_does_not(graph):
     g = graph()
-    g.publish_config()
-    g.executor("", "idle", None)
-    g.wait_state("idle", timeout=STARTUP_S, what="policy_node ready (idle)")
-    g.wait_connected()
+    g.ready()
     n = len(g.status.all())
     g.command("stack 2 red blocks")
     g.wait_state("waiting_for_views", n)
