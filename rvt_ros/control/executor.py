@@ -218,11 +218,6 @@ class Executor:
     def idle_status(self, now_s: float, reason: str = "waiting for joint states") -> Status:
         return self._status("idle", now_s, reason)
 
-    def _fail(self, now_s: float, reason: str, action_id: str) -> list:
-        out = [self._status("failed", now_s, reason, action_id=action_id, remaining_error=None, settled_stamp=None)]
-        self.active = None
-        return out
-
     def _refuse(self, now_s: float, reason: str, action_id: str) -> list:
         """A new action failed before it replaced anything: the running one (if any) goes on."""
         running = self.active

@@ -5,8 +5,8 @@ Subscribes /rvt/command (std_msgs/String), /sim/episode (latched), /joint_states
 schema policy_status) at each transition; serves /rvt/stop (std_srvs/Trigger). A valid command
 while an episode runs preempts it: the running one ends "stopped" (reason "preempted by command
 ..."), the executor is asked to stop, and the new one starts from a frame set taken after the
-command; a command refused (empty, malformed, one the policy cannot act on) changes nothing. A new scene on
-/sim/episode (a reset) stops a running loop and leaves the node idle on it; the status's
+command. A command refused (empty, malformed, one the policy cannot act on) changes nothing.
+A new scene on /sim/episode (a reset) stops a running loop and leaves the node idle on it; the status's
 episode_start_stamp says which scene the node has heard of, so a client that resets the sim can send
 its command once the reset was heard (views before the scene's start are never used).
 
