@@ -77,6 +77,15 @@ def test_a_policy_whose_configure_fails_stays_up_unconfigured_and_says_why(launc
     assert node.alive()
 
 
+def test_an_executor_whose_configure_fails_stays_up_unconfigured_and_says_why(launch_node, ros_client, ros_env):
+    node = launch_node("executor_node", workspace_size=-1.0)
+    statuses = Rec(ros_client, String, topics.EXECUTOR_STATUS, latched(200), lambda m: json.loads(m.data))
+    s = last_where(statuses, 0, lambda s: s["state"] == "failed", "the configure failure", STARTUP_S)
+    assert s["lifecycle"] == "unconfigured" and "cannot configure the executor" in s["reason"] and "workspace size" in s["reason"]
+    assert lifecycle(ros_env, "executor_node").stdout.strip() == "executor_node: unconfigured"
+    assert lifecycle(ros_env, "executor_node", "activate").returncode == 1 and node.alive()
+
+
 @pytest.mark.slow
 @pytest.mark.ci
 def test_executor_node_held_inactive_moves_nothing_and_deactivate_brakes_the_arm(launch_node, ros_client, ros_env):

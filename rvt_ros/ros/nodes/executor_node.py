@@ -92,6 +92,7 @@ class ExecutorNode(ManagedNode):
         hand_topic = g("hand_topic") or BACKENDS[backend][1]
         self.send_acc = bool(g("send_accelerations"))
         self.ex: Executor | None = None  # made by configure
+        self.error: str | None = None  # why configure failed
         self.lock = threading.Lock()
         cb = ReentrantCallbackGroup()
         # Joint states in their own exclusive group: handled one at a time, in arrival order, so a
@@ -132,8 +133,10 @@ class ExecutorNode(ManagedNode):
             ex = Executor(cfg)
             ex.warm_up()
         except (ValueError, TypeError) as e:
-            self.get_logger().error(f"cannot configure the executor: {e}")
+            self.error = f"cannot configure the executor: {e}"
+            self.get_logger().error(self.error)
             return FAILURE
+        self.error = None
         with self.lock:
             self.ex = ex
         self.get_logger().info(f"executor configured: dry_run {cfg.dry_run}")
@@ -149,7 +152,12 @@ class ExecutorNode(ManagedNode):
     def transitioned(self) -> None:
         """The idle status of the state reached (none while an action runs: its own says enough)."""
         ex = self.ex
-        if ex is None or ex.active is not None:
+        if ex is None:
+            if self.error is not None:  # no executor to speak for it: the failure, on the status topic
+                self.pub_status.publish(json_msg("executor_status", {"id": "", "state": "failed", "reason": self.error, "stamp": self.now(),
+                                                                     "lifecycle": self.lifecycle_state()}))
+            return
+        if ex.active is not None:
             return
         lifecycle = self.lifecycle_state()
         if lifecycle == "active":
@@ -249,6 +257,8 @@ class ExecutorNode(ManagedNode):
         values = {"lifecycle": lifecycle, "state": ex.state if ex else "unconfigured", "joint_states_hz": rate, "joint_states_age_s": age,
                   "dry_run": ex.config.dry_run if ex else None,
                   **{f"last_{k}": v for k, v in (last.get("timings") or {}).items()}, **self.counts.snapshot()}
+        if self.error is not None:
+            return Health(ERROR, self.error, values)
         if lifecycle != "active":
             return Health(WARN, f"{lifecycle}: takes no action" + (f"; {self.transition_refused}" if self.transition_refused else ""), values)
         if age is None:
