@@ -79,7 +79,12 @@ class DemoClient:
         with self.lock:
             moving = (self.executor_status or {}).get("state") == "executing"
             wanted = moving or not self.views
-        if wanted and self.capture.service_is_ready() and (self._capturing is None or self._capturing.done()):
+        if wanted:
+            self.request_frame()
+
+    def request_frame(self) -> None:
+        """Ask the cameras for a frame set (one at a time): the GIF's frames, the episode's end state."""
+        if self.capture.service_is_ready() and (self._capturing is None or self._capturing.done()):
             self._capturing = self.capture.call_async(Trigger.Request())
 
     def _on_executor(self, msg) -> None:

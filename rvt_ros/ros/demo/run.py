@@ -183,7 +183,8 @@ def run_episode(launch: Launcher, client: DemoClient, args: DemoConfig, say, dur
                       + "; the episode was abandoned (the respawned policy does not resume a command)")
     else:
         out.state, out.reason = "failed", f"no end of the episode within {args.timeout:.0f} s (wall)"
-    time.sleep(2.0)  # the last frames and heatmaps in flight, and the end state in the GIF
+    client.request_frame()  # the end state, in the GIF
+    time.sleep(2.0)  # the last frames and heatmaps in flight
     return out, command
 
 
