@@ -1,4 +1,6 @@
-"""rclpy side of `rvt-ros views`: wait for one /rvt/virtual_views image (and its latched config)."""
+"""rclpy side of `rvt-ros views`: wait for one /rvt/virtual_views image (and its latched config),
+asking /cameras/capture for a frame set once a second where that service exists (cameras that
+render only on request, as in sim_demo)."""
 from __future__ import annotations
 
 import json
@@ -9,6 +11,7 @@ import numpy as np
 import rclpy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
 
 from rvt_ros.core import topics
 from rvt_ros.core.images import decode_image
@@ -31,11 +34,16 @@ def receive_views(topic: str = topics.VIRTUAL_VIEWS, timeout_s: float = 30.0) ->
     got: dict = {}
     node.create_subscription(Image, topic, lambda m: got.setdefault("image", m), RELIABLE_SHALLOW)
     node.create_subscription(String, f"{topic}/config", lambda m: got.__setitem__("config", m), LATCHED)
+    capture = node.create_client(Trigger, topics.CAMERA_CAPTURE)
     try:
         deadline = time.monotonic() + timeout_s
+        asked = 0.0
         while "image" not in got:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no message on {topic} within {timeout_s:.0f} s (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})")
+            if capture.service_is_ready() and time.monotonic() - asked > 1.0:
+                capture.call_async(Trigger.Request())
+                asked = time.monotonic()
             executor.spin_once(timeout_sec=0.05)
         for _ in range(10):  # the latched config normally arrived long before; give it a moment anyway
             if "config" in got:
