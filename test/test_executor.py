@@ -4,7 +4,6 @@ partial joint states."""
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -52,10 +51,7 @@ class Loop:
         msg = {"id": "a1", "stamp": self.t, "position": [0.5, 0.1, 0.2], "quaternion": DOWN,
                "gripper_open": True, "ignore_collisions": True, "source": "test"}
         msg.update(fields)
-        wall0 = time.perf_counter()
-        outs = self.ex.action(json.dumps(msg), self.t)
-        self.t += time.perf_counter() - wall0  # sim time runs on while the executor plans, as under ROS
-        self.handle(outs)
+        self.handle(self.ex.action(json.dumps(msg), self.t))  # sim time waits for the planner, as in process
 
     def run(self, until_s: float, dt: float = 0.01):
         end = self.t + until_s

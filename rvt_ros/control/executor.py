@@ -130,8 +130,11 @@ def _since(since_s: float | None, now_s: float, holds: bool) -> float | None:
 class Executor:
     """See the module docstring. Not thread-safe: the node serializes calls with a lock."""
 
-    def __init__(self, config: ExecutorConfig | None = None, ik: PandaIK | None = None):
+    def __init__(self, config: ExecutorConfig | None = None, ik: PandaIK | None = None, clock=None):
+        """clock: () -> the node's time now (s), where time runs on while an action is planned
+        (executor_node); None in process, where the simulator waits for the planner."""
         self.config = config or ExecutorConfig()
+        self.clock = clock
         self.ik = ik or PandaIK()
         self.planner = MotionPlanner(self.ik, self.config.planner)
         self._pos: dict[str, float] = {}
@@ -281,7 +284,7 @@ class Executor:
             return plan
         try:
             plan = plan_from(q0)
-            late = time.perf_counter() - wall0 + 0.03 - lookahead
+            late = self._since(now_s) + 0.03 - lookahead
             if brake is not None and late > 0:  # planning outran the lookahead: brake later, plan again
                 lookahead += 2 * late + 0.05
                 brake = self._brake(replaced, now_s + lookahead)
@@ -305,7 +308,7 @@ class Executor:
             return out
         tr = plan.trajectory
         # the goal goes out after planning, and the controller starts it on receipt
-        elapsed = time.perf_counter() - wall0
+        elapsed = self._since(now_s)
         a.start_s = float(now_s) + elapsed
         a.q_start = q0
         if brake is not None:
@@ -339,6 +342,10 @@ class Executor:
         a.timings["latency_s"] = time.perf_counter() - wall0
         out.append(self._status("executing", now_s))
         return out
+
+    def _since(self, now_s: float) -> float:
+        """The node's time since now_s (s): the planning just done, under ROS; 0 in process."""
+        return max(0.0, self.clock() - now_s) if self.clock is not None else 0.0
 
     def state_of_active(self) -> str:
         return "executing" if self.active is not None and self.active.plan is not None else "planning"

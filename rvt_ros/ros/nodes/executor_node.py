@@ -130,7 +130,7 @@ class ExecutorNode(ManagedNode):
                 planner=PlannerConfig(approach_m=g("approach_m"), safe_height_m=g("safe_height_m"), limits=limits),
                 dry_run=bool(g("dry_run")),
             )
-            ex = Executor(cfg)
+            ex = Executor(cfg, clock=self.now)  # the node's clock runs on while it plans
             ex.warm_up()
         except (ValueError, TypeError) as e:
             self.error = f"cannot configure the executor: {e}"
