@@ -136,8 +136,10 @@ def decision_stages(config: DecisionBenchConfig, log=print) -> list[dict]:
     with Launcher(config.profile, overrides=overrides, output="log") as launch, launch.joined(), \
             ros_client("bench_decision") as (node, executor):
         graph = PolicyGraph(node, executor, history=STATUS_DEPTH)
-        node.create_subscription(String, topics.FUSION_STATUS, lambda m: fusion.update({json.loads(m.data).get("frame_set_stamp"): json.loads(m.data)}),
-                                 latched(100))
+        def on_fusion(msg) -> None:
+            status = json.loads(msg.data)
+            fusion[status.get("frame_set_stamp")] = status
+        node.create_subscription(String, topics.FUSION_STATUS, on_fusion, latched(100))
         graph.wait_ready(300.0)
         log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}")
         k = 0
