@@ -186,14 +186,18 @@ def test_capture_service_with_one_camera(launch_node, ros_client):
         wait_for(fut.done, 30, what="/cameras/capture")
         return fut.result()
 
+    def frame_set_after(asked_s):
+        """The stamp (ns) of a complete frame set from at least asked_s, or None."""
+        later = [k for k in frames.complete() if k >= int(round(asked_s * 1e9))]
+        return min(later) if later else None
+
+    # the answer comes at once, with the sim time asked from; the frame set follows on the topics
     res = wait_for(lambda: (r := call()).success and r, 60, what="a successful capture")
     t = float(res.message)
-    key = int(round(t * 1e9))
-    wait_for(lambda: key in frames.complete(), 30, what="the captured frame set")
-    # a capture renders the newest snapshot: once the sim has moved on, that is a new frame set
-    res2 = wait_for(lambda: (r := call()).success and float(r.message) > t and r, 30, what="a capture of a later snapshot")
-    key2 = int(round(float(res2.message) * 1e9))
-    wait_for(lambda: key2 in frames.complete(), 30, what="the second captured frame set")
+    key = wait_for(lambda: frame_set_after(t), 30, what="the captured frame set")
+    res2 = wait_for(lambda: (r := call()).success and float(r.message) > key * 1e-9 and r, 30, what="a capture asked after the first frame set")
+    key2 = wait_for(lambda: frame_set_after(float(res2.message)), 30, what="the second captured frame set")
+    assert key2 > key
     info = frames.info["front"]
     assert np.allclose(np.array(info.k).reshape(3, 3), DEFAULT_CAMERAS["front"].intrinsics())
     assert ros_client.count_publishers("/cameras/wrist/color/image_raw") == 0

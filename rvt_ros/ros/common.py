@@ -10,6 +10,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -79,9 +80,14 @@ def _interrupt(*_):
     raise KeyboardInterrupt
 
 
-def run(node_factory, args=None, threads: int = 2) -> None:
+def run(node_factory, args=None, threads: int = 0) -> None:
     """Create the node and spin it until SIGINT/SIGTERM, then destroy it and shut down cleanly.
 
+    threads 0: rclpy's EventsExecutor, every callback in one thread dispatched from C++. The Python
+    executors rebuild their wait set in Python at every wake-up: at the sim's 120 Hz state topics
+    that kept five idle nodes at 175 % of the 2 cores (docs/experiments/E024). A callback then must
+    not wait for another one. threads >= 1: rclpy's Single/MultiThreadedExecutor, for a node whose
+    callbacks run concurrently (executor_node reads the clock while it plans).
     `node_factory` is called after rclpy.init. A node may define `close()` for its own cleanup.
     We own the signals (rclpy's handler would invalidate the context under running callbacks) and
     spin in short slices, so a signal is acted on within 0.1 s even when the graph is idle.
@@ -90,7 +96,10 @@ def run(node_factory, args=None, threads: int = 2) -> None:
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)  # the launcher's stop takes the same clean path
     node = None
-    executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(num_threads=threads)
+    if threads == 0:
+        executor = EventsExecutor()
+    else:
+        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(num_threads=threads)
     try:
         node = node_factory()
         executor.add_node(node)

@@ -3,9 +3,9 @@
 It rebuilds the scene from /sim/episode, pairs /joint_states, /sim/object_poses and
 /sim/object_joints by their (identical) stamp into one snapshot, and renders the newest complete
 snapshot at rate_hz (on the node's clock: sim time under use_sim_time). Every image of a frame set
-carries the snapshot's stamp. /cameras/capture (std_srvs/Trigger) renders a frame set of the first
-snapshot from after the request (waiting up to CAPTURE_WAIT_S for it) and answers its stamp in
-`message` (seconds, as text).
+carries the snapshot's stamp. /cameras/capture (std_srvs/Trigger) answers at once and renders a
+frame set of the first snapshot from after the request (or, when none comes within CAPTURE_WAIT_S,
+of the newest one); `message` is the sim time it asked from (seconds, as text).
 
 Per camera <name>: /cameras/<name>/color/image_raw (rgb8), /cameras/<name>/depth/image_raw
 (32FC1 m, NaN = no return), /cameras/<name>/camera_info and /cameras/<name>/pose (PoseStamped,
@@ -18,13 +18,12 @@ robot_visual ("simple" | "full", simple: see rvt_ros.sim.panda.ROBOT_VISUALS), u
 from __future__ import annotations
 
 import functools
-import threading
 import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
@@ -91,17 +90,17 @@ class CameraNode(Node):
             self.get_logger().error(f"robot_visual {visual!r} not in {ROBOT_VISUALS}; using 'simple'")
             visual = "simple"
         self.mirror = Mirror(robot_visual=visual)
-        self.render_lock = threading.Lock()
         self.last_rendered_ns: int | None = None
         self.episode: dict | None = None
 
-        state_group = MutuallyExclusiveCallbackGroup()
-        render_group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(String, topics.EPISODE, self.on_episode, LATCHED, callback_group=state_group)
-        self.sim_state = SimStateListener(self, callback_group=state_group)
+        # asked for a frame set of a state from at least this sim time (s), until this monotonic deadline
+        self.capture_after: float | None = None
+        self.capture_deadline = 0.0
+        self.create_subscription(String, topics.EPISODE, self.on_episode, LATCHED)
+        self.sim_state = SimStateListener(self, on_state=self.on_state)
         self.frame_rate = Rate()
         self.rate_hz = float(self.get_parameter("rate_hz").value)
-        self.diagnostics = Diagnostics(self, self.diagnose, "simulated RGB-D cameras", callback_group=state_group)
+        self.diagnostics = Diagnostics(self, self.diagnose, "simulated RGB-D cameras")
         self.pubs = {}
         for spec in self.specs:
             topic = functools.partial(topics.camera_topic, spec.name)
@@ -111,10 +110,12 @@ class CameraNode(Node):
                 self.create_publisher(CameraInfo, topic("camera_info"), LATCHED),
                 self.create_publisher(PoseStamped, topic("pose"), LATCHED),
             )
-        self.create_service(Trigger, topics.CAMERA_CAPTURE, self.on_capture, callback_group=render_group)
+        self.create_service(Trigger, topics.CAMERA_CAPTURE, self.on_capture)
+        # a capture that no new state answers (a paused sim) renders the newest state at its deadline
+        self.create_timer(CAPTURE_WAIT_S / 2, self.on_capture_deadline, clock=Clock(clock_type=ClockType.STEADY_TIME))
         rate = float(self.get_parameter("rate_hz").value)
         if rate > 0:
-            self.create_timer(1.0 / rate, self.on_timer, callback_group=render_group)
+            self.create_timer(1.0 / rate, self.on_timer)
         self.get_logger().info(
             f"cameras {[s.name for s in self.specs]} at {self.specs[0].width}x{self.specs[0].height}, {rate} Hz"
         )
@@ -124,13 +125,12 @@ class CameraNode(Node):
         ep = parse_json_msg(self.get_logger(), "sim_episode", msg, topics.EPISODE)
         if ep is None:
             return
-        with self.render_lock:
-            try:
-                rebuilt = self.mirror.ensure(ep["task"], ep["variation"], ep["seed"], ep.get("start_stamp", 0.0))
-            except ValueError as e:
-                self.get_logger().error(f"cannot mirror /sim/episode: {e}")
-                return
-            self.episode = ep
+        try:
+            rebuilt = self.mirror.ensure(ep["task"], ep["variation"], ep["seed"], ep.get("start_stamp", 0.0))
+        except ValueError as e:
+            self.get_logger().error(f"cannot mirror /sim/episode: {e}")
+            return
+        self.episode = ep
         if rebuilt:
             self.sim_state.forget_before(self.mirror.start_s)
             self.get_logger().info(f"mirroring {ep['task']} variation {ep['variation']} seed {ep['seed']}")
@@ -144,14 +144,13 @@ class CameraNode(Node):
         key = int(round(state.time_s * 1e9))
         if not force and key == self.last_rendered_ns:
             return state  # nothing new since the last frame set (sim paused)
-        with self.render_lock:
-            if self.mirror.scene is None or state.time_s < self.mirror.start_s - 1e-9:
-                return None
-            try:
-                frames = self.mirror.render(state, self.specs)
-            except ValueError as e:  # the state does not fit the mirrored scene (mid-reset)
-                self.get_logger().warning(f"skipping a frame set: {e}")
-                return None
+        if self.mirror.scene is None or state.time_s < self.mirror.start_s - 1e-9:
+            return None
+        try:
+            frames = self.mirror.render(state, self.specs)
+        except ValueError as e:  # the state does not fit the mirrored scene (mid-reset)
+            self.get_logger().warning(f"skipping a frame set: {e}")
+            return None
         stamp = sec_to_stamp(state.time_s)
         for spec in self.specs:
             f = frames[spec.name]
@@ -180,21 +179,26 @@ class CameraNode(Node):
         self.capture(force=False)
 
     def on_capture(self, request, response):
-        # The asker wants a frame set from after its request (a settled arm, a new command): wait
-        # for a sim state that new (states come at 120 Hz; at most CAPTURE_WAIT_S), then render.
+        # The asker wants a frame set from after its request (a settled arm, a new command): the
+        # first state at least that new (they come at 120 Hz) is rendered by on_state.
         asked = self.get_clock().now().nanoseconds * 1e-9
-        deadline = time.monotonic() + CAPTURE_WAIT_S
-        while time.monotonic() < deadline:
-            latest = self.sim_state.latest
-            if latest is not None and latest.time_s >= asked:
-                break
-            time.sleep(0.005)
-        state = self.capture(force=True)
-        if state is None:
+        if self.mirror.scene is None or self.sim_state.latest is None:
             response.success, response.message = False, "no sim state or episode received yet"
-        else:
-            response.success, response.message = True, f"{state.time_s:.9f}"
+            return response
+        if self.capture_after is None:
+            self.capture_after, self.capture_deadline = asked, time.monotonic() + CAPTURE_WAIT_S
+        response.success, response.message = True, f"{asked:.9f}"
         return response
+
+    def on_state(self, state: SceneState) -> None:
+        if self.capture_after is not None and state.time_s >= self.capture_after:
+            self.capture_after = None
+            self.capture(force=True)
+
+    def on_capture_deadline(self) -> None:
+        if self.capture_after is not None and time.monotonic() >= self.capture_deadline:
+            self.capture_after = None
+            self.capture(force=True)
 
     def close(self) -> None:
         self.mirror.close()

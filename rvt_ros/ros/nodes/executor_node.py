@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import json
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -94,23 +94,22 @@ class ExecutorNode(ManagedNode):
         self.ex: Executor | None = None  # made by configure
         self.error: str | None = None  # why configure failed
         self.lock = threading.Lock()
-        cb = ReentrantCallbackGroup()
-        # Joint states in their own exclusive group: handled one at a time, in arrival order, so a
-        # backlog never looks like a jump of the arm (which would reset the hand's goal tracking).
-        joints_cb = MutuallyExclusiveCallbackGroup()
+        # Actions are planned in this thread, one at a time in arrival order, while the node's one
+        # callback thread goes on with the clock, the joint states and the ticks (Executor(clock=)).
+        self.planning = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planning")
         self.pub_arm = self.create_publisher(JointTrajectory, arm_topic, RELIABLE)
         self.pub_hand = self.create_publisher(JointTrajectory, hand_topic, RELIABLE)
         self.pub_status = self.create_publisher(String, topics.EXECUTOR_STATUS, LATCHED)
         self.pub_path = self.create_publisher(Marker, topics.PLANNED_PATH, RELIABLE)
-        self.create_subscription(String, g("action_topic"), self.on_action, RELIABLE, callback_group=cb)
-        self.create_subscription(JointState, g("joint_states_topic"), self.on_joints, RELIABLE, callback_group=joints_cb)
-        self.create_subscription(PointCloud2, g("points_topic"), self.on_points, RELIABLE_SHALLOW, callback_group=cb)
-        self.create_service(Trigger, topics.EXECUTOR_STOP, self.on_stop, callback_group=cb)
-        self.create_timer(1.0 / g("tick_hz"), self.on_tick, callback_group=cb)
+        self.create_subscription(String, g("action_topic"), self.on_action, RELIABLE)
+        self.create_subscription(JointState, g("joint_states_topic"), self.on_joints, RELIABLE)
+        self.create_subscription(PointCloud2, g("points_topic"), self.on_points, RELIABLE_SHALLOW)
+        self.create_service(Trigger, topics.EXECUTOR_STOP, self.on_stop)
+        self.create_timer(1.0 / g("tick_hz"), self.on_tick)
         self.joints_rate = Rate()
         self.counts = Counter()
         self.last_final: dict | None = None
-        self.diagnostics = Diagnostics(self, self.diagnose, "keyframe executor", callback_group=cb)
+        self.diagnostics = Diagnostics(self, self.diagnose, "keyframe executor")
         self.get_logger().info(f"executor: backend {backend}, arm {arm_topic}, hand {hand_topic}")
         self.autostart()
 
@@ -174,6 +173,9 @@ class ExecutorNode(ManagedNode):
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    def close(self) -> None:
+        self.planning.shutdown(wait=True, cancel_futures=True)
+
     # --- inputs ---------------------------------------------------------------------------------
     def on_joints(self, msg: JointState) -> None:
         self.joints_rate.tick()
@@ -196,6 +198,14 @@ class ExecutorNode(ManagedNode):
             self.get_logger().error(f"ignored /rvt/points: {e}")
 
     def on_action(self, msg: String) -> None:
+        self.planning.submit(self.take_action, msg).add_done_callback(self._log_planning_error)
+
+    def _log_planning_error(self, future) -> None:
+        if not future.cancelled() and future.exception() is not None:
+            self.get_logger().error(f"planning an action failed: {future.exception()!r}")
+
+    def take_action(self, msg: String) -> None:
+        """In the planning thread: validate, plan and send one /rvt/action."""
         with self.lock:
             if self.lifecycle_state() != "active":
                 try:

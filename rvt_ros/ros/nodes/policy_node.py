@@ -201,10 +201,9 @@ class PolicyNode(EpisodeNode):
 
 
 def main(args=None):
-    # One executor thread: a decision then never shares the GIL with 240 Hz /clock + /joint_states
-    # callbacks (measured: that contention made inference several times slower); messages wait in
-    # their queues for the ~0.1 s a decision takes.
-    run(PolicyNode, args, threads=1)
+    # One executor thread: a decision never shares the GIL with the 120 Hz /clock and /joint_states
+    # callbacks (that contention made inference several times slower); they wait in their queues.
+    run(PolicyNode, args)
 
 
 if __name__ == "__main__":

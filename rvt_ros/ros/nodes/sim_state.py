@@ -42,10 +42,12 @@ def snapshot_from_msgs(js: JointState, poses: PoseArray, obj: JointState) -> Sce
 
 class SimStateListener:
     """Subscribes `node` to the three state topics (reliable) and keeps the last `keep` complete
-    states by stamp (ns), plus the newest one (`latest`: stamps only move forward, until `forget_before`)."""
+    states by stamp (ns), plus the newest one (`latest`: stamps only move forward, until `forget_before`).
+    on_state(state), if given, is called with every new complete state, outside the lock."""
 
-    def __init__(self, node: Node, keep: int = 1, callback_group=None):
+    def __init__(self, node: Node, keep: int = 1, callback_group=None, on_state=None):
         self._log = node.get_logger()
+        self._on_state = on_state
         self._keep = max(1, int(keep))
         self._lock = threading.Lock()
         self._partial: OrderedDict[int, dict] = OrderedDict()
@@ -75,6 +77,8 @@ class SimStateListener:
                 self._states.popitem(last=False)
             if self._latest is None or key > self._latest.time_s * 1e9 - 0.5:
                 self._latest = state
+        if self._on_state is not None:
+            self._on_state(state)
 
     @property
     def latest(self) -> SceneState | None:
