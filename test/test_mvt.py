@@ -171,18 +171,28 @@ def test_config_yaml_round_trip(tmp_path):
         MVTConfig.preset("huge")
 
 
-def test_official_style_computation_gives_the_same_outputs():
-    """rvt_ros.benchmarks.model times the official-style computation (einsum attention, conv at full resolution) of the
-    same weights; it must compute the same function as ours."""
+@pytest.mark.parametrize("decoder", ["conv", "light"])
+def test_official_style_computation_gives_the_same_outputs_and_gradients(decoder):
+    """rvt_ros.benchmarks.model times the official-style computation (einsum attention, convolutions at
+    full resolution) of the same weights; it must compute the same function as ours, with the same
+    gradients (training runs our computation)."""
     from rvt_ros.benchmarks.model import use_reference_computation
 
-    c = tiny("conv")
-    m = MVT(c).eval()
+    c = tiny(decoder, dropout=0.0)  # train mode for the gradients, without random masks
+    m = MVT(c)
     x = inputs(c, B=2)
     mask = torch.tensor([[True] * 3 + [False] * 3, [True] * 6])
-    with torch.no_grad():
-        ours = m(*x, mask)
-        use_reference_computation(m)
-        official = m(*x, mask)
-    for a, b in zip((ours.heatmaps, ours.rotation, ours.gripper), (official.heatmaps, official.rotation, official.gripper)):
+
+    def run():
+        m.zero_grad()
+        out = m(*x, mask)
+        (out.heatmaps.logsumexp((2, 3)).sum() + out.rotation.square().sum() + out.features.sum()).backward()
+        return out, {n: p.grad.clone() for n, p in m.named_parameters()}
+
+    ours, ours_grads = run()
+    use_reference_computation(m)
+    official, official_grads = run()
+    for a, b in zip((ours.heatmaps, ours.rotation, ours.gripper, ours.features), (official.heatmaps, official.rotation, official.gripper, official.features)):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+    for name, grad in ours_grads.items():
+        torch.testing.assert_close(grad, official_grads[name], atol=1e-3, rtol=1e-3, msg=lambda m, n=name: f"{n}: {m}")

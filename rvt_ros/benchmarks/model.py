@@ -31,7 +31,7 @@ from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.decode import heatmaps_to_point
 from rvt_ros.policy.losses import gaussian_heatmap_targets, rvt_losses
-from rvt_ros.policy.mvt import MVT, Attention, MVTConfig, UpsampleConv
+from rvt_ros.policy.mvt import MVT, Attention, LightDecoder, MVTConfig, UpsampleConv
 from rvt_ros.policy.proprio import make_proprio
 from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 
@@ -61,8 +61,10 @@ def use_reference_computation(model) -> None:
     for module in model.modules():
         if isinstance(module, Attention):
             module.forward = types.MethodType(_reference_attention, module)
-        if isinstance(module, UpsampleConv):
+        if isinstance(module, (UpsampleConv, LightDecoder)):
             module.forward = module.reference
+        if isinstance(module, MVT):
+            module.encode_patches = module.encode_patches_reference
 
 
 def _forward_job(preset: str, precision: str, reference: bool, repeats: int, threads: int) -> dict:

@@ -27,6 +27,10 @@ from torch import nn
 # Channel layout of a rendered view (rvt_ros.perception.render.CHANNELS).
 RGB, DEPTH, XYZ = slice(0, 3), 3, slice(4, 7)
 PIXEL_LOCATION_CHANNELS = 3  # view index, row, column; each in [-1, 1]
+# Images per pass of the full-resolution layers. Their intermediates (4 x 110 x 110 x 32 floats, 6 MB)
+# stay under glibc's 32 MB mmap threshold, so the allocator reuses memory instead of faulting fresh
+# pages in for every tensor: 2-3x faster on the 2-core machine (docs/experiments/E024).
+IMAGES_PER_PASS = 4
 
 
 # ----------------------------------------------------------------------------------------------
@@ -198,6 +202,24 @@ class ViewInputs(nn.Module):
         return torch.cat([rgb, depth, xyz, location], dim=2)
 
 
+def to_blocks(images: torch.Tensor, patch: int) -> torch.Tensor:
+    """(N, C, S, S) -> (N, t, t, p, p, C), t = S / p: the pixels of each patch, channels last."""
+    N, C, S, _ = images.shape
+    t = S // patch
+    return images.view(N, C, t, patch, t, patch).permute(0, 2, 4, 3, 5, 1)
+
+
+def from_blocks(blocks: torch.Tensor) -> torch.Tensor:
+    """(N, t, t, p, p, C) -> (N, C, S, S): to_blocks undone."""
+    N, t, _, p, _, C = blocks.shape
+    return blocks.permute(0, 5, 1, 3, 2, 4).reshape(N, C, t * p, t * p)
+
+
+def weighted_sum(features: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """features (N, C, P), weights (N, P) -> (N, C): sum over the P pixels of weights * features."""
+    return torch.bmm(features, weights.to(features.dtype)[:, :, None])[:, :, 0]
+
+
 class ConvBlock(nn.Module):
     """Conv2d (+ optional GroupNorm) + LeakyReLU."""
 
@@ -319,7 +341,8 @@ class TransformerLayer(nn.Module):
 
 class ConvDecoder(nn.Module):
     """The official decoder: tokens (N, token_dim, t, t) -> 11x11 conv -> bilinear upsampling to S ->
-    11x11 conv -> concat the network input (skip) -> 3x3 conv = features (N, F, S, S) -> 3x3 conv = logits."""
+    11x11 conv -> concat the network input (skip) -> 3x3 conv = features (N, F, S, S) -> 3x3 conv = logits.
+    Returns the heatmap logits (N, S, S) and the heatmap-weighted sum of the features (N, F)."""
 
     def __init__(self, config: MVTConfig, input_channels: int):
         super().__init__()
@@ -330,28 +353,61 @@ class ConvDecoder(nn.Module):
         self.features = ConvBlock(c.decoder_channels + input_channels, c.decoder_channels, c.final_kernel, self.slope)
         self.heatmap = nn.Conv2d(c.decoder_channels, 1, c.final_kernel, padding=c.final_kernel // 2)
 
-    def forward(self, tokens, inputs):  # (N, token_dim, t, t), (N, 10, S, S)
+    def forward(self, tokens, inputs, input_blocks=None):  # (N, token_dim, t, t), (N, 10, S, S); blocks: the light decoder's
         x = self.tokens_conv(tokens)  # (N, F, t, t)
         x = F.leaky_relu(self.upsample_conv(x), self.slope)  # (N, F, S, S)
         features = self.features(torch.cat([x, inputs.to(x.dtype)], dim=1))  # (N, F, S, S)
-        return features, self.heatmap(features)[:, 0]  # (N, F, S, S), (N, S, S)
+        heatmaps = self.heatmap(features)[:, 0]  # (N, S, S)
+        weights = torch.softmax(heatmaps.detach().float().flatten(1), dim=1)  # (N, S*S)
+        return heatmaps, weighted_sum(features.flatten(2), weights)  # (N, S, S), (N, F)
 
 
 class LightDecoder(nn.Module):
-    """CPU decoder: tokens (N, token_dim, t, t) -> transposed conv (kernel = stride = patch) -> concat the
-    network input (skip) = features (N, F + 10, S, S) -> 3x3 conv = logits."""
+    """CPU decoder: tokens (N, token_dim, t, t) -> transposed conv (kernel = stride = patch) + LeakyReLU
+    = x (N, F, S, S); features = [x, network input (skip)] (N, F + 10, S, S); heatmap logits = 3x3
+    conv of the features (N, S, S); and the heatmap-weighted sum of the features (N, F + 10).
+
+    Computed without the full-resolution tensors of that description: the transposed conv writes
+    non-overlapping patches, so it is one matmul into pixel blocks (to_blocks); the 3x3 conv's channel
+    mixing runs per pixel into its 9 taps, which are then summed shifted; the weighted sum takes x and
+    the input apart. The same numbers up to float rounding (tested against the convolutions).
+    """
 
     def __init__(self, config: MVTConfig, input_channels: int):
         super().__init__()
         c = config
-        self.slope = c.leaky_relu_slope
-        self.upsample = nn.ConvTranspose2d(c.token_dim, c.decoder_channels, c.patch_size, stride=c.patch_size)
+        self.slope, self.patch = c.leaky_relu_slope, c.patch_size
+        self.upsample = nn.ConvTranspose2d(c.token_dim, c.decoder_channels, c.patch_size, stride=c.patch_size)  # holds the parameters
         self.heatmap = nn.Conv2d(c.decoder_channels + input_channels, 1, c.final_kernel, padding=c.final_kernel // 2)
 
-    def forward(self, tokens, inputs):
+    def forward(self, tokens, inputs, input_blocks):
+        """tokens (N, token_dim, t, t), inputs (N, 10, S, S) and the same as to_blocks (N, t, t, p, p, 10)."""
+        N, _, t, _ = tokens.shape
+        p, k, S = self.patch, self.heatmap.kernel_size[0], tokens.shape[-1] * self.patch
+        up = self.upsample.weight  # (token_dim, F, p, p)
+        Fc = up.shape[1]
+        x = F.linear(tokens.permute(0, 2, 3, 1), up.permute(0, 2, 3, 1).flatten(1).t(), self.upsample.bias.repeat(p * p))
+        x = F.leaky_relu(x, self.slope).view(N, t, t, p, p, Fc)  # (N, t, t, p, p, F)
+        # the 3x3 conv: each pixel's features mixed into the k*k taps, then the taps summed shifted
+        taps = self.heatmap.weight[0].flatten(1)  # (F + 10, k*k)
+        mixed = F.linear(x, taps[:Fc].t()) + F.linear(input_blocks.to(x.dtype), taps[Fc:].t())  # (N, t, t, p, p, k*k)
+        mixed = F.pad(from_blocks(mixed), (k // 2,) * 4)  # (N, k*k, S + k - 1, S + k - 1)
+        heatmaps = self.heatmap.bias.to(mixed.dtype).view(1, 1, 1).expand(N, S, S)
+        for dy in range(k):
+            for dx in range(k):
+                heatmaps = heatmaps + mixed[:, dy * k + dx, dy : dy + S, dx : dx + S]
+        weights = torch.softmax(heatmaps.detach().float().flatten(1), dim=1)  # (N, S*S)
+        weighted_x = weighted_sum(x.reshape(N, -1, Fc).transpose(1, 2), to_blocks(weights.view(N, 1, S, S), p).reshape(N, -1))
+        weighted_inputs = weighted_sum(inputs.flatten(2).to(x.dtype), weights)
+        return heatmaps, torch.cat([weighted_x, weighted_inputs], dim=1)  # (N, S, S), (N, F + 10)
+
+    def reference(self, tokens, inputs, input_blocks=None):
+        """The plain (slow) computation with the convolutions; for tests and benchmarks."""
         x = F.leaky_relu(self.upsample(tokens), self.slope)  # (N, F, S, S)
         features = torch.cat([x, inputs.to(x.dtype)], dim=1)  # (N, F + 10, S, S)
-        return features, self.heatmap(features)[:, 0]
+        heatmaps = self.heatmap(features)[:, 0]
+        weights = torch.softmax(heatmaps.detach().float().flatten(1), dim=1)
+        return heatmaps, weighted_sum(features.flatten(2), weights)
 
 
 def decoder_feature_dim(config: MVTConfig, input_channels: int) -> int:
@@ -371,6 +427,7 @@ class MVT(nn.Module):
         slope = c.leaky_relu_slope
         # image encoder
         self.inputs = ViewInputs(c)
+        # the two convolutions' parameters; encode_patches computes them
         self.input_conv = ConvBlock(input_channels, c.image_channels, 1, slope)
         self.patchify = ConvBlock(c.image_channels, c.image_channels, c.patch_size, slope, stride=c.patch_size, padding=0, norm_groups=c.patch_norm_groups)
         self.proprio = nn.Linear(c.proprio_dim, c.proprio_channels)
@@ -391,6 +448,20 @@ class MVT(nn.Module):
             width = hidden
         head.append(nn.Linear(width, c.action_dim))
         self.head = nn.Sequential(*head)
+
+    def encode_patches(self, input_blocks: torch.Tensor) -> torch.Tensor:
+        """The 1x1 input conv and the patch conv (kernel = stride = patch) with their activations, as
+        two matmuls on pixel blocks: patches do not overlap, so these are the convolutions' numbers
+        without their full-resolution passes. (N, t, t, p, p, 10) -> (N, t, t, 64) tokens."""
+        first, patch, slope = self.input_conv.conv, self.patchify.conv, self.config.leaky_relu_slope
+        x = F.leaky_relu(F.linear(input_blocks, first.weight.flatten(1), first.bias), slope)  # (N, t, t, p, p, 64)
+        x = F.linear(x.flatten(3), patch.weight.permute(0, 2, 3, 1).flatten(1), patch.bias)  # (N, t, t, 64)
+        x = self.patchify.norm(x.permute(0, 3, 1, 2))  # GroupNorm over (N, 64, t, t)
+        return F.leaky_relu(x, slope).permute(0, 2, 3, 1)
+
+    def encode_patches_reference(self, input_blocks: torch.Tensor) -> torch.Tensor:
+        """encode_patches with the two convolutions; for tests and benchmarks."""
+        return self.patchify(self.input_conv(from_blocks(input_blocks))).permute(0, 2, 3, 1)
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -428,9 +499,9 @@ class MVT(nn.Module):
         T = t * t  # tokens per view
 
         inputs = self.inputs(views).flatten(0, 1)  # (B*V, 10, S, S)
-        x = self.input_conv(inputs)  # (B*V, 64, S, S)
-        x = self.patchify(x)  # (B*V, 64, t, t)
-        x = x.flatten(2).transpose(1, 2).reshape(B, V * T, c.image_channels)  # (B, V*T, 64)
+        input_blocks = to_blocks(inputs, c.patch_size).contiguous()  # (B*V, t, t, p, p, 10)
+        x = torch.cat([self.encode_patches(b) for b in input_blocks.split(IMAGES_PER_PASS)])  # (B*V, t, t, 64)
+        x = x.reshape(B, V * T, c.image_channels)  # (B, V*T, 64)
         p = F.leaky_relu(self.proprio(proprio), c.leaky_relu_slope)  # (B, 64)
         x = torch.cat([x, p[:, None, :].expand(-1, V * T, -1).to(x.dtype)], dim=-1)  # (B, V*T, 128)
         x = x + self.image_position
@@ -449,13 +520,13 @@ class MVT(nn.Module):
         x = self.from_attention(x[:, c.lang_len :])  # (B, V*T, 128) image tokens only
 
         tokens = x.reshape(B * V, t, t, -1).permute(0, 3, 1, 2)  # (B*V, 128, t, t)
-        features, heatmaps = self.decoder(tokens, inputs)  # (B*V, F, S, S), (B*V, S, S)
+        passes = [self.decoder(*chunk) for chunk in zip(*(z.split(IMAGES_PER_PASS) for z in (tokens, inputs, input_blocks)))]
+        heatmaps = torch.cat([h for h, _ in passes])  # (B*V, S, S)
+        weighted = torch.cat([w for _, w in passes])  # (B*V, F)
 
         # global features: max-pooled tokens and heatmap-weighted features, per view
         pooled = tokens.amax(dim=(2, 3)).view(B, -1)  # (B, V*128)
-        weights = torch.softmax(heatmaps.detach().float().flatten(1), dim=1)  # (B*V, S*S)
-        weighted = torch.bmm(features.flatten(2), weights.to(features.dtype)[:, :, None]).view(B, -1)  # (B, V*F)
-        global_features = torch.cat([pooled.float(), weighted], dim=1)
+        global_features = torch.cat([pooled.float(), weighted.float().view(B, -1)], dim=1)  # (B, V*128 + V*F)
         action = self.head(global_features.to(x.dtype)).float()  # (B, 3*bins + 4)
 
         bins = c.rotation_bins

@@ -190,8 +190,8 @@ class CameraNode(Node):
         response.success, response.message = True, f"{asked:.9f}"
         return response
 
-    def on_state(self, state: SceneState) -> None:
-        if self.capture_after is not None and state.time_s >= self.capture_after:
+    def on_state(self, time_s: float) -> None:
+        if self.capture_after is not None and time_s >= self.capture_after:
             self.capture_after = None
             self.capture(force=True)
 

@@ -15,7 +15,7 @@ whose renderer config differs from the checkpoint's are refused with the differe
 
 Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped says: $RVT_ROS_CHECKPOINT,
 the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
-true: with no checkpoint, a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (1),
+true: with no checkpoint, a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (0 = torch's default, one per core),
 test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
 plus rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service, and autostart
 (ros.nodes.managed). A managed node: configure loads, checks and warms up the model; activate takes
@@ -64,7 +64,7 @@ class PolicyNode(EpisodeNode):
         self.declare_parameter("checkpoint", "")
         self.declare_parameter("allow_untrained", False)
         self.declare_parameter("precision", "fp32")
-        self.declare_parameter("torch_threads", 1)
+        self.declare_parameter("torch_threads", 0)
         self.declare_parameter("test_time_shifts", 0)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         if int(p("torch_threads")) > 0:

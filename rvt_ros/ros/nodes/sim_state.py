@@ -43,7 +43,8 @@ def snapshot_from_msgs(js: JointState, poses: PoseArray, obj: JointState) -> Sce
 class SimStateListener:
     """Subscribes `node` to the three state topics (reliable) and keeps the last `keep` complete
     states by stamp (ns), plus the newest one (`latest`: stamps only move forward, until `forget_before`).
-    on_state(state), if given, is called with every new complete state, outside the lock."""
+    A state is kept as its three messages and made a SceneState only when asked for (most never are).
+    on_state(time_s), if given, is called with the stamp of every new complete state, outside the lock."""
 
     def __init__(self, node: Node, keep: int = 1, callback_group=None, on_state=None):
         self._log = node.get_logger()
@@ -51,8 +52,8 @@ class SimStateListener:
         self._keep = max(1, int(keep))
         self._lock = threading.Lock()
         self._partial: OrderedDict[int, dict] = OrderedDict()
-        self._states: OrderedDict[int, SceneState] = OrderedDict()
-        self._latest: SceneState | None = None
+        self._states: OrderedDict[int, dict] = OrderedDict()  # stamp ns -> {kind: message}
+        self._latest: tuple[int, dict] | None = None  # (stamp ns, its messages)
         for topic, kind, typ in STATE_TOPICS:
             node.create_subscription(typ, topic, lambda m, k=kind: self._on_message(k, m), RELIABLE,
                                      callback_group=callback_group)
@@ -67,36 +68,42 @@ class SimStateListener:
                     self._partial.popitem(last=False)
                 return
             del self._partial[key]
-            try:
-                state = snapshot_from_msgs(entry["joints"], entry["poses"], entry["objects"])
-            except (ValueError, TypeError) as e:
-                self._log.error(f"bad sim state at {key} ns: {e}")
-                return
-            self._states[key] = state
+            self._states[key] = entry
             while len(self._states) > self._keep:
                 self._states.popitem(last=False)
-            if self._latest is None or key > self._latest.time_s * 1e9 - 0.5:
-                self._latest = state
+            if self._latest is None or key >= self._latest[0]:
+                self._latest = (key, entry)
         if self._on_state is not None:
-            self._on_state(state)
+            self._on_state(key * 1e-9)
+
+    def _build(self, key: int, entry: dict) -> SceneState | None:
+        """The SceneState of one stamp's messages, made once (under the lock); None if they disagree."""
+        if "state" not in entry:
+            try:
+                entry["state"] = snapshot_from_msgs(entry["joints"], entry["poses"], entry["objects"])
+            except (ValueError, TypeError) as e:
+                self._log.error(f"bad sim state at {key} ns: {e}")
+                entry["state"] = None
+        return entry["state"]
 
     @property
     def latest(self) -> SceneState | None:
         with self._lock:
-            return self._latest
+            return None if self._latest is None else self._build(*self._latest)
 
     def at(self, key_ns: int, tolerance_ns: int = 1000) -> SceneState | None:
         """The state stamped key_ns (within tolerance_ns: stamps survive a float round trip only to
         about a nanosecond), or None."""
         with self._lock:
-            state = self._states.get(key_ns)
-            if state is None:
+            if key_ns not in self._states:
                 near = [k for k in reversed(self._states) if abs(k - key_ns) <= tolerance_ns]
-                state = self._states[near[0]] if near else None
-            return state
+                if not near:
+                    return None
+                key_ns = near[0]
+            return self._build(key_ns, self._states[key_ns])
 
     def forget_before(self, time_s: float) -> None:
         """Drop `latest` if it is older than time_s: it belongs to a scene that is gone."""
         with self._lock:
-            if self._latest is not None and self._latest.time_s * 1e9 < time_s * 1e9 - 1:
+            if self._latest is not None and self._latest[0] < time_s * 1e9 - 1:
                 self._latest = None
