@@ -99,6 +99,29 @@ def test_ik_returns_the_solution_nearest_the_seed(ik):
         assert np.max(np.abs(q - q_true)) < 0.5
 
 
+def test_far_targets_start_from_the_library_and_stop_soon_after_a_solution():
+    """Seeded far away (Q_READY), every target is solved, the library's configurations are in the
+    limits and free of self-collision, and at most search_after_first descents follow the first
+    solution (the search for alternatives set the 99th percentile of the solve time)."""
+    ik = PandaIK()
+    assert len(ik._library_q) == 512
+    assert all(np.all(q >= ik.q_min) and np.all(q <= ik.q_max) and not ik.self_colliding(q) for q in ik._library_q)
+    descents = []
+    descend = ik._descend
+    ik._descend = lambda target, q: descents.append(r := descend(target, q)) or r
+    solved = 0
+    for _, pos, quat in _reachable_poses(ik, 60, seed=8):
+        descents.clear()
+        try:
+            q = ik.solve(pos, quat, franka.Q_READY)
+        except IKError:
+            continue
+        solved += ik.pose_error(q, pos, quat)[0] < 1e-4
+        first = next(i for i, (qd, ok) in enumerate(descents) if ok and not ik.self_colliding(qd))
+        assert len(descents) - 1 - first <= ik.search_after_first
+    assert solved >= 59
+
+
 def test_ik_answers_do_not_depend_on_earlier_calls(ik):
     # far from the seed, so the seeded descent fails and the random restarts decide the answer
     poses = _reachable_poses(ik, 12, seed=6)

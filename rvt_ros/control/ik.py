@@ -58,7 +58,12 @@ class PandaIK:
     random starts, drawn afresh in every solve(), so an answer never depends on earlier calls.
     limit_margin_rad: solutions keep this far inside the Franka position limits, so that a spline
     through waypoints on a limit does not overshoot it (the check on a planned trajectory uses the
-    limits themselves).
+    limits themselves). library_size: collision-free configurations drawn once (from `seed`) with
+    their tool poses; after the seed and its three nearby restarts, the library's configurations
+    whose tool poses are nearest the target start the next library_starts descents, before uniform
+    random restarts (a far target then converges in a few descents, not dozens). Once a solution
+    is found, alternatives are looked for search_after_first more attempts (a failed descent costs
+    all max_iters iterations, and the search for max_solutions set the 99th percentile).
     """
 
     def __init__(
@@ -73,6 +78,9 @@ class PandaIK:
         max_solutions: int = 3,
         seed: int = 0,
         limit_margin_rad: float = 0.01,
+        library_size: int = 512,
+        library_starts: int = 8,
+        search_after_first: int = 4,
     ):
         full = pin.buildModelFromUrdf(str(franka.urdf_path()))
         lock = [full.getJointId(n) for n in franka.FINGER_JOINTS]
@@ -88,6 +96,30 @@ class PandaIK:
         self.self_collision_margin_m = self_collision_margin_m
         self.max_solutions = max_solutions
         self.seed = seed
+        self.library_starts, self.search_after_first = library_starts, search_after_first
+        self._library_q, self._library_position, self._library_rotation = self._make_library(library_size)
+
+    def _make_library(self, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """size in-limit configurations free of self-collision: q (M, 7) rad, tool positions (M, 3) m
+        and rotations (M, 3, 3) in panda_link0."""
+        rng = np.random.default_rng(self.seed)
+        qs = []
+        while len(qs) < size:
+            q = rng.uniform(self.q_min, self.q_max)
+            if not self._acceptable(q):
+                continue
+            qs.append(q)
+        poses = np.array([self.tool_pose(q) for q in qs]).reshape(-1, 4, 4)
+        return np.array(qs).reshape(-1, 7), poses[:, :3, 3], poses[:, :3, :3]
+
+    def _library_nearest(self, target: pin.SE3) -> np.ndarray:
+        """The library_starts library configurations whose tool poses are nearest target: position
+        distance (m) + 0.1 m per radian of rotation. (K, 7) rad."""
+        if self.library_starts <= 0 or not len(self._library_q):
+            return np.zeros((0, 7))
+        cos = (np.einsum("mij,ij->m", self._library_rotation, target.rotation) - 1.0) / 2.0
+        cost = np.linalg.norm(self._library_position - target.translation, axis=1) + 0.1 * np.arccos(np.clip(cos, -1.0, 1.0))
+        return self._library_q[np.argsort(cost)[: self.library_starts]]
 
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -155,11 +187,17 @@ class PandaIK:
         rng = np.random.default_rng(self.seed)  # per call: the same query gets the same answer, whatever came before
         solutions: list[np.ndarray] = []
         converged_colliding = 0
+        library, first_found = None, 0
         for attempt in range(self.restarts + 1):
+            if solutions and attempt - first_found > self.search_after_first:
+                break  # alternatives to the first solution are looked for a few attempts only
             if attempt == 0:
                 start = seed_in
             elif attempt <= 3:
                 start = np.clip(seed_in + rng.normal(0.0, 0.3 * attempt, 7), self.q_min, self.q_max)
+            elif attempt - 4 < self.library_starts:
+                library = self._library_nearest(target) if library is None else library
+                start = library[attempt - 4] if attempt - 4 < len(library) else rng.uniform(self.q_min, self.q_max)
             else:
                 start = rng.uniform(self.q_min, self.q_max)
             q, ok = self._descend(target, start.copy())
@@ -171,6 +209,7 @@ class PandaIK:
             if attempt == 0:
                 return q
             solutions.append(q)
+            first_found = attempt if len(solutions) == 1 else first_found
             if len(solutions) >= self.max_solutions:
                 break
         if not solutions:

@@ -5,7 +5,8 @@
   all seeded from the ready pose. Success = tool within 1 mm and 1 degree of the target with every
   joint inside the real Franka limits. pybullet runs plain (100 iterations, residual 1e-5) and in
   its null-space mode with the real limits, ranges and the ready pose as rest pose.
-  Targets: PandaIK >= 99.5% on the random poses, 100% on the grasps, median solve <= 1 ms.
+  Targets: PandaIK >= 99.5% on the random poses, 100% on the grasps, median solve <= 1 ms, 99th
+  percentile <= 5 ms.
 - Planning: MotionPlanner.plan wall time for straight moves and for collision-checked moves
   against a synthetic tabletop cloud (table plus blocks).
 - Executor latency: sim_node + executor_node as real processes; wall time from publishing an
@@ -76,7 +77,8 @@ def bench_pandaik(ik: PandaIK, targets) -> dict:
             q = None
         times.append(time.perf_counter() - t)
         ok += _ok(ik, q, pos, quat)
-    return {"success": ok / len(targets), "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95))}
+    return {"success": ok / len(targets), "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95)),
+            "p99_ms": 1e3 * float(np.percentile(times, 99))}
 
 
 def bench_pybullet(ik: PandaIK, targets, null_space: bool = False) -> dict:
@@ -107,7 +109,8 @@ def bench_pybullet(ik: PandaIK, targets, null_space: bool = False) -> dict:
             ok += _ok(ik, q, pos, quat)
     finally:
         pb.disconnect(cid)
-    return {"success": ok / len(targets), "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95))}
+    return {"success": ok / len(targets), "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95)),
+            "p99_ms": 1e3 * float(np.percentile(times, 99))}
 
 
 def tabletop_cloud(rng) -> np.ndarray:
