@@ -1,6 +1,6 @@
 """Inverse kinematics of the Panda's grasp point with Pinocchio: damped least squares on the SE(3)
-log error, seeded restarts, the real Franka limits, nearest-to-seed choice and a capsule
-self-collision filter.
+log error, seeded restarts, first guesses from a library of configurations, the real Franka limits,
+nearest-to-seed choice and a capsule self-collision filter.
 
     ik = PandaIK()
     q = ik.solve(position, quaternion_xyzw, q_seed)   # (3,) m, (4,) x y z w, (7,) rad -> (7,) rad
