@@ -229,13 +229,17 @@ def test_bench_control_writes_its_table(tmp_path):
 
     from rvt_ros.ros.benchmarks import control as bench
 
-    assert bench.main(["--out", str(tmp_path), "--poses", "20", "--grasps", "10", "--plans", "3", "--actions", "2", "--no-ros"]) == 0
+    assert bench.main(["--out", str(tmp_path), "--poses", "20", "--grasps", "10", "--configurations", "200", "--plans", "3", "--actions", "2", "--no-ros"]) == 0
     data = json.loads((tmp_path / "control.json").read_text())
     solvers = {r["solver"] for r in data["ik"]}
     assert "PandaIK (pinocchio DLS)" in solvers and any("pybullet" in s for s in solvers)
     assert all(0.0 <= r["success"] <= 1.0 for r in data["ik"])
     assert {r["plan"] for r in data["planning"]} == {"straight", "collision-checked"}
     assert data["latency"][0]["n"] >= 1
+    # the capsules against the meshes: each configuration counted once, and both kinds occur
+    (sc,) = data["self_collision"]
+    assert sc["mesh_free"] + sc["mesh_contacts"] == 200 and 0 < sc["mesh_free"] < 200
+    assert 0 <= sc["false_alarms"] <= sc["mesh_free"] and 0 <= sc["missed"] <= sc["mesh_contacts"]
 
 
 def test_the_arm_where_the_cloud_saw_it_is_not_an_obstacle(ik, planner):

@@ -7,13 +7,17 @@
   its null-space mode with the real limits, ranges and the ready pose as rest pose.
   Targets: PandaIK >= 99.5% on the random poses, 100% on the grasps, median solve <= 1 ms, 99th
   percentile <= 5 ms.
+- Self-collision: the IK's capsule model against pybullet's own collision meshes of the Panda
+  (pybullet_data franka_panda, self-collision between links two or more apart in the chain) on
+  random in-limit configurations, fingers open: how many mesh-free configurations the capsules call
+  colliding (false alarms; target < 0.5 %) and how many mesh contacts they miss (target: none).
 - Planning: MotionPlanner.plan wall time for straight moves and for collision-checked moves
   against a synthetic tabletop cloud (table plus blocks).
 - Executor latency: sim_node + executor_node as real processes; wall time from publishing an
   /rvt/action to receiving its first arm trajectory message (--no-ros skips it), and the
   library's own action() -> first ArmGoal time.
 
-    rvt-ros bench control [--out DIR] [--poses 1000] [--grasps 500] [--plans 30] [--actions 8] [--no-ros]
+    rvt-ros bench control [--out DIR] [--poses 1000] [--grasps 500] [--configurations 1000] [--plans 30] [--actions 8] [--no-ros]
 """
 from __future__ import annotations
 
@@ -125,6 +129,42 @@ def tabletop_cloud(rng) -> np.ndarray:
     return np.vstack(parts)
 
 
+def bench_self_collision(ik: PandaIK, n: int, seed: int = 3) -> dict:
+    """n random in-limit configurations: pybullet's mesh contacts (penetration > 0, links two or more
+    apart in the chain) against ik.self_colliding (capsules, with the IK's margin)."""
+    cid = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(franka.urdf_path()), useFixedBase=True, flags=pb.URDF_USE_SELF_COLLISION, physicsClientId=cid)
+        infos = [pb.getJointInfo(body, j, physicsClientId=cid) for j in range(pb.getNumJoints(body, physicsClientId=cid))]
+        arm = [i[0] for name in franka.ARM_JOINTS for i in infos if i[1].decode() == name]
+        fingers = [i[0] for name in franka.FINGER_JOINTS for i in infos if i[1].decode() == name]
+        # place along the chain, counting only links with collision geometry (panda_link8 has none,
+        # so the hand follows link7); the two fingers share a place (their meshes always overlap)
+        depth = {-1: 0}
+        for i in infos:
+            depth[i[0]] = depth[i[16]] + bool(pb.getCollisionShapeData(body, i[0], physicsClientId=cid))
+        rng = np.random.default_rng(seed)
+        mesh_free = false_alarms = mesh_contact = missed = 0
+        for _ in range(n):
+            q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
+            for j, v in zip(arm, q):
+                pb.resetJointState(body, j, float(v), physicsClientId=cid)
+            for j in fingers:
+                pb.resetJointState(body, j, franka.FINGER_MAX_M, physicsClientId=cid)
+            pb.performCollisionDetection(physicsClientId=cid)
+            touching = any(c[8] < 0.0 and abs(depth[c[3]] - depth[c[4]]) >= 2 for c in pb.getContactPoints(body, body, physicsClientId=cid))
+            capsules = ik.self_colliding(q)
+            mesh_free += not touching
+            false_alarms += capsules and not touching
+            mesh_contact += touching
+            missed += touching and not capsules
+    finally:
+        pb.disconnect(cid)
+    return {"model": f"capsules, margin {ik.self_collision_margin_m * 100:+.1f} cm", "configurations": n, "mesh_free": mesh_free,
+            "false_alarms": false_alarms, "false_alarm_pct": 100.0 * false_alarms / max(1, mesh_free),
+            "mesh_contacts": mesh_contact, "missed": missed}
+
+
 def bench_planning(ik: PandaIK, n: int) -> list[dict]:
     planner = MotionPlanner(ik)
     rng = np.random.default_rng(3)
@@ -214,6 +254,7 @@ def bench_ros_latency(n: int) -> dict:
 class ControlBenchConfig(report.BenchConfig):
     poses: int = field(default=1000, metadata={"help": "random reachable IK targets"})
     grasps: int = field(default=500, metadata={"help": "top-down grasp IK targets"})
+    configurations: int = field(default=1000, metadata={"help": "random configurations for the self-collision model against the meshes"})
     plans: int = field(default=30, metadata={"help": "planned moves per kind"})
     actions: int = field(default=8, metadata={"help": "actions for the executor latency"})
     no_ros: bool = field(default=False, metadata={"help": "skip the sim_node + executor_node latency run"})
@@ -235,12 +276,15 @@ def main(argv=None) -> int:
             r = fn(ik, targets)
             ik_rows.append({"targets": name, "n": len(targets), "solver": solver, **r})
     report.print_table("IK: success (1 mm, 1 deg, real limits) and solve time, seeded from Q_READY", ik_rows)
+    collision_rows = [bench_self_collision(ik, args.configurations)]
+    report.print_table("Self-collision: the capsule model against the Panda's collision meshes", collision_rows)
     plan_rows = bench_planning(ik, args.plans)
     report.print_table("Path planning (wall)", plan_rows)
     lat_rows = [bench_library_latency(args.actions * 3)]
     if not args.no_ros:
         lat_rows.append(bench_ros_latency(args.actions))
     report.print_table("Executor latency: action received -> first trajectory point", lat_rows)
-    path = report.write_json(args.result_path("control"), "control", ik_rows + plan_rows + lat_rows, ik=ik_rows, planning=plan_rows, latency=lat_rows)
+    path = report.write_json(args.result_path("control"), "control", ik_rows + collision_rows + plan_rows + lat_rows, ik=ik_rows,
+                             self_collision=collision_rows, planning=plan_rows, latency=lat_rows)
     print(f"wrote {path}")
     return 0
