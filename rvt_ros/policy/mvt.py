@@ -215,6 +215,12 @@ def from_blocks(blocks: torch.Tensor) -> torch.Tensor:
     return blocks.permute(0, 5, 1, 3, 2, 4).reshape(N, C, t * p, t * p)
 
 
+def heatmap_weights(heatmaps: torch.Tensor) -> torch.Tensor:
+    """(N, S, S) logits -> (N, S*S) float32 softmax, detached: the weights of the global features
+    (no gradient into the heatmap through them)."""
+    return torch.softmax(heatmaps.detach().float().flatten(1), dim=1)
+
+
 def weighted_sum(features: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """features (N, C, P), weights (N, P) -> (N, C): sum over the P pixels of weights * features."""
     return torch.bmm(features, weights.to(features.dtype)[:, :, None])[:, :, 0]
@@ -358,7 +364,7 @@ class ConvDecoder(nn.Module):
         x = F.leaky_relu(self.upsample_conv(x), self.slope)  # (N, F, S, S)
         features = self.features(torch.cat([x, inputs.to(x.dtype)], dim=1))  # (N, F, S, S)
         heatmaps = self.heatmap(features)[:, 0]  # (N, S, S)
-        weights = torch.softmax(heatmaps.detach().float().flatten(1), dim=1)  # (N, S*S)
+        weights = heatmap_weights(heatmaps)  # (N, S*S)
         return heatmaps, weighted_sum(features.flatten(2), weights)  # (N, S, S), (N, F)
 
 
@@ -396,7 +402,7 @@ class LightDecoder(nn.Module):
         for dy in range(k):
             for dx in range(k):
                 heatmaps = heatmaps + mixed[:, dy * k + dx, dy : dy + S, dx : dx + S]
-        weights = torch.softmax(heatmaps.detach().float().flatten(1), dim=1)  # (N, S*S)
+        weights = heatmap_weights(heatmaps)  # (N, S*S)
         weighted_x = weighted_sum(x.reshape(N, -1, Fc).transpose(1, 2), to_blocks(weights.view(N, 1, S, S), p).reshape(N, -1))
         weighted_inputs = weighted_sum(inputs.flatten(2).to(x.dtype), weights)
         return heatmaps, torch.cat([weighted_x, weighted_inputs], dim=1)  # (N, S, S), (N, F + 10)
@@ -406,7 +412,7 @@ class LightDecoder(nn.Module):
         x = F.leaky_relu(self.upsample(tokens), self.slope)  # (N, F, S, S)
         features = torch.cat([x, inputs.to(x.dtype)], dim=1)  # (N, F + 10, S, S)
         heatmaps = self.heatmap(features)[:, 0]
-        weights = torch.softmax(heatmaps.detach().float().flatten(1), dim=1)
+        weights = heatmap_weights(heatmaps)
         return heatmaps, weighted_sum(features.flatten(2), weights)
 
 

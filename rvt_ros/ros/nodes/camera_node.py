@@ -192,13 +192,17 @@ class CameraNode(Node):
 
     def on_state(self, time_s: float) -> None:
         if self.capture_after is not None and time_s >= self.capture_after:
-            self.capture_after = None
-            self.capture(force=True)
+            self.fulfil_capture()
 
     def on_capture_deadline(self) -> None:
         if self.capture_after is not None and time.monotonic() >= self.capture_deadline:
+            self.fulfil_capture(last_try=True)
+
+    def fulfil_capture(self, last_try: bool = False) -> None:
+        """Render the asked-for frame set; a render that fails (mid-reset) is tried again with the
+        next state until the deadline's last try."""
+        if self.capture(force=True) is not None or last_try:
             self.capture_after = None
-            self.capture(force=True)
 
     def close(self) -> None:
         self.mirror.close()

@@ -54,6 +54,7 @@ class SimStateListener:
         self._partial: OrderedDict[int, dict] = OrderedDict()
         self._states: OrderedDict[int, dict] = OrderedDict()  # stamp ns -> {kind: message}
         self._latest: tuple[int, dict] | None = None  # (stamp ns, its messages)
+        self._latest_good: SceneState | None = None  # the newest that `latest` could make, for bad messages
         for topic, kind, typ in STATE_TOPICS:
             node.create_subscription(typ, topic, lambda m, k=kind: self._on_message(k, m), RELIABLE,
                                      callback_group=callback_group)
@@ -88,8 +89,13 @@ class SimStateListener:
 
     @property
     def latest(self) -> SceneState | None:
+        """The newest complete state; if its messages disagree (logged), the newest one before it
+        that was asked for."""
         with self._lock:
-            return None if self._latest is None else self._build(*self._latest)
+            state = None if self._latest is None else self._build(*self._latest)
+            if state is not None:
+                self._latest_good = state
+            return self._latest_good
 
     def at(self, key_ns: int, tolerance_ns: int = 1000) -> SceneState | None:
         """The state stamped key_ns (within tolerance_ns: stamps survive a float round trip only to
@@ -107,3 +113,5 @@ class SimStateListener:
         with self._lock:
             if self._latest is not None and self._latest[0] < time_s * 1e9 - 1:
                 self._latest = None
+            if self._latest_good is not None and self._latest_good.time_s * 1e9 < time_s * 1e9 - 1:
+                self._latest_good = None
