@@ -39,14 +39,20 @@ class FakeCameras:
                 node.create_publisher(PoseStamped, f"{base}/pose", LATCHED),
             )
 
+    @staticmethod
+    def info(f, stamp=None) -> CameraInfo:
+        info = CameraInfo()
+        info.header.frame_id = f"{f.name}_optical_frame"
+        if stamp is not None:
+            info.header.stamp = stamp
+        info.height, info.width = f.depth.shape
+        info.k = [float(v) for v in np.asarray(f.K).reshape(-1)]
+        return info
+
     def calibrate(self, frames):
         for f in frames:
             _, _, info_pub, pose_pub = self.pubs[f.name]
-            info = CameraInfo()
-            info.header.frame_id = f"{f.name}_optical_frame"
-            info.height, info.width = f.depth.shape
-            info.k = [float(v) for v in np.asarray(f.K).reshape(-1)]
-            info_pub.publish(info)
+            info_pub.publish(self.info(f))
             pose = PoseStamped()
             pose.header.frame_id = "panda_link0"
             pose.header.stamp = sec_to_stamp(0.0)
@@ -56,15 +62,18 @@ class FakeCameras:
             pose_pub.publish(pose)
 
     def publish(self, frames, stamp_s: float):
+        """A frame per camera, with its camera_info, as drivers send it (the node reads it volatile)."""
         stamp = sec_to_stamp(stamp_s)
         for f in frames:
-            color_pub, depth_pub, _, _ = self.pubs[f.name]
+            color_pub, depth_pub, info_pub, _ = self.pubs[f.name]
+            info_pub.publish(self.info(f, stamp))
             color_pub.publish(numpy_to_image(f.rgb, "rgb8", stamp, f"{f.name}_optical_frame"))
             encoding = "16UC1" if f.depth.dtype == np.uint16 else "32FC1"
             depth_pub.publish(numpy_to_image(f.depth, encoding, stamp, f"{f.name}_optical_frame"))
 
     def wait_matched(self, timeout=30.0):
-        wait_for(lambda: all(p[1].get_subscription_count() > 0 for p in self.pubs.values()), timeout, what="fusion_node subscribed")
+        # every topic: camera_info is read volatile, so one sent before its match is lost
+        wait_for(lambda: all(pub.get_subscription_count() > 0 for pubs in self.pubs.values() for pub in pubs), timeout, what="fusion_node subscribed")
 
 
 def now_s(node) -> float:
