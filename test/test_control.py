@@ -236,10 +236,12 @@ def test_bench_control_writes_its_table(tmp_path):
     assert all(0.0 <= r["success"] <= 1.0 for r in data["ik"])
     assert {r["plan"] for r in data["planning"]} == {"straight", "collision-checked"}
     assert data["latency"][0]["n"] >= 1
-    # the capsules against the meshes: each configuration counted once, and both kinds occur
-    (sc,) = data["self_collision"]
-    assert sc["mesh_free"] + sc["mesh_contacts"] == 200 and 0 < sc["mesh_free"] < 200
-    assert 0 <= sc["false_alarms"] <= sc["mesh_free"] and 0 <= sc["missed"] <= sc["mesh_contacts"]
+    # the IK's check against pybullet's contacts: each configuration counted once, both kinds occur,
+    # the IK's check agrees with pybullet, and a 1 cm clearance refuses more
+    exact, safe = data["self_collision"]
+    assert exact["mesh_free"] + exact["mesh_contacts"] == 200 and 0 < exact["mesh_free"] < 200
+    assert exact["false_alarms"] == 0 and exact["missed"] == 0
+    assert safe["missed"] == 0 and safe["false_alarms"] > 0
 
 
 def test_the_arm_where_the_cloud_saw_it_is_not_an_obstacle(ik, planner):

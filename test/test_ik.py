@@ -1,5 +1,5 @@
 """PandaIK: FK against pybullet, IK success on reachable and top-down poses, limits, nearest-to-seed,
-errors with reasons, and the capsule self-collision model against pybullet's mesh contacts."""
+errors with reasons, self-collision against pybullet's mesh contacts, and the capsules."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from rvt_ros.control import collision
 from rvt_ros.control.ik import IKError, PandaIK
+from rvt_ros.control.self_collision import PYBULLET_CONTACT_M
 from rvt_ros.core import franka
 
 
@@ -104,7 +105,7 @@ def test_far_targets_start_from_the_library_and_stop_soon_after_a_solution():
     limits and free of self-collision, and at most search_after_first descents follow the first
     solution (the search for alternatives set the 99th percentile of the solve time)."""
     ik = PandaIK()
-    assert len(ik._library_q) == 512
+    assert len(ik._library_q) == 4096
     assert all(np.all(q >= ik.q_min) and np.all(q <= ik.q_max) and not ik.self_colliding(q) for q in ik._library_q)
     descents = []
     descend = ik._descend
@@ -141,37 +142,29 @@ def test_ik_errors_have_reasons(ik):
         ik.solve([0.5, 0.0, 0.3], [0, 0, 0, 0], franka.Q_READY)
 
 
-def test_segment_distance_known_cases():
-    p = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0.0]])
-    q = np.array([[1, 0, 0], [1, 0, 0], [1, 0, 0], [0, 0, 0.0]])  # last: a point
-    p2 = np.array([[0, 1, 0], [2, 0, 1], [0.5, -1, 1], [0, 3, 4.0]])
-    q2 = np.array([[1, 1, 0], [3, 0, 1], [0.5, 1, 1], [0, 3, 4.0]])
-    d = collision.segment_distance(p, q, p2, q2)
-    assert np.allclose(d, [1.0, np.sqrt(2.0), 1.0, 5.0])
-
-
-def test_capsules_catch_pybullet_self_collisions(ik, bullet):
-    """Every configuration whose collision meshes interpenetrate (>1.5 cm, pairs we check) is flagged,
-    and the ready pose is free."""
+def test_self_collision_is_pybullets_contact_between_the_collision_hulls(ik, bullet):
+    """Each checked pair's hull distance is pybullet's closest distance + its 2 mm of collision
+    margins, the pairs are those two or more links apart, and a configuration is refused exactly
+    when pybullet shows two of those links in contact (fingers half open, then open)."""
     cid, body, _, _, links = bullet
-    pairs = {frozenset((collision.LINKS[a], collision.LINKS[b])) for a, b in collision.SELF_COLLISION_PAIRS}
-    assert not ik.self_colliding(franka.Q_READY)
+    check = ik.self_collision_check
+    ids = {name: i for i, name in links.items()}
+    assert ("panda_link5", "panda_link7") in check.pairs and ("panda_link5", "panda_hand") in check.pairs
+    assert not {("panda_link6", "panda_link7"), ("panda_link7", "panda_hand"), ("panda_leftfinger", "panda_rightfinger")} & set(check.pairs)
+    assert len(check.pairs) == 44 and not ik.self_colliding(franka.Q_READY)
     rng = np.random.default_rng(5)
-    colliding = caught = 0
-    for _ in range(1500):
-        q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
-        _set(bullet, q)
-        pb.performCollisionDetection(physicsClientId=cid)
-        deep = [
-            c
-            for c in pb.getContactPoints(body, body, physicsClientId=cid)
-            if frozenset((links[c[3]], links[c[4]])) in pairs and c[8] < -0.015
-        ]
-        if deep:
-            colliding += 1
-            caught += ik.self_colliding(q)
-    assert colliding >= 10  # the sample does contain self-collisions
-    assert caught == colliding
+    contacts = 0
+    for k in range(300):
+        q, finger_m = rng.uniform(franka.Q_MIN, franka.Q_MAX), (0.02 if k % 2 else franka.FINGER_MAX_M)
+        _set(bullet, q, finger_m)
+        bullet_m = np.array([min((c[8] for c in pb.getClosestPoints(body, body, 0.3, ids[a], ids[b], physicsClientId=cid)), default=np.inf)
+                             for a, b in check.pairs])
+        ours = check.clearances_m(q, finger_m)
+        near = bullet_m < 0.3
+        assert np.allclose(ours[near], bullet_m[near] + PYBULLET_CONTACT_M, atol=1e-4)
+        assert ik.self_colliding(q, finger_m) == bool(np.min(bullet_m) < 0.0)
+        contacts += bool(np.min(bullet_m) < 0.0)
+    assert 10 <= contacts <= 150  # the sample holds both kinds
 
 
 def test_points_near_robot_marks_the_arm_only(ik):

@@ -1,7 +1,8 @@
 """Robot control for the Panda, without ROS (executor_node adapts it):
 
 - ik: PandaIK (Pinocchio damped least squares, seeded restarts, nearest-to-seed) and IKError.
-- collision: the capsule model of the arm, self-collision, obstacle clouds.
+- collision: the capsule model of the arm, obstacle clouds.
+- self_collision: SelfCollision, distances between the links' collision hulls (pinocchio + coal).
 - path: straight tool lines by dense IK with a continuity check.
 - trajectory: toppra and Ruckig time parameterization, the jerk-limited stop.
 - planner: MotionPlanner (line first, joint move fallback, collision-checked approach/detour).

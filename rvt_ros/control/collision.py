@@ -1,4 +1,5 @@
-"""A capsule model of the Panda, for self-collision and for checks against a sensed point cloud.
+"""A capsule model of the Panda, for checks against a sensed point cloud (self-collision uses the
+meshes themselves: self_collision).
 
 Each link is one capsule (a segment a-b in the link frame plus a radius), fitted once to the
 surface of pybullet_data's franka_panda collision meshes (the smallest-volume capsule along the
@@ -42,20 +43,6 @@ PANDA_CAPSULES: tuple[Capsule, ...] = (
     Capsule("panda_rightfinger", (0.0, 0.017, 0.008), (-0.001, 0.009, 0.046), 0.019),
 )
 LINKS = tuple(c.link for c in PANDA_CAPSULES)
-_IDX = {name: i for i, name in enumerate(LINKS)}
-
-#: Pairs checked for self-collision: links at least three joints apart. Neighbours overlap by
-#: construction (capsules are fat around the joints) and cannot collide given the joint limits.
-SELF_COLLISION_PAIRS: tuple[tuple[int, int], ...] = tuple(
-    (_IDX[a], _IDX[b])
-    for a, bs in (
-        ("panda_link0", ("panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
-        ("panda_link1", ("panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
-        ("panda_link2", ("panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
-        ("panda_link3", ("panda_hand", "panda_leftfinger", "panda_rightfinger")),
-    )
-    for b in bs
-)
 
 #: Finger joint origin in the hand frame (URDF panda_finger_joint1/2), m.
 _FINGER_ORIGIN_Z_M = 0.0584
@@ -88,40 +75,6 @@ def world_capsules(link_poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.nd
     A = np.einsum("kij,kj->ki", T[:, :3, :3], _A_LOCAL) + T[:, :3, 3]
     B = np.einsum("kij,kj->ki", T[:, :3, :3], _B_LOCAL) + T[:, :3, 3]
     return A, B, RADII_M.copy()
-
-
-def segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Closest distance between segments p1-q1 and p2-q2, all (M,3) -> (M,), m.
-
-    The clamped closest-point parameterization (Ericson, Real-Time Collision Detection, 5.1.9).
-    """
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
-    denom = a * e - b * b
-    eps = 1e-12
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
-    s = np.where(a > eps, s, 0.0)
-    t = np.where(e > eps, (b * s + f) / np.maximum(e, eps), 0.0)
-    # Clamp t, then recompute s for the clamped t.
-    t_lo, t_hi = t < 0.0, t > 1.0
-    t = np.clip(t, 0.0, 1.0)
-    s = np.where(t_lo & (a > eps), np.clip(-c / np.maximum(a, eps), 0.0, 1.0), s)
-    s = np.where(t_hi & (a > eps), np.clip((b - c) / np.maximum(a, eps), 0.0, 1.0), s)
-    c1 = p1 + s[:, None] * d1
-    c2 = p2 + t[:, None] * d2
-    return np.linalg.norm(c1 - c2, axis=1)
-
-
-def self_collision_depth(A: np.ndarray, B: np.ndarray, R: np.ndarray, margin_m: float = 0.0) -> float:
-    """Deepest overlap (m, > 0 means colliding) over SELF_COLLISION_PAIRS, capsules grown by margin_m."""
-    i = np.array([p[0] for p in SELF_COLLISION_PAIRS])
-    j = np.array([p[1] for p in SELF_COLLISION_PAIRS])
-    d = segment_distance(A[i], B[i], A[j], B[j])
-    return float(np.max(R[i] + R[j] + 2 * margin_m - d))
 
 
 def point_capsule_distance(points: np.ndarray, A: np.ndarray, B: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Inverse kinematics of the Panda's grasp point with Pinocchio: damped least squares on the SE(3)
 log error, seeded restarts, first guesses from a library of configurations, the real Franka limits,
-nearest-to-seed choice and a capsule self-collision filter.
+nearest-to-seed choice and a self-collision filter on the links' collision meshes.
 
     ik = PandaIK()
     q = ik.solve(position, quaternion_xyzw, q_seed)   # (3,) m, (4,) x y z w, (7,) rad -> (7,) rad
@@ -13,6 +13,7 @@ import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
 from rvt_ros.control import collision
+from rvt_ros.control.self_collision import PYBULLET_CONTACT_M, SelfCollision
 from rvt_ros.core import franka
 
 
@@ -49,21 +50,19 @@ class PandaIK:
     """Pinocchio model of the 7 arm joints (fingers fixed), tool frame panda_grasptarget.
 
     tol_pos_m / tol_rot_rad: convergence on the position and rotation error.
-    restarts: random restarts after the seeded attempt. max_iters: DLS iterations per attempt.
-    damping: DLS lambda^2. self_collision_margin_m: capsules grown (> 0) or shrunk (< 0) for the
-    self-collision filter (the fitted capsules are fat, so a small negative margin avoids rejecting
-    poses the real arm reaches). A solution reached by descending from the seed itself is taken at
-    once: DLS follows the branch the seed is on, so it does not flip the elbow. Otherwise restarts
-    collect up to max_solutions solutions and the one nearest the seed wins. seed: of the restarts'
-    random starts, drawn afresh in every solve(), so an answer never depends on earlier calls.
-    limit_margin_rad: solutions keep this far inside the Franka position limits, so that a spline
-    through waypoints on a limit does not overshoot it (the check on a planned trajectory uses the
-    limits themselves). library_size: collision-free configurations drawn once (from `seed`) with
-    their tool poses; after the seed and its three nearby restarts, the library's configurations
-    whose tool poses are nearest the target start the next library_starts descents, before uniform
-    random restarts (a far target then converges in a few descents, not dozens). Once a solution
-    is found, alternatives are looked for search_after_first more attempts (a failed descent costs
-    all max_iters iterations, and the search for max_solutions set the 99th percentile).
+    restarts: attempts after the seeded one. max_iters: DLS iterations per attempt.
+    damping: DLS lambda^2. self_collision_clearance_m: the smallest distance between the links'
+    collision hulls a solution may have (see self_collision; the default is pybullet's contact).
+    A solution reached by descending from the seed itself is taken at once: DLS follows the branch
+    the seed is on, so it does not flip the elbow. Otherwise restarts collect up to max_solutions
+    solutions and the one nearest the seed wins. library_size: collision-free configurations drawn
+    once (from `seed`) with their tool poses; those whose tool poses are nearest the target start
+    the next library_starts descents, then uniform random starts (seed: their generator, drawn
+    afresh in every solve(), so an answer never depends on earlier calls). Once a solution is
+    found, alternatives are looked for search_after_first more attempts (a failed descent costs
+    all max_iters iterations and sets the 99th percentile). limit_margin_rad: solutions keep this
+    far inside the Franka position limits, so that a spline through waypoints on a limit does not
+    overshoot it (the check on a planned trajectory uses the limits themselves).
     """
 
     def __init__(
@@ -74,13 +73,13 @@ class PandaIK:
         restarts: int = 30,
         damping: float = 1e-6,
         self_collision: bool = True,
-        self_collision_margin_m: float = -0.01,
+        self_collision_clearance_m: float = PYBULLET_CONTACT_M,
         max_solutions: int = 3,
         seed: int = 0,
         limit_margin_rad: float = 0.01,
-        library_size: int = 512,
-        library_starts: int = 8,
-        search_after_first: int = 4,
+        library_size: int = 4096,
+        library_starts: int = 16,
+        search_after_first: int = 2,
     ):
         full = pin.buildModelFromUrdf(str(franka.urdf_path()))
         lock = [full.getJointId(n) for n in franka.FINGER_JOINTS]
@@ -93,7 +92,7 @@ class PandaIK:
         self.tol_pos_m, self.tol_rot_rad = tol_pos_m, tol_rot_rad
         self.max_iters, self.restarts, self.damping = max_iters, restarts, damping
         self.self_collision = self_collision
-        self.self_collision_margin_m = self_collision_margin_m
+        self.self_collision_check = SelfCollision(self_collision_clearance_m)
         self.max_solutions = max_solutions
         self.seed = seed
         self.library_starts, self.search_after_first = library_starts, search_after_first
@@ -146,9 +145,8 @@ class PandaIK:
         return collision.world_capsules(self.link_poses(q, finger_m))
 
     def self_colliding(self, q: np.ndarray, finger_m: float = franka.FINGER_MAX_M) -> bool:
-        """True if the capsule model (grown by self_collision_margin_m) overlaps itself at q."""
-        A, B, R = self.capsules(q, finger_m)
-        return collision.self_collision_depth(A, B, R, self.self_collision_margin_m) > 0.0
+        """True if two of the links' collision hulls are closer than self_collision_clearance_m at q."""
+        return self.self_collision_check.colliding(q, finger_m)
 
     # ---- inverse kinematics -------------------------------------------------------------------
     def _descend(self, target: pin.SE3, q: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -176,7 +174,7 @@ class PandaIK:
     def solve(self, position, quaternion_xyzw, q_seed=None) -> np.ndarray:
         """Tool pose (3,) m + (4,) x y z w in panda_link0 -> joints (7,) rad within the Franka limits.
 
-        The seeded attempt comes first; restarts (near the seed, then uniform in the limits) add
+        The seeded attempt comes first; restarts (from the library, then uniform in the limits) add
         solutions, and the one nearest the seed is returned. Raises IKError with the reason.
         """
         target = _se3(position, quaternion_xyzw)
@@ -193,11 +191,9 @@ class PandaIK:
                 break  # alternatives to the first solution are looked for a few attempts only
             if attempt == 0:
                 start = seed_in
-            elif attempt <= 3:
-                start = np.clip(seed_in + rng.normal(0.0, 0.3 * attempt, 7), self.q_min, self.q_max)
-            elif attempt - 4 < self.library_starts:
+            elif attempt - 1 < self.library_starts:
                 library = self._library_nearest(target) if library is None else library
-                start = library[attempt - 4] if attempt - 4 < len(library) else rng.uniform(self.q_min, self.q_max)
+                start = library[attempt - 1] if attempt - 1 < len(library) else rng.uniform(self.q_min, self.q_max)
             else:
                 start = rng.uniform(self.q_min, self.q_max)
             q, ok = self._descend(target, start.copy())

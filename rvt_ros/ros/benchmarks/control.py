@@ -7,10 +7,11 @@
   its null-space mode with the real limits, ranges and the ready pose as rest pose.
   Targets: PandaIK >= 99.5% on the random poses, 100% on the grasps, median solve <= 1 ms, 99th
   percentile <= 5 ms.
-- Self-collision: the IK's capsule model against pybullet's own collision meshes of the Panda
-  (pybullet_data franka_panda, self-collision between links two or more apart in the chain) on
-  random in-limit configurations, fingers open: how many mesh-free configurations the capsules call
-  colliding (false alarms; target < 0.5 %) and how many mesh contacts they miss (target: none).
+- Self-collision: the IK's check (distances between the links' collision hulls, see
+  rvt_ros.control.self_collision), and the same with a safety clearance (--safety-clearance-m),
+  against pybullet's own contacts (pybullet_data franka_panda, links two or more apart in the
+  chain) on random in-limit configurations, fingers open: mesh-free configurations called colliding
+  (false alarms; target < 0.5 %) and mesh contacts missed (target: none), and the time of a check.
 - Planning: MotionPlanner.plan wall time for straight moves and for collision-checked moves
   against a synthetic tabletop cloud (table plus blocks).
 - Executor latency: sim_node + executor_node as real processes; wall time from publishing an
@@ -37,6 +38,7 @@ from rvt_ros import report
 from rvt_ros.control.executor import ArmGoal, Executor
 from rvt_ros.control.ik import IKError, PandaIK
 from rvt_ros.control.planner import MotionPlanner, PlanError
+from rvt_ros.control.self_collision import SelfCollision
 from rvt_ros.core import franka, topics
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import RELIABLE, latched
@@ -129,9 +131,9 @@ def tabletop_cloud(rng) -> np.ndarray:
     return np.vstack(parts)
 
 
-def bench_self_collision(ik: PandaIK, n: int, seed: int = 3) -> dict:
+def bench_self_collision(checks: list[SelfCollision], n: int, seed: int = 3) -> list[dict]:
     """n random in-limit configurations: pybullet's mesh contacts (penetration > 0, links two or more
-    apart in the chain) against ik.self_colliding (capsules, with the IK's margin)."""
+    apart in the chain) against each check's colliding(), one row per check."""
     cid = pb.connect(pb.DIRECT)
     try:
         body = pb.loadURDF(str(franka.urdf_path()), useFixedBase=True, flags=pb.URDF_USE_SELF_COLLISION, physicsClientId=cid)
@@ -144,7 +146,7 @@ def bench_self_collision(ik: PandaIK, n: int, seed: int = 3) -> dict:
         for i in infos:
             depth[i[0]] = depth[i[16]] + bool(pb.getCollisionShapeData(body, i[0], physicsClientId=cid))
         rng = np.random.default_rng(seed)
-        mesh_free = false_alarms = mesh_contact = missed = 0
+        touching, called = [], [[] for _ in checks]
         for _ in range(n):
             q = rng.uniform(franka.Q_MIN, franka.Q_MAX)
             for j, v in zip(arm, q):
@@ -152,17 +154,24 @@ def bench_self_collision(ik: PandaIK, n: int, seed: int = 3) -> dict:
             for j in fingers:
                 pb.resetJointState(body, j, franka.FINGER_MAX_M, physicsClientId=cid)
             pb.performCollisionDetection(physicsClientId=cid)
-            touching = any(c[8] < 0.0 and abs(depth[c[3]] - depth[c[4]]) >= 2 for c in pb.getContactPoints(body, body, physicsClientId=cid))
-            capsules = ik.self_colliding(q)
-            mesh_free += not touching
-            false_alarms += capsules and not touching
-            mesh_contact += touching
-            missed += touching and not capsules
+            touching.append(any(c[8] < 0.0 and abs(depth[c[3]] - depth[c[4]]) >= 2 for c in pb.getContactPoints(body, body, physicsClientId=cid)))
+            for calls, check in zip(called, checks):
+                calls.append(check.colliding(q, franka.FINGER_MAX_M))
     finally:
         pb.disconnect(cid)
-    return {"model": f"capsules, margin {ik.self_collision_margin_m * 100:+.1f} cm", "configurations": n, "mesh_free": mesh_free,
-            "false_alarms": false_alarms, "false_alarm_pct": 100.0 * false_alarms / max(1, mesh_free),
-            "mesh_contacts": mesh_contact, "missed": missed}
+    touching = np.array(touching)
+    rows = []
+    for check, calls in zip(checks, called):
+        calls = np.array(calls)
+        start = time.perf_counter()
+        for q in franka.Q_READY + np.zeros((200, 7)):
+            check.colliding(q)
+        rows.append({"model": f"collision hulls, clearance {check.min_clearance_m * 1e3:.0f} mm", "configurations": n,
+                     "mesh_free": int((~touching).sum()), "false_alarms": int((calls & ~touching).sum()),
+                     "false_alarm_pct": 100.0 * (calls & ~touching).sum() / max(1, (~touching).sum()),
+                     "mesh_contacts": int(touching.sum()), "missed": int((touching & ~calls).sum()),
+                     "check_us": (time.perf_counter() - start) / 200 * 1e6})
+    return rows
 
 
 def bench_planning(ik: PandaIK, n: int) -> list[dict]:
@@ -255,6 +264,7 @@ class ControlBenchConfig(report.BenchConfig):
     poses: int = field(default=1000, metadata={"help": "random reachable IK targets"})
     grasps: int = field(default=500, metadata={"help": "top-down grasp IK targets"})
     configurations: int = field(default=1000, metadata={"help": "random configurations for the self-collision model against the meshes"})
+    safety_clearance_m: float = field(default=0.01, metadata={"help": "a second self-collision check with this hull clearance, to show what a safety margin refuses"})
     plans: int = field(default=30, metadata={"help": "planned moves per kind"})
     actions: int = field(default=8, metadata={"help": "actions for the executor latency"})
     no_ros: bool = field(default=False, metadata={"help": "skip the sim_node + executor_node latency run"})
@@ -276,8 +286,8 @@ def main(argv=None) -> int:
             r = fn(ik, targets)
             ik_rows.append({"targets": name, "n": len(targets), "solver": solver, **r})
     report.print_table("IK: success (1 mm, 1 deg, real limits) and solve time, seeded from Q_READY", ik_rows)
-    collision_rows = [bench_self_collision(ik, args.configurations)]
-    report.print_table("Self-collision: the capsule model against the Panda's collision meshes", collision_rows)
+    collision_rows = bench_self_collision([ik.self_collision_check, SelfCollision(args.safety_clearance_m)], args.configurations)
+    report.print_table("Self-collision: the IK's check (and one with a safety clearance) against pybullet's contacts", collision_rows)
     plan_rows = bench_planning(ik, args.plans)
     report.print_table("Path planning (wall)", plan_rows)
     lat_rows = [bench_library_latency(args.actions * 3)]
