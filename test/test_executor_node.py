@@ -258,6 +258,24 @@ def test_stop_halts_and_holds(launch_node, ros_client):
     assert np.abs(q_stop - goal).max() > 0.05  # it did not just finish the move
 
 
+def test_a_stop_while_the_action_is_planned_halts_it_at_once(launch_node, ros_client):
+    """/executor/stop asked while an action is still being planned answers at once, and the plan
+    that then goes out is halted: the action ends stopped and the arm barely moves."""
+    rig = Rig(launch_node, ros_client, speed_scale=0.2, accel_scale=0.2)
+    stop = ros_client.create_client(Trigger, "/executor/stop")
+    assert stop.wait_for_service(timeout_sec=30)
+    q0 = rig.q()
+    aid = rig.send([0.6, -0.25, 0.1], down())
+    wait_for(lambda: any(s["state"] == "planning" for s in rig.statuses(aid)), 60, period=0.005, what="planning")
+    res = stop.call_async(Trigger.Request())
+    wait_for(res.done, 10, what="/executor/stop")
+    assert res.result().success
+    assert rig.wait_done(aid, 30)["state"] == "stopped"
+    t_end = rig.joints.last().header.stamp.sec + 1.5
+    wait_for(lambda: rig.joints.last().header.stamp.sec >= t_end, 30, what="sim time")
+    assert np.abs(rig.q() - q0).max() < 0.02  # the move (over 0.5 rad) never ran
+
+
 @pytest.mark.slow
 def test_dry_run_publishes_the_path_and_does_not_move(launch_node, ros_client):
     rig = Rig(launch_node, ros_client, dry_run=True)

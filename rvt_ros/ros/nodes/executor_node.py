@@ -97,6 +97,9 @@ class ExecutorNode(ManagedNode):
         # Actions are planned in this thread, one at a time in arrival order, while the node's one
         # callback thread goes on with the clock, the joint states and the ticks (Executor(clock=)).
         self.planning = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planning")
+        # A stop that comes while an action is planned: the callback thread must not wait for the
+        # plan, so whoever holds the lock next (the planning thread, or the tick) halts the arm.
+        self.stop_requested = threading.Event()
         self.pub_arm = self.create_publisher(JointTrajectory, arm_topic, RELIABLE)
         self.pub_hand = self.create_publisher(JointTrajectory, hand_topic, RELIABLE)
         self.pub_status = self.create_publisher(String, topics.EXECUTOR_STATUS, LATCHED)
@@ -219,24 +222,35 @@ class ExecutorNode(ManagedNode):
                 self.counts.add("actions_refused_inactive")
                 return
             outs = self.ex.action(msg.data, self.now(), on_planning=self.emit)
-        self.emit(outs)
+            self.emit(outs + self._stop_if_requested())  # under the lock: a stop's goal goes out after the plan's
+
+    def _stop_if_requested(self) -> list:
+        """With the lock held: the outputs of a stop asked for while the lock was taken, else []."""
+        if not self.stop_requested.is_set():
+            return []
+        self.stop_requested.clear()
+        return self.ex.stop(self.now())
 
     def on_tick(self) -> None:
         if self.ex is None or not self.lock.acquire(blocking=False):
             return  # unconfigured, or planning in progress
         try:
-            outs = self.ex.tick(self.now())
+            self.emit(self._stop_if_requested() + self.ex.tick(self.now()))
         finally:
             self.lock.release()
-        self.emit(outs)
 
     def on_stop(self, request, response):
         if self.ex is None:
             response.success, response.message = True, "unconfigured: nothing moves"
             return response
-        with self.lock:
-            outs = self.ex.stop(self.now())
-        self.emit(outs)
+        self.stop_requested.set()
+        if not self.lock.acquire(blocking=False):
+            response.success, response.message = True, "stopping: the action being planned halts as soon as its plan is done"
+            return response
+        try:
+            self.emit(self._stop_if_requested())
+        finally:
+            self.lock.release()
         response.success, response.message = True, "stopped and holding"
         return response
 
