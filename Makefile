@@ -8,7 +8,7 @@ APT_PACKAGES := libusb-1.0-0 libgl1 libgomp1
 TORCH  ?= torch==2.13.0
 export HF_HUB_OFFLINE := 1
 
-.PHONY: install test test-all demo bench clean
+.PHONY: install test test-all demo bench gpu-check clean
 
 install: $(STAMP)
 
@@ -49,6 +49,14 @@ bench: install
 	for b in sim render control model train record; do $(VENV)/bin/rvt-ros bench $$b --out bench_output || exit 1; done
 	$(VENV)/bin/rvt-ros bench decision --out bench_output
 	$(VENV)/bin/rvt-ros bench experts --out bench_output
+
+# The GPU path on a CUDA machine (docs/training.md): checks against the CPU and timings, synthetic data.
+# Needs only torch and numpy, so it runs from the source tree with whatever python has a CUDA torch
+# (no install). SELF_TEST=1: the same code, tiny, on the CPU (make test runs it).
+GPU_PYTHON ?= $(if $(wildcard $(PY)),$(PY),python3)
+GPU_OUT    ?= bench_output
+gpu-check:
+	$(GPU_PYTHON) -m rvt_ros.benchmarks.gpu --out $(GPU_OUT) $(if $(SELF_TEST),--self-test)
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info demo_output bench_output

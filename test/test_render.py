@@ -251,15 +251,6 @@ def test_stack_unstack_and_mosaic():
     assert tuple(mosaic[8, 8]) == (255, 128, 0)
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")
-def test_gpu_matches_cpu():
-    r = OrthoRenderer(WS, image_size=64, splat_radius_px=1)
-    g = torch.Generator().manual_seed(4)
-    p = torch.rand(20000, 3, generator=g) * WS.size + torch.tensor(WS.lower, dtype=torch.float32)
-    c = torch.rand(20000, 3, generator=g)
-    assert torch.allclose(r.render(p.cuda(), c.cuda()).cpu(), r.render(p, c), atol=1e-6)
-
-
 @pytest.mark.parametrize("radius", [1, 2])
 def test_splat_matches_brute_force_reference(radius):
     """Every pixel: its nearest direct point if any, else the best (disc ring, depth) over the points

@@ -24,10 +24,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
 from rvt_ros.core.workspace import Workspace
-from rvt_ros.policy.rotation import canonicalize_yaw, flip_about_tool_z, geodesic_deg
+from rvt_ros.policy.rotation import canonicalize_yaw, flip_about_tool_z, geodesic_deg, scipy_rotation
 
 
 @dataclass(frozen=True)
@@ -88,6 +87,7 @@ def transform_points(points, translation_m, yaw_deg: float, center) -> torch.Ten
 
 def turned(quaternion_xyzw, yaw_deg: float) -> np.ndarray:
     """Orientation turned about the world vertical axis by yaw_deg (world frame: Rz * R), w >= 0."""
+    Rotation = scipy_rotation()
     q = (Rotation.from_euler("z", yaw_deg, degrees=True) * Rotation.from_quat(np.asarray(quaternion_xyzw, dtype=float))).as_quat()
     return -q if q[3] < 0 else q
 

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-import yaml
 from torch import nn
 
 # Channel layout of a rendered view (rvt_ros.perception.render.CHANNELS).
@@ -147,12 +146,16 @@ class MVTConfig:
         return cls(**d)
 
     def save_yaml(self, path) -> Path:
+        import yaml  # lazy: the GPU check imports the model where only torch and numpy are
+
         path = Path(path)
         path.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
         return path
 
     @classmethod
     def from_yaml(cls, path) -> "MVTConfig":
+        import yaml  # lazy: as in save_yaml
+
         data = yaml.safe_load(Path(path).read_text())
         if isinstance(data, dict) and "preset" in data:  # {"preset": "cpu", <overrides>}
             base = cls.preset(data.pop("preset")).to_dict()

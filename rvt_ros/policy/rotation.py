@@ -13,23 +13,29 @@ is exact away from gimbal lock (|pitch| near 90 degrees).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 NUM_BINS = 72
 BIN_DEG = 360.0 / NUM_BINS  # 5 degrees
 EULER_SEQUENCE = "xyz"  # scipy lower case = extrinsic
 
 
+def scipy_rotation():
+    """scipy.spatial.transform.Rotation."""
+    from scipy.spatial.transform import Rotation  # lazy: the GPU check imports the losses where only torch and numpy are
+
+    return Rotation
+
+
 def quat_to_euler_deg(quaternion_xyzw) -> np.ndarray:
     """(..., 4) quaternion x, y, z, w -> (..., 3) extrinsic xyz Euler angles, degrees in [-180, 180]."""
     q = np.asarray(quaternion_xyzw, dtype=float)
-    return Rotation.from_quat(q.reshape(-1, 4)).as_euler(EULER_SEQUENCE, degrees=True).reshape(q.shape[:-1] + (3,))
+    return scipy_rotation().from_quat(q.reshape(-1, 4)).as_euler(EULER_SEQUENCE, degrees=True).reshape(q.shape[:-1] + (3,))
 
 
 def euler_deg_to_quat(euler_deg) -> np.ndarray:
     """(..., 3) extrinsic xyz Euler angles, degrees -> (..., 4) unit quaternion x, y, z, w with w >= 0."""
     e = np.asarray(euler_deg, dtype=float)
-    q = Rotation.from_euler(EULER_SEQUENCE, e.reshape(-1, 3), degrees=True).as_quat()
+    q = scipy_rotation().from_euler(EULER_SEQUENCE, e.reshape(-1, 3), degrees=True).as_quat()
     q = np.where(q[:, 3:4] < 0, -q, q)  # one of the two equal quaternions, so outputs compare directly
     return q.reshape(e.shape[:-1] + (4,))
 
@@ -62,14 +68,14 @@ def geodesic_deg(q1_xyzw, q2_xyzw) -> np.ndarray:
     """Angle of the rotation between two orientations, degrees in [0, 180]. Shapes (..., 4)."""
     q1 = np.asarray(q1_xyzw, dtype=float)
     q2 = np.asarray(q2_xyzw, dtype=float)
-    r = Rotation.from_quat(q1.reshape(-1, 4)).inv() * Rotation.from_quat(q2.reshape(-1, 4))
+    r = scipy_rotation().from_quat(q1.reshape(-1, 4)).inv() * scipy_rotation().from_quat(q2.reshape(-1, 4))
     return np.degrees(r.magnitude()).reshape(np.broadcast_shapes(q1.shape, q2.shape)[:-1])
 
 
 def flip_about_tool_z(quaternion_xyzw) -> np.ndarray:
     """The same parallel-gripper pose turned 180 degrees about its own approach (tool z) axis."""
     q = np.asarray(quaternion_xyzw, dtype=float)
-    r = Rotation.from_quat(q.reshape(-1, 4)) * Rotation.from_euler("z", 180.0, degrees=True)
+    r = scipy_rotation().from_quat(q.reshape(-1, 4)) * scipy_rotation().from_euler("z", 180.0, degrees=True)
     return r.as_quat().reshape(q.shape)
 
 

@@ -17,13 +17,14 @@ from rvt_ros.data.augmentation import augment, label
 from rvt_ros.learning.lamb import Lamb
 from rvt_ros.learning.metrics import evaluate
 from rvt_ros.learning.schedule import WarmupCosine
+from rvt_ros.learning.step import optimizer_step
 from rvt_ros.learning.train.config import TrainConfig
 from rvt_ros.learning.train.distributed import Distributed
 from rvt_ros.learning.train.samples import Batch, SampleSet, TaskBalancedSampler, held_orientations
 from rvt_ros.learning.train.state import save_state
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, make_config, save_checkpoint
-from rvt_ros.policy.losses import LossWeights, make_targets, rvt_losses
+from rvt_ros.policy.losses import LossWeights, make_targets
 from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.precision import native_bf16, resolve_precision
 from rvt_ros.policy.proprio import ProprioSpec
@@ -156,19 +157,11 @@ class Trainer:
     def train_step(self, batch: Batch) -> dict[str, float]:
         """One optimizer step on `batch` at the schedule's lr for self.step; returns the losses."""
         lr = self.schedule.apply(self.optimizer, self.step)
-        model = self.ddp or self.model
-        self.model.train()
-        out = model(batch.views, batch.proprio, batch.lang, batch.lang_mask, precision=self.precision)
-        losses = rvt_losses(out, batch.targets, self.loss_weights)
-        self.optimizer.zero_grad(set_to_none=True)
-        losses["total"].backward()
-        grad_norm = None
-        if self.config.grad_clip_norm:
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip_norm))
-        self.optimizer.step()
+        losses, grad_norm = optimizer_step(self.model, self.optimizer, batch.views, batch.proprio, batch.lang, batch.lang_mask, batch.targets,
+                                           self.loss_weights, self.precision, self.config.grad_clip_norm, forward=self.ddp)
         self.step += 1
         names = list(losses)
-        values = torch.stack([losses[k].detach().float() for k in names])
+        values = torch.stack([losses[k].float() for k in names])
         if self.dist.enabled:  # log the global batch's losses, not this rank's shard
             torch.distributed.all_reduce(values)
             values /= self.dist.world_size
