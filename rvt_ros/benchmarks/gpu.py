@@ -9,9 +9,10 @@ difference and tolerance:
 - the renderer: one cloud, the share of pixels (of every view) whose channels differ;
 - the paper preset's forward in fp32 and in bf16 autocast (differences relative to each output's
   largest magnitude), and its fp32 gradients (relative to each parameter's largest gradient);
-- decoding (heatmaps -> world point) of the same logits;
+- decoding (heatmaps -> world point) of the same logits (the search runs on the CPU by design: the
+  hand-over from the device is what is checked);
 - one training step (augmentation, rendering, targets, forward, losses, backward, LAMB) in fp32.
-Measures, with torch.cuda.synchronize() around every timed region:
+Measures, with torch.cuda.synchronize() around every timed region (TF32 still off: fp32 timings are fp32):
 - decisions per second at batch 1 (render + forward + decode): the paper preset in fp32 and bf16,
   and the shipped model (its config.json, random weights: the speed does not depend on them) with
   1 and 5 shifted copies of the scene;

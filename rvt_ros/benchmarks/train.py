@@ -3,7 +3,9 @@
 One timed iteration is exactly what the trainer does per step: draw the global batch (task-uniform),
 SE(3)-augment every cloud and action, render the 5 views (OrthoRenderer.render_batch), build the targets,
 forward + the paper's losses + backward + LAMB. Rows split the time into data (sampling, augmentation,
-rendering, targets) and model (forward, backward, optimizer).
+rendering, targets) and model (forward, backward, optimizer), then profile a few more steps part by
+part (PARTS, the trainer's torch.profiler labels: ms per sample) and measure the floor, forward +
+losses + backward alone on one ready batch in fp32 and in bf16. <out>/train.png stacks the parts.
 
 Data: --data bags (real fused clouds) or, by default, synthetic clouds of --points points spread over
 the lower half of the workspace cube (the shape of a fused tabletop cloud; about what 4 cameras of
@@ -20,10 +22,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from matplotlib.figure import Figure
+from torch.profiler import ProfilerActivity, profile
 
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.dataset import Sample
 from rvt_ros.learning.train import SampleSet, TrainConfig, Trainer, load_data
+from rvt_ros.policy.losses import rvt_losses
 from rvt_ros.policy.precision import native_bf16, resolve_precision
 from rvt_ros.policy.proprio import make_proprio
 from rvt_ros.policy.rotation import euler_deg_to_quat
@@ -44,7 +49,35 @@ def synthetic_samples(n: int, points: int, seed: int = 0, workspace=None) -> lis
     return out
 
 
-def run(config, samples, tasks, steps: int, device: str = "cpu") -> dict:
+#: The parts of a step, as the trainer labels them (torch.profiler.record_function), in order.
+PARTS = ("samples", "augment", "render", "targets", "language", "forward", "loss", "backward", "optimizer", "log")
+
+
+def profile_parts(trainer: Trainer, steps: int) -> dict[str, float]:
+    """ms per sample of each of PARTS over `steps` trainer steps: the wall time of the labelled ranges
+    under torch.profiler (which adds a little to every operator)."""
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            trainer.train_step(trainer.batch_for_step(trainer.step))
+    totals = {e.key: e.cpu_time_total for e in prof.key_averages() if e.key in PARTS}  # us, all steps
+    return {part: totals.get(part, 0.0) / 1e3 / (steps * trainer.config.batch_size) for part in PARTS}
+
+
+def forward_backward_floor(trainer: Trainer, batch, precision: str, steps: int) -> float:
+    """ms per sample of the model's forward + losses + backward alone, on one ready batch (no data,
+    no optimizer): what a step cannot go below with this model, batch and precision."""
+    model = trainer.model.train()
+    times = []
+    for _ in range(steps + 1):  # the first is a warm-up
+        t0 = time.perf_counter()
+        out = model(batch.views, batch.proprio, batch.lang, batch.lang_mask, precision=precision)
+        rvt_losses(out, batch.targets, trainer.loss_weights)["total"].backward()
+        model.zero_grad(set_to_none=True)
+        times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times[1:]) / trainer.config.batch_size
+
+
+def run(config, samples, tasks, steps: int, device: str = "cpu", profile_steps: int = 2) -> dict:
 
     trainer = Trainer(config, SampleSet(samples, tasks), device=device)
     sync = torch.cuda.synchronize if trainer.device.type == "cuda" else (lambda: None)
@@ -65,13 +98,40 @@ def run(config, samples, tasks, steps: int, device: str = "cpu") -> dict:
         total_t.append(t2 - t0)
     B = config.batch_size
     points = float(np.mean([len(samples[int(i)].points) for i in range(min(len(samples), 16))]))
+    parts = profile_parts(trainer, profile_steps)
+    batch = trainer.batch_for_step(trainer.step)
+    floors = {f"floor_{p}_ms_per_sample": forward_backward_floor(trainer, batch, p, max(2, profile_steps)) for p in ("fp32", "bf16")}
     return {
         "preset": config.preset, "precision": trainer.precision, "batch": B, "device": str(trainer.device),
         "threads": torch.get_num_threads(), "points_per_cloud": round(points), "params_M": round(trainer.model.num_parameters() / 1e6, 3),
         "samples_per_s": B * steps / sum(total_t), "best_step_samples_per_s": B / min(total_t),
         "data_ms_per_sample": 1000 * sum(data_t) / (B * steps), "model_ms_per_sample": 1000 * sum(model_t) / (B * steps),
         "step_ms_median": 1000 * statistics.median(total_t), "steps": steps,
+        **{f"{k}_ms_per_sample": v for k, v in parts.items()}, **floors,
     }
+
+
+def plot_parts(rows: list[dict], path: Path) -> Path:
+    """A stacked bar of the parts of a step per row (ms per sample), the forward + backward floors marked."""
+    fig = Figure(figsize=(11, 2.6 + 0.6 * len(rows)))
+    ax = fig.subplots()
+    colors = dict(zip(PARTS, [f"C{i}" for i in range(len(PARTS))]))
+    for y, row in enumerate(rows):
+        left = 0.0
+        for part in PARTS:
+            width = row[f"{part}_ms_per_sample"]
+            ax.barh(y, width, left=left, color=colors[part], label=part if y == 0 else None)
+            left += width
+        for precision, style in (("fp32", "-"), ("bf16", ":")):
+            floor = row[f"floor_{precision}_ms_per_sample"]
+            ax.plot([floor, floor], [y - 0.45, y + 0.45], "k" + style, label=f"forward + backward floor, {precision}" if y == 0 else None)
+    ax.set_yticks(range(len(rows)), [f"{r['preset']}, {r['precision']}, batch {r['batch']}" for r in rows])
+    ax.set_xlabel("ms per sample (profiled steps)")
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
 
 
 @dataclass
@@ -105,9 +165,10 @@ def main(argv: list[str] | None = None) -> int:
     print_table(f"rvt-ros train step throughput ({source}; augmentation + rendering + LAMB step included)", rows)
     print(f"CPU: {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16('cpu')} (precision auto: "
           f"{resolve_precision('auto', args.device)})")
-    path = write_json(args.result_path("train"), "train", rows, data=source, target_samples_per_s=15,
+    path = write_json(args.result_path("train"), "train", rows, data=source, target_samples_per_s=15, parts=list(PARTS),
                       caveat="shared machine: timings are noisy; best_step is the least disturbed step")
-    print(f"wrote {path}")
+    chart = plot_parts(rows, args.result_path("train").with_suffix(".png"))
+    print(f"wrote {path} and {chart}")
     return 0
 
 

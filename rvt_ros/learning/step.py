@@ -4,6 +4,7 @@ check (rvt_ros.benchmarks.gpu) take their steps here."""
 from __future__ import annotations
 
 import torch
+from torch.profiler import record_function
 
 from rvt_ros.policy.losses import LossWeights, rvt_losses
 
@@ -17,10 +18,14 @@ def optimizer_step(model, optimizer, views, proprio, lang, lang_mask, targets: d
     forward: what to call instead of `model` (its DistributedDataParallel wrapper); the optimizer
     steps `model`'s parameters at whatever learning rate it holds."""
     model.train()
-    out = (forward or model)(views, proprio, lang, lang_mask, precision=precision)
-    losses = rvt_losses(out, targets, weights)
-    optimizer.zero_grad(set_to_none=True)
-    losses["total"].backward()
-    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip_norm)) if grad_clip_norm else None
-    optimizer.step()
+    with record_function("forward"):  # the parts `rvt-ros bench train` profiles
+        out = (forward or model)(views, proprio, lang, lang_mask, precision=precision)
+    with record_function("loss"):
+        losses = rvt_losses(out, targets, weights)
+    with record_function("backward"):
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+    with record_function("optimizer"):
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip_norm)) if grad_clip_norm else None
+        optimizer.step()
     return {k: v.detach() for k, v in losses.items()}, grad_norm

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 from torch.nn.parallel import DistributedDataParallel
+from torch.profiler import record_function
 from tqdm import tqdm
 
 from rvt_ros.data.augmentation import augment, label
@@ -118,32 +119,37 @@ class Trainer:
         (positions[j]: its place in the global batch) is augmented with rng (seed, step, position)."""
         indices = np.asarray(indices, dtype=np.int64)
         positions = np.arange(len(indices)) if positions is None else np.asarray(positions)
-        items = [samples[i] for i in indices]
-        points, colors, pos, quat = [], [], [], []
-        for j, i, s in zip(positions, indices, items):
-            held = held_orientations(samples, i) if self.augmentation.follow_held_yaw else []
-            if augmentation and self.augmentation.enabled:
-                rng = np.random.default_rng([self.config.seed, int(step), int(j), 1])
-                # the cloud goes to the device first, so the transform runs there
-                cloud = torch.as_tensor(s.points, dtype=torch.float32).to(self.device)
-                a = augment(cloud, s.position, s.quaternion, self.workspace, rng, self.augmentation, held)
-                points.append(a.points)
-                pos.append(a.position)
-                quat.append(a.quaternion)
-            else:
-                points.append(torch.as_tensor(s.points, dtype=torch.float32, device=self.device))
-                pos.append(np.asarray(s.position, dtype=float))
-                quat.append(label(s.quaternion, 0.0, held, self.augmentation))
-            colors.append(torch.as_tensor(s.colors, dtype=torch.float32, device=self.device))
-        views = self.renderer.render_batch(points, colors)
-        pos, quat = np.stack(pos), np.stack(quat)
-        gripper = np.array([bool(s.gripper_open) for s in items])
-        ignore = np.array([bool(s.ignore_collisions) for s in items])
-        targets = make_targets(self.renderer, torch.as_tensor(pos, dtype=torch.float32), quat, torch.as_tensor(gripper),
-                               torch.as_tensor(ignore), sigma_px=self.config.heatmap_sigma_px)
-        targets = {k: v.to(self.device) for k, v in targets.items()}
-        lang, mask = self.language([s.command for s in items])
-        proprio = torch.as_tensor(np.stack([np.asarray(s.proprio, dtype=np.float32) for s in items]), device=self.device)
+        # the labelled parts are what `rvt-ros bench train` profiles (torch.profiler; free when none runs)
+        with record_function("samples"):
+            items = [samples[i] for i in indices]
+            helds = [held_orientations(samples, i) if self.augmentation.follow_held_yaw else [] for i in indices]
+            # the clouds go to the device first, so the augmentation's transform runs there
+            points = [torch.as_tensor(s.points, dtype=torch.float32).to(self.device) for s in items]
+            colors = [torch.as_tensor(s.colors, dtype=torch.float32, device=self.device) for s in items]
+        with record_function("augment"):
+            pos, quat = [], []
+            for k, (j, s, held) in enumerate(zip(positions, items, helds)):
+                if augmentation and self.augmentation.enabled:
+                    rng = np.random.default_rng([self.config.seed, int(step), int(j), 1])
+                    a = augment(points[k], s.position, s.quaternion, self.workspace, rng, self.augmentation, held)
+                    points[k] = a.points
+                    pos.append(a.position)
+                    quat.append(a.quaternion)
+                else:
+                    pos.append(np.asarray(s.position, dtype=float))
+                    quat.append(label(s.quaternion, 0.0, held, self.augmentation))
+        with record_function("render"):
+            views = self.renderer.render_batch(points, colors)
+        with record_function("targets"):
+            pos, quat = np.stack(pos), np.stack(quat)
+            gripper = np.array([bool(s.gripper_open) for s in items])
+            ignore = np.array([bool(s.ignore_collisions) for s in items])
+            targets = make_targets(self.renderer, torch.as_tensor(pos, dtype=torch.float32), quat, torch.as_tensor(gripper),
+                                   torch.as_tensor(ignore), sigma_px=self.config.heatmap_sigma_px)
+            targets = {k: v.to(self.device) for k, v in targets.items()}
+        with record_function("language"):
+            lang, mask = self.language([s.command for s in items])
+            proprio = torch.as_tensor(np.stack([np.asarray(s.proprio, dtype=np.float32) for s in items]), device=self.device)
         return Batch(views, proprio, lang, mask, targets, pos, quat, gripper, ignore, indices)
 
     def batch_for_step(self, step: int) -> Batch:
@@ -160,12 +166,13 @@ class Trainer:
         losses, grad_norm = optimizer_step(self.model, self.optimizer, batch.views, batch.proprio, batch.lang, batch.lang_mask, batch.targets,
                                            self.loss_weights, self.precision, self.config.grad_clip_norm, forward=self.ddp)
         self.step += 1
-        names = list(losses)
-        values = torch.stack([losses[k].float() for k in names])
-        if self.dist.enabled:  # log the global batch's losses, not this rank's shard
-            torch.distributed.all_reduce(values)
-            values /= self.dist.world_size
-        row = dict(zip(names, values.cpu().tolist()))
+        with record_function("log"):
+            names = list(losses)
+            values = torch.stack([losses[k].float() for k in names])
+            if self.dist.enabled:  # log the global batch's losses, not this rank's shard
+                torch.distributed.all_reduce(values)
+                values /= self.dist.world_size
+            row = dict(zip(names, values.cpu().tolist()))
         row["lr"] = lr
         if grad_norm is not None:
             row["grad_norm"] = grad_norm
