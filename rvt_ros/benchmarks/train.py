@@ -5,7 +5,9 @@ SE(3)-augment every cloud and action, render the 5 views (OrthoRenderer.render_b
 forward + the paper's losses + backward + LAMB. Rows split the time into data (sampling, augmentation,
 rendering, targets) and model (forward, backward, optimizer), then profile a few more steps part by
 part (PARTS, the trainer's torch.profiler labels: ms per sample) and measure the floor, forward +
-losses + backward alone on one ready batch in fp32 and in bf16. <out>/train.png stacks the parts.
+losses + backward alone on one ready batch in fp32 and in bf16. Why the floor is where it is: the
+matrix products' GFLOP per sample over the machine's measured fp32 matrix-product rate
+(matmul_bound_ms_per_sample). <out>/train.png stacks the parts.
 
 Data: --data bags (real fused clouds) or, by default, synthetic clouds of --points points spread over
 the lower half of the workspace cube (the shape of a fused tabletop cloud; about what 4 cameras of
@@ -24,6 +26,7 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 from torch.profiler import ProfilerActivity, profile
+from torch.utils.flop_counter import FlopCounterMode
 
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.data.dataset import Sample
@@ -77,6 +80,28 @@ def forward_backward_floor(trainer: Trainer, batch, precision: str, steps: int) 
     return 1000 * statistics.median(times[1:]) / trainer.config.batch_size
 
 
+def matmul_gflop_per_sample(trainer: Trainer, batch) -> float:
+    """GFLOP of the matrix products (mm, addmm, bmm: torch's FlopCounterMode, which does not count the
+    CPU flash attention) in one forward + losses + backward, per sample."""
+    with FlopCounterMode(display=False) as counter:
+        out = trainer.model(batch.views, batch.proprio, batch.lang, batch.lang_mask)
+        rvt_losses(out, batch.targets, trainer.loss_weights)["total"].backward()
+    trainer.model.zero_grad(set_to_none=True)
+    return counter.get_total_flops() / 1e9 / trainer.config.batch_size
+
+
+def matmul_gflops(config, batch_size: int, repeats: int = 10) -> float:
+    """The machine's fp32 matrix-product rate (GFLOP/s) on the model's largest product: the
+    feed-forward's (batch x tokens, attention_dim) @ (attention_dim, 4 attention_dim)."""
+    tokens = config.lang_len + config.num_views * config.tokens_per_side**2
+    a, b = torch.randn(batch_size * tokens, config.attention_dim), torch.randn(config.attention_dim, 4 * config.attention_dim)
+    a @ b  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * a.shape[0] * a.shape[1] * b.shape[1] * repeats / (time.perf_counter() - t0) / 1e9
+
+
 def run(config, samples, tasks, steps: int, device: str = "cpu", profile_steps: int = 2) -> dict:
 
     trainer = Trainer(config, SampleSet(samples, tasks), device=device)
@@ -101,6 +126,8 @@ def run(config, samples, tasks, steps: int, device: str = "cpu", profile_steps: 
     parts = profile_parts(trainer, profile_steps)
     batch = trainer.batch_for_step(trainer.step)
     floors = {f"floor_{p}_ms_per_sample": forward_backward_floor(trainer, batch, p, max(2, profile_steps)) for p in ("fp32", "bf16")}
+    gflop, rate = matmul_gflop_per_sample(trainer, batch), matmul_gflops(trainer.model_config, B)
+    floors.update(matmul_gflop_per_sample=gflop, matmul_gflops=rate, matmul_bound_ms_per_sample=1000 * gflop / rate)
     return {
         "preset": config.preset, "precision": trainer.precision, "batch": B, "device": str(trainer.device),
         "threads": torch.get_num_threads(), "points_per_cloud": round(points), "params_M": round(trainer.model.num_parameters() / 1e6, 3),
@@ -122,9 +149,10 @@ def plot_parts(rows: list[dict], path: Path) -> Path:
             width = row[f"{part}_ms_per_sample"]
             ax.barh(y, width, left=left, color=colors[part], label=part if y == 0 else None)
             left += width
-        for precision, style in (("fp32", "-"), ("bf16", ":")):
-            floor = row[f"floor_{precision}_ms_per_sample"]
-            ax.plot([floor, floor], [y - 0.45, y + 0.45], "k" + style, label=f"forward + backward floor, {precision}" if y == 0 else None)
+        marks = (("floor_fp32_ms_per_sample", "k-", "forward + backward floor, fp32"), ("floor_bf16_ms_per_sample", "k:", "forward + backward floor, bf16"),
+                 ("matmul_bound_ms_per_sample", "r--", "matrix products at the machine's fp32 rate"))
+        for key, style, label in marks:
+            ax.plot([row[key], row[key]], [y - 0.45, y + 0.45], style, label=label if y == 0 else None)
     ax.set_yticks(range(len(rows)), [f"{r['preset']}, {r['precision']}, batch {r['batch']}" for r in rows])
     ax.set_xlabel("ms per sample (profiled steps)")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
