@@ -496,3 +496,27 @@ def test_held_orientations_run_from_the_grasp_to_the_sample():
     assert [len(c) for c in chains] == [0, 0, 1, 2, 0, 0]  # "b" is a new episode, whatever its proprio
     assert np.allclose(chains[2][0], episode[1].quaternion)
     assert np.allclose(chains[3], [episode[1].quaternion, episode[2].quaternion])
+
+
+def test_loss_curves_probe_tells_a_run_inside_the_reference_band_from_one_outside(tmp_path):
+    from rvt_ros.benchmarks.probes import loss_curves
+
+    rng = np.random.default_rng(0)
+    steps = np.arange(10, 510, 10)
+
+    def write(name, offset):
+        run = tmp_path / name
+        run.mkdir()
+        base = 20.0 * np.exp(-steps / 200.0) + 3.0
+        rows = [{"kind": "train", "step": int(s), **{k: float(v + offset + rng.normal(0, 0.05)) for k in loss_curves.LOSSES}}
+                for s, v in zip(steps, base)]
+        rows.insert(3, {"kind": "eval", "split": "heldout", "step": 250, "total": 99.0})  # not a train row: ignored
+        (run / "log.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+        return run
+
+    reference = [write(f"ref{i}", offset) for i, offset in enumerate((-0.3, 0.0, 0.3))]
+    same, worse = write("same", 0.1), write("worse", 2.0)
+    result = loss_curves.main(["--runs", str(same), str(worse), "--reference", *map(str, reference), "--out", str(tmp_path / "out")])
+    assert result["steps"] == steps.tolist()
+    assert result["inside_band"][str(same)]["total"] > 0.9 and result["inside_band"][str(worse)]["total"] == 0.0
+    assert (tmp_path / "out" / "loss_curves.png").stat().st_size > 10_000
