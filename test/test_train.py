@@ -519,4 +519,5 @@ def test_loss_curves_probe_tells_a_run_inside_the_reference_band_from_one_outsid
     result = loss_curves.main(["--runs", str(same), str(worse), "--reference", *map(str, reference), "--out", str(tmp_path / "out")])
     assert result["steps"] == steps.tolist()
     assert result["inside_band"][str(same)]["total"] > 0.9 and result["inside_band"][str(worse)]["total"] == 0.0
+    assert result["outside_by_band_widths"][str(same)]["total"] < 0.2 < 2.0 < result["outside_by_band_widths"][str(worse)]["total"]
     assert (tmp_path / "out" / "loss_curves.png").stat().st_size > 10_000

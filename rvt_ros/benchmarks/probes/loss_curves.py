@@ -5,8 +5,9 @@ reference runs (the same recipe, other seeds or the code before a change) span.
 
 Each run is an `rvt-ros train --out` folder (its log.jsonl). The curves are smoothed (a centred moving
 mean over `--smooth` logged steps, the same for every run); a run is inside the band at a step when its
-smoothed loss lies within [min, max] of the references' smoothed losses there. Writes DIR/loss_curves.json
-(the share of logged steps inside the band, per run and loss) and DIR/loss_curves.png.
+smoothed loss lies within [min, max] of the references' smoothed losses there; a run that follows the
+reference of its own seed sits on the band's edge, so its largest distance outside the band is given
+too, in mean band widths. Writes DIR/loss_curves.json (per run and loss) and DIR/loss_curves.png.
 """
 from __future__ import annotations
 
@@ -47,8 +48,12 @@ def compare(runs: list, reference: list, smooth: int = 5) -> dict:
     band = {k: (np.min([c[k] for c in ref], axis=0), np.max([c[k] for c in ref], axis=0)) for k in LOSSES}
     inside = {str(r): {k: float(np.mean((curve[str(r)][k] >= band[k][0]) & (curve[str(r)][k] <= band[k][1]))) for k in LOSSES}
               for r in runs}
+    # a run that follows a reference of the same seed sits on the band's edge: how far outside, in band widths
+    outside = {str(r): {k: float(np.max(np.maximum(0.0, np.maximum(band[k][0] - curve[str(r)][k], curve[str(r)][k] - band[k][1])))
+                             / max(float(np.mean(band[k][1] - band[k][0])), 1e-12)) for k in LOSSES} for r in runs}
     return {"steps": steps, "smooth": smooth, "band": {k: [v.tolist() for v in band[k]] for k in LOSSES},
-            "curves": {name: {k: v.tolist() for k, v in c.items()} for name, c in curve.items()}, "inside_band": inside}
+            "curves": {name: {k: v.tolist() for k, v in c.items()} for name, c in curve.items()}, "inside_band": inside,
+            "outside_by_band_widths": outside}
 
 
 def plot(result: dict, runs: list, reference: list, path: Path) -> Path:
@@ -59,7 +64,8 @@ def plot(result: dict, runs: list, reference: list, path: Path) -> Path:
         lo, hi = (np.array(v) for v in result["band"][k])
         ax.fill_between(steps, lo, hi, color="0.8", label=f"reference runs ({len(reference)}): min-max")
         for r in runs:
-            ax.plot(steps, result["curves"][str(r)][k], label=f"{Path(r).name}: {100 * result['inside_band'][str(r)][k]:.0f} % inside")
+            ax.plot(steps, result["curves"][str(r)][k], label=f"{Path(r).name}: {100 * result['inside_band'][str(r)][k]:.0f} % inside, "
+                                                              f"at most {result['outside_by_band_widths'][str(r)][k]:.2f} band widths out")
         ax.set_title(f"{k} loss (moving mean of {result['smooth']} logs)", fontsize=9)
         ax.set_xlabel("step")
         ax.legend(fontsize=7)
@@ -82,7 +88,9 @@ def main(argv=None) -> dict:
     (out / "loss_curves.json").write_text(json.dumps(result, indent=1))
     png = plot(result, args.runs, args.reference, out / "loss_curves.png")
     for run, shares in result["inside_band"].items():
-        print(f"{run}: inside the references' band on " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items()) + " of the logged steps")
+        beyond = result["outside_by_band_widths"][run]
+        print(f"{run}: inside the references' band on " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items()) + " of the logged steps; "
+              "at most " + ", ".join(f"{k} {v:.2f}" for k, v in beyond.items()) + " mean band widths outside it")
     print(f"wrote {out / 'loss_curves.json'} and {png}")
     return result
 
