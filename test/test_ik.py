@@ -105,8 +105,10 @@ def test_far_targets_start_from_the_library_and_stop_soon_after_a_solution():
     limits and free of self-collision, and at most search_after_first descents follow the first
     solution (the search for alternatives set the 99th percentile of the solve time)."""
     ik = PandaIK()
-    assert len(ik._library_q) == 4096
-    assert all(np.all(q >= ik.q_min) and np.all(q <= ik.q_max) and not ik.self_colliding(q) for q in ik._library_q)
+    assert ik._library is None  # drawn when first needed
+    library_q = ik.library[0]
+    assert len(library_q) == 4096
+    assert all(np.all(q >= ik.q_min) and np.all(q <= ik.q_max) and not ik.self_colliding(q) for q in library_q)
     descents = []
     descend = ik._descend
     ik._descend = lambda target, q: descents.append(r := descend(target, q)) or r

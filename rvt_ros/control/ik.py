@@ -56,7 +56,7 @@ class PandaIK:
     A solution reached by descending from the seed itself is taken at once: DLS follows the branch
     the seed is on, so it does not flip the elbow. Otherwise restarts collect up to max_solutions
     solutions and the one nearest the seed wins. library_size: collision-free configurations drawn
-    once (from `seed`) with their tool poses; those whose tool poses are nearest the target start
+    once (from `seed`, when first needed: `library`) with their tool poses; those whose tool poses are nearest the target start
     the next library_starts descents, then uniform random starts (seed: their generator, drawn
     afresh in every solve(), so an answer never depends on earlier calls). Once a solution is
     found, alternatives are looked for search_after_first more attempts (a failed descent costs
@@ -96,7 +96,17 @@ class PandaIK:
         self.max_solutions = max_solutions
         self.seed = seed
         self.library_starts, self.search_after_first = library_starts, search_after_first
-        self._library_q, self._library_position, self._library_rotation = self._make_library(library_size)
+        self.library_size = library_size
+        self._library: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @property
+    def library(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The library (see the class docstring): q (M, 7) rad, tool positions (M, 3) m and rotations
+        (M, 3, 3), drawn at the first target the seed does not reach (0.1-0.4 s), not at construction:
+        most solvers never need it."""
+        if self._library is None:
+            self._library = self._make_library(self.library_size)
+        return self._library
 
     def _make_library(self, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """size in-limit configurations free of self-collision: q (M, 7) rad, tool positions (M, 3) m
@@ -114,11 +124,12 @@ class PandaIK:
     def _library_nearest(self, target: pin.SE3) -> np.ndarray:
         """The library_starts library configurations whose tool poses are nearest target: position
         distance (m) + 0.1 m per radian of rotation. (K, 7) rad."""
-        if self.library_starts <= 0 or not len(self._library_q):
+        if self.library_starts <= 0 or self.library_size <= 0:
             return np.zeros((0, 7))
-        cos = (np.einsum("mij,ij->m", self._library_rotation, target.rotation) - 1.0) / 2.0
-        cost = np.linalg.norm(self._library_position - target.translation, axis=1) + 0.1 * np.arccos(np.clip(cos, -1.0, 1.0))
-        return self._library_q[np.argsort(cost)[: self.library_starts]]
+        qs, positions, rotations = self.library
+        cos = (np.einsum("mij,ij->m", rotations, target.rotation) - 1.0) / 2.0
+        cost = np.linalg.norm(positions - target.translation, axis=1) + 0.1 * np.arccos(np.clip(cos, -1.0, 1.0))
+        return qs[np.argsort(cost)[: self.library_starts]]
 
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
