@@ -107,7 +107,9 @@ def synthetic_batch(config: MVTConfig, renderer: OrthoRenderer, batch: int, poin
             yaw = float(rng.uniform(-augmentation.yaw_deg, augmentation.yaw_deg))
             p = transform_points(p, move, yaw, renderer.workspace.center)
             t = transform_points(t[None], move, yaw, renderer.workspace.center)[0]
-        clouds.append(p), colors.append(c), targets.append(t)
+        clouds.append(p)
+        colors.append(c)
+        targets.append(t)
     views = renderer.render_batch(clouds, colors)
     uv, _ = renderer.project(torch.stack(targets)[:, None, :])  # (B, V, 1, 2)
     lang, mask = synthetic_language(config, batch, generator, device)
