@@ -110,6 +110,10 @@ def run(node_factory, args=None, threads: int = 0) -> None:
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if node is not None and threads == 0:
+            # the EventsExecutor's callback manager aborts the process ("Destroying callback manager
+            # with callbacks remaining") if it goes while the node's entities are still registered
+            executor.remove_node(node)
         executor.shutdown(timeout_sec=5.0)
         # rclpy 7.1's Executor.shutdown does not wait for in-flight callbacks; let the thread pool
         # finish them (dropping queued ones) before the node's entities are destroyed under them.
