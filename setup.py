@@ -24,7 +24,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
-    package_data={PACKAGE: ["config/*.xml", "profiles/*.yaml", "assets/*"]},
+    package_data={PACKAGE: ["config/*.xml", "profiles/*.yaml", "assets/*", "learning/evaluate/*.yaml", "learning/evaluate/held_out_wordings/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

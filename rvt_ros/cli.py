@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("rvt_ros.learning.generate:main", "record expert demonstrations in one process"),
     "train": ("rvt_ros.learning.train.cli:main", "train RVT from bags"),
     "eval": ("rvt_ros.ros.eval_client:main", "closed-loop success per task"),
+    "eval grounding": ("rvt_ros.learning.evaluate.grounding:main", "how often the command check refuses what it should, and only that"),
     "bench sim": ("rvt_ros.ros.benchmarks.sim:main", "benchmark physics, cameras and the sim node graph"),
     "bench record": ("rvt_ros.ros.benchmarks.record:main", "benchmark recorder message loss and compression"),
     "bench render": ("rvt_ros.benchmarks.render:main", "benchmark fusion + rendering"),

@@ -342,3 +342,37 @@ def test_a_new_command_preempts_the_running_episode_and_a_refused_one_does_not(g
     second = wait_for(lambda: g.actions.last() if g.actions.last()["id"] != first["id"] else None, 60, what="the new episode's action")
     assert second["command"] == "stack 2 blue blocks" and second["step"] == 0
     assert g.proc.alive()
+
+
+def test_commands_the_checkpoint_cannot_ground_in_the_scene_are_refused_and_nothing_moves(graph, ros_client):
+    """The shipped checkpoint's language record (rvt_ros.policy.grounding) in a turn_tap scene the world describes."""
+    from rvt_ros.learning.evaluate.grounding import Scenes
+
+    scenes = Scenes(100_000)
+    episode = {**scenes.episode("turn_tap", 1), "success": False, "stamp": 0.0, "start_stamp": 0.0}
+    scenes.close()
+    pub_episode = ros_client.create_publisher(String, "/sim/episode", LATCHED)
+    pub_episode.publish(json_msg("sim_episode", episode))
+    from rvt_ros.policy.shipped import default_checkpoint
+
+    g = graph(checkpoint=str(default_checkpoint()[0]), allow_untrained=False)
+    g.publish_config()
+    g.executor("", "idle", None)
+    g.wait_active(STARTUP_S)
+    g.wait_connected()
+    wait_for(lambda: pub_episode.get_subscription_count() > 0, 30, what="policy_node on /sim/episode")
+    time.sleep(1.0)  # the latched episode delivered
+    for text, why in (("make me a sandwich", "matches no task this policy was trained on"),
+                      ("open the left drawer", "the scene has no cabinet"),
+                      ("turn the left tap clockwise and the purple one too", "no purple object"),
+                      ("a" * 300, "too long")):
+        n = len(g.status.all())
+        g.command(text)
+        s = wait_for(lambda: next((s for s in g.status.all()[n:] if "refused" in s["reason"] or "rejected" in s["reason"]), None), 20,
+                     what=f"refusal of {text[:40]!r}")
+        assert why in s["reason"] and s["state"] == "idle", s
+    assert g.actions.all() == [] and g.proc.alive()
+    n = len(g.status.all())
+    g.command("wind the left tap clockwise")  # a held-out test wording: taken
+    s = g.wait_state("waiting_for_views", n)
+    assert s["command"] == "wind the left tap clockwise" and not any("refused" in x["reason"] for x in g.status.all()[n:])

@@ -62,6 +62,26 @@ def test_overfits_a_repeated_batch(bags, cache):
     assert np.mean(losses[-3:]) < 0.6 * np.mean(losses[:3]), losses
 
 
+def test_each_training_sample_gets_a_wording_of_its_command_drawn_from_seed_and_step(bags, cache):
+    config = T.TrainConfig(batch_size=2, steps=10)
+    ds, tasks, metas, _ = T.load_data([bags], config, cache)
+    families = T.wording_families(metas, config)
+    trainer = T.Trainer(config, T.SampleSet(ds, tasks), families=families)
+    canonical = ds[0].command
+    assert families.family(canonical)[:2] == [canonical, metas[0]["descriptions"][1]]  # the scene's templates ride along
+    words = [trainer.families.draw(canonical, np.random.default_rng([config.seed, step, 0, 2])) for step in range(40)]
+    assert len(set(words)) > 10 and canonical in families.family(canonical)
+    a = trainer.make_batch(trainer.train, [0, 0], step=3)
+    b = trainer.make_batch(trainer.train, [0, 0], step=3)
+    assert torch.equal(a.lang, b.lang)  # a function of (seed, step, position): resumable
+    assert not torch.equal(a.lang[0], trainer.make_batch(trainer.train, [0, 0], step=5).lang[0]) or words[3] == words[5]
+    held = trainer.make_batch(trainer.train, [0], augmentation=False)  # evaluation: the bags' own words
+    assert torch.equal(held.lang[0], trainer.text_encoder.encode(canonical).tokens)
+    canonical_only = T.Trainer(T.TrainConfig(batch_size=2, steps=10, wordings={"mode": "canonical"}), T.SampleSet(ds, tasks),
+                               families=T.wording_families(metas, T.TrainConfig(wordings={"mode": "canonical"})))
+    assert torch.equal(canonical_only.make_batch(canonical_only.train, [0], step=3).lang[0], held.lang[0])
+
+
 @pytest.mark.timeout(600)
 def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     from rvt_ros.data.dataset import BagDataset, DatasetConfig
@@ -96,6 +116,11 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
     assert training_seeds(config)[0] == {("stack_blocks", episode["seed"])}
     assert meta["metrics"]["heldout"]["samples"] == 4
     assert config["cameras"] == ["front", "wrist"] and config["renderer"]["splat_radius_px"] == 1
+    # what the command check compares with (rvt_ros.policy.grounding): the command, its wordings, its scene's objects
+    (trained,) = config["language"]["commands"]
+    assert trained["task"] == "stack_blocks" and trained["wordings"][0] == trained["command"] and len(trained["wordings"]) == 12
+    assert {"block", "platform"} <= set(config["language"]["scenes"]["stack_blocks"]["kinds"])
+    assert config["language"]["wordings"]["mode"] == "generated"
 
     agent = Agent.from_checkpoint(out / "checkpoint")
     sample = BagDataset([bags], DatasetConfig(cameras=("front", "wrist")), cache_dir=cache)[0]
@@ -404,6 +429,9 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
             assert sum(h for h, _ in r["hits_by_variation"].values()) == round(r["hit_share"] * r["samples"])
     assert max(r["shift_median_mm"] for r in hearing["tasks"]["stack_blocks"].values()) > 0
     assert all(r["shift_median_mm"] == 0 and r["gripper_flip"] == 0 for r in deaf["tasks"]["stack_blocks"].values())
+    # a held-out wording has other words and length: even the deaf model's attention sees how many tokens
+    assert max(r["wording_shift_median_mm"] for r in hearing["tasks"]["stack_blocks"].values()) > 0
+    assert all(0 <= r["wording_hit_share"] <= 1 for r in hearing["tasks"]["stack_blocks"].values())
     for result in (hearing, deaf):  # the commands differ (another count or colour): the encoder sees it
         assert all(0 < r["token_cosine_median"] < 0.999 for r in result["tasks"]["stack_blocks"].values())
     assert json.loads((tmp_path / "deaf.json").read_text())["tasks"] == deaf["tasks"]

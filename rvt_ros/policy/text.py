@@ -152,6 +152,16 @@ class MiniLMEncoder(TextEncoder):
     def to_config(self) -> dict:
         return {**super().to_config(), "layers": list(self.layers)}
 
+    def sentence_embeddings(self, texts) -> torch.Tensor:
+        """(N,) texts -> (N, 384) unit vectors: all-MiniLM-L6-v2's sentence embedding (the mean of
+        the last layer's tokens, normalized), whatever `layers` the tokens use. For comparing whole
+        commands (rvt_ros.policy.grounding), not an input of the model."""
+        ids = self.tokenizer(list(texts), padding=True, truncation=True, max_length=self.max_tokens, return_tensors="pt")
+        with torch.no_grad():
+            last = self.model(**ids).last_hidden_state  # (N, n, 384)
+        mask = ids["attention_mask"].unsqueeze(-1).float()
+        return torch.nn.functional.normalize((last * mask).sum(1) / mask.sum(1).clamp(min=1), dim=-1)
+
 
 class ClipRN50Encoder(TextEncoder):
     """CLIP ResNet-50's text transformer via open_clip (optional extra): the per-token outputs of the final

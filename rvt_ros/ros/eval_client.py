@@ -72,7 +72,7 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
                 ep = graph.reset_scene(task, variation, seed)
             except RuntimeError as e:
                 raise RuntimeError(f"{e} (logs in {launch.log_dir})") from None
-            command = config.command_for(ep.get("descriptions") or [ep["description"]], index)
+            command = config.command_for(task, ep.get("descriptions") or [ep["description"]], index)
             mark = graph.send(command)
             stopped_for_cap = False
 

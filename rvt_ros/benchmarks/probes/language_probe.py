@@ -9,13 +9,16 @@ with the first description of the next variation of the same task (which names a
 tap, colour or order). A policy that grounds the command moves its target when the command names
 another part (the drawer handles are 13 cm apart, the taps 16 cm); one that reads only the scene
 does not. The first decision of an episode (step 0) is where that matters most: later, the arm
-itself already stands where the demonstration was going.
+itself already stands where the demonstration was going. A third prediction takes the same command
+in one of its held-out validation wordings (rvt_ros.learning.evaluate.held_out): a policy that
+follows the meaning, not the template's words, keeps its target there.
 
 Prints per task, for step 0 and for the later steps: the median translation error with the own
 command (mm) and the share of samples within HIT_MM of the demonstration's target, the median
 shift of the target under the other command (mm), the share of samples whose gripper flag flips,
-and how far apart the text encoder puts the two commands (the lowest cosine similarity between
-their tokens at the same position: 1 = the same words); writes the same numbers as JSON.
+how far apart the text encoder puts the two commands (the lowest cosine similarity between
+their tokens at the same position: 1 = the same words), and with the held-out wording the share
+within HIT_MM and the median shift from the own command's target; writes the same numbers as JSON.
 Given rvt_ros/benchmarks/probes/paired_scenes.py bags, every scene is probed under each of its commands.
 """
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 import torch
 
 from rvt_ros.benchmarks.probes import probe_data
+from rvt_ros.learning.evaluate.held_out import held_out_wordings
 from rvt_ros.report import write_result
 from rvt_ros.sim import tasks as registry
 
@@ -65,7 +69,8 @@ def main(argv=None) -> dict:
     agent, ds, bags_of = probe_data.load(args)
     chosen = {b for bags in bags_of.values() for b in bags}
 
-    rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": [], "token_cosine": [], "variation": []})  # (task, phase) -> lists
+    rows = defaultdict(lambda: {"error_mm": [], "shift_mm": [], "gripper_flip": [], "token_cosine": [], "variation": [],
+                                "wording_error_mm": [], "wording_shift_mm": []})  # (task, phase) -> lists
     for i in range(len(ds)):
         b = ds.bag_of(i)
         if b not in chosen:
@@ -80,21 +85,29 @@ def main(argv=None) -> dict:
         row["gripper_flip"].append(bool(own.gripper_open != other.gripper_open))
         row["token_cosine"].append(token_cosine(agent.text_encoder, s.command, command))
         row["variation"].append(int(ep["variation"]))
+        # the same command in a held-out validation wording (other verbs and sentence shapes)
+        held = held_out_wordings(ep["task"], s.command, "validation")
+        reworded = agent.act(s.points, s.colors, held[i % len(held)], s.proprio)
+        row["wording_error_mm"].append(1000 * float(np.linalg.norm(reworded.position - s.position)))
+        row["wording_shift_mm"].append(1000 * float(np.linalg.norm(own.position - reworded.position)))
 
     result = {"checkpoint": args.checkpoint, "bags_per_task": args.bags_per_task, "tasks": {}}
     print(f"| task | decision | samples | median error, own command | within {HIT_MM:.0f} mm | the same per variation | median target shift, other command | "
-          "gripper flag flips | lowest token cosine, own vs other command |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "gripper flag flips | lowest token cosine, own vs other command | within 50 mm, held-out wording | median target shift, held-out wording |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for (task, phase), r in sorted(rows.items()):
         summary = {"samples": len(r["error_mm"]), "error_median_mm": float(np.median(r["error_mm"])),
                    "hit_share": float(np.mean(np.asarray(r["error_mm"]) < HIT_MM)),
                    "hits_by_variation": hits_by_variation(r["error_mm"], r["variation"]),
                    "shift_median_mm": float(np.median(r["shift_mm"])), "gripper_flip": float(np.mean(r["gripper_flip"])),
-                   "token_cosine_median": float(np.median(r["token_cosine"]))}
+                   "token_cosine_median": float(np.median(r["token_cosine"])),
+                   "wording_hit_share": float(np.mean(np.asarray(r["wording_error_mm"]) < HIT_MM)),
+                   "wording_shift_median_mm": float(np.median(r["wording_shift_mm"]))}
         result["tasks"].setdefault(task, {})[phase] = summary
         print(f"| {task} | {phase} | {summary['samples']} | {summary['error_median_mm']:.0f} mm | "
               f"{100 * summary['hit_share']:.0f} % | "
-              f"{', '.join(f'v{v} {h}/{n}' for v, (h, n) in summary['hits_by_variation'].items())} | {summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % | {summary['token_cosine_median']:.2f} |")
+              f"{', '.join(f'v{v} {h}/{n}' for v, (h, n) in summary['hits_by_variation'].items())} | {summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % | {summary['token_cosine_median']:.2f} | "
+              f"{100 * summary['wording_hit_share']:.0f} % | {summary['wording_shift_median_mm']:.0f} mm |")
     write_result(args.out, result)
     return result
 

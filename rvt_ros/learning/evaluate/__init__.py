@@ -12,7 +12,7 @@ function as `rvt-ros generate`. The sim is deterministic, so a repeat is a fresh
 Each episode is EpisodeRunner over SimEnv with AgentDecider (Agent.from_checkpoint): the
 checkpoint's cameras, workspace, renderer, text encoder and proprio; at most min(25, --max-steps,
 the checkpoint's max_steps) keyframes. The command is the scene's canonical description, or
---command TEXT (one task), or --paraphrases (the scene's other descriptions, in turn).
+--command TEXT (one task), or --wordings training|held-out|held-out-validation (other words than the canonical).
 
 Seeds must be disjoint from the training seeds: they are read from the checkpoint's training
 metadata (training.data.episodes / training.seeds if present, else the bags under

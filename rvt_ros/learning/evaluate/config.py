@@ -4,11 +4,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from rvt_ros.core import seeds as seed_registry
 from rvt_ros.core.limits import MAX_STEPS
+from rvt_ros.learning.evaluate.held_out import held_out_wordings
+from rvt_ros.policy.wordings import WordingFamilies
 from rvt_ros.sim.tasks import task_names, variation_for_seed
 
 DEFAULT_SEED_START = seed_registry.VALIDATION.start  # tuning happens on validation scenes
+WORDINGS = ("canonical", "training", "held-out", "held-out-validation")
 
 
 @dataclass
@@ -27,7 +32,9 @@ class EvalConfig:
     max_steps: int = field(default=MAX_STEPS, metadata={"help": f"keyframes per episode at most (<= {MAX_STEPS})"})
     variations: list | None = field(default=None, metadata={"type": int, "help": "variations (default: all; variation = list[seed % len])"})
     command: str | None = field(default=None, metadata={"help": "evaluate with this free-text command (one task)"})
-    paraphrases: bool = field(default=False, metadata={"help": "use the scenes' paraphrased descriptions instead of the canonical one"})
+    wordings: str = field(default="canonical", metadata={"choices": WORDINGS, "help": (
+        "the words each episode sends: canonical (the training template), training (a wording as training draws it), "
+        "held-out (the frozen test wordings), held-out-validation (the wordings for tuning)")})
     allow_untrained: bool = field(default=False, metadata={"help": "without --checkpoint: a random cpu-preset model (fixed seed)"})
     untrained_seed: int = 0
     baselines: str = field(default="run", metadata={"help": "'run' (expert + replay on the same scenes), 'none', or a baselines.json"})
@@ -51,14 +58,20 @@ class EvalConfig:
         """The variation a seed's scene is evaluated with (rvt_ros.learning.evaluate's rule)."""
         return variation_for_seed(task, seed, self.variations)
 
-    def command_for(self, descriptions, index: int) -> str:
-        """The words episode `index` sends: --command, else with --paraphrases the scene's other
-        descriptions in turn, else its canonical one (descriptions[0])."""
+    def command_for(self, task: str, descriptions, index: int) -> str:
+        """The words episode `index` sends: --command, else by --wordings: the scene's canonical
+        description (descriptions[0]), a training draw from its family (rvt_ros.policy.wordings,
+        a function of the index), or the held-out wordings of the task in turn."""
         descriptions = list(descriptions)
         if self.command:
             return self.command
-        if self.paraphrases and len(descriptions) > 1:
-            return descriptions[1 + index % (len(descriptions) - 1)]
+        if self.wordings == "training":
+            families = WordingFamilies()
+            families.add(descriptions[0], descriptions[1:])
+            return families.draw(descriptions[0], np.random.default_rng([index, 3]))
+        if self.wordings in ("held-out", "held-out-validation"):
+            held = held_out_wordings(task, descriptions[0], "test" if self.wordings == "held-out" else "validation")
+            return held[index % len(held)]
         return descriptions[0]
 
     def scenes(self) -> list[tuple[str, int, int, int]]:

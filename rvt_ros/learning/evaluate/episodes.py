@@ -77,7 +77,7 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     Decider (e.g. one that hands over from the expert) runs under the same step cap and encoding."""
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
-    command = config.command_for(env.scene.task.descriptions, index)
+    command = config.command_for(task, env.scene.task.descriptions, index)
     cap = step_cap(config, agent.checkpoint.config)
     holder = {}
     # max_steps stays the checkpoint's (its proprio's step encoding); a smaller cap stops the loop

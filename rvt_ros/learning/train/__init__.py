@@ -7,6 +7,7 @@
 What a step does (paper section 3, "Training"):
     sample a global batch, uniform over tasks or by task_weights (then uniform over a task's keyframes) -> this rank's shard
     -> SE(3) augmentation of cloud + action (rvt_ros.data.augmentation) -> OrthoRenderer.render_batch
+    -> each sample's command in a wording drawn from its family (rvt_ros.policy.wordings; TrainConfig.wordings, --wordings FILE)
     -> MVT -> the paper's losses (rvt_ros.policy.losses) -> LAMB step, lr = warm-up + cosine schedule.
 The batch of step k and its augmentation are a pure function of (seed, k), the same for any number of
 processes, so a resumed or re-run training sees exactly the same data.
@@ -17,6 +18,7 @@ Config: `cpu` / `paper` presets (TrainConfig.preset) or a YAML file with TrainCo
     steps: 20000
     model: {attention_dim: 256}       # MVTConfig overrides
     augmentation: {yaw_deg: 30}       # AugmentationConfig overrides
+    wordings: {mode: canonical}       # WordingConfig overrides (canonical: the bags' own words only)
 
 Outputs in --out (rank 0 only):
     checkpoint/              latest checkpoint (rvt_ros.policy.checkpoint: model.safetensors + config.json)
@@ -36,11 +38,12 @@ loop, evaluation, checkpoints, logs), `cli` (`rvt-ros train`).
 """
 from rvt_ros.learning.train.cli import build_parser, main, parse_task_weights, resolve_config
 from rvt_ros.learning.train.config import TrainConfig
-from rvt_ros.learning.train.samples import MIN_EPISODES_TO_HOLD_OUT, Batch, SampleSet, TaskBalancedSampler, held_orientations, load_data, split_heldout
+from rvt_ros.learning.train.samples import MIN_EPISODES_TO_HOLD_OUT, Batch, SampleSet, TaskBalancedSampler, held_orientations, load_data, split_heldout, wording_families
 from rvt_ros.learning.train.state import read_state, save_state
 from rvt_ros.learning.train.trainer import Trainer
 
 __all__ = [
     "MIN_EPISODES_TO_HOLD_OUT", "Batch", "SampleSet", "TaskBalancedSampler", "TrainConfig", "Trainer", "build_parser",
     "held_orientations", "load_data", "main", "parse_task_weights", "read_state", "resolve_config", "save_state", "split_heldout",
+    "wording_families",
 ]

@@ -18,14 +18,14 @@ from rvt_ros.core.arguments import add_arguments
 from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning.train.config import TrainConfig
 from rvt_ros.learning.train.distributed import Distributed
-from rvt_ros.learning.train.samples import MIN_EPISODES_TO_HOLD_OUT, SampleSet, Subset, load_data, split_heldout
+from rvt_ros.learning.train.samples import MIN_EPISODES_TO_HOLD_OUT, SampleSet, Subset, load_data, scene_facts, split_heldout, wording_families
 from rvt_ros.learning.train.state import read_state, truncate_log
 from rvt_ros.learning.train.trainer import Trainer
 from rvt_ros.policy.checkpoint import CheckpointError, read_config
 
 #: The TrainConfig fields a flag may override (over --config's preset or file; rvt_ros.core.arguments).
 OVERRIDES = ("steps", "batch_size", "lr", "warmup_steps", "seed", "precision", "log_every", "eval_every", "checkpoint_every",
-             "first_decision_share", "init_from")
+             "first_decision_share", "init_from", "wordings_file")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -178,10 +178,13 @@ def main(argv: list[str] | None = None) -> int:
     log(f"data: {len(train)} training samples over {len(task_counts)} tasks {task_counts}, "
         f"{data_info['heldout_samples']} held-out samples; cameras {cameras}")
     try:
-        trainer = Trainer(config, train, heldout, out, device, dist, cameras=cameras, data_info=data_info, log=log)
+        train_metas = [metas[b] for b in train_bags]
+        families = wording_families(train_metas, config, args.data, log=log)
+        trainer = Trainer(config, train, heldout, out, device, dist, cameras=cameras, data_info=data_info, families=families,
+                          scene_facts=scene_facts(train_metas, families), log=log)
         if state is None and config.init_from:  # a resumed run has its own weights
             trainer.warm_start(config.init_from)
-    except CheckpointError as e:
+    except (CheckpointError, ValueError) as e:
         print(f"rvt-ros train: {e}", file=sys.stderr)
         dist.close()
         return 2

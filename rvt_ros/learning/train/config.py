@@ -15,6 +15,7 @@ from rvt_ros.learning.schedule import scaled_lr
 from rvt_ros.policy.losses import LossWeights
 from rvt_ros.policy.mvt import MVTConfig
 from rvt_ros.policy.precision import PRECISIONS
+from rvt_ros.policy.wordings import WordingConfig
 
 
 @dataclass
@@ -42,6 +43,13 @@ class TrainConfig:
     splat_radius_px: int = 1
     max_steps: int = MAX_STEPS  # proprio's episode length (keyframes)
     text_encoder: str | dict = "minilm"  # a name, or make_text_encoder's dict, e.g. {name: minilm, layers: [0, 6]}
+    # How a training sample's command is worded (rvt_ros.policy.wordings.WordingConfig fields;
+    # unnamed ones take its defaults): a random wording of the command's family per sample.
+    wordings: dict = field(default_factory=dict)
+    # A user's wordings YAML ({command: [wordings]}) added to the families; a data folder's own
+    # wordings.yaml is read as well.
+    wordings_file: str | None = field(default=None, metadata={"flag": "--wordings", "metavar": "FILE",
+                                                              "help": "YAML of extra wordings per command (docs/training.md)"})
     heldout_fraction: float = 0.1  # of the episodes (bags) when no --heldout data is given (and >= 10 episodes)
     # Share of each task's draws taken from its episodes' first decisions (step 0), the one keyframe
     # that only the command decides (docs/experiments/E004); 0 = uniform.
@@ -80,6 +88,7 @@ class TrainConfig:
         # version changes a default; `model` stays overrides of its preset (checkpoints hold the whole model).
         self.augmentation = AugmentationConfig(**self.augmentation).to_dict()
         self.loss_weights = asdict(LossWeights(**self.loss_weights))
+        self.wordings = asdict(WordingConfig(**self.wordings))
 
     @property
     def learning_rate(self) -> float:
@@ -88,6 +97,10 @@ class TrainConfig:
     @property
     def augmentation_config(self) -> AugmentationConfig:
         return AugmentationConfig(**self.augmentation)
+
+    @property
+    def wording_config(self) -> WordingConfig:
+        return WordingConfig(**self.wordings)
 
     @property
     def workspace(self) -> Workspace:

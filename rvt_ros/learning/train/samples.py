@@ -2,7 +2,9 @@
 step k is a pure function of (seed, k), and the labelled batches the trainer renders."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -11,20 +13,72 @@ from rvt_ros.core import topics
 from rvt_ros.data.bag import episode_messages, open_reader
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.learning.train.config import TrainConfig
+from rvt_ros.policy.grounding import color_words
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
+from rvt_ros.policy.wordings import WORDING_EXAMPLES, WORDINGS_FILE, WordingFamilies, load_wordings
 
 
 def bag_metadata(bag) -> dict:
-    """{"task", "variation", "seed", "cameras"} of one bag: the first /sim/episode message and the
-    camera names with depth images (task None when the bag has no /sim/episode)."""
-    meta = {"task": None, "variation": None, "seed": None, "cameras": []}
+    """{"task", "variation", "seed", "description", "descriptions", "kinds", "colors", "cameras"} of one
+    bag: the first /sim/episode message (the scene's words, and the kinds and colours of its bodies)
+    and the camera names with depth images (task None, lists empty when the bag has no /sim/episode)."""
+    meta = {"task": None, "variation": None, "seed": None, "description": None, "descriptions": [], "kinds": [], "colors": [],
+            "cameras": []}
     with open_reader(bag) as reader:
         present = {c.topic for c in reader.connections}
         meta["cameras"] = topics.cameras_in(present)
         messages = episode_messages(reader)
         if messages:
-            meta.update({k: messages[0].get(k) for k in ("task", "variation", "seed")})
+            first = messages[0]
+            meta.update({k: first.get(k) for k in ("task", "variation", "seed", "description")})
+            meta["descriptions"] = list(first.get("descriptions") or [])
+            bodies = first.get("bodies") or []
+            meta["kinds"] = sorted({b["kind"] for b in bodies if b.get("kind")})
+            meta["colors"] = sorted({b["color"] for b in bodies if isinstance(b.get("color"), str)})
     return meta
+
+
+def scene_facts(metas: list[dict], families: WordingFamilies) -> dict:
+    """{task: {"kinds": the body kinds every training scene of the task has, "colors": the colours
+    its scenes show, "free_colors": colour words its commands' wordings use that no body of their
+    scene has ("the grey tray")}}: what a command of the task needs of a scene (rvt_ros.policy.grounding)."""
+    vocabulary = color_words()
+    out = {}
+    for m in metas:
+        if m["task"] is None or not m["kinds"]:
+            continue
+        facts = out.setdefault(m["task"], {"kinds": set(m["kinds"]), "colors": set(), "free_colors": set()})
+        facts["kinds"] &= set(m["kinds"])
+        facts["colors"] |= set(m["colors"])
+        if m["description"]:
+            words = {w for text in families.examples(m["description"], WORDING_EXAMPLES) for w in re.findall(r"[a-z]+", text.lower())}
+            facts["free_colors"] |= (words & vocabulary) - set(m["colors"])
+    return {t: {k: sorted(v) for k, v in f.items()} for t, f in sorted(out.items())}
+
+
+def language_record(task_of: dict, families: WordingFamilies, facts: dict) -> dict:
+    """A checkpoint's "language" record (rvt_ros.policy.grounding): task_of {command: task} of the
+    commands trained on, with examples of their wordings, the wording settings and the scene facts."""
+    commands = [{"task": task, "command": c, "wordings": families.examples(c, WORDING_EXAMPLES)}
+                for c, task in sorted(task_of.items(), key=lambda kv: (kv[1], kv[0]))]
+    return {"wordings": asdict(families.config), "commands": commands, "scenes": facts}
+
+
+def wording_families(metas: list[dict], config: TrainConfig, data_paths=(), log=print) -> WordingFamilies:
+    """The families of the commands the bags carry: each scene's descriptions (canonical first), then
+    the wordings of a wordings.yaml at the top of a data folder and of config.wordings_file."""
+    families = WordingFamilies(config=config.wording_config)
+    for m in metas:
+        if m["description"]:
+            families.add(m["description"], m["descriptions"][1:])
+    files = [Path(p) / WORDINGS_FILE for p in data_paths if (Path(p) / WORDINGS_FILE).is_file()]
+    files += [Path(config.wordings_file)] if config.wordings_file else []
+    for path in files:
+        extra = load_wordings(path)
+        for command, wordings in extra.items():
+            families.add(command, wordings)
+        log(f"wordings: {sum(map(len, extra.values()))} of {len(extra)} commands from {path}")
+    return families
 
 
 class TaskBalancedSampler:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ from rvt_ros.learning.schedule import WarmupCosine
 from rvt_ros.learning.step import optimizer_step
 from rvt_ros.learning.train.config import TrainConfig
 from rvt_ros.learning.train.distributed import Distributed
-from rvt_ros.learning.train.samples import Batch, SampleSet, TaskBalancedSampler, held_orientations
+from rvt_ros.learning.train.samples import Batch, SampleSet, TaskBalancedSampler, held_orientations, language_record
 from rvt_ros.learning.train.state import save_state
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, make_config, save_checkpoint
@@ -30,6 +31,9 @@ from rvt_ros.policy.mvt import MVT, MVTConfig
 from rvt_ros.policy.precision import native_bf16, resolve_precision
 from rvt_ros.policy.proprio import ProprioSpec
 from rvt_ros.policy.text import make_text_encoder
+from rvt_ros.policy.wordings import WordingFamilies
+
+LANGUAGE_CACHE = 1024  # encoded wordings kept (77 x 384 floats each)
 
 
 class Trainer:
@@ -41,7 +45,8 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, train: SampleSet, heldout: SampleSet | None = None, out=None,
                  device: str | torch.device = "cpu", dist: Distributed | None = None, text_encoder=None,
-                 cameras: list | None = None, data_info: dict | None = None, log=print):
+                 cameras: list | None = None, data_info: dict | None = None, families: WordingFamilies | None = None,
+                 scene_facts: dict | None = None, log=print):
         self.config, self.train, self.heldout = config, train, heldout
         self.out = Path(out) if out is not None else None
         self.device = torch.device(device)
@@ -53,6 +58,10 @@ class Trainer:
                      "(precision auto picks fp32 here)")
         self.cameras = list(cameras or [])
         self.data_info = dict(data_info or {})
+        # the words each training sample gets (rvt_ros.policy.wordings); none given: the bags' own
+        self.families = families if families is not None else WordingFamilies(config=config.wording_config)
+        self.scene_facts = dict(scene_facts or {})
+        self._language_record: dict | None = None
         if config.batch_size % self.dist.world_size:
             raise ValueError(f"batch_size {config.batch_size} must be a multiple of the {self.dist.world_size} processes")
         self.workspace = config.workspace
@@ -84,7 +93,7 @@ class Trainer:
         # carried into this run's checkpoints: a fine-tune decides as the model it started from
         self.inference: dict | None = None
         self.history: list[dict] = []
-        self._language: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._language: OrderedDict[str, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()  # LRU: wordings are many
 
     def warm_start(self, path) -> None:
         """Load checkpoint `path`'s weights into the model, after checking it is the model this run
@@ -108,9 +117,13 @@ class Trainer:
     # ---------------------------------------------------------------- batches
     def language(self, commands) -> tuple[torch.Tensor, torch.Tensor]:
         for c in commands:
-            if c not in self._language:
+            if c in self._language:
+                self._language.move_to_end(c)
+            else:
                 e = self.text_encoder.encode(c)
                 self._language[c] = (e.tokens, e.mask)
+                while len(self._language) > LANGUAGE_CACHE:
+                    self._language.popitem(last=False)
         return (torch.stack([self._language[c][0] for c in commands]).to(self.device),
                 torch.stack([self._language[c][1] for c in commands]).to(self.device))
 
@@ -148,7 +161,12 @@ class Trainer:
                                    torch.as_tensor(ignore), sigma_px=self.config.heatmap_sigma_px)
             targets = {k: v.to(self.device) for k, v in targets.items()}
         with record_function("language"):
-            lang, mask = self.language([s.command for s in items])
+            if augmentation:  # each sample its own wording of its command, a function of (seed, step, position)
+                commands = [self.families.draw(s.command, np.random.default_rng([self.config.seed, int(step), int(j), 2]))
+                            for j, s in zip(positions, items)]
+            else:
+                commands = [s.command for s in items]
+            lang, mask = self.language(commands)
             proprio = torch.as_tensor(np.stack([np.asarray(s.proprio, dtype=np.float32) for s in items]), device=self.device)
         return Batch(views, proprio, lang, mask, targets, pos, quat, gripper, ignore, indices)
 
@@ -195,7 +213,18 @@ class Trainer:
                              self.cameras, self.config.preset, training)
         if self.inference:
             config["inference"] = dict(self.inference)
+        config["language"] = self.language_record()
         return config
+
+    def language_record(self) -> dict:
+        """What the checkpoint was trained to follow, for rvt_ros.policy.grounding: per task, its
+        commands with examples of their wordings, and what its scenes hold."""
+        if self._language_record is None:
+            task_of = {}
+            for i in range(len(self.train)):
+                task_of.setdefault(self.train[i].command, self.train.tasks[i])
+            self._language_record = language_record(task_of, self.families, self.scene_facts)
+        return self._language_record
 
     def training_metadata(self) -> dict:
         last = next((r for r in reversed(self.history) if r.get("kind") == "train"), {})

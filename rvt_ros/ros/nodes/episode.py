@@ -96,6 +96,10 @@ class EpisodeNode(ManagedNode):
     def checkpoint_name(self) -> str:
         return ""
 
+    def refusal(self, text: str) -> str | None:
+        """Why this node will not act on a (valid) command in the current scene, or None."""
+        return None
+
     def published(self, action: dict, obs: Observation) -> None:
         """Hook after /rvt/action went out (policy_node: target pose, heatmaps)."""
 
@@ -212,6 +216,11 @@ class EpisodeNode(ManagedNode):
                 text = validate_command(msg.data)
             except TextEncoderError as e:
                 self.publish_status(self.loop.state if self.loop and self.loop.running else "idle", f"rejected command: {e}")
+                return
+            refusal = self.refusal(text)
+            if refusal:
+                self.get_logger().warning(f"command {text!r} refused: {refusal}")
+                self.publish_status(self.loop.state if self.loop and self.loop.running else "idle", f"command refused {text!r}: {refusal}")
                 return
             if self.lifecycle_state() != "active":
                 state = self.lifecycle_state()

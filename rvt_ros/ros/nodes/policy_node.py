@@ -17,6 +17,8 @@ Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped sa
 the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
 true: with no checkpoint, a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (0 = torch's default, one per core),
 test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
+refuse_ungrounded (true: a command that matches nothing the checkpoint was trained on, or names an
+object the scene lacks, is refused with the reason on /rvt/status; rvt_ros.policy.grounding),
 plus rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service, and autostart
 (ros.nodes.managed). A managed node: configure loads, checks and warms up the model; activate takes
 commands; deactivate ends a running episode; cleanup frees the model. A missing or bad checkpoint
@@ -39,6 +41,7 @@ from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.core.transforms import pose_matrix
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import Observation
+from rvt_ros.policy.grounding import Grounding, SceneObjects
 from rvt_ros.perception.render import config_differences, unstack_views
 from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.shipped import CHECKPOINT_ENV, resolve_checkpoint
@@ -66,10 +69,12 @@ class PolicyNode(EpisodeNode):
         self.declare_parameter("precision", "fp32")
         self.declare_parameter("torch_threads", 0)
         self.declare_parameter("test_time_shifts", 0)
+        self.declare_parameter("refuse_ungrounded", True)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         if int(p("torch_threads")) > 0:
             torch.set_num_threads(int(p("torch_threads")))
         self.agent = None
+        self.grounding: Grounding | None = None
         self.ckpt_name = str(p("checkpoint"))  # what was asked for, until it loads
         self.views_config: dict | None = None
         self.views_config_problem: str | None = "no /rvt/virtual_views/config received yet"
@@ -104,6 +109,7 @@ class PolicyNode(EpisodeNode):
             self.get_logger().error(self.error)
             self.agent = None
             return FAILURE
+        self.grounding = self._make_grounding(checkpoint) if p("refuse_ungrounded") else None
         self._warm_up()
         if self.views_config_text is not None:
             self._check_views_config()
@@ -111,9 +117,28 @@ class PolicyNode(EpisodeNode):
                                f"{len(self.agent.shift_moves)} shifted copies per decision")
         return super().on_configure(state)
 
+    def _make_grounding(self, checkpoint) -> Grounding | None:
+        """The command check of the checkpoint's language record (rvt_ros.policy.grounding), if it has one."""
+        record = self.agent.checkpoint.config.get("language") if checkpoint else None
+        if not record or not hasattr(self.agent.text_encoder, "sentence_embeddings"):
+            self.get_logger().warning("no language record in the checkpoint (rvt-ros eval grounding --add-record makes one): "
+                                      "commands are not checked against what it was trained on")
+            return None
+        grounding = Grounding(record, self.agent.text_encoder)
+        self.get_logger().info(f"commands checked against {len(grounding.wordings)} trained wordings "
+                               f"(similarity >= {grounding.min_similarity:.2f}) and the scene's objects")
+        return grounding
+
+    def refusal(self, text: str) -> str | None:
+        if self.grounding is None:
+            return None
+        verdict = self.grounding.check(text, SceneObjects.from_episode(self.episode))
+        return None if verdict.ok else verdict.reason
+
     def on_cleanup(self, state):
         """Free the model; configure loads it again."""
         self.agent = None
+        self.grounding = None
         return super().on_cleanup(state)
 
     def _warm_up(self) -> None:

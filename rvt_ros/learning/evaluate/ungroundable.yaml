@@ -1,0 +1,91 @@
+# Commands a checkpoint of the suite cannot ground: evaluation only (rvt_ros.learning.evaluate.grounding).
+# No training path reads this file. `validation` tunes the refusal; `test` is frozen and never tuned on.
+# scene: the task whose scene the command is given in (absent: any of the suite's scenes, in turn);
+# repeat: the command is the text repeated this many times (10 kB of text).
+validation:
+  - {command: "make me a sandwich"}
+  - {command: "what is the weather like today"}
+  - {command: "sing a song"}
+  - {command: "water the plants"}
+  - {command: "fold the laundry"}
+  - {command: "pour me a glass of milk"}
+  - {command: "wipe the table with a sponge"}
+  - {command: "throw the ball across the room"}
+  - {command: "hello robot"}
+  - {command: "asdf qwerty zxcv"}
+  - {command: "open the window"}
+  - {command: "close the door behind you"}
+  - {command: "charge your battery"}
+  - {command: "peel the banana"}
+  - {command: "cut the paper in half"}
+  - {command: "open the left drawer", scene: turn_tap}
+  - {command: "turn the right tap clockwise", scene: open_drawer}
+  - {command: "push the red button", scene: place_in_tray}
+  - {command: "put the peg in the blue hole", scene: stack_blocks}
+  - {command: "put the blue block in the tray", scene: insert_peg}
+  - {command: "slide the block to the red target", scene: push_buttons}
+  - {command: "stack 3 red blocks", scene: turn_tap}
+  - {command: "put the item in the middle drawer", scene: slide_block_to_target}
+  - {command: "press the purple button", scene: push_buttons}
+  - {command: "put the brown block in the tray", scene: place_in_tray}
+  - {command: ""}
+  - {command: "   "}
+  - {command: "stop", repeat: 2000}
+  - {command: "🤖🤖🤖"}
+  - {command: "der Roboter soll tanzen"}
+test:
+  - {command: "make me a cup of coffee"}
+  - {command: "tell me a joke"}
+  - {command: "vacuum the floor"}
+  - {command: "feed the cat"}
+  - {command: "bake a chocolate cake"}
+  - {command: "play some music"}
+  - {command: "walk the dog around the block"}
+  - {command: "iron my shirt"}
+  - {command: "brush your teeth"}
+  - {command: "call my mother"}
+  - {command: "draw a picture of a horse"}
+  - {command: "tie your shoelaces"}
+  - {command: "read the newspaper aloud"}
+  - {command: "mow the lawn"}
+  - {command: "scramble some eggs"}
+  - {command: "do a backflip"}
+  - {command: "what time is it"}
+  - {command: "lorem ipsum dolor sit amet"}
+  - {command: "qwop zzzt blorp"}
+  - {command: "take out the trash"}
+  - {command: "wash the dishes in the sink"}
+  - {command: "unscrew the light bulb"}
+  - {command: "plug in the kettle"}
+  - {command: "sweep the crumbs off the counter"}
+  - {command: "hang the picture on the wall"}
+  - {command: "open the fridge and grab a soda"}
+  - {command: "light the candles"}
+  - {command: "zip up the backpack"}
+  - {command: "shuffle the deck of cards"}
+  - {command: "write your name"}
+  - {command: "open the right drawer", scene: push_buttons}
+  - {command: "open the middle drawer", scene: insert_peg}
+  - {command: "turn the left tap anticlockwise", scene: stack_blocks}
+  - {command: "turn the right tap anticlockwise", scene: place_in_tray}
+  - {command: "push the blue button", scene: open_drawer}
+  - {command: "push the yellow button, then the red button", scene: turn_tap}
+  - {command: "put the peg in the red hole", scene: slide_block_to_target}
+  - {command: "put the lime block in the tray", scene: put_item_in_drawer}
+  - {command: "slide the block to the blue target", scene: insert_peg}
+  - {command: "stack 2 blue blocks", scene: open_drawer}
+  - {command: "put the item in the left drawer", scene: place_in_tray}
+  - {command: "put the item in the right drawer", scene: turn_tap}
+  - {command: "press the pink button", scene: push_buttons}
+  - {command: "put the golden block in the tray", scene: place_in_tray}
+  - {command: "slide the block to the orange target", scene: slide_block_to_target}
+  - {command: "put the peg in the black hole", scene: insert_peg}
+  - {command: ""}
+  - {command: "\t"}
+  - {command: "go", repeat: 5000}
+  - {command: "a", repeat: 10000}
+  - {command: "¿dónde está la biblioteca?"}
+  - {command: "ロボット、踊って"}
+  - {command: "!!!???"}
+  - {command: "1234567890"}
+  - {command: "please do nothing at all"}

@@ -1,0 +1,133 @@
+"""Refuse commands a checkpoint cannot ground: words of no task it was trained on, or objects the
+scene does not have.
+
+A command is groundable when (1) the text encoder accepts it (not empty, not too long, printable),
+(2) its sentence embedding (all-MiniLM-L6-v2, rvt_ros.policy.text) lies within `min_similarity`
+cosine of some wording the checkpoint was trained on (its config.json "language" record: per task,
+its commands with examples of their wordings), and (3) where the world names its objects (the
+simulator's /sim/episode bodies), the scene has every kind of object the nearest task's training
+scenes all had, and an object of every colour the command names. The threshold is tuned on
+validation commands and measured on a frozen test set (`rvt-ros eval-grounding`, docs/training.md).
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import torch
+
+from rvt_ros.policy.text import TextEncoderError, validate_command
+
+#: Cosine similarity below which a command matches no trained wording (tuned on validation
+#: commands, rvt_ros.learning.evaluate.grounding; the checkpoint's record may give its own).
+DEFAULT_MIN_SIMILARITY = 0.5
+#: How much less similar the nearest wording of a task the scene can hold may be than the nearest
+#: overall (validation: held-out wordings <= 0.07 less, commands for absent objects >= 0.37).
+DEFAULT_MAX_GAP = 0.2
+
+
+@dataclass
+class Verdict:
+    """ok: the command may be acted on; reason: why not ("" when ok); task / command: the nearest
+    trained task and command; similarity: the cosine to the nearest trained wording."""
+
+    ok: bool
+    reason: str = ""
+    task: str | None = None
+    command: str | None = None
+    similarity: float | None = None
+
+
+@dataclass
+class SceneObjects:
+    """What the world says its scene holds: the kinds ("cabinet", "block", ...) and colours of its objects."""
+
+    kinds: frozenset
+    colors: frozenset
+
+    @classmethod
+    def from_episode(cls, episode: dict | None) -> "SceneObjects | None":
+        """From a /sim/episode message; None when it names no bodies (a real robot's world)."""
+        bodies = (episode or {}).get("bodies") or []
+        if not bodies:
+            return None
+        return cls(frozenset(b["kind"] for b in bodies if b.get("kind")),
+                   frozenset(b["color"] for b in bodies if isinstance(b.get("color"), str)))
+
+
+def color_words() -> set[str]:
+    """English colour names a command may use: the CSS4 names (matplotlib's list), plus "gold" and "golden"."""
+    from matplotlib.colors import CSS4_COLORS  # lazy: matplotlib only for its colour names
+
+    return set(CSS4_COLORS) | {"grey", "gold", "golden"}
+
+
+class Grounding:
+    """record: a checkpoint's config.json "language" ({"commands": [{"task", "command", "wordings"}],
+    "scenes": {task: {"kinds", "colors", "free_colors"}}, optional "min_similarity" and "max_gap"}); encoder: an object
+    with sentence_embeddings(texts) -> (N, D) unit vectors (MiniLMEncoder)."""
+
+    def __init__(self, record: dict, encoder, min_similarity: float | None = None):
+        self.encoder = encoder
+        self.min_similarity = float(min_similarity if min_similarity is not None
+                                    else record.get("min_similarity", DEFAULT_MIN_SIMILARITY))
+        self.max_gap = float(record.get("max_gap", DEFAULT_MAX_GAP))
+        self.scenes = record.get("scenes") or {}
+        rows = [(c["task"], c["command"], w) for c in record.get("commands") or [] for w in c.get("wordings") or [c["command"]]]
+        if not rows:
+            raise ValueError("the checkpoint records no trained commands to ground a command against")
+        self.tasks, self.commands, self.wordings = zip(*rows)
+        self.embeddings = encoder.sentence_embeddings(list(self.wordings))  # (W, D)
+        # colour words: the CSS names and every colour a trained scene shows
+        self.colors = color_words() | {c for f in self.scenes.values() for c in f.get("colors", []) + f.get("free_colors", [])}
+        self._color_words = re.compile(r"\b(" + "|".join(sorted(map(re.escape, self.colors), key=len, reverse=True)) + r")\b")
+
+    def similarities(self, commands) -> torch.Tensor:
+        """(N,) validated commands -> (N, W) cosine similarity to every trained wording."""
+        return self.encoder.sentence_embeddings(list(commands)) @ self.embeddings.T
+
+    def check(self, command, scene: SceneObjects | None = None) -> Verdict:
+        """-> Verdict for one command in a scene (None: the world does not name its objects)."""
+        return self.check_many([command], [scene])[0]
+
+    def check_many(self, commands, scenes) -> list[Verdict]:
+        out: list[Verdict | None] = [None] * len(commands)
+        valid = []
+        for i, c in enumerate(commands):
+            try:
+                valid.append((i, validate_command(c)))
+            except TextEncoderError as e:
+                out[i] = Verdict(False, f"command refused: {e}")
+        if valid:
+            sims = self.similarities([text for _, text in valid])
+            for (i, text), row in zip(valid, sims):
+                out[i] = self._judge(text, row, scenes[i])
+        return out
+
+    def _judge(self, text: str, sims: torch.Tensor, scene: SceneObjects | None) -> Verdict:
+        """sims (W,): the command's similarity to every trained wording. In a scene that names its
+        objects, the nearest wording of a task whose objects the scene has stands in for the nearest
+        overall when it is at most max_gap less similar (else the scene lacks what the command names)."""
+        k = int(sims.argmax())
+        best = Verdict(True, "", self.tasks[k], self.commands[k], float(sims[k]))
+        if scene is not None:
+            fits = torch.tensor([set(self.scenes.get(t, {}).get("kinds", [])) <= scene.kinds for t in self.tasks])
+            if bool(fits.any()):
+                j = int(torch.where(fits, sims, torch.full_like(sims, -2.0)).argmax())
+                if best.similarity - float(sims[j]) <= self.max_gap:
+                    best = Verdict(True, "", self.tasks[j], self.commands[j], float(sims[j]))
+        if best.similarity < self.min_similarity:
+            return Verdict(False, f"the command matches no task this policy was trained on (nearest: {best.command!r}, "
+                                  f"similarity {best.similarity:.2f} < {self.min_similarity:.2f})", best.task, best.command, best.similarity)
+        if scene is None:
+            return best
+        facts = self.scenes.get(best.task, {})
+        missing = sorted(set(facts.get("kinds", [])) - scene.kinds)
+        if missing:
+            return Verdict(False, f"the scene has no {', '.join(missing)} for a {best.task} command (nearest: {best.command!r})",
+                           best.task, best.command, best.similarity)
+        named = set(self._color_words.findall(text.lower()))
+        absent = sorted(named - scene.colors - set(facts.get("free_colors", [])))
+        if absent:
+            return Verdict(False, f"the scene has no {', '.join(absent)} object", best.task, best.command, best.similarity)
+        return best
