@@ -108,6 +108,9 @@ def test_colcon_installs_scripts_data_and_the_ament_index_entry(colcon_ws):
     assert Path(module).is_relative_to(site), "the workspace's rvt_ros must shadow the editable one"
     assert (Path(module).parent / "config" / "fastdds.xml").is_file()
     assert (Path(module).parent / "profiles" / "sim_cameras.yaml").is_file()
+    # evaluation's wordings and ungroundable commands travel with the package
+    assert (Path(module).parent / "learning" / "evaluate" / "held_out_wordings" / "turn_tap.yaml").is_file()
+    assert (Path(module).parent / "learning" / "evaluate" / "ungroundable.yaml").is_file()
     # the shipped checkpoint is installed, and the installed package finds it there
     shipped = install / "share" / "rvt_ros" / "checkpoints" / "rvt_suite_cpu"
     assert (shipped / "model.safetensors").is_file() and (shipped / "README.md").is_file()

@@ -77,6 +77,7 @@ def test_data_files_and_package_data(monkeypatch):
     assert "package.xml" in data["share/rvt_ros"]
     package_data = kw["package_data"]["rvt_ros"]
     assert "config/*.xml" in package_data and "profiles/*.yaml" in package_data
+    assert "learning/evaluate/held_out_wordings/*.yaml" in package_data and "learning/evaluate/*.yaml" in package_data
     assert (REPO / "rvt_ros" / "config" / "fastdds.xml").is_file()
     assert (REPO / "rvt_ros" / "profiles" / "sim_cameras.yaml").is_file()
     schemas = sorted(Path(p).name for p in data.get("share/rvt_ros/msg_schemas", []))

@@ -32,6 +32,19 @@ def test_minilm_tokens_and_mask(minilm):
     torch.testing.assert_close(tokens[0], e.tokens)
 
 
+def test_new_commands_are_encoded_together_as_each_would_be_alone(minilm):
+    texts = ["open the drawer", "could you please push the red button, then the lime one", "go"]
+    alone = [minilm.encode(t) for t in texts]
+    fresh = MiniLMEncoder(cache_size=8)
+    together = fresh.encode_many(texts + [texts[0]])
+    assert fresh.cache_misses == 3 and fresh.cache_hits == 1
+    for a, b in zip(alone + alone[:1], together):
+        assert torch.equal(a.mask, b.mask)
+        torch.testing.assert_close(a.tokens, b.tokens, atol=1e-5, rtol=1e-4)
+    s = fresh.sentence_embeddings(texts)
+    assert s.shape == (3, 384) and torch.allclose(s.norm(dim=1), torch.ones(3))
+
+
 def test_repeated_commands_are_cached(minilm):
     minilm.encode("stack the blocks")
     hits, misses = minilm.cache_hits, minilm.cache_misses

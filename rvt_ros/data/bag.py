@@ -274,10 +274,14 @@ def open_reader(path):
         raise BagError(f"{path}: cannot read: {e}") from e
 
 
+YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's, where PyYAML has it: 5-10x faster
+
+
 def read_metadata(bag) -> dict:
     """metadata.yaml's rosbag2_bagfile_information (empty when missing or unreadable)."""
     try:
-        return yaml.safe_load((Path(bag) / "metadata.yaml").read_text()).get("rosbag2_bagfile_information", {}) or {}
+        text = (Path(bag) / "metadata.yaml").read_text()
+        return yaml.load(text, Loader=YAML_LOADER).get("rosbag2_bagfile_information", {}) or {}
     except (OSError, AttributeError, yaml.YAMLError):
         return {}
 

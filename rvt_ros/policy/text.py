@@ -70,22 +70,27 @@ class TextEncoder:
         self.cache_misses = 0
 
     def encode(self, command: str) -> TextEmbedding:
-        text = validate_command(command)
-        if text in self._cache:
+        return self.encode_many([command])[0]
+
+    def encode_many(self, commands) -> list[TextEmbedding]:
+        """Each command's embedding; the ones not cached go through the encoder together."""
+        texts = [validate_command(c) for c in commands]
+        missing = list(dict.fromkeys(t for t in texts if t not in self._cache))
+        self.cache_misses += len(missing)
+        self.cache_hits += len(texts) - len(missing)
+        for text, (tokens, mask) in zip(missing, self._encode_many(missing) if missing else []):
+            self._cache[text] = TextEmbedding(tokens.detach().float().cpu().contiguous(), mask.bool().cpu())
+        out = []
+        for text in texts:
             self._cache.move_to_end(text)
-            self.cache_hits += 1
             hit = self._cache[text]
-            return TextEmbedding(hit.tokens.clone(), hit.mask.clone())
-        self.cache_misses += 1
-        tokens, mask = self._encode(text)
-        embedding = TextEmbedding(tokens.detach().float().cpu().contiguous(), mask.bool().cpu())
-        self._cache[text] = embedding
+            out.append(TextEmbedding(hit.tokens.clone(), hit.mask.clone()))
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
-        return TextEmbedding(embedding.tokens.clone(), embedding.mask.clone())
+        return out
 
     def encode_batch(self, commands) -> tuple[torch.Tensor, torch.Tensor]:
-        embeddings = [self.encode(c) for c in commands]
+        embeddings = self.encode_many(commands)
         return torch.stack([e.tokens for e in embeddings]), torch.stack([e.mask for e in embeddings])
 
     def to_config(self) -> dict:
@@ -93,6 +98,9 @@ class TextEncoder:
 
     def _encode(self, text: str) -> tuple[torch.Tensor, torch.Tensor]:  # (L, D), (L,)
         raise NotImplementedError
+
+    def _encode_many(self, texts: list[str]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        return [self._encode(t) for t in texts]
 
     def _pad(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(n, D) real tokens -> (max_tokens, D) zero-padded, (max_tokens,) mask."""
@@ -141,13 +149,20 @@ class MiniLMEncoder(TextEncoder):
         self.token_dim = int(self.model.config.hidden_size) * len(self.layers)
 
     def _encode(self, text):
-        ids = self.tokenizer(text, add_special_tokens=True, return_tensors="pt")
-        n = ids["input_ids"].shape[1]
-        if n > self.max_tokens:
-            raise TextEncoderError(f"command is too long: {n} tokens (at most {self.max_tokens})")
+        return self._encode_many([text])[0]
+
+    def _encode_many(self, texts):
+        """One padded forward for all texts; each text's real tokens are what it alone would give
+        (the attention mask keeps the padding out), to float rounding."""
+        ids = self.tokenizer(list(texts), add_special_tokens=True, padding=True, return_tensors="pt")
+        lengths = ids["attention_mask"].sum(1).tolist()
+        for text, n in zip(texts, lengths):
+            if n > self.max_tokens:
+                raise TextEncoderError(f"command is too long: {n} tokens (at most {self.max_tokens})")
         with torch.no_grad():
-            hidden = self.model(**ids, output_hidden_states=True).hidden_states  # depth + 1 x (1, n, 384)
-        return self._pad(torch.cat([hidden[k][0] for k in self.layers], dim=-1))  # (n, 384 * len(layers))
+            hidden = self.model(**ids, output_hidden_states=True).hidden_states  # depth + 1 x (B, n, 384)
+        tokens = torch.cat([hidden[k] for k in self.layers], dim=-1)  # (B, n, 384 * len(layers))
+        return [self._pad(tokens[b, :n]) for b, n in enumerate(lengths)]
 
     def to_config(self) -> dict:
         return {**super().to_config(), "layers": list(self.layers)}

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from rvt_ros.core import topics
-from rvt_ros.data.bag import episode_messages, open_reader
+from rvt_ros.data.bag import episode_messages, open_reader, read_metadata
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.learning.train.config import TrainConfig
 from rvt_ros.policy.grounding import color_words
@@ -18,23 +18,28 @@ from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
 from rvt_ros.policy.wordings import WORDING_EXAMPLES, WORDINGS_FILE, WordingFamilies, load_wordings
 
 
-def bag_metadata(bag) -> dict:
+def bag_metadata(bag, episode: dict | None = None) -> dict:
     """{"task", "variation", "seed", "description", "descriptions", "kinds", "colors", "cameras"} of one
-    bag: the first /sim/episode message (the scene's words, and the kinds and colours of its bodies)
-    and the camera names with depth images (task None, lists empty when the bag has no /sim/episode)."""
+    bag: its /sim/episode (`episode`, as the dataset read it, else the bag's first) with the scene's
+    words and the kinds and colours of its bodies, and the camera names with depth images (task None,
+    lists empty when the bag has no /sim/episode). The topics come from metadata.yaml, so a bag is
+    opened only when `episode` is not given."""
     meta = {"task": None, "variation": None, "seed": None, "description": None, "descriptions": [], "kinds": [], "colors": [],
             "cameras": []}
-    with open_reader(bag) as reader:
-        present = {c.topic for c in reader.connections}
-        meta["cameras"] = topics.cameras_in(present)
-        messages = episode_messages(reader)
-        if messages:
-            first = messages[0]
-            meta.update({k: first.get(k) for k in ("task", "variation", "seed", "description")})
-            meta["descriptions"] = list(first.get("descriptions") or [])
-            bodies = first.get("bodies") or []
-            meta["kinds"] = sorted({b["kind"] for b in bodies if b.get("kind")})
-            meta["colors"] = sorted({b["color"] for b in bodies if isinstance(b.get("color"), str)})
+    listed = read_metadata(bag).get("topics_with_message_count") or []
+    present = {t["topic_metadata"]["name"] for t in listed if t.get("message_count", 1)}
+    if episode is None or not present:
+        with open_reader(bag) as reader:
+            present = present or {c.topic for c in reader.connections}
+            messages = episode_messages(reader) if episode is None else [episode]
+            episode = messages[0] if messages else None
+    meta["cameras"] = topics.cameras_in(present)
+    if episode:
+        meta.update({k: episode.get(k) for k in ("task", "variation", "seed", "description")})
+        meta["descriptions"] = list(episode.get("descriptions") or [])
+        bodies = episode.get("bodies") or []
+        meta["kinds"] = sorted({b["kind"] for b in bodies if b.get("kind")})
+        meta["colors"] = sorted({b["color"] for b in bodies if isinstance(b.get("color"), str)})
     return meta
 
 
@@ -206,7 +211,7 @@ def load_data(paths, config: TrainConfig, cache_dir, log=print, keep_bags: int =
     ds_config = DatasetConfig(cameras=tuple(config.cameras) if config.cameras else None, workspace_center=config.workspace_center,
                               workspace_size_m=config.workspace_size_m, max_steps=config.max_steps)
     ds = BagDataset(paths, ds_config, cache_dir=cache_dir, log=log, keep_bags=keep_bags)
-    metas = [bag_metadata(b) for b in ds.bags]
+    metas = [bag_metadata(b, e) for b, e in zip(ds.bags, ds.episodes)]
     bag_number = {str(b): k for k, b in enumerate(ds.bags)}
     bag_of = [bag_number[ds[i].bag] for i in range(len(ds))]
     tasks = [metas[b]["task"] or ds[i].command for i, b in enumerate(bag_of)]

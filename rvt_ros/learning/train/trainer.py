@@ -116,14 +116,13 @@ class Trainer:
 
     # ---------------------------------------------------------------- batches
     def language(self, commands) -> tuple[torch.Tensor, torch.Tensor]:
+        missing = list(dict.fromkeys(c for c in commands if c not in self._language))
+        for c, e in zip(missing, self.text_encoder.encode_many(missing)):  # one encoder pass for the new wordings
+            self._language[c] = (e.tokens, e.mask)
         for c in commands:
-            if c in self._language:
-                self._language.move_to_end(c)
-            else:
-                e = self.text_encoder.encode(c)
-                self._language[c] = (e.tokens, e.mask)
-                while len(self._language) > LANGUAGE_CACHE:
-                    self._language.popitem(last=False)
+            self._language.move_to_end(c)
+        while len(self._language) > LANGUAGE_CACHE:
+            self._language.popitem(last=False)
         return (torch.stack([self._language[c][0] for c in commands]).to(self.device),
                 torch.stack([self._language[c][1] for c in commands]).to(self.device))
 
