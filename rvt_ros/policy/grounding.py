@@ -2,12 +2,12 @@
 scene does not have.
 
 A command is groundable when (1) the text encoder accepts it (not empty, not too long, printable),
-(2) its sentence embedding (all-MiniLM-L6-v2, rvt_ros.policy.text) lies within `min_similarity`
-cosine of some wording the checkpoint was trained on (its config.json "language" record: per task,
-its commands with examples of their wordings), and (3) where the world names its objects (the
+(2) its sentence embedding (all-MiniLM-L6-v2, rvt_ros.policy.text) has a cosine similarity of at
+least `min_similarity` with some wording the checkpoint was trained on (its config.json "language"
+record: per task, its commands with examples of their wordings), and (3) where the world names its objects (the
 simulator's /sim/episode bodies), the scene has every kind of object the nearest task's training
 scenes all had, and an object of every colour the command names. The threshold is tuned on
-validation commands and measured on a frozen test set (`rvt-ros eval-grounding`, docs/training.md).
+validation commands and measured on a frozen test set (`rvt-ros eval grounding`, docs/training.md).
 """
 from __future__ import annotations
 

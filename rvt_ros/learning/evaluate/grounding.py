@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from rvt_ros.core import seeds as seed_registry
 from rvt_ros.learning.evaluate.held_out import held_out_wordings
-from rvt_ros.learning.train.samples import language_record, scene_facts
+from rvt_ros.learning.train.samples import episode_meta, language_record, scene_facts
 from rvt_ros.policy.checkpoint import read_config
 from rvt_ros.policy.grounding import Grounding, SceneObjects
 from rvt_ros.policy.shipped import resolve_checkpoint
@@ -55,12 +55,14 @@ class Scenes:
     def __init__(self, seed_start: int):
         self.seed_start, self.client, self._cache = seed_start, pb.connect(pb.DIRECT), {}
 
-    def episode(self, task: str, variation: int) -> dict:
-        """The /sim/episode fields the check reads ("bodies", "descriptions") of the scene."""
-        key = (task, variation)
+    def episode(self, task: str, variation: int, seed: int | None = None) -> dict:
+        """The /sim/episode fields the check reads ("bodies", "descriptions") of the scene at `seed`
+        (default: the range's start + variation)."""
+        seed = self.seed_start + variation if seed is None else seed
+        key = (task, variation, seed)
         if key not in self._cache:
             pb.resetSimulation(physicsClientId=self.client)
-            scene = registry.build_task(self.client, task, variation, self.seed_start + variation)
+            scene = registry.build_task(self.client, task, variation, seed)
             self._cache[key] = {"task": task, "variation": variation, "seed": scene.seed, "description": scene.description,
                                 "descriptions": list(scene.descriptions), "bodies": [b.to_dict() for b in scene.bodies]}
         return self._cache[key]
@@ -73,13 +75,8 @@ def record_from_episodes(episodes: list[dict], wordings: dict) -> dict:
     """A "language" record for a checkpoint trained before records existed: its training episodes'
     scenes rebuilt (task, variation, seed) for their descriptions and objects."""
     scenes = Scenes(0)
-    metas = []
-    for e in {(e["task"], int(e["variation"])): e for e in episodes}.values():
-        pb.resetSimulation(physicsClientId=scenes.client)
-        scene = registry.build_task(scenes.client, e["task"], int(e["variation"]), int(e["seed"]))
-        bodies = [b.to_dict() for b in scene.bodies]
-        metas.append({"task": e["task"], "description": scene.description, "descriptions": list(scene.descriptions),
-                      "kinds": sorted({b["kind"] for b in bodies}), "colors": sorted({b["color"] for b in bodies if isinstance(b.get("color"), str)})})
+    metas = [episode_meta(scenes.episode(e["task"], int(e["variation"]), int(e["seed"])))
+             for e in {(e["task"], int(e["variation"])): e for e in episodes}.values()]
     scenes.close()
     families = WordingFamilies(config=WordingConfig(**wordings))
     for m in metas:

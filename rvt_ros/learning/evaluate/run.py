@@ -105,7 +105,9 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
         f"{max(1, min(config.groups, config.episodes))} seed groups per task"
     rows = task_rows(main_records, baselines, config)
     shifts = f", {config.test_time_shifts} shifted copies per decision" if config.test_time_shifts > 1 else ""
-    title = f"rvt-ros eval: {name} ({'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.. ({', '.join(seed_ranges)}), {cap} steps max{shifts})"
+    words = f", command {config.command!r}" if config.command else ("" if config.wordings == "canonical" else f", {config.wordings} wordings")
+    title = (f"rvt-ros eval: {name} ({'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.. ({', '.join(seed_ranges)}), "
+             f"{cap} steps max{shifts}{words})")
     summary = {
         "command": "rvt-ros eval",
         "config": asdict(config),

@@ -13,7 +13,7 @@ from rvt_ros.core import topics
 from rvt_ros.data.bag import episode_messages, open_reader, read_metadata
 from rvt_ros.data.dataset import BagDataset, DatasetConfig
 from rvt_ros.learning.train.config import TrainConfig
-from rvt_ros.policy.grounding import color_words
+from rvt_ros.policy.grounding import SceneObjects, color_words
 from rvt_ros.policy.proprio import FIELDS as PROPRIO_FIELDS
 from rvt_ros.policy.wordings import WORDING_EXAMPLES, WORDINGS_FILE, WordingFamilies, load_wordings
 
@@ -35,12 +35,16 @@ def bag_metadata(bag, episode: dict | None = None) -> dict:
             episode = messages[0] if messages else None
     meta["cameras"] = topics.cameras_in(present)
     if episode:
-        meta.update({k: episode.get(k) for k in ("task", "variation", "seed", "description")})
-        meta["descriptions"] = list(episode.get("descriptions") or [])
-        bodies = episode.get("bodies") or []
-        meta["kinds"] = sorted({b["kind"] for b in bodies if b.get("kind")})
-        meta["colors"] = sorted({b["color"] for b in bodies if isinstance(b.get("color"), str)})
+        meta.update(episode_meta(episode))
     return meta
+
+
+def episode_meta(episode: dict) -> dict:
+    """A /sim/episode's {"task", "variation", "seed", "description", "descriptions", "kinds", "colors"}."""
+    objects = SceneObjects.from_episode(episode)
+    return {**{k: episode.get(k) for k in ("task", "variation", "seed", "description")},
+            "descriptions": list(episode.get("descriptions") or []),
+            "kinds": sorted(objects.kinds) if objects else [], "colors": sorted(objects.colors) if objects else []}
 
 
 def scene_facts(metas: list[dict], families: WordingFamilies) -> dict:
