@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import configparser
+import json
 import re
 from pathlib import Path
 
@@ -117,3 +118,16 @@ def test_the_ungroundable_sets_are_large_enough_and_disjoint():
     assert not {c for c in validation if c.strip()} & {c["command"] for c in test}
     assert max(len(c["command"]) for c in test) >= 10_000 and any(not c["command"].strip() for c in test)
     assert all(c["scene"] in (None, *registry.task_names()) for c in test)
+
+
+def test_eval_runs_side_by_side_count_successes_per_task(tmp_path):
+    from rvt_ros.benchmarks.probes import eval_side_by_side
+
+    for name, outcomes in (("a", [1, 1, 0]), ("b", [1, 0, 0])):
+        (tmp_path / name).mkdir()
+        episodes = [{"task": t, "success": bool(s)} for t, s in zip(("open_drawer", "open_drawer", "turn_tap"), outcomes)]
+        (tmp_path / name / "eval.json").write_text(json.dumps({"episodes": episodes}))
+    runs = eval_side_by_side.main([f"canonical={tmp_path / 'a'}", f"held-out={tmp_path / 'b'}", "--out", str(tmp_path / "s.png")])
+    assert runs == {"canonical": {"open_drawer": (2, 2), "turn_tap": (0, 1)}, "held-out": {"open_drawer": (1, 2), "turn_tap": (0, 1)}}
+    assert "**2/3 (67 %)** | **1/3 (33 %)**" in eval_side_by_side.markdown(runs)
+    assert (tmp_path / "s.png").stat().st_size > 5000
