@@ -6,6 +6,8 @@ import importlib
 import signal
 import sys
 
+from rvt_ros.core.memory import keep_freed_memory
+
 #: command -> ("module:function", help). The function takes argv (list of str) and returns an exit code.
 COMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("rvt_ros.ros.launcher.cli:main", "start the nodes of a profile (shipped name or YAML path)"),
@@ -69,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             module, function = target.split(":")
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, _interrupt)
+            keep_freed_memory()
             try:
                 return int(getattr(importlib.import_module(module), function)(argv[words:]) or 0)
             except KeyboardInterrupt:

@@ -143,6 +143,20 @@ def test_padded_language_tokens_are_ignored_with_a_mask():
     assert not torch.allclose(a.heatmaps, unmasked.heatmaps, atol=1e-5)
 
 
+def test_language_padding_left_out_gives_the_same_outputs():
+    """The forward pass drops the padding past the batch's last real token. A sample with 2 real tokens
+    alone runs on 2 language tokens; beside one with 6, on all 6 with 4 masked: the same outputs."""
+    c = tiny("light")
+    m = MVT(c).eval()
+    views, proprio, lang = inputs(c, B=2)
+    mask = torch.tensor([[True, True, False, False, False, False], [True] * 6])
+    with torch.no_grad():
+        alone = m(views[:1], proprio[:1], lang[:1], mask[:1])
+        beside = m(views, proprio, lang, mask)
+    for name in ("heatmaps", "rotation", "gripper", "collision", "features"):
+        torch.testing.assert_close(getattr(alone, name)[0], getattr(beside, name)[0], atol=1e-5, rtol=1e-5, msg=name)
+
+
 def test_bad_inputs_are_clear_errors():
     c = tiny()
     m = MVT(c)

@@ -8,9 +8,12 @@ from concurrent.futures import ProcessPoolExecutor
 
 import torch
 
+from rvt_ros.core.memory import keep_freed_memory
+
 
 def _start(initializer, initargs: tuple) -> None:
     torch.set_num_threads(1)
+    keep_freed_memory()
     initializer(*initargs)
 
 

@@ -56,10 +56,10 @@ class SceneObjects:
 
 
 def color_words() -> set[str]:
-    """English colour names a command may use: the CSS4 names (matplotlib's list), plus "gold" and "golden"."""
+    """English colour names a command may use: the CSS4 names (matplotlib's list, "grey" and "gold" among them)."""
     from matplotlib.colors import CSS4_COLORS  # lazy: matplotlib only for its colour names
 
-    return set(CSS4_COLORS) | {"grey", "gold", "golden"}
+    return set(CSS4_COLORS)
 
 
 class Grounding:
@@ -77,6 +77,8 @@ class Grounding:
         if not rows:
             raise ValueError("the checkpoint records no trained commands to ground a command against")
         self.tasks, self.commands, self.wordings = zip(*rows)
+        self.task_names = sorted(set(self.tasks))
+        self.task_of_wording = torch.tensor([self.task_names.index(t) for t in self.tasks])  # (W,)
         self.embeddings = encoder.sentence_embeddings(list(self.wordings))  # (W, D)
         # colour words: the CSS names and every colour a trained scene shows
         self.colors = color_words() | {c for f in self.scenes.values() for c in f.get("colors", []) + f.get("free_colors", [])}
@@ -91,18 +93,28 @@ class Grounding:
         return self.check_many([command], [scene])[0]
 
     def check_many(self, commands, scenes) -> list[Verdict]:
-        out: list[Verdict | None] = [None] * len(commands)
+        """-> a Verdict per command, each in its scene (a SceneObjects or None)."""
+        return self.judge_many(self.compare(commands), scenes)
+
+    def compare(self, commands) -> list:
+        """Each command validated and compared with every trained wording: (text, (W,) cosine
+        similarities), or the TextEncoderError that refuses it. Encodes the valid ones in one pass."""
+        out: list = [None] * len(commands)
         valid = []
         for i, c in enumerate(commands):
             try:
                 valid.append((i, validate_command(c)))
             except TextEncoderError as e:
-                out[i] = Verdict(False, f"command refused: {e}")
+                out[i] = e
         if valid:
-            sims = self.similarities([text for _, text in valid])
-            for (i, text), row in zip(valid, sims):
-                out[i] = self._judge(text, row, scenes[i])
+            for (i, text), row in zip(valid, self.similarities([text for _, text in valid])):
+                out[i] = (text, row)
         return out
+
+    def judge_many(self, compared, scenes) -> list[Verdict]:
+        """compare()'s results, each in its scene -> Verdicts at the current threshold."""
+        return [Verdict(False, f"command refused: {c}") if isinstance(c, TextEncoderError) else self._judge(*c, scene)
+                for c, scene in zip(compared, scenes)]
 
     def _judge(self, text: str, sims: torch.Tensor, scene: SceneObjects | None) -> Verdict:
         """sims (W,): the command's similarity to every trained wording. In a scene that names its
@@ -111,7 +123,7 @@ class Grounding:
         k = int(sims.argmax())
         best = Verdict(True, "", self.tasks[k], self.commands[k], float(sims[k]))
         if scene is not None:
-            fits = torch.tensor([set(self.scenes.get(t, {}).get("kinds", [])) <= scene.kinds for t in self.tasks])
+            fits = torch.tensor([set(self.scenes.get(t, {}).get("kinds", [])) <= scene.kinds for t in self.task_names])[self.task_of_wording]
             if bool(fits.any()):
                 j = int(torch.where(fits, sims, torch.full_like(sims, -2.0)).argmax())
                 if best.similarity - float(sims[j]) <= self.max_gap:

@@ -406,7 +406,8 @@ class LightDecoder(nn.Module):
             for dx in range(k):
                 heatmaps = heatmaps + mixed[:, dy * k + dx, dy : dy + S, dx : dx + S]
         weights = heatmap_weights(heatmaps)  # (N, S*S)
-        weighted_x = weighted_sum(x.reshape(N, -1, Fc).transpose(1, 2), to_blocks(weights.view(N, 1, S, S), p).reshape(N, -1))
+        block_weights = to_blocks(weights.view(N, 1, S, S), p).reshape(N, 1, -1)  # (N, 1, S*S) in x's pixel order
+        weighted_x = torch.bmm(block_weights.to(x.dtype), x.reshape(N, -1, Fc))[:, 0]  # (N, F): x stays channels last
         weighted_inputs = weighted_sum(inputs.flatten(2).to(x.dtype), weights)
         return heatmaps, torch.cat([weighted_x, weighted_inputs], dim=1)  # (N, S, S), (N, F + 10)
 
@@ -514,7 +515,14 @@ class MVT(nn.Module):
         p = F.leaky_relu(self.proprio(proprio), c.leaky_relu_slope)  # (B, 64)
         x = torch.cat([x, p[:, None, :].expand(-1, V * T, -1).to(x.dtype)], dim=-1)  # (B, V*T, 128)
         x = x + self.image_position
-        words = F.leaky_relu(self.language(lang), c.leaky_relu_slope) + self.language_position  # (B, L, 128)
+        L = c.lang_len
+        if lang_mask is not None:
+            # padding past the last real token is masked out of every attention and its outputs are
+            # dropped: leaving it out gives the same numbers with fewer tokens
+            real = lang_mask.bool().any(0).nonzero()
+            L = int(real.max()) + 1 if len(real) else 0
+            lang, lang_mask = lang[:, :L], lang_mask[:, :L]
+        words = F.leaky_relu(self.language(lang), c.leaky_relu_slope) + self.language_position[:, :L]  # (B, L, 128)
 
         x = self.to_attention(x)  # (B, V*T, A)
         x = x.reshape(B * V, T, -1)  # each view attends to itself
@@ -526,7 +534,7 @@ class MVT(nn.Module):
             key_mask = torch.cat([lang_mask.bool(), torch.ones(B, V * T, dtype=torch.bool, device=x.device)], dim=1)
         for layer in self.joint_layers:
             x = layer(x, key_mask)
-        x = self.from_attention(x[:, c.lang_len :])  # (B, V*T, 128) image tokens only
+        x = self.from_attention(x[:, L:])  # (B, V*T, 128) image tokens only
 
         tokens = x.reshape(B * V, t, t, -1).permute(0, 3, 1, 2)  # (B*V, 128, t, t)
         passes = [self.decoder(*chunk) for chunk in zip(*(z.split(IMAGES_PER_PASS) for z in (tokens, inputs, input_blocks)))]

@@ -122,6 +122,13 @@ class WordingFamilies:
             if w and w not in family:
                 family.append(w)
 
+    def add_scene(self, descriptions) -> None:
+        """One scene's descriptions, canonical first (as /sim/episode carries them): the canonical
+        command's family gains the others."""
+        descriptions = list(descriptions)
+        if descriptions:
+            self.add(descriptions[0], descriptions[1:])
+
     def family(self, command: str) -> list[str]:
         return self.templates.get(command, [command])
 

@@ -18,6 +18,7 @@ from std_msgs.msg import String
 from rvt_ros.core import schemas
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.images import layout
+from rvt_ros.core.memory import keep_freed_memory
 from rvt_ros.core.transforms import matrix_pose
 
 
@@ -92,6 +93,7 @@ def run(node_factory, args=None, threads: int = 0) -> None:
     We own the signals (rclpy's handler would invalidate the context under running callbacks) and
     spin in short slices, so a signal is acted on within 0.1 s even when the graph is idle.
     """
+    keep_freed_memory()
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)  # the launcher's stop takes the same clean path

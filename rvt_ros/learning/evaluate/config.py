@@ -67,7 +67,7 @@ class EvalConfig:
             return self.command
         if self.wordings == "training":
             families = WordingFamilies()
-            families.add(descriptions[0], descriptions[1:])
+            families.add_scene(descriptions)
             return families.draw(descriptions[0], np.random.default_rng([index, 3]))
         if self.wordings in ("held-out", "held-out-validation"):
             held = held_out_wordings(task, descriptions[0], "test" if self.wordings == "held-out" else "validation")

@@ -80,7 +80,7 @@ def record_from_episodes(episodes: list[dict], wordings: dict) -> dict:
     scenes.close()
     families = WordingFamilies(config=WordingConfig(**wordings))
     for m in metas:
-        families.add(m["description"], m["descriptions"][1:])
+        families.add_scene(m["descriptions"])
     return language_record({m["description"]: m["task"] for m in metas}, families, scene_facts(metas, families))
 
 
@@ -102,12 +102,12 @@ def cases(split: str, scenes: Scenes) -> list[dict]:
     return out
 
 
-def check(grounding: Grounding, todo: list[dict]) -> list:
-    verdicts = []
+def compare(grounding: Grounding, todo: list[dict]) -> list:
+    """Grounding.compare for every case, in batches (the encoding is the slow part)."""
+    out = []
     for i in tqdm(range(0, len(todo), 64), desc="commands", unit="batch", leave=False):
-        chunk = todo[i : i + 64]
-        verdicts += grounding.check_many([c["command"] for c in chunk], [SceneObjects.from_episode(c["episode"]) for c in chunk])
-    return verdicts
+        out += grounding.compare([c["command"] for c in todo[i : i + 64]])
+    return out
 
 
 def summarize(results: list[dict]) -> dict:
@@ -167,12 +167,14 @@ def main(argv=None) -> int:
     todo = cases(args.split, scenes)
     scenes.close()
     grounding = Grounding(record, encoder, min_similarity=0.0 if args.tune else None)
-    verdicts = check(grounding, todo)
+    compared = compare(grounding, todo)
+    scene_objects = [SceneObjects.from_episode(c["episode"]) for c in todo]
+    verdicts = grounding.judge_many(compared, scene_objects)
     if args.tune:
         groundable = [v.similarity for c, v in zip(todo, verdicts) if c["kind"] != "ungroundable" and v.similarity is not None]
         record["min_similarity"] = round(float(min(groundable)) - MARGIN, 3)
         grounding.min_similarity = record["min_similarity"]
-        verdicts = check(grounding, todo)
+        verdicts = grounding.judge_many(compared, scene_objects)
         config["language"] = record
         config_path.write_text(json.dumps(config, indent=2))  # as rvt_ros.policy.checkpoint writes it
         print(f"threshold {record['min_similarity']:.3f} written into {config_path}")

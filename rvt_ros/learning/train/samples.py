@@ -79,7 +79,7 @@ def wording_families(metas: list[dict], config: TrainConfig, data_paths=(), log=
     families = WordingFamilies(config=config.wording_config)
     for m in metas:
         if m["description"]:
-            families.add(m["description"], m["descriptions"][1:])
+            families.add_scene([m["description"], *m["descriptions"][1:]])
     files = [Path(p) / WORDINGS_FILE for p in data_paths if (Path(p) / WORDINGS_FILE).is_file()]
     files += [Path(config.wordings_file)] if config.wordings_file else []
     for path in files:
