@@ -6,6 +6,8 @@ Rows:
   and weights (explicit einsum/softmax attention, conv(bilinear upsample(x)) at full resolution), measured
   in the same run, and the ratio.
 - train: cpu-preset training throughput (samples/s), with and without rendering the point clouds.
+- checkpoint: the model stage of a trained checkpoint's decision (default the shipped one), with its
+  shifted copies and with one.
 - agent: Agent.act latency of the cpu preset (rendering, cached text, forward, decoding; the part of
   policy_node's decision latency that is the policy's -- capture and fusion are not in it).
 - decode: heatmaps_to_point latency at 110 and 220 px.
@@ -26,13 +28,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from rvt_ros.core.memory import keep_freed_memory
 from rvt_ros.core.workspace import Workspace
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.agent import Agent
+from rvt_ros.policy.checkpoint import read_config, test_time_shifts
 from rvt_ros.policy.decode import heatmaps_to_point
 from rvt_ros.policy.losses import gaussian_heatmap_targets, rvt_losses
 from rvt_ros.policy.mvt import MVT, Attention, LightDecoder, MVTConfig, UpsampleConv
 from rvt_ros.policy.proprio import make_proprio
+from rvt_ros.policy.shipped import resolve_checkpoint
 from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 
 
@@ -171,6 +176,26 @@ def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
     return {"preset": "cpu", "precision": precision, "points": points, "act_ms": 1000 * statistics.median(times), "act_min_ms": 1000 * min(times), "repeats": repeats}
 
 
+def _checkpoint_job(path: str, copies: int, threads: int, repeats: int) -> dict:
+    """The model stage of a decision (Agent.act_views' "model_s", the forward pass over the shifted
+    copies) of a trained checkpoint on the views of a random cloud, a real command's tokens."""
+
+    torch.set_num_threads(threads)
+    agent = Agent.load(path, "fp32", copies)
+    ws = agent.renderer.workspace
+    rng = np.random.default_rng(0)
+    cloud = (ws.lower + rng.uniform(0, ws.size, (40000, 3))).astype(np.float32)
+    views = agent.renderer.render(torch.from_numpy(cloud), torch.from_numpy(rng.uniform(0, 1, (40000, 3)).astype(np.float32)))
+    proprio = make_proprio(True, [0.04, 0.04], 0, agent.max_steps)
+    times = []
+    for i in range(repeats + 2):  # two warm-up passes
+        agent.act_views(views, "turn the right tap", proprio)
+        if i >= 2:
+            times.append(agent.last_timings["model_s"])
+    return {"checkpoint": Path(path).name, "copies": len(agent.shift_moves), "model_ms": 1000 * statistics.median(times),
+            "model_min_ms": 1000 * min(times), "repeats": repeats}
+
+
 def _decode_job(threads: int, repeats: int) -> list[dict]:
 
     torch.set_num_threads(threads)
@@ -196,8 +221,8 @@ def _decode_job(threads: int, repeats: int) -> list[dict]:
 
 
 def _in_fresh_process(fn, *args):
-    """Run fn(*args) in a new (spawned) Python process and return its result."""
-    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as executor:
+    """Run fn(*args) in a new (spawned) Python process, with malloc set as every command sets it, and return its result."""
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"), initializer=keep_freed_memory) as executor:
         return executor.submit(fn, *args).result()
 
 
@@ -211,6 +236,7 @@ class ModelBenchConfig(BenchConfig):
     batch: int = field(default=8, metadata={"help": "training batch size"})
     points: int = field(default=40000, metadata={"help": "points per training cloud"})
     quick: bool = field(default=False, metadata={"help": "1 repeat, no reference, 2 train steps"})
+    checkpoint: str = field(default="", metadata={"help": "trained checkpoint for the model-stage rows (default: the shipped one; none: skip)"})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -240,12 +266,18 @@ def main(argv: list[str] | None = None) -> int:
         for precision in ("fp32", "bf16"):
             agent_rows.append(_in_fresh_process(_agent_job, args.threads, max(3, args.repeats * 2), args.points, precision))
         print_table("Agent.act, cpu preset (render + cached text + forward + decode; no capture/fusion)", agent_rows)
+    checkpoint_rows = []
+    path, _ = resolve_checkpoint(args.checkpoint)
+    if path is not None:
+        for copies in sorted({test_time_shifts(read_config(path)), 1}, reverse=True):
+            checkpoint_rows.append(_in_fresh_process(_checkpoint_job, str(path), copies, args.threads, max(5, args.repeats * 3)))
+        print_table("a trained checkpoint's model stage (the forward pass over its shifted copies, as policy_node times it)", checkpoint_rows)
     decode_rows = _in_fresh_process(_decode_job, args.threads, max(5, args.repeats * 3))
     print_table("heatmaps_to_point (exact argmax + sub-voxel refinement)", decode_rows)
 
     path = write_json(
         args.result_path("model"), "model", forward_rows,
-        train=train_rows, agent=agent_rows, decode=decode_rows, caveat="shared machine: timings are noisy",
+        train=train_rows, agent=agent_rows, checkpoint=checkpoint_rows, decode=decode_rows, caveat="shared machine: timings are noisy",
     )
     print(f"wrote {path}")
     return 0
