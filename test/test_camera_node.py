@@ -248,3 +248,21 @@ def test_unknown_camera_names_are_dropped_with_an_error(launch_node, ros_client)
     assert "unknown cameras ['ceiling']" in cam.log()
     assert ros_client.count_publishers("/cameras/ceiling/color/image_raw") == 0
     assert cam.alive()
+
+
+def test_state_messages_are_paired_by_the_stamp_read_from_their_serialized_bytes():
+    """SimStateListener takes the 120 Hz state topics serialized and reads only their stamps; a
+    state is decoded when asked for."""
+    from rclpy.serialization import serialize_message
+
+    from rvt_ros.ros.common import sec_to_stamp
+    from rvt_ros.ros.nodes.sim_state import serialized_stamp_ns
+
+    for seconds in (0.0, 1.5, 1234.000000001, 86400.25):
+        joints = JointState(name=list(franka.ARM_JOINTS), position=[0.1] * 7)
+        joints.header.stamp = sec_to_stamp(seconds)
+        poses = PoseArray()
+        poses.header.stamp = joints.header.stamp
+        expected = joints.header.stamp.sec * 10**9 + joints.header.stamp.nanosec
+        assert serialized_stamp_ns(serialize_message(joints)) == expected
+        assert serialized_stamp_ns(serialize_message(poses)) == expected

@@ -6,12 +6,14 @@ a mirror of the scene (rvt_ros.sim.mirror.Mirror) can be put in exactly the simu
 """
 from __future__ import annotations
 
+import struct
 import threading
 from collections import OrderedDict
 
 import numpy as np
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from rvt_ros.core import topics
@@ -22,6 +24,15 @@ from rvt_ros.sim.world import SceneState
 STATE_TOPICS = ((topics.JOINT_STATES, "joints", JointState), (topics.OBJECT_POSES, "poses", PoseArray),
                 (topics.OBJECT_JOINTS, "objects", JointState))
 _KEEP_PARTIAL = 64  # stamps still waiting for one of their three topics
+_TYPES = {kind: typ for _, kind, typ in STATE_TOPICS}
+
+
+def serialized_stamp_ns(data: bytes) -> int:
+    """The header stamp (ns) of a serialized message whose first field is a std_msgs/Header (CDR:
+    a 4-byte encapsulation header, its second byte 1 for little-endian, then stamp.sec int32 and
+    stamp.nanosec uint32)."""
+    sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def snapshot_from_msgs(js: JointState, poses: PoseArray, obj: JointState) -> SceneState:
@@ -43,7 +54,8 @@ def snapshot_from_msgs(js: JointState, poses: PoseArray, obj: JointState) -> Sce
 class SimStateListener:
     """Subscribes `node` to the three state topics (reliable) and keeps the last `keep` complete
     states by stamp (ns), plus the newest one (`latest`: stamps only move forward, until `forget_before`).
-    A state is kept as its three messages and made a SceneState only when asked for (most never are).
+    A state is kept as its three messages, serialized as they came (the topics arrive at 120 Hz), and
+    made a SceneState only when asked for (most never are).
     on_state(time_s), if given, is called with the stamp of every new complete state, outside the lock."""
 
     def __init__(self, node: Node, keep: int = 1, callback_group=None, on_state=None):
@@ -52,15 +64,19 @@ class SimStateListener:
         self._keep = max(1, int(keep))
         self._lock = threading.Lock()
         self._partial: OrderedDict[int, dict] = OrderedDict()
-        self._states: OrderedDict[int, dict] = OrderedDict()  # stamp ns -> {kind: message}
+        self._states: OrderedDict[int, dict] = OrderedDict()  # stamp ns -> {kind: serialized message}
         self._latest: tuple[int, dict] | None = None  # (stamp ns, its messages)
         self._latest_good: SceneState | None = None  # the newest that `latest` could make, for bad messages
         for topic, kind, typ in STATE_TOPICS:
             node.create_subscription(typ, topic, lambda m, k=kind: self._on_message(k, m), RELIABLE,
-                                     callback_group=callback_group)
+                                     callback_group=callback_group, raw=True)
 
-    def _on_message(self, kind: str, msg) -> None:
-        key = stamp_ns(msg.header.stamp)
+    def _on_message(self, kind: str, msg: bytes) -> None:
+        try:
+            key = serialized_stamp_ns(msg)
+        except (struct.error, IndexError):
+            self._log.error(f"ignored a {kind} message of {len(msg)} bytes: too short for a header")
+            return
         with self._lock:
             entry = self._partial.setdefault(key, {})
             entry[kind] = msg
@@ -81,8 +97,9 @@ class SimStateListener:
         """The SceneState of one stamp's messages, made once (under the lock); None if they disagree."""
         if "state" not in entry:
             try:
-                entry["state"] = snapshot_from_msgs(entry["joints"], entry["poses"], entry["objects"])
-            except (ValueError, TypeError) as e:
+                msgs = [deserialize_message(entry[kind], _TYPES[kind]) for kind in ("joints", "poses", "objects")]
+                entry["state"] = snapshot_from_msgs(*msgs)
+            except (ValueError, TypeError, RuntimeError) as e:
                 self._log.error(f"bad sim state at {key} ns: {e}")
                 entry["state"] = None
         return entry["state"]
