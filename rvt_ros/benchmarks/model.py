@@ -157,15 +157,19 @@ def _train_job(batch: int, points_per_cloud: int, steps: int, threads: int, prec
     }
 
 
+def _random_cloud(workspace, points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(points, 3) float32 positions uniform in the workspace cube and (points, 3) colours in [0, 1], seed 0."""
+    rng = np.random.default_rng(0)
+    cloud = (workspace.lower + rng.uniform(0, workspace.size, (points, 3))).astype(np.float32)
+    return cloud, rng.uniform(0, 1, (points, 3)).astype(np.float32)
+
+
 def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
     """Agent.act with the cpu preset: render + (cached) text + forward + decode, batch 1."""
 
     torch.set_num_threads(threads)
     agent = Agent.untrained("cpu", precision=precision)
-    ws = agent.renderer.workspace
-    rng = np.random.default_rng(0)
-    cloud = (ws.lower + rng.uniform(0, ws.size, (points, 3))).astype(np.float32)
-    colors = rng.uniform(0, 1, (points, 3)).astype(np.float32)
+    cloud, colors = _random_cloud(agent.renderer.workspace, points)
     proprio = make_proprio(True, [0.04, 0.04], 0, agent.max_steps)
     agent.act(cloud, colors, "open the top drawer", proprio)  # warm-up, fills the text cache
     times = []
@@ -182,10 +186,8 @@ def _checkpoint_job(path: str, copies: int, threads: int, repeats: int) -> dict:
 
     torch.set_num_threads(threads)
     agent = Agent.load(path, "fp32", copies)
-    ws = agent.renderer.workspace
-    rng = np.random.default_rng(0)
-    cloud = (ws.lower + rng.uniform(0, ws.size, (40000, 3))).astype(np.float32)
-    views = agent.renderer.render(torch.from_numpy(cloud), torch.from_numpy(rng.uniform(0, 1, (40000, 3)).astype(np.float32)))
+    cloud, colors = _random_cloud(agent.renderer.workspace, 40000)
+    views = agent.renderer.render(torch.from_numpy(cloud), torch.from_numpy(colors))
     proprio = make_proprio(True, [0.04, 0.04], 0, agent.max_steps)
     times = []
     for i in range(repeats + 2):  # two warm-up passes
