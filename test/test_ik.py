@@ -111,7 +111,7 @@ def test_far_targets_start_from_the_library_and_stop_soon_after_a_solution():
     assert all(np.all(q >= ik.q_min) and np.all(q <= ik.q_max) and not ik.self_colliding(q) for q in library_q)
     descents = []
     descend = ik._descend
-    ik._descend = lambda target, q: descents.append(r := descend(target, q)) or r
+    ik._descend = lambda *args: descents.append(r := descend(*args)) or r
     solved = 0
     for _, pos, quat in _reachable_poses(ik, 60, seed=8):
         descents.clear()
@@ -123,6 +123,30 @@ def test_far_targets_start_from_the_library_and_stop_soon_after_a_solution():
         first = next(i for i, (qd, ok) in enumerate(descents) if ok and not ik.self_colliding(qd))
         assert len(descents) - 1 - first <= ik.search_after_first
     assert solved >= 59
+
+
+def test_stalled_restarts_are_given_up_without_losing_a_target(monkeypatch):
+    """Restarts that stall are cut short: far targets cost fewer DLS iterations, and every target the
+    full search solves is still solved (a full second pass runs when the shortcut finds nothing)."""
+    import rvt_ros.control.ik as ik_module
+
+    iterations = [0]
+    jacobians = ik_module.pin.computeJointJacobians
+    monkeypatch.setattr(ik_module.pin, "computeJointJacobians", lambda *a: iterations.__setitem__(0, iterations[0] + 1) or jacobians(*a))
+    poses = _reachable_poses(PandaIK(), 60, seed=9)
+    solved, cost = {}, {}
+    for name, ik in (("full", PandaIK(stall_window=0)), ("shortcut", PandaIK())):
+        ik.library  # drawn before counting
+        iterations[0], solved[name] = 0, 0
+        for _, pos, quat in poses:
+            try:
+                q = ik.solve(pos, quat, franka.Q_READY)
+            except IKError:
+                continue
+            solved[name] += ik.pose_error(q, pos, quat)[0] < 1e-4
+        cost[name] = iterations[0]
+    assert solved["shortcut"] >= solved["full"] >= 59
+    assert cost["shortcut"] < 0.9 * cost["full"]
 
 
 def test_ik_answers_do_not_depend_on_earlier_calls(ik):

@@ -8,6 +8,9 @@ nearest-to-seed choice and a self-collision filter on the links' collision meshe
 """
 from __future__ import annotations
 
+import math
+
+import eigenpy  # pinocchio's Eigen bindings, installed with pin
 import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
@@ -56,11 +59,13 @@ class PandaIK:
     A solution reached by descending from the seed itself is taken at once: DLS follows the branch
     the seed is on, so it does not flip the elbow. Otherwise restarts collect up to max_solutions
     solutions and the one nearest the seed wins. library_size: collision-free configurations drawn
-    once (from `seed`, when first needed: `library`) with their tool poses; those whose tool poses are nearest the target start
-    the next library_starts descents, then uniform random starts (seed: their generator, drawn
+    once (from `seed`, when first needed: `library`) with their tool poses; those whose tool poses
+    are nearest the target start the next library_starts descents, then uniform random starts (seed: their generator, drawn
     afresh in every solve(), so an answer never depends on earlier calls). Once a solution is
-    found, alternatives are looked for search_after_first more attempts (a failed descent costs
-    all max_iters iterations and sets the 99th percentile). limit_margin_rad: solutions keep this
+    found, alternatives are looked for search_after_first more attempts (failed descents set the
+    99th percentile). stall_window, stall_after: when a restart's descent is given up (see
+    _descend); when no restart then finds a solution, the restarts run again in full, so the
+    shortcut never loses a target (a window of 0 runs every descent in full at once). limit_margin_rad: solutions keep this
     far inside the Franka position limits, so that a spline through waypoints on a limit does not
     overshoot it (the check on a planned trajectory uses the limits themselves).
     """
@@ -80,6 +85,8 @@ class PandaIK:
         library_size: int = 4096,
         library_starts: int = 16,
         search_after_first: int = 2,
+        stall_window: int = 4,
+        stall_after: int = 8,
     ):
         full = pin.buildModelFromUrdf(str(franka.urdf_path()))
         lock = [full.getJointId(n) for n in franka.FINGER_JOINTS]
@@ -97,6 +104,7 @@ class PandaIK:
         self.seed = seed
         self.library_starts, self.search_after_first = library_starts, search_after_first
         self.library_size = library_size
+        self.stall_window, self.stall_after = stall_window, stall_after
         self._library: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
@@ -129,7 +137,8 @@ class PandaIK:
         qs, positions, rotations = self.library
         cos = (np.einsum("mij,ij->m", rotations, target.rotation) - 1.0) / 2.0
         cost = np.linalg.norm(positions - target.translation, axis=1) + 0.1 * np.arccos(np.clip(cos, -1.0, 1.0))
-        return qs[np.argsort(cost)[: self.library_starts]]
+        nearest = np.argpartition(cost, self.library_starts - 1)[: self.library_starts]
+        return qs[nearest[np.argsort(cost[nearest])]]
 
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -160,23 +169,31 @@ class PandaIK:
         return self.self_collision_check.colliding(q, finger_m)
 
     # ---- inverse kinematics -------------------------------------------------------------------
-    def _descend(self, target: pin.SE3, q: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Damped least squares from q towards target, clamped to the joint limits each step."""
+    def _descend(self, target: pin.SE3, q: np.ndarray, give_up_stalled: bool = False) -> tuple[np.ndarray, bool]:
+        """Damped least squares from q (7,) rad towards target, clamped to the joint limits each step
+        -> (q (7,) rad, converged). give_up_stalled (restarts only: the seed's own branch is always
+        followed to the end): a descent whose error (m + 0.1 m per rad) has not halved over the last
+        stall_window iterations, from iteration stall_after on, is given up; stalled on a limit or
+        circling, it rarely converges, and every iteration it runs delays the next start."""
         model, data, fid = self.model, self.data, self.tool_id
-        eye6 = np.eye(6) * self.damping
-        for _ in range(self.max_iters):
+        damping = self.damping * np.eye(6)
+        q_min, q_max, tol_pos, tol_rot = self.q_min, self.q_max, self.tol_pos_m, self.tol_rot_rad
+        errors = []
+        for k in range(self.max_iters):
             pin.computeJointJacobians(model, data, q)  # runs forward kinematics too
-            iMd = pin.updateFramePlacement(model, data, fid).actInv(target)
-            err = pin.log6(iMd).vector
-            if np.linalg.norm(err[:3]) < self.tol_pos_m and np.linalg.norm(err[3:]) < self.tol_rot_rad:
+            err = pin.log6(pin.updateFramePlacement(model, data, fid).actInv(target)).vector
+            pos, rot = math.hypot(err[0], err[1], err[2]), math.hypot(err[3], err[4], err[5])
+            if pos < tol_pos and rot < tol_rot:
                 return q, True
+            errors.append(pos + 0.1 * rot)
+            if give_up_stalled and self.stall_window and k >= self.stall_after and errors[-1] > 0.5 * errors[-1 - self.stall_window]:
+                return q, False
             # The local Jacobian stands in for Jlog6 @ J: equal at convergence and cheaper per step.
             J = pin.getFrameJacobian(model, data, fid, pin.LOCAL)
-            dq = J.T @ np.linalg.solve(J @ J.T + eye6, err)
-            step = np.max(np.abs(dq))
-            if step > 1.0:  # trust region: long steps near singularities overshoot
-                dq *= 1.0 / step
-            q = np.clip(q + dq, self.q_min, self.q_max)
+            dq = J.T @ eigenpy.LLT(J @ J.T + damping).solve(err)  # Eigen's Cholesky: half numpy's call cost
+            if dq @ dq > 1.0:  # trust region (no joint steps over 1 rad): long steps near singularities overshoot
+                dq *= 1.0 / max(1.0, abs(dq).max())
+            q = np.minimum(np.maximum(q + dq, q_min), q_max)
         return q, False
 
     def _acceptable(self, q: np.ndarray) -> bool:
@@ -193,37 +210,45 @@ class PandaIK:
         if not np.all(np.isfinite(seed)):
             raise IKError("IK seed has NaN values")
         seed_in = np.clip(seed, self.q_min, self.q_max)
+        q, ok = self._descend(target, seed_in.copy())
+        seeded_colliding = ok and not self._acceptable(q)
+        if ok and not seeded_colliding:
+            return q
+        # Restarts giving up stalled descents first; only when those find nothing, every restart in full
+        # (so a target the full search solves is never lost to the shortcut).
+        for give_up_stalled in (True, False):
+            solutions, converged_colliding = self._restarts(target, give_up_stalled)
+            if solutions:
+                return min(solutions, key=lambda s: float(np.sum((s - seed) ** 2)))
+        if converged_colliding or seeded_colliding:
+            raise IKError("target pose is reachable only in self-colliding configurations")
+        raise IKError("target pose is unreachable within the Franka joint limits")
+
+    def _restarts(self, target: pin.SE3, give_up_stalled: bool) -> tuple[list[np.ndarray], int]:
+        """Descents from the library's nearest starts, then uniform ones (see the class docstring)
+        -> (acceptable solutions (7,) rad, how many converged into self-collision)."""
         rng = np.random.default_rng(self.seed)  # per call: the same query gets the same answer, whatever came before
         solutions: list[np.ndarray] = []
-        converged_colliding = 0
-        library, first_found = None, 0
-        for attempt in range(self.restarts + 1):
+        converged_colliding, library, first_found = 0, None, 0
+        for attempt in range(1, self.restarts + 1):
             if solutions and attempt - first_found > self.search_after_first:
                 break  # alternatives to the first solution are looked for a few attempts only
-            if attempt == 0:
-                start = seed_in
-            elif attempt - 1 < self.library_starts:
+            if attempt - 1 < self.library_starts:
                 library = self._library_nearest(target) if library is None else library
                 start = library[attempt - 1] if attempt - 1 < len(library) else rng.uniform(self.q_min, self.q_max)
             else:
                 start = rng.uniform(self.q_min, self.q_max)
-            q, ok = self._descend(target, start.copy())
+            q, ok = self._descend(target, start.copy(), give_up_stalled)
             if not ok:
                 continue
             if not self._acceptable(q):
                 converged_colliding += 1
                 continue
-            if attempt == 0:
-                return q
             solutions.append(q)
             first_found = attempt if len(solutions) == 1 else first_found
             if len(solutions) >= self.max_solutions:
                 break
-        if not solutions:
-            if converged_colliding:
-                raise IKError("target pose is reachable only in self-colliding configurations")
-            raise IKError("target pose is unreachable within the Franka joint limits")
-        return min(solutions, key=lambda s: float(np.sum((s - seed) ** 2)))
+        return solutions, converged_colliding
 
     def solve_local(self, position, quaternion_xyzw, q_seed, check_self_collision: bool = True) -> np.ndarray:
         """One descent from q_seed, no restarts (dense paths: stays on the seed's branch).

@@ -18,7 +18,7 @@
   /rvt/action to receiving its first arm trajectory message (--no-ros skips it), and the
   library's own action() -> first ArmGoal time.
 
-    rvt-ros bench control [--out DIR] [--poses 1000] [--grasps 500] [--configurations 1000] [--plans 30] [--actions 8] [--no-ros]
+    rvt-ros bench control [--out DIR] [--poses 1000] [--grasps 500] [--target-seed 0] [--configurations 1000] [--plans 30] [--actions 8] [--no-ros]
 """
 from __future__ import annotations
 
@@ -263,6 +263,7 @@ def bench_ros_latency(n: int) -> dict:
 class ControlBenchConfig(report.BenchConfig):
     poses: int = field(default=1000, metadata={"help": "random reachable IK targets"})
     grasps: int = field(default=500, metadata={"help": "top-down grasp IK targets"})
+    target_seed: int = field(default=0, metadata={"help": "seed of the random IK targets (the grasps use seed + 1); the IK was tuned on 0 and 11, so another seed measures it on targets nobody tuned against"})
     configurations: int = field(default=1000, metadata={"help": "random configurations for the self-collision model against the meshes"})
     safety_clearance_m: float = field(default=0.01, metadata={"help": "a second self-collision check with this hull clearance, to show what a safety margin refuses"})
     plans: int = field(default=30, metadata={"help": "planned moves per kind"})
@@ -274,7 +275,7 @@ def main(argv=None) -> int:
     args = report.parse_bench(ControlBenchConfig, argv, "control", __doc__.split("\n")[0])
 
     ik = PandaIK()
-    sets = {"random reachable": random_reachable(ik, args.poses), "top-down grasps": top_down_grasps(args.grasps)}
+    sets = {"random reachable": random_reachable(ik, args.poses, args.target_seed), "top-down grasps": top_down_grasps(args.grasps, args.target_seed + 1)}
     ik_rows = []
     for name, targets in sets.items():
         solvers = (
