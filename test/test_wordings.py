@@ -85,6 +85,11 @@ def test_wording_modes_and_a_users_file(tmp_path):
         "open the left drawer", "slide the left drawer open"}
     with pytest.raises(ValueError, match="mode"):
         WordingConfig(mode="random")
+    families.config = WordingConfig(mode="templates", canonical_p=0.75)
+    kept = sum(families.draw("open the left drawer", np.random.default_rng(k)) == "open the left drawer" for k in range(400))
+    assert 0.8 * 400 < kept < 0.93 * 400  # 0.75 kept, plus half of the other quarter drawn as the template itself
+    with pytest.raises(ValueError, match="canonical_p"):
+        WordingConfig(canonical_p=1.5)
 
     data = tmp_path / "bags"
     data.mkdir()

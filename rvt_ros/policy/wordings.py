@@ -66,6 +66,7 @@ class WordingConfig:
     families); templates: one of the family's templates; generated: a template, rewritten."""
 
     mode: str = "generated"
+    canonical_p: float = 0.0  # chance a sample keeps the bags' own words (templates, generated)
     synonym_p: float = 0.5  # chance to replace each word that has synonyms
     frame_p: float = 0.3  # chance of a polite prefix or suffix
     order_p: float = 0.3  # chance to move a clause ("X, then Y" -> "first X, then Y")
@@ -74,7 +75,7 @@ class WordingConfig:
     def __post_init__(self):
         if self.mode not in WORDING_MODES:
             raise ValueError(f"wordings mode must be one of {WORDING_MODES}, got {self.mode!r}")
-        for name in ("synonym_p", "frame_p", "order_p", "surface_p"):
+        for name in ("canonical_p", "synonym_p", "frame_p", "order_p", "surface_p"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
 
@@ -134,7 +135,7 @@ class WordingFamilies:
 
     def draw(self, command: str, rng: np.random.Generator) -> str:
         """The words one training sample of `command` gets."""
-        if self.config.mode == "canonical":
+        if self.config.mode == "canonical" or (self.config.canonical_p and rng.random() < self.config.canonical_p):
             return command
         family = self.family(command)
         template = family[rng.integers(len(family))]
