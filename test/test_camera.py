@@ -1,6 +1,8 @@
 """The camera library without ROS: conventions, intrinsics, the mirror against the physics world."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -77,6 +79,44 @@ def test_mirror_renders_what_the_physics_world_renders(world):
         assert np.array_equal(np.isnan(a.depth), np.isnan(b.depth))
         assert np.nanmax(np.abs(a.depth - b.depth)) < 1e-5
         assert np.mean(a.rgb != b.rgb) < 0.001
+
+
+def test_mirror_in_two_processes_renders_the_same_frames(world):
+    """A helper process renders half the cameras: the frames equal one process's, a rebuild reaches
+    the helper, an error there is raised here without the next render getting a stale reply, and
+    when the helper dies this process renders its share."""
+    world.step(PHYSICS_HZ // 4)
+    snap, specs = world.snapshot(), camera_specs()
+    one, two = Mirror(), Mirror(processes=2)
+    try:
+        for m in (one, two):
+            m.ensure("stack_blocks", 2, 5, world.start_s)
+        a, b = one.render(snap, specs), two.render(snap, specs)
+        assert list(b) == list(CAMERA_NAMES) and len(two.helpers) == 1
+        for name in CAMERA_NAMES:
+            assert np.array_equal(a[name].rgb, b[name].rgb) and np.array_equal(a[name].depth, b[name].depth, equal_nan=True)
+        bad = dataclasses.replace(snap, object_poses=snap.object_poses[:1])
+        with pytest.raises(ValueError, match="object poses"):
+            two.render(bad, specs)
+        assert np.array_equal(two.render(snap, specs)["left_shoulder"].rgb, a["left_shoulder"].rgb)
+        other = World("open_drawer", 0, 3)
+        try:
+            other_snap = other.snapshot()
+            direct = render_frames(other.scene, specs, other_snap.time_s)
+        finally:
+            other.close()
+        assert two.ensure("open_drawer", 0, 3, 0.0)
+        moved = two.render(other_snap, specs)
+        for name in CAMERA_NAMES:
+            assert np.mean(moved[name].rgb != direct[name].rgb) < 0.001, "the helper rebuilt the scene"
+        two.helpers[0].process.kill()
+        two.helpers[0].process.join()
+        alone = two.render(other_snap, specs)
+        assert not two.helpers, "a dead helper is dropped"
+        assert all(np.array_equal(alone[n].rgb, moved[n].rgb) for n in CAMERA_NAMES)
+    finally:
+        one.close()
+        two.close()
 
 
 def test_simple_robot_visual_has_the_same_kinematics_and_nearly_the_same_images():

@@ -20,6 +20,8 @@ nodes:
       rate_hz: 0.0
       width: 128
       height: 128
+      # two processes render the four cameras at once while the policy, idle, waits for them
+      render_processes: 2
     respawn: true
   - name: fusion_node
     parameters:

@@ -13,7 +13,8 @@ panda_link0 <- <name>_optical_frame), the last two latched.
 
 Parameters: cameras (list of names, or "a,b" text; default all of front, left_shoulder,
 right_shoulder, wrist), width and height (int, 128), rate_hz (float, 5; 0 = only on capture),
-robot_visual ("simple" | "full", simple: see rvt_ros.sim.panda.ROBOT_VISUALS), use_sim_time.
+robot_visual ("simple" | "full", simple: see rvt_ros.sim.panda.ROBOT_VISUALS), render_processes
+(int, 1: how many processes render a frame set's cameras at once, rvt_ros.sim.mirror), use_sim_time.
 """
 from __future__ import annotations
 
@@ -70,6 +71,7 @@ class CameraNode(Node):
         self.declare_parameter("rate_hz", 5.0)
         # The Panda's looks in the mirror (rvt_ros.sim.panda.ROBOT_VISUALS); in-process tools use the same default.
         self.declare_parameter("robot_visual", "simple")
+        self.declare_parameter("render_processes", 1)
 
         names = self.get_parameter("cameras").value
         if isinstance(names, str):
@@ -89,7 +91,11 @@ class CameraNode(Node):
         if visual not in ROBOT_VISUALS:
             self.get_logger().error(f"robot_visual {visual!r} not in {ROBOT_VISUALS}; using 'simple'")
             visual = "simple"
-        self.mirror = Mirror(robot_visual=visual)
+        processes = int(self.get_parameter("render_processes").value)
+        if processes < 1:
+            self.get_logger().error(f"render_processes {processes} is below 1; using 1")
+            processes = 1
+        self.mirror = Mirror(robot_visual=visual, processes=processes)
         self.last_rendered_ns: int | None = None
         self.episode: dict | None = None
 
