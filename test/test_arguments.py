@@ -18,6 +18,7 @@ class Example:
     items: list = field(default_factory=lambda: ["a"], metadata={"help": "some items"})
     numbers: list | None = field(default=None, metadata={"type": int})
     fast: bool = field(default=False, metadata={"help": "go fast"})
+    safe: bool = field(default=True, metadata={"help": "stay safe"})
     first: int = field(default=0, metadata={"flag": "--start"})
     hidden: int = 7
 
@@ -32,7 +33,8 @@ def test_defaults_come_from_the_fields_and_flags_parse_to_their_types():
     _, e = parse([])
     assert e == Example(hidden=8)
     _, e = parse(["--name", "y", "--count", "5", "--scale", "0.5", "--items", "b", "c", "--numbers", "1", "2", "--fast", "--start", "9"])
-    assert e == Example("y", 5, 0.5, ["b", "c"], [1, 2], True, 9, 8)
+    assert e == Example("y", 5, 0.5, ["b", "c"], [1, 2], True, True, 9, 8)
+    assert parse(["--no-safe"])[1].safe is False and parse(["--safe"])[1].safe is True  # on by default: a --no- form
 
 
 def test_help_shows_each_default_once_and_skipped_fields_have_no_flag(capsys):

@@ -3,7 +3,7 @@ JSON / bar chart with the expert and replay baselines, training-seed overlap ref
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -312,3 +312,22 @@ def test_a_ros_record_leaves_out_what_only_the_simulator_knows():
     assert not {"keyframes", "object_joints", "sim_s", "decision_latency_s"} & set(d)
     assert E.EpisodeRecord.from_dict(d) == r
 
+
+
+def test_in_process_episodes_refuse_what_policy_node_refuses(one_torch_thread):
+    """The in-process evaluation runs policy_node's command check first: a command naming a drawer in
+    a scene without one is a failed episode with the reason and no keyframe, unless the check is off."""
+    from rvt_ros.episode.sim_env import SimEnv
+    from rvt_ros.policy.agent import Agent
+
+    agent = Agent.load(SHIPPED, "fp32", 1)
+    env = SimEnv("stack_blocks", 0, 100000)
+    try:
+        config = E.EvalConfig(checkpoint=str(SHIPPED), tasks=["stack_blocks"], command="open the left drawer", max_steps=1)
+        refused = evaluate_episodes.run_policy_episode(env, agent, config, "stack_blocks", 0, 100000, 0, 0)
+        assert not refused["success"] and refused["steps"] == 0 and refused["reason"].startswith("refused: ")
+        assert "drawer" in refused["reason"]
+        unchecked = evaluate_episodes.run_policy_episode(env, agent, replace(config, refuse_ungrounded=False), "stack_blocks", 0, 100000, 0, 0)
+        assert unchecked["steps"] == 1 and not unchecked["reason"].startswith("refused")
+    finally:
+        env.close()

@@ -9,8 +9,8 @@ once, on the field:
     config = from_arguments(EvalConfig, parser.parse_args(argv))
 
 A field becomes --its-name (underscores as dashes) unless `flags` or metadata["flag"] names it;
-`bool` becomes a switch; `list` / `tuple` take several values (metadata["type"]: their element
-type, default str), or, with metadata["append"], one value per repeated flag; `X | None` takes an X
+`bool` becomes a switch (with a --no- form when it is on by default); `list` / `tuple` take
+several values (metadata["type"]: their element type, default str), or, with metadata["append"], one value per repeated flag; `X | None` takes an X
 and defaults to None. metadata may also give metavar and choices, "hidden" (a flag for tests,
 left out of --help) and "positional" (a list given as the trailing words). A field without a default is a required flag (unless `overrides`). Fields in
 `skip` get no flag (the caller sets them).
@@ -60,8 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser, cls, flags: dict[str, str] | 
             options["choices"] = meta["choices"]
         if meta.get("positional"):
             parser.add_argument(f.name, nargs="*", default=default, help=options["help"], metavar=meta.get("metavar"))
-        elif base == "bool":
-            parser.add_argument(flag, action="store_true", default=bool(default), **options)
+        elif base == "bool":  # a switch; one that is on by default also gets its --no- form
+            action = argparse.BooleanOptionalAction if default is True else "store_true"
+            parser.add_argument(flag, action=action, default=bool(default), **options)
         elif meta.get("append"):
             parser.add_argument(flag, action="append", type=meta.get("type", str), default=default, **options)
         elif base.split("[")[0] in ("list", "tuple"):

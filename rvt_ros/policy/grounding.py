@@ -143,3 +143,13 @@ class Grounding:
         if absent:
             return Verdict(False, f"the scene has no {', '.join(absent)} object", best.task, best.command, best.similarity)
         return best
+
+
+def checkpoint_grounding(agent) -> Grounding | None:
+    """The command check of an Agent's checkpoint (its config's "language" record, encoded with the
+    agent's text encoder), or None when the checkpoint has no record or the encoder cannot embed
+    sentences."""
+    record = agent.checkpoint.config.get("language") if agent.checkpoint is not None else None
+    if not record or not hasattr(agent.text_encoder, "sentence_embeddings"):
+        return None
+    return Grounding(record, agent.text_encoder)

@@ -35,6 +35,8 @@ class EvalConfig:
     wordings: str = field(default="canonical", metadata={"choices": WORDINGS, "help": (
         "the words each episode sends: canonical (the training template), training (a wording as training draws it), "
         "held-out (the frozen test wordings), held-out-validation (the wordings for tuning)")})
+    refuse_ungrounded: bool = field(default=True, metadata={"help": "check each command first, as policy_node does "
+                                    "(rvt_ros.policy.grounding): a refused command is a failed episode, no keyframe decided"})
     allow_untrained: bool = field(default=False, metadata={"help": "without --checkpoint: a random cpu-preset model (fixed seed)"})
     untrained_seed: int = 0
     baselines: str = field(default="run", metadata={"help": "'run' (expert + replay on the same scenes), 'none', or a baselines.json"})

@@ -2,6 +2,7 @@
 episode's command, and its JSON record."""
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import replace
 
@@ -17,6 +18,7 @@ from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy import checkpoint
 from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.checkpoint import read_config, test_time_shifts
+from rvt_ros.policy.grounding import Grounding, SceneObjects, checkpoint_grounding
 from rvt_ros.sim.camera import CAMERA_NAMES
 
 
@@ -71,6 +73,12 @@ def keyframes(steps: list[dict]) -> list[dict]:
              "confidence": s["action"].get("confidence")} for s in steps]
 
 
+@functools.cache
+def command_check(agent) -> Grounding | None:
+    """The agent's command check, built once per agent in a process (it encodes every trained wording)."""
+    return checkpoint_grounding(agent)
+
+
 def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int, seed: int, repeat: int, index: int,
                        decider=None) -> dict:
     """One in-process episode -> its record (EpisodeRecord.to_dict()). decider: default AgentDecider(agent); another
@@ -78,6 +86,11 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
     command = config.command_for(task, env.scene.task.descriptions, index)
+    grounding = command_check(agent) if config.refuse_ungrounded else None
+    verdict = grounding.check(command, SceneObjects.from_episode(env.episode())) if grounding is not None else None
+    if verdict is not None and not verdict.ok:  # policy_node's refusal: nothing moves
+        return EpisodeRecord(task, variation, seed, repeat, "inprocess", command, False, f"refused: {verdict.reason}", 0, None,
+                             time.perf_counter() - wall0, keyframes=[], object_joints={}, sim_s=0.0).to_dict()
     cap = step_cap(config, agent.checkpoint.config)
     holder = {}
     # max_steps stays the checkpoint's (its proprio's step encoding); a smaller cap stops the loop

@@ -41,9 +41,9 @@ from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.core.transforms import pose_matrix
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import Observation
-from rvt_ros.policy.grounding import Grounding, SceneObjects
 from rvt_ros.perception.render import config_differences, unstack_views
 from rvt_ros.policy.agent import Agent
+from rvt_ros.policy.grounding import Grounding, SceneObjects, checkpoint_grounding
 from rvt_ros.policy.shipped import CHECKPOINT_ENV, resolve_checkpoint
 from rvt_ros.ros.common import numpy_to_image, pose_stamped, run, sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.nodes.episode import EpisodeNode, ObservationRejected
@@ -119,12 +119,11 @@ class PolicyNode(EpisodeNode):
 
     def _make_grounding(self, checkpoint) -> Grounding | None:
         """The command check of the checkpoint's language record (rvt_ros.policy.grounding), if it has one."""
-        record = self.agent.checkpoint.config.get("language") if checkpoint else None
-        if not record or not hasattr(self.agent.text_encoder, "sentence_embeddings"):
+        grounding = checkpoint_grounding(self.agent) if checkpoint else None
+        if grounding is None:
             self.get_logger().warning("no language record in the checkpoint (rvt-ros eval grounding --add-record makes one): "
                                       "commands are not checked against what it was trained on")
             return None
-        grounding = Grounding(record, self.agent.text_encoder)
         self.get_logger().info(f"commands checked against {len(grounding.wordings)} trained wordings "
                                f"(similarity >= {grounding.min_similarity:.2f}) and the scene's objects")
         return grounding
