@@ -105,6 +105,8 @@ class PandaIK:
         self.library_starts, self.search_after_first = library_starts, search_after_first
         self.library_size = library_size
         self.stall_window, self.stall_after = stall_window, stall_after
+        if stall_window and stall_after < stall_window:
+            raise ValueError(f"stall_after ({stall_after}) must be at least stall_window ({stall_window})")
         self._library: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
