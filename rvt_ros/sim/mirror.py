@@ -139,7 +139,7 @@ class _Helper:
         try:
             self.conn.send((kind, payload))
             return True
-        except (OSError, BrokenPipeError):
+        except OSError:  # a helper that died: a broken pipe
             return False
 
     def receive(self):
@@ -151,7 +151,7 @@ class _Helper:
     def close(self) -> None:
         try:
             self.conn.send(("close", None))
-        except (OSError, BrokenPipeError):
+        except OSError:  # a helper that died: a broken pipe
             pass
         self.process.join(timeout=2.0)
         if self.process.is_alive():
