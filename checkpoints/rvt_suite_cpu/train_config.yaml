@@ -1,7 +1,7 @@
-# The fine-tune that made this checkpoint (README.md beside it): the wide run's step 28000
-# (configs/train_cpu_wide.yaml) fine-tuned for 2000 steps. init_from names that parent where it was
-# kept; it left the tree, and `git checkout 128141d -- checkpoints/archive/rvt_suite_cpu_28000`
-# brings it back.
+# The fine-tune that made this checkpoint (README.md beside it, docs/experiments/E033): the previous
+# shipped model fine-tuned 1000 steps with wording families, half the samples keeping the bags' own
+# words. init_from names that parent where it was; it left the tree, and
+# `git checkout 7ba34c2 -- checkpoints/rvt_suite_cpu` brings it back.
 preset: cpu
 model:
   attention_dim: 256
@@ -13,8 +13,8 @@ model:
   - 128
   - 64
 batch_size: 8
-lr: 0.001
-steps: 2000
+lr: 0.0005
+steps: 1000
 warmup_steps: 50
 final_lr: 0.0
 weight_decay: 1.0e-06
@@ -45,12 +45,20 @@ workspace_size_m: 0.65
 splat_radius_px: 1
 max_steps: 25
 text_encoder: minilm
+wordings:
+  mode: generated
+  canonical_p: 0.5
+  synonym_p: 0.5
+  frame_p: 0.3
+  order_p: 0.3
+  surface_p: 0.3
+wordings_file: null
 heldout_fraction: 0.1
 first_decision_share: 0.3
 task_weights: {}
-init_from: checkpoints/archive/rvt_suite_cpu_28000
+init_from: checkpoints/rvt_suite_cpu
 seed: 0
 log_every: 10
 eval_every: 500
 eval_samples: 64
-checkpoint_every: 500
+checkpoint_every: 250
