@@ -1,7 +1,7 @@
 """Replay one evaluation episode and show, keyframe by keyframe, what the policy asked and what the arm did.
 
-    python -m rvt_ros.benchmarks.probes.replay_episode --checkpoint checkpoints/rvt_suite_cpu --task turn_tap --seed 100003 \
-        --eval-json checkpoints/rvt_suite_cpu/eval/eval.json --out /tmp/replay_turn_tap_100003.json
+    python -m rvt_ros.benchmarks.probes.replay_episode --checkpoint checkpoints/rvt_suite_cpu --task turn_tap --seed 100203 \
+        --eval-json checkpoints/rvt_suite_cpu/eval/eval.json --out /tmp/replay_turn_tap_100203.json
 
 The scene is the one `rvt-ros eval` runs for that seed (its variation by EvalConfig.variation_for,
 unless --variation is given) and the episode runs as one of its workers does (one torch thread, the
