@@ -60,14 +60,15 @@ class PandaIK:
     the seed is on, so it does not flip the elbow. Otherwise restarts collect up to max_solutions
     solutions and the one nearest the seed wins. library_size: collision-free configurations drawn
     once (from `seed`, when first needed: `library`) with their tool poses; those whose tool poses
-    are nearest the target start the next library_starts descents, then uniform random starts (seed: their generator, drawn
-    afresh in every solve(), so an answer never depends on earlier calls). Once a solution is
-    found, alternatives are looked for search_after_first more attempts (failed descents set the
-    99th percentile). stall_window, stall_after: when a restart's descent is given up (see
-    _descend); when no restart then finds a solution, the restarts run again in full, so the
-    shortcut never loses a target (a window of 0 runs every descent in full at once). limit_margin_rad: solutions keep this
-    far inside the Franka position limits, so that a spline through waypoints on a limit does not
-    overshoot it (the check on a planned trajectory uses the limits themselves).
+    are nearest the target start the next library_starts descents, then uniform random starts
+    (seed: their generator, drawn afresh in every solve(), so an answer never depends on earlier
+    calls). Once a solution is found, alternatives are looked for search_after_first more attempts
+    (failed descents set the 99th percentile). stall_window, stall_after: when a restart's descent
+    is given up (see _descend); when no restart then finds a solution, the restarts run again in
+    full, so the shortcut never loses a target (a window of 0 runs every descent in full at once).
+    limit_margin_rad: solutions keep this far inside the Franka position limits, so that a spline
+    through waypoints on a limit does not overshoot it (the check on a planned trajectory uses the
+    limits themselves).
     """
 
     def __init__(

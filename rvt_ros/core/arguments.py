@@ -10,10 +10,11 @@ once, on the field:
 
 A field becomes --its-name (underscores as dashes) unless `flags` or metadata["flag"] names it;
 `bool` becomes a switch (with a --no- form when it is on by default); `list` / `tuple` take
-several values (metadata["type"]: their element type, default str), or, with metadata["append"], one value per repeated flag; `X | None` takes an X
-and defaults to None. metadata may also give metavar and choices, "hidden" (a flag for tests,
-left out of --help) and "positional" (a list given as the trailing words). A field without a default is a required flag (unless `overrides`). Fields in
-`skip` get no flag (the caller sets them).
+several values (metadata["type"]: their element type, default str), or, with metadata["append"],
+one value per repeated flag; `X | None` takes an X and defaults to None. metadata may also give
+metavar and choices, "hidden" (a flag for tests, left out of --help) and "positional" (a list
+given as the trailing words). A field without a default is a required flag (unless `overrides`).
+Fields in `skip` get no flag (the caller sets them).
 """
 from __future__ import annotations
 
