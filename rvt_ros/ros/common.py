@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 
 import numpy as np
 import rclpy
@@ -77,10 +78,6 @@ def sec_to_stamp(t: float) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _interrupt(*_):
-    raise KeyboardInterrupt
-
-
 def run(node_factory, args=None, threads: int = 0) -> None:
     """Create the node and spin it until SIGINT/SIGTERM, then destroy it and shut down cleanly.
 
@@ -91,12 +88,22 @@ def run(node_factory, args=None, threads: int = 0) -> None:
     callbacks run concurrently (executor_node reads the clock while it plans).
     `node_factory` is called after rclpy.init. A node may define `close()` for its own cleanup.
     We own the signals (rclpy's handler would invalidate the context under running callbacks) and
-    spin in short slices, so a signal is acted on within 0.1 s even when the graph is idle.
+    spin in short slices, so a signal is acted on within 0.1 s even when the graph is idle. The
+    first SIGINT/SIGTERM ends the loop after the callback in progress; a second one interrupts it.
+    The first must not raise: an exception raised while the EventsExecutor is handing a message to
+    Python surfaces as pybind11's "Unable to convert call argument" RuntimeError out of spin_once.
     """
     keep_freed_memory()
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)  # the launcher's stop takes the same clean path
+    stop = threading.Event()
+
+    def request_stop(*_):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)  # the launcher's stop takes the same clean path
     node = None
     if threads == 0:
         executor = EventsExecutor()
@@ -105,7 +112,7 @@ def run(node_factory, args=None, threads: int = 0) -> None:
     try:
         node = node_factory()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
