@@ -15,6 +15,7 @@ NODES = [
     "recorder_node",
     "expert_node",
     "camera_pose_node",
+    "maniskill_node",  # in the ManiSkill environment (make install-maniskill)
 ]
 
 SHIPPED = "rvt_suite_cpu"  # rvt_ros.policy.shipped.SHIPPED_NAME (setup.py cannot import the package)
@@ -61,6 +62,9 @@ setup(
     extras_require={
         # CLIP RN50 (the paper's encoder) from a local weights file; brings its own torchvision.
         "clip": ["open_clip_torch"],
+        # ManiSkill3's tasks (rvt_ros.sim.maniskill), in an environment of their own: `make install-maniskill`.
+        # mani-skill 3.0.1 pins mplib 0.1.1, which crashes with numpy 2 (opencv-python 4.12 needs numpy 2).
+        "maniskill": ["mani-skill==3.0.1", "numpy<2", "opencv-python<4.12"],
         "test": ["pytest>=8", "pytest-timeout>=2.3", "catkin_pkg>=1.0", "colcon-common-extensions>=0.3", "import-linter>=2.1"],
     },
     entry_points={

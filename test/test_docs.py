@@ -121,7 +121,7 @@ def test_no_document_or_comment_refers_to_a_file_outside_the_repository():
 
 def test_the_parameters_docs_ros_md_lists_are_the_nodes_own():
     nodes = REPO / "rvt_ros" / "ros" / "nodes"
-    shared = (nodes / "episode.py").read_text() + (nodes / "managed.py").read_text()  # what several nodes declare
+    shared = "".join((nodes / f).read_text() for f in ("episode.py", "managed.py", "camera_topics.py"))  # what several nodes declare
     rows = re.findall(r"^\| `(\w+_node)` \| (.+) \|$", (REPO / "docs" / "ros.md").read_text(), flags=re.M)
     assert {node for node, _ in rows} >= {"sim_node", "camera_node", "fusion_node", "policy_node", "executor_node", "recorder_node"}
     bad = []

@@ -42,6 +42,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from rvt_ros.core.franka import BASE_FRAME, HAND_FRAME
 from rvt_ros.core.transforms import invert, matrix_pose, pose_matrix
+from rvt_ros.sim.camera import DEFAULT_CAMERAS
 
 PARENTS = (BASE_FRAME, HAND_FRAME)
 
@@ -130,8 +131,6 @@ def save_calibration(path: str | Path, cameras) -> None:
 def sim_calibration(names=("front", "left_shoulder", "right_shoulder", "wrist")) -> dict[str, CameraExtrinsic]:
     """The simulated rig (rvt_ros.sim.camera.DEFAULT_CAMERAS) as a calibration: a ground truth for
     tests and a template file for a real rig."""
-    from rvt_ros.sim.camera import DEFAULT_CAMERAS  # lazy: pybullet only for the simulated rig
-
     out = {}
     for n in names:
         spec = DEFAULT_CAMERAS[n]

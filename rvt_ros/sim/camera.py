@@ -1,4 +1,5 @@
-"""Simulated RGB-D cameras: specs, poses, intrinsics and TinyRenderer rendering in any pybullet client.
+"""Simulated RGB-D cameras: specs, poses, intrinsics (the rig every simulated world uses) and
+TinyRenderer rendering in any pybullet client.
 
 The same code renders inside camera_node's mirror world and straight from the physics world in
 the in-process tools:
@@ -19,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-import pybullet as pb
 
 from rvt_ros.core import franka
 
@@ -133,6 +133,8 @@ class Frame:
 def render(client: int, spec: CameraSpec, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Render spec from `pose` (4, 4 base <- optical) in pybullet `client` with TinyRenderer.
     Returns rgb (H, W, 3) uint8 and depth (H, W) float32 metres along the optical axis, NaN = none."""
+    import pybullet as pb  # lazy: the rig above serves worlds without pybullet (rvt_ros.sim.maniskill)
+
     gl = pose @ np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL camera: y up, looking along -z
     view = np.linalg.inv(gl).T.reshape(-1).tolist()  # column-major
     proj = pb.computeProjectionMatrixFOV(spec.fov_deg, spec.width / spec.height, spec.near_m, spec.far_m)

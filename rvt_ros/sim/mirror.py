@@ -20,7 +20,8 @@ import pybullet as pb
 
 from rvt_ros.sim import tasks
 from rvt_ros.sim.camera import Frame, render_frames
-from rvt_ros.sim.world import Scene, SceneState, build_scene
+from rvt_ros.sim.state import SceneState
+from rvt_ros.sim.world import Scene, build_scene
 
 
 class Mirror:

@@ -14,7 +14,6 @@ pure function of (task, variation, seed).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as pb
@@ -24,6 +23,7 @@ from rvt_ros.sim import tasks
 from rvt_ros.sim.camera import render_frames
 from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController
 from rvt_ros.sim.panda import JOINT_NAMES, Panda
+from rvt_ros.sim.state import SceneState
 
 PHYSICS_HZ = 240
 TIME_STEP_S = 1.0 / PHYSICS_HZ
@@ -32,30 +32,6 @@ GRAVITY_MPS2 = 9.81
 TABLE_HALF_EXTENTS_M = (0.7, 0.9, 0.025)
 TABLE_CENTER_XY_M = (0.3, 0.0)
 TABLE_RGB = (0.78, 0.66, 0.5)
-
-
-@dataclass
-class SceneState:
-    """One snapshot of everything that moves: the content of /joint_states, /sim/object_poses and
-    /sim/object_joints of one stamp.
-
-    time_s: sim time, s. joint_names (9,); joint_position/velocity/effort (9,) rad|m, /s, N m|N.
-    object_poses (N, 7): x, y, z (m), qx, qy, qz, qw per task body, in TaskScene.bodies order.
-    object_joint_names (M,) "<body>/<joint>"; object_joint_position (M,), object_joint_velocity (M,).
-    """
-
-    time_s: float
-    joint_names: tuple[str, ...]
-    joint_position: np.ndarray
-    joint_velocity: np.ndarray
-    joint_effort: np.ndarray
-    object_poses: np.ndarray
-    object_joint_names: tuple[str, ...] = ()
-    object_joint_position: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    object_joint_velocity: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-    def joint_dict(self) -> dict[str, float]:
-        return dict(zip(self.joint_names, map(float, self.joint_position)))
 
 
 class Scene:

@@ -5,7 +5,8 @@ There is no ros2 launch on PyPI, so this is ours. No rclpy here: the launcher on
 A profile is YAML (shipped ones live in rvt_ros/profiles/<name>.yaml)::
 
     description: sim_node + camera_node          # optional, printed at start
-    use_sim_time: auto       # auto (default): true on every node but sim_node when a sim_node runs
+    use_sim_time: auto       # auto (default): true on every node but the world's when a world
+                             # (sim_node, maniskill_node) runs
     nodes:
       - name: sim_node       # ROS node name (remapped with __node:=); unique in the profile
         executable: sim_node # rvt_ros.ros.nodes.<executable>, or a dotted module path; default: name
@@ -18,6 +19,8 @@ A profile is YAML (shipped ones live in rvt_ros/profiles/<name>.yaml)::
         active: true         # a managed node (policy_node, executor_node, expert_node) comes up
                              # active, after a respawn too; false holds it configured but inactive
                              # until `rvt-ros lifecycle NAME activate`
+        environment: maniskill  # run in another Python environment (rvt_ros.ros.env.ENVIRONMENTS;
+                             # default: the launcher's own)
 
 Library use (tests, `make demo`)::
 

@@ -8,8 +8,11 @@ from pathlib import Path
 
 import yaml
 
-SIM_EXECUTABLE = "sim_node"
-_NODE_KEYS = {"name", "executable", "parameters", "respawn", "respawn_delay", "required", "args", "active"}
+from rvt_ros.ros.env import ENVIRONMENTS
+
+#: The simulated worlds: they publish /clock, so they run on wall time and the rest on theirs.
+SIM_EXECUTABLES = ("sim_node", "maniskill_node")
+_NODE_KEYS = {"name", "executable", "parameters", "respawn", "respawn_delay", "required", "args", "active", "environment"}
 _PROFILE_KEYS = {"description", "use_sim_time", "nodes"}
 
 
@@ -25,6 +28,7 @@ class NodeSpec:
     required: bool = False
     args: list = dataclasses.field(default_factory=list)
     active: bool = True  # a managed node: active at start and after a respawn; false: configured, inactive
+    environment: str = ""  # "": this Python; else one of rvt_ros.ros.env.ENVIRONMENTS (maniskill_node: maniskill)
 
     def __post_init__(self):
         self.executable = self.executable or self.name
@@ -84,6 +88,8 @@ class Profile:
             params = entry.get("parameters") or {}
             if not isinstance(params, dict):
                 raise ValueError(f"profile {where}: node {entry['name']!r}: `parameters` must be a mapping")
+            if entry.get("environment") and entry["environment"] not in ENVIRONMENTS:
+                raise ValueError(f"profile {where}: node {entry['name']!r}: unknown environment {entry['environment']!r} (known: {list(ENVIRONMENTS)})")
             args = entry.get("args") or []
             if not isinstance(args, list):
                 raise ValueError(f"profile {where}: node {entry['name']!r}: `args` must be a list")
@@ -97,6 +103,7 @@ class Profile:
                     required=bool(entry.get("required", False)),
                     args=[str(a) for a in args],
                     active=bool(entry.get("active", True)),
+                    environment=str(entry.get("environment") or ""),
                 )
             )
         names = [n.name for n in nodes]
@@ -127,11 +134,10 @@ class Profile:
         if not spec.active:
             params.setdefault("autostart", False)
         if self.use_sim_time == "auto":
-            sim_in_graph = any(n.executable == SIM_EXECUTABLE for n in self.nodes)
-            # sim_node publishes /clock, so it runs on wall time itself.
-            if sim_in_graph and spec.executable != SIM_EXECUTABLE:
+            sim_in_graph = any(n.executable in SIM_EXECUTABLES for n in self.nodes)
+            if sim_in_graph and spec.executable not in SIM_EXECUTABLES:
                 params.setdefault("use_sim_time", True)
-        elif self.use_sim_time is True and spec.executable != SIM_EXECUTABLE:
+        elif self.use_sim_time is True and spec.executable not in SIM_EXECUTABLES:
             params.setdefault("use_sim_time", True)
         return params
 

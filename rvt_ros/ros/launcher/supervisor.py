@@ -15,7 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from rvt_ros.ros.env import claim_domain_id, node_env
+from rvt_ros.ros.env import claim_domain_id, environment_env, environment_python, node_env
 from rvt_ros.ros.launcher.fastdds import SHM_DIR, fastdds_shm_owners, remove_stale_fastdds_files
 from rvt_ros.ros.launcher.profiles import NodeSpec, Profile
 
@@ -123,6 +123,8 @@ class Launcher:
                 found = False
             if not found:
                 raise ValueError(f"node {spec.name!r}: no module {spec.module} (executable {spec.executable!r})")
+            if spec.environment:
+                environment_python(spec.environment)  # installed, or a ValueError that says how
         self.output = output
         self.stop_timeout = stop_timeout
         self._base_env = dict(os.environ if env is None else env)
@@ -279,14 +281,16 @@ class Launcher:
         params_file = self.log_dir / f"{spec.name}.params.yaml"
         # `/**` applies to the one node the process hosts, whatever its name or namespace.
         params_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": self.profile.node_parameters(spec)}}))
+        python = environment_python(spec.environment) if spec.environment else sys.executable
         return [
-            sys.executable, "-m", spec.module, *spec.args,
+            python, "-m", spec.module, *spec.args,
             "--ros-args", "-r", f"__node:={spec.name}", "--params-file", str(params_file),
         ]  # fmt: skip
 
     def _spawn(self, spec: NodeSpec) -> None:
         echo = self._write if self.output == "screen" else None
-        child = _Child(spec, self._command(spec), self.env, self.log_path(spec.name), echo)
+        env = environment_env(self.env, environment_python(spec.environment)) if spec.environment else self.env
+        child = _Child(spec, self._command(spec), env, self.log_path(spec.name), echo)
         self._children[spec.name] = child
         verb = "respawned" if self._restarts[spec.name] else "started"
         self._say(f"{verb} {spec.name:<14} pid {child.pid:<7} domain {self.domain_id}  log {child.log_path}")

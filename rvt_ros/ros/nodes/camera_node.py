@@ -7,9 +7,7 @@ carries the snapshot's stamp. /cameras/capture (std_srvs/Trigger) answers at onc
 frame set of the first snapshot from after the request (or, when none comes within CAPTURE_WAIT_S,
 of the newest one); `message` is the sim time it asked from (seconds, as text).
 
-Per camera <name>: /cameras/<name>/color/image_raw (rgb8), /cameras/<name>/depth/image_raw
-(32FC1 m, NaN = no return), /cameras/<name>/camera_info and /cameras/<name>/pose (PoseStamped,
-panda_link0 <- <name>_optical_frame), the last two latched.
+Per camera the four topics of rvt_ros.ros.nodes.camera_topics.
 
 Parameters: cameras (list of names, or "a,b" text; default all of front, left_shoulder,
 right_shoulder, wrist), width and height (int, 128), rate_hz (float, 5; 0 = only on capture),
@@ -18,43 +16,22 @@ robot_visual ("simple" | "full", simple: see rvt_ros.sim.panda.ROBOT_VISUALS), r
 """
 from __future__ import annotations
 
-import functools
 import time
 
-import numpy as np
-from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rvt_ros.core import topics
-from rvt_ros.ros.common import numpy_to_image, parse_json_msg, pose_stamped, run, sec_to_stamp
+from rvt_ros.ros.common import parse_json_msg, run
 from rvt_ros.ros.diagnostics import OK, WARN, Diagnostics, Health, Rate
+from rvt_ros.ros.nodes.camera_topics import CameraPublishers, declare_cameras
 from rvt_ros.ros.nodes.sim_state import SimStateListener
-from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
-from rvt_ros.sim.camera import CAMERA_NAMES, camera_specs
+from rvt_ros.ros.qos import LATCHED
 from rvt_ros.sim.mirror import Mirror
 from rvt_ros.sim.panda import ROBOT_VISUALS
-from rvt_ros.sim.world import SceneState
-
-
-def camera_info(spec, K: np.ndarray, stamp) -> CameraInfo:
-    msg = CameraInfo()
-    msg.header.stamp = stamp
-    msg.header.frame_id = spec.optical_frame
-    msg.width, msg.height = spec.width, spec.height
-    msg.distortion_model = "plumb_bob"
-    msg.d = [0.0] * 5
-    msg.k = K.reshape(-1).tolist()
-    msg.r = np.eye(3).reshape(-1).tolist()
-    P = np.zeros((3, 4))
-    P[:, :3] = K
-    msg.p = P.reshape(-1).tolist()
-    return msg
-
+from rvt_ros.sim.state import SceneState
 
 #: Longest wait (wall s) of a capture request for a sim state from after the request.
 CAPTURE_WAIT_S = 0.1
@@ -62,31 +39,12 @@ CAPTURE_WAIT_S = 0.1
 class CameraNode(Node):
     def __init__(self):
         super().__init__("camera_node")
-        self.declare_parameter(
-            "cameras", list(CAMERA_NAMES),
-            ParameterDescriptor(description="camera names (list, or comma-separated string)", dynamic_typing=True),
-        )
-        self.declare_parameter("width", 128)
-        self.declare_parameter("height", 128)
+        self.specs = declare_cameras(self)
         self.declare_parameter("rate_hz", 5.0)
         # The Panda's looks in the mirror (rvt_ros.sim.panda.ROBOT_VISUALS); in-process tools use the same default.
         self.declare_parameter("robot_visual", "simple")
         self.declare_parameter("render_processes", 1)
 
-        names = self.get_parameter("cameras").value
-        if isinstance(names, str):
-            names = [n.strip() for n in names.strip("[]").split(",") if n.strip()]
-        names = [str(n) for n in (names or [])]
-        unknown = [n for n in names if n not in CAMERA_NAMES]
-        names = [n for n in names if n in CAMERA_NAMES]
-        if unknown or not names:
-            names = names or list(CAMERA_NAMES)
-            self.get_logger().error(f"unknown cameras {unknown} (known: {list(CAMERA_NAMES)}); serving {names}")
-        width, height = int(self.get_parameter("width").value), int(self.get_parameter("height").value)
-        if width < 1 or height < 1:
-            self.get_logger().error(f"image size {width}x{height} is not positive; using 128x128")
-            width, height = 128, 128
-        self.specs = camera_specs(names, width, height)
         visual = str(self.get_parameter("robot_visual").value)
         if visual not in ROBOT_VISUALS:
             self.get_logger().error(f"robot_visual {visual!r} not in {ROBOT_VISUALS}; using 'simple'")
@@ -107,15 +65,7 @@ class CameraNode(Node):
         self.frame_rate = Rate()
         self.rate_hz = float(self.get_parameter("rate_hz").value)
         self.diagnostics = Diagnostics(self, self.diagnose, "simulated RGB-D cameras")
-        self.pubs = {}
-        for spec in self.specs:
-            topic = functools.partial(topics.camera_topic, spec.name)
-            self.pubs[spec.name] = (
-                self.create_publisher(Image, topic("color"), RELIABLE_SHALLOW),
-                self.create_publisher(Image, topic("depth"), RELIABLE_SHALLOW),
-                self.create_publisher(CameraInfo, topic("camera_info"), LATCHED),
-                self.create_publisher(PoseStamped, topic("pose"), LATCHED),
-            )
+        self.cameras = CameraPublishers(self, self.specs)
         self.create_service(Trigger, topics.CAMERA_CAPTURE, self.on_capture)
         # a capture that no new state answers (a paused sim) renders the newest state at its deadline
         self.create_timer(CAPTURE_WAIT_S / 2, self.on_capture_deadline, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -157,14 +107,7 @@ class CameraNode(Node):
         except ValueError as e:  # the state does not fit the mirrored scene (mid-reset)
             self.get_logger().warning(f"skipping a frame set: {e}")
             return None
-        stamp = sec_to_stamp(state.time_s)
-        for spec in self.specs:
-            f = frames[spec.name]
-            color, depth, info, pose = self.pubs[spec.name]
-            color.publish(numpy_to_image(f.rgb, "rgb8", stamp, spec.optical_frame))
-            depth.publish(numpy_to_image(f.depth, "32FC1", stamp, spec.optical_frame))
-            info.publish(camera_info(spec, f.K, stamp))
-            pose.publish(pose_stamped(f.pose, state.time_s))
+        self.cameras.publish(frames, state.time_s)
         self.last_rendered_ns = key
         self.frame_rate.tick()
         return state

@@ -17,36 +17,21 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
 import rclpy
-from geometry_msgs.msg import Pose, PoseArray
+from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import topics
-from rvt_ros.core.franka import BASE_FRAME, GRIP_FORCE_N
-from rvt_ros.ros.common import json_msg, run, sec_to_stamp, stamp_to_sec
+from rvt_ros.core.franka import GRIP_FORCE_N
+from rvt_ros.ros.common import json_msg, run
 from rvt_ros.ros.diagnostics import OK, WARN, Counter, Diagnostics, Health, Rate
+from rvt_ros.ros.nodes.world_topics import ControllerTopics, state_messages
 from rvt_ros.ros.qos import LATCHED, RELIABLE
-from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.world import PHYSICS_HZ, World
-
-
-def trajectory_args(msg: JointTrajectory) -> dict:
-    """JointTrajectory -> JointTrajectoryController.validate() keyword arguments."""
-    stamp = stamp_to_sec(msg.header.stamp)
-    return {
-        "joint_names": list(msg.joint_names),
-        "times_s": [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points],
-        "positions": [np.asarray(p.positions, dtype=float) for p in msg.points],
-        "velocities": [np.asarray(p.velocities, dtype=float) for p in msg.points],
-        "accelerations": [np.asarray(p.accelerations, dtype=float) for p in msg.points],
-        "start_s": None if stamp == 0 else stamp,  # header stamp 0: start on receipt
-    }
 
 
 class SimNode(Node):
@@ -95,16 +80,10 @@ class SimNode(Node):
         self.pub_poses = self.create_publisher(PoseArray, topics.OBJECT_POSES, RELIABLE)
         self.pub_obj_joints = self.create_publisher(JointState, topics.OBJECT_JOINTS, RELIABLE)
         self.pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED)
-        self.pub_events = self.create_publisher(String, topics.CONTROLLER_EVENTS, RELIABLE)
-        self.create_subscription(
-            JointTrajectory, topics.ARM_TRAJECTORY, lambda m: self.on_trajectory("arm", m), RELIABLE
-        )
-        self.create_subscription(
-            JointTrajectory, topics.HAND_TRAJECTORY, lambda m: self.on_trajectory("hand", m), RELIABLE
-        )
+        self.counts = Counter()
+        self.controllers = ControllerTopics(self, self.world, self.lock, self.counts)
         self.create_service(Trigger, topics.SIM_RESET, self.on_reset)
         self.state_rate = Rate()
-        self.counts = Counter()
         self.diagnostics = Diagnostics(self, self.diagnose, "physics")
         self.publish_episode()
 
@@ -144,54 +123,16 @@ class SimNode(Node):
 
     def publish_state(self, snap) -> None:
         self.state_rate.tick()
-        stamp = sec_to_stamp(snap.time_s)
-        self.pub_clock.publish(Clock(clock=stamp))
-        js = JointState()
-        js.header.stamp = stamp
-        js.header.frame_id = BASE_FRAME
-        js.name = list(snap.joint_names)
-        js.position = snap.joint_position.tolist()
-        js.velocity = snap.joint_velocity.tolist()
-        js.effort = snap.joint_effort.tolist()
-        poses = PoseArray()
-        poses.header.stamp = stamp
-        poses.header.frame_id = BASE_FRAME
-        for row in snap.object_poses:
-            pose = Pose()
-            pose.position.x, pose.position.y, pose.position.z = map(float, row[:3])
-            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = map(float, row[3:])
-            poses.poses.append(pose)
-        oj = JointState()
-        oj.header.stamp = stamp
-        oj.header.frame_id = BASE_FRAME
-        oj.name = list(snap.object_joint_names)
-        oj.position = snap.object_joint_position.tolist()
-        oj.velocity = snap.object_joint_velocity.tolist()
-        oj.effort = [0.0] * len(oj.name)  # always filled (rosbags rejects Fast CDR's padded empty array)
-        self.pub_joints.publish(js)
+        joints, poses, object_joints = state_messages(snap)
+        self.pub_clock.publish(Clock(clock=joints.header.stamp))
+        self.pub_joints.publish(joints)
         self.pub_poses.publish(poses)
-        self.pub_obj_joints.publish(oj)
+        self.pub_obj_joints.publish(object_joints)
 
     def publish_episode(self) -> None:
         with self.lock:
             msg = self.world.episode(self.success)
         self.pub_episode.publish(json_msg("sim_episode", msg))
-
-    # --- controller topics ----------------------------------------------------------------------
-    def on_trajectory(self, which: str, msg: JointTrajectory) -> None:
-        name = "panda_arm_controller" if which == "arm" else "panda_hand_controller"
-        try:
-            args = trajectory_args(msg)
-            with self.lock:
-                controller = self.world.arm if which == "arm" else self.world.hand
-                controller.submit(**args, now_s=self.world.time_s)
-                now = self.world.time_s
-        except (TrajectoryError, ValueError) as e:
-            self.get_logger().error(f"rejected trajectory: {e}")
-            self.counts.add(f"{which}_trajectories_rejected")
-            self.pub_events.publish(String(data=f"{name}: rejected: {e}"))
-            return
-        self.pub_events.publish(String(data=f"{name}: accepted {len(msg.points)} points at {now:.4f} s"))
 
     def diagnose(self) -> Health:
         """WARN when the state topics come at under 80 % of their rate (physics slower than asked)."""

@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from rvt_ros.core import topics
 from rvt_ros.ros.common import stamp_ns
 from rvt_ros.ros.qos import RELIABLE
-from rvt_ros.sim.world import SceneState
+from rvt_ros.sim.state import SceneState
 
 STATE_TOPICS = ((topics.JOINT_STATES, "joints", JointState), (topics.OBJECT_POSES, "poses", PoseArray),
                 (topics.OBJECT_JOINTS, "objects", JointState))

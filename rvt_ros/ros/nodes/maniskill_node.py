@@ -1,0 +1,183 @@
+"""maniskill_node: a ManiSkill3 task (rvt_ros.sim.maniskill.ManiSkillWorld) behind the topics of the
+pybullet world: sim_node's and camera_node's in one node, so fusion, policy, executor and recorder
+run unchanged.
+
+Control steps at CONTROL_HZ (100 Hz of sim time), no faster than real time (times
+real_time_factor <= 1); each publishes /clock and /joint_states. /sim/object_poses and
+/sim/object_joints stay empty (the task's bodies are ManiSkill's). It emulates the
+joint_trajectory_controller topics like sim_node (rvt_ros.ros.nodes.world_topics). Cameras render
+in the physics thread between two steps, so a frame set shows exactly the state of its stamp and
+sim time waits while they render (about 40 ms a camera): at rate_hz of sim time, or on
+/cameras/capture (std_srvs/Trigger, answered at once, `message` the sim time asked from; the
+frame set follows at the next step). /sim/episode (latched) carries the task's command and
+ManiSkill's verdict (`success`, from info["success"], checked every step). /sim/reset rebuilds the
+scene from the task and seed parameters.
+
+Parameters: task (str, pick_cube: a key of rvt_ros.sim.maniskill.TASKS), seed (int, 0) - read again
+by /sim/reset; cameras, width, height (rvt_ros.ros.nodes.camera_topics); rate_hz (float, 0: only
+on capture); real_time_factor (float in (0, 1], 1.0).
+
+Runs in the ManiSkill environment (`make install-maniskill`; a profile names it with
+`environment: maniskill`).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import rclpy
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from rvt_ros.core import topics
+from rvt_ros.ros.common import json_msg, run
+from rvt_ros.ros.diagnostics import OK, WARN, Counter, Diagnostics, Health, Rate
+from rvt_ros.ros.nodes.camera_topics import CameraPublishers, declare_cameras
+from rvt_ros.ros.nodes.world_topics import ControllerTopics, state_messages
+from rvt_ros.ros.qos import LATCHED, RELIABLE
+from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, ManiSkillWorld
+
+
+class ManiSkillNode(Node):
+    def __init__(self):
+        super().__init__("maniskill_node")
+        self.declare_parameter("task", "pick_cube")
+        self.declare_parameter("seed", 0)
+        self.specs = declare_cameras(self)
+        self.declare_parameter("rate_hz", 0.0)
+        self.declare_parameter("real_time_factor", 1.0)
+        p = self.get_parameter
+        self.rtf = float(p("real_time_factor").value)
+        if not 0 < self.rtf <= 1.0:
+            self.get_logger().error(f"real_time_factor {self.rtf} not in (0, 1]; using 1.0")
+            self.rtf = 1.0
+        self.rate_hz = max(0.0, float(p("rate_hz").value))
+        task, seed = str(p("task").value), int(p("seed").value)
+        if task not in TASKS:
+            self.get_logger().error(f"unknown task {task!r} (known: {list(TASKS)}); building pick_cube instead")
+            task = "pick_cube"
+        self.lock = threading.Lock()
+        self.world = ManiSkillWorld(task, seed, [s.name for s in self.specs], self.specs[0].width, self.specs[0].height)
+        self.success = self.world.success()
+
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, RELIABLE)
+        self.pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, RELIABLE)
+        self.pub_poses = self.create_publisher(PoseArray, topics.OBJECT_POSES, RELIABLE)
+        self.pub_obj_joints = self.create_publisher(JointState, topics.OBJECT_JOINTS, RELIABLE)
+        self.pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED)
+        self.cameras = CameraPublishers(self, self.specs)
+        self.counts = Counter()
+        self.controllers = ControllerTopics(self, self.world, self.lock, self.counts)
+        self.create_service(Trigger, topics.SIM_RESET, self.on_reset)
+        self.create_service(Trigger, topics.CAMERA_CAPTURE, self.on_capture)
+        self.capture_asked = False
+        self.next_frame_s = 0.0
+        self.state_rate, self.frame_rate = Rate(), Rate()
+        self.diagnostics = Diagnostics(self, self.diagnose, "ManiSkill3 physics and cameras")
+        self.publish_episode()
+
+        self.running = True
+        self.thread = threading.Thread(target=self.loop, name="physics", daemon=True)
+        self.thread.start()
+        self.get_logger().info(f"ManiSkill ready: {task} ({self.world.task.env_id}) seed {seed}: '{self.world.task.description}'")
+
+    # --- physics loop -------------------------------------------------------------------------
+    def loop(self) -> None:
+        period = 1.0 / CONTROL_HZ / self.rtf
+        next_wall = time.monotonic()
+        while self.running:
+            with self.lock:
+                self.world.step()
+                snap = self.world.snapshot()
+                success = self.world.success()
+                frames = None
+                due = self.rate_hz > 0 and snap.time_s >= self.next_frame_s
+                if self.capture_asked or due:
+                    frames = self.world.frames()
+                    self.capture_asked = False
+                    if due:
+                        self.next_frame_s = snap.time_s + 1.0 / self.rate_hz
+            try:
+                self.publish_state(snap)
+                if frames is not None:
+                    self.cameras.publish(frames, snap.time_s)
+                    self.frame_rate.tick()
+                if success != self.success:
+                    self.success = success
+                    self.publish_episode()
+            except Exception:  # the context is going down (SIGINT): stop quietly
+                if not rclpy.ok():
+                    break
+                raise
+            next_wall += period
+            delay = next_wall - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.25:
+                next_wall = time.monotonic()  # far behind (rendering, a loaded machine): never burst
+
+    def publish_state(self, snap) -> None:
+        self.state_rate.tick()
+        joints, poses, object_joints = state_messages(snap)
+        self.pub_clock.publish(Clock(clock=joints.header.stamp))
+        self.pub_joints.publish(joints)
+        self.pub_poses.publish(poses)
+        self.pub_obj_joints.publish(object_joints)
+
+    def publish_episode(self) -> None:
+        with self.lock:
+            msg = self.world.episode(self.success)
+        self.pub_episode.publish(json_msg("sim_episode", msg))
+
+    def diagnose(self) -> Health:
+        """WARN when the state topics come at under 80 % of their rate (physics or rendering slower than asked)."""
+        expected = CONTROL_HZ * self.rtf
+        rate = self.state_rate.rate_hz()
+        values = {"task": self.world.task_name, "env_id": self.world.task.env_id, "seed": self.world.seed,
+                  "success": self.success, "state_hz": rate, "state_hz_expected": expected,
+                  "frame_sets_hz": self.frame_rate.rate_hz(), **self.counts.snapshot()}
+        message = f"{self.world.task_name} seed {self.world.seed}" + (", succeeded" if self.success else "")
+        if rate < 0.8 * expected:
+            return Health(WARN, f"state at {rate:.0f} Hz of {expected:.0f}; {message}", values)
+        return Health(OK, message, values)
+
+    # --- services -----------------------------------------------------------------------------
+    def on_capture(self, request, response):
+        with self.lock:
+            self.capture_asked = True
+            asked = self.world.time_s
+        response.success, response.message = True, f"{asked:.9f}"
+        return response
+
+    def on_reset(self, request, response):
+        task, seed = str(self.get_parameter("task").value), int(self.get_parameter("seed").value)
+        if task not in TASKS:
+            response.success, response.message = False, f"unknown task {task!r}; known: {list(TASKS)}"
+            self.get_logger().error(f"reset refused: {response.message}")
+            return response
+        with self.lock:
+            self.world.reset(task, seed)
+            self.success = self.world.success()
+            self.pub_episode.publish(json_msg("sim_episode", self.world.episode(self.success)))
+        d = self.world.task.description
+        self.get_logger().info(f"reset: {task} seed {seed}: '{d}'")
+        response.success, response.message = True, f"{task} 0 {seed}: {d}"
+        return response
+
+    def close(self) -> None:
+        self.running = False
+        if self.thread.is_alive():
+            self.thread.join(timeout=5)
+        self.world.close()
+
+
+def main(args=None):
+    run(ManiSkillNode, args)
+
+
+if __name__ == "__main__":
+    main()

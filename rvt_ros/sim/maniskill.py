@@ -1,0 +1,228 @@
+"""A world nobody here wrote: one of ManiSkill3's Panda tasks (SAPIEN physics) behind our robot's
+facts, stepped by our joint_trajectory_controller, seen by our camera rig, judged by the task.
+
+    world = ManiSkillWorld("pick_cube", seed=400000)
+    world.arm.submit(...); world.step()          # the same controllers as rvt_ros.sim.world.World
+    world.snapshot()                             # SceneState: the Panda's 9 joints, no task bodies
+    world.frames()                               # {camera: rvt_ros.sim.camera.Frame}, poses in panda_link0
+    world.success()                              # the task's own verdict (info["success"])
+
+It runs in the environment `make install-maniskill` builds (`.venv-maniskill`): mani-skill 3.0.1
+pins mplib 0.1.1, which needs numpy < 2, and SAPIEN renders on the CPU through the Mesa 25 Vulkan
+driver installed beside that environment (`<venv>/vulkan/lvp_icd.json`).
+
+Choices, each for the same reason (the policy sees and acts as it does in the pybullet world):
+- control at CONTROL_HZ with ManiSkill's absolute joint-position controller (`pd_joint_pos`); the
+  arm's set point is our controller's sample, the hand's maps our finger opening [0, 0.04] m onto
+  ManiSkill's normalized gripper action [-1, 1] (-1: its closed target, -0.01 m, which grips thin objects);
+- cameras: our rig (rvt_ros.sim.camera.DEFAULT_CAMERAS) replaces the task's; fixed cameras stand
+  where they stand relative to our Panda's base, the wrist camera rides on panda_hand; a camera's
+  published intrinsics and pose are SAPIEN's own (`sensor_param`), the calibration a user would have;
+- what a task hides from its cameras (PickCube's goal marker) is shown: the policy has only images.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rvt_ros.core import franka
+from rvt_ros.sim.camera import CAMERA_NAMES, Frame, camera_specs
+from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController
+from rvt_ros.sim.state import SceneState
+
+#: Where `make install-maniskill` puts the Vulkan driver's manifest, inside the environment.
+VULKAN_ICD = Path(sys.prefix) / "vulkan" / "lvp_icd.json"
+CONTROL_HZ = 100  # physics and control at once (ManiSkill's sim_freq; its tasks default to 20 Hz control)
+GRIPPER_CLOSED_M, GRIPPER_OPEN_M = -0.01, 0.04  # ManiSkill's Panda gripper targets at actions -1 and 1
+
+
+@dataclass(frozen=True)
+class ManiSkillTask:
+    """One task: ManiSkill's environment id, our command for it, its props for /sim/episode."""
+
+    env_id: str
+    description: str
+    bodies: tuple[dict, ...]
+    robot: str = "panda"  # ManiSkill's robot id (PegInsertionSide supports only its panda_wristcam)
+
+
+TASKS: dict[str, ManiSkillTask] = {
+    "pick_cube": ManiSkillTask(
+        "PickCube-v1", "pick up the red cube and move it to the green ball",
+        ({"name": "cube", "kind": "cube", "color": "red"}, {"name": "goal", "kind": "ball", "color": "green"}),
+    ),
+    "stack_cube": ManiSkillTask(
+        "StackCube-v1", "stack the red cube on the green cube",
+        ({"name": "cubeA", "kind": "cube", "color": "red"}, {"name": "cubeB", "kind": "cube", "color": "green"}),
+    ),
+    "push_cube": ManiSkillTask(
+        "PushCube-v1", "push the blue cube onto the target",
+        ({"name": "cube", "kind": "cube", "color": "blue"}, {"name": "goal", "kind": "target", "color": "red"}),
+    ),
+    "pull_cube": ManiSkillTask(
+        "PullCube-v1", "pull the blue cube onto the target",
+        ({"name": "cube", "kind": "cube", "color": "blue"}, {"name": "goal", "kind": "target", "color": "red"}),
+    ),
+    "lift_peg_upright": ManiSkillTask(
+        "LiftPegUpright-v1", "stand the peg upright", ({"name": "peg", "kind": "peg"},),
+    ),
+    "peg_insertion_side": ManiSkillTask(
+        "PegInsertionSide-v1", "insert the peg into the hole in the box",
+        ({"name": "peg", "kind": "peg"}, {"name": "box", "kind": "box"}), robot="panda_wristcam",
+    ),
+}
+
+
+def task_names() -> list[str]:
+    return list(TASKS)
+
+
+def _env_class(task: ManiSkillTask, specs: list):
+    """ManiSkill's environment class for `task` with our camera rig in place of its sensors."""
+    os.environ.setdefault("VK_ICD_FILENAMES", str(VULKAN_ICD))  # before sapien loads Vulkan
+    import sapien  # lazy: the ManiSkill environment only (make install-maniskill)
+    from mani_skill.sensors.camera import CameraConfig  # lazy: as above
+    from mani_skill.utils.registration import REGISTERED_ENVS  # lazy: as above (also registers the tasks)
+
+    # SAPIEN's camera frame: x forward, y left, z up; ours (optical): z forward, x right, y down
+    optical_to_sapien = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+    def pose(T: np.ndarray):
+        return sapien.Pose(T @ optical_to_sapien)
+
+    base = REGISTERED_ENVS[task.env_id].cls
+
+    class RigEnv(base):
+        @property
+        def _default_sensor_configs(self):
+            robot = self.agent.robot
+            base_pose = robot.pose.sp.to_transformation_matrix()  # world <- panda_link0
+            configs = []
+            for s in specs:
+                fov = np.radians(s.fov_deg)
+                if s.link is None:
+                    configs.append(CameraConfig(s.name, pose(base_pose @ s.pose()), s.width, s.height, fov, s.near_m, s.far_m))
+                else:
+                    configs.append(CameraConfig(s.name, pose(s.mount_matrix()), s.width, s.height, fov, s.near_m, s.far_m,
+                                                mount=robot.links_map[s.link]))
+            return configs
+
+        def _load_scene(self, options: dict):
+            super()._load_scene(options)
+            self._hidden_objects.clear()
+
+        def _setup_sensors(self, options: dict):
+            super()._setup_sensors(options)
+            for name in [n for n in self._sensors if n not in {s.name for s in specs}]:  # the robot's own (panda_wristcam)
+                del self._sensors[name]
+
+    return RigEnv
+
+
+class ManiSkillWorld:
+    """A ManiSkill3 task stepped at CONTROL_HZ under our arm and hand controllers, with sim time.
+
+    task: a key of TASKS; seed: ManiSkill's episode seed (a scene is a function of task and seed);
+    cameras: any subset of CAMERA_NAMES, width x height pixels each."""
+
+    def __init__(self, task: str, seed: int, cameras=CAMERA_NAMES, width: int = 128, height: int = 128):
+        self.specs = camera_specs(tuple(cameras), width, height)
+        self._steps = 0
+        self.task_name, self.env = "", None
+        self.reset(task, seed)
+
+    def _build(self, task: str) -> None:
+        """ManiSkill's environment for `task`; the first render compiles the shaders (about a second)."""
+        if task not in TASKS:
+            raise ValueError(f"unknown ManiSkill task {task!r}; known: {task_names()}")
+        if self.env is not None:
+            self.env.close()
+        self.task_name, self.task = task, TASKS[task]
+        self.env = _env_class(self.task, self.specs)(
+            obs_mode="state_dict", control_mode="pd_joint_pos", robot_uids=self.task.robot, num_envs=1,
+            sim_backend="cpu", render_backend="cpu", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
+        )
+        self.env.reset(seed=0)
+        self.frames()
+
+    @property
+    def time_s(self) -> float:
+        return self._steps / CONTROL_HZ
+
+    def reset(self, task: str, seed: int) -> None:
+        """The task's scene for `seed`; the clock keeps running. Raises ValueError for an unknown task."""
+        if task != self.task_name:
+            self._build(task)
+        self.seed = int(seed)
+        self.env.reset(seed=self.seed)
+        q = self._robot_qpos()
+        self.arm = JointTrajectoryController(ARM, q[:7])
+        self.hand = JointTrajectoryController(HAND, np.clip(q[7:9], franka.FINGER_MIN_M, franka.FINGER_MAX_M))
+        self.start_s = self.time_s
+        self._success = bool(self.env.evaluate()["success"][0])
+
+    def _robot_qpos(self) -> np.ndarray:
+        return self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(float)
+
+    def step(self, n: int = 1) -> None:
+        """n control steps of 1/CONTROL_HZ s: the controllers' set points go to ManiSkill's PD."""
+        for _ in range(n):
+            self._steps += 1
+            t = self.time_s
+            arm_q, _ = self.arm.sample(t)
+            finger, _ = self.hand.sample(t)
+            grip = 2.0 * (float(finger[0]) - franka.FINGER_MIN_M) / (franka.FINGER_MAX_M - franka.FINGER_MIN_M) - 1.0
+            _, _, _, _, info = self.env.step(np.concatenate([arm_q, [grip]]).astype(np.float32))
+            self._success = bool(info["success"][0])
+
+    def success(self) -> bool:
+        """ManiSkill's verdict (info["success"]) after the last step."""
+        return self._success
+
+    def snapshot(self) -> SceneState:
+        """The Panda's state now: 7 arm joints and 2 fingers (rad, m), as /joint_states carries it."""
+        robot = self.env.agent.robot
+        names = tuple(j.name for j in robot.get_active_joints())
+        q, dq = self._robot_qpos(), robot.get_qvel()[0].cpu().numpy().astype(float)
+        effort = robot.get_qf()[0].cpu().numpy().astype(float)
+        order = [names.index(n) for n in franka.ARM_JOINTS + franka.FINGER_JOINTS]
+        return SceneState(self.time_s, franka.ARM_JOINTS + franka.FINGER_JOINTS, q[order], dq[order], effort[order],
+                          object_poses=np.zeros((0, 7)))
+
+    def frames(self) -> dict[str, Frame]:
+        """Every camera now: rgb (H, W, 3) uint8, depth (H, W) float32 m (NaN: no return), K and
+        pose (base <- optical) from SAPIEN's camera parameters."""
+        env = self.env
+        env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        for sensor in env._sensors.values():
+            sensor.capture()
+        world_to_base = np.linalg.inv(env.agent.robot.pose.sp.to_transformation_matrix())
+        frames = {}
+        for spec in self.specs:
+            sensor = env._sensors[spec.name]
+            images, params = sensor.get_obs(rgb=True, depth=True), sensor.get_params()
+            depth = images["depth"][0, :, :, 0].cpu().numpy().astype(np.float32) / 1000.0  # int16 mm
+            depth[depth <= 0] = np.nan
+            camera_to_world = np.eye(4)
+            camera_to_world[:3] = params["extrinsic_cv"][0].cpu().numpy()  # world -> optical
+            pose = world_to_base @ np.linalg.inv(camera_to_world)
+            frames[spec.name] = Frame(spec.name, images["rgb"][0].cpu().numpy().astype(np.uint8), depth,
+                                      params["intrinsic_cv"][0].cpu().numpy().astype(float), pose, self.time_s)
+        return frames
+
+    def episode(self, success: bool | None = None) -> dict:
+        """The /sim/episode message (msg_schemas/sim_episode.schema.json)."""
+        return {
+            "task": self.task_name, "variation": 0, "seed": self.seed, "description": self.task.description,
+            "descriptions": [self.task.description], "bodies": [dict(b) for b in self.task.bodies],
+            "info": {"world": "maniskill", "env_id": self.task.env_id},
+            "success": self._success if success is None else bool(success),
+            "start_stamp": self.start_s, "stamp": self.time_s,
+        }
+
+    def close(self) -> None:
+        self.env.close()

@@ -1,0 +1,135 @@
+"""ManiSkill's own motion-planning solutions (mani_skill.examples.motionplanning.panda) as one
+continuous joint motion: what a person teleoperating would have commanded, with no keyframes.
+
+    motion = planned_motion("stack_cube", seed=3)     # runs the planner in a physics-only copy
+    motion.times_s (T,), motion.arm (T, 7) rad, motion.fingers (T,) m, motion.planner_success
+    arm, hand = motion.trajectories()                 # JointTrajectoryController.submit() arguments
+
+`python -m rvt_ros.sim.maniskill_planner --task T --seed S --out motion.npz` writes one for a
+process without ManiSkill (the tests, a recorder). The planner commands the gripper as ManiSkill's
+action -1 (closed) / 1 (open) within 6 control steps; a Panda hand moves at FINGER_SPEED_MPS, so
+the arm holds still while the fingers travel (as a teleoperator waits for the gripper).
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+
+import numpy as np
+
+from rvt_ros.core import franka
+from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, _env_class
+
+#: ManiSkill's solve() per task (mani_skill.examples.motionplanning.panda.solutions).
+SOLUTIONS = {
+    "pick_cube": "solvePickCube", "stack_cube": "solveStackCube", "push_cube": "solvePushCube",
+    "pull_cube": "solvePullCube", "lift_peg_upright": "solveLiftPegUpright", "peg_insertion_side": "solvePegInsertionSide",
+}
+GRIP_MARGIN_S = 0.2  # the arm waits this long after the fingers arrive
+
+
+@dataclass
+class PlannedMotion:
+    """times_s (T,) from 0; arm (T, 7) rad; fingers (T,) m, each finger's opening; planner_success:
+    the task's verdict at the planner's last step in its own copy of the scene."""
+
+    task: str
+    seed: int
+    times_s: np.ndarray
+    arm: np.ndarray
+    fingers: np.ndarray
+    planner_success: bool
+
+    def trajectories(self, start_s: float | None = None) -> tuple[dict, dict]:
+        """(arm, hand) keyword arguments for JointTrajectoryController.submit(): positions only
+        (linear interpolation), starting at `start_s` (None: on receipt)."""
+        times = list(self.times_s[1:] - self.times_s[0] + 1.0 / CONTROL_HZ)
+        arm = {"joint_names": list(franka.ARM_JOINTS), "times_s": times, "positions": list(self.arm[1:]), "start_s": start_s}
+        hand = {"joint_names": list(franka.FINGER_JOINTS), "times_s": times,
+                "positions": [np.array([f, f]) for f in self.fingers[1:]], "start_s": start_s}
+        return arm, hand
+
+    def save(self, path) -> None:
+        np.savez(path, task=self.task, seed=self.seed, times_s=self.times_s, arm=self.arm, fingers=self.fingers,
+                 planner_success=self.planner_success)
+
+    @classmethod
+    def load(cls, path) -> "PlannedMotion":
+        d = np.load(path)
+        return cls(str(d["task"]), int(d["seed"]), d["times_s"], d["arm"], d["fingers"], bool(d["planner_success"]))
+
+
+class _Recorder:
+    """Stands in for the gym environment the solutions step: records every action they send."""
+
+    def __init__(self, env):
+        self.env, self.unwrapped, self.actions = env, env, []
+        self.info = {}
+
+    def reset(self, **kwargs):
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        self.actions.append(np.asarray(action, dtype=float).copy())
+        out = self.env.step(action)
+        self.info = out[4]
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+
+def _retime(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Planner actions (T, 8) at CONTROL_HZ -> times, arm (T', 7), fingers (T',) with the arm held
+    while the fingers travel at FINGER_SPEED_MPS."""
+    dt = 1.0 / CONTROL_HZ
+    fingers = (np.clip(actions[:, 7], -1.0, 1.0) + 1.0) / 2.0 * (franka.FINGER_MAX_M - franka.FINGER_MIN_M) + franka.FINGER_MIN_M
+    times, arm, opening = [0.0], [actions[0, :7]], [fingers[0]]
+    for k in range(1, len(actions)):
+        change = abs(fingers[k] - opening[-1])
+        if change > 1e-6:  # the fingers travel; the arm holds where it is
+            travel = change / franka.FINGER_SPEED_MPS + GRIP_MARGIN_S
+            times.append(times[-1] + travel)
+            arm.append(arm[-1])
+            opening.append(fingers[k])
+        times.append(times[-1] + dt)
+        arm.append(actions[k, :7])
+        opening.append(fingers[k])
+    return np.array(times), np.array(arm), np.array(opening)
+
+
+def planned_motion(task: str, seed: int) -> PlannedMotion:
+    """Run ManiSkill's solution for (task, seed) in a physics-only copy of the world's scene."""
+    from mani_skill.examples.motionplanning.panda import solutions  # lazy: the ManiSkill environment only
+
+    spec = TASKS[task]
+    env = _env_class(spec, [])(
+        obs_mode="none", control_mode="pd_joint_pos", robot_uids=spec.robot, num_envs=1, sim_backend="cpu",
+        render_backend="none", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
+    )
+    try:
+        recorder = _Recorder(env)
+        result = getattr(solutions, SOLUTIONS[task])(recorder, seed=int(seed))
+        success = result != -1 and bool(recorder.info.get("success", [False])[0])
+        q0 = env.agent.robot.get_qpos()[0].cpu().numpy() if not recorder.actions else None
+    finally:
+        env.close()
+    actions = np.array(recorder.actions) if recorder.actions else np.concatenate([q0[:7], [1.0]])[None]
+    times, arm, fingers = _retime(actions)
+    return PlannedMotion(task, int(seed), times, arm, fingers, success)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description="ManiSkill's planner solution for one scene, as a joint motion (.npz)")
+    parser.add_argument("--task", required=True, choices=list(TASKS))
+    parser.add_argument("--seed", type=int, required=True)
+    parser.add_argument("--out", required=True, help="the .npz to write")
+    args = parser.parse_args(argv)
+    motion = planned_motion(args.task, args.seed)
+    motion.save(args.out)
+    print(f"{args.task} seed {args.seed}: {len(motion.times_s)} points, {motion.times_s[-1]:.2f} s, planner success {motion.planner_success}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,125 @@
+"""maniskill_node: a ManiSkill3 task behind the pybullet world's topics, in its own environment
+(`make install-maniskill`); ManiSkill's own planner, streamed through the controller topics,
+solves its scene by ManiSkill's verdict. In CI the environment must be there: no silent skip."""
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from conftest import Rec, wait_for
+from geometry_msgs.msg import PoseStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from test_sim_node import trajectory, wait_subscribed
+from trajectory_msgs.msg import JointTrajectory
+
+from rvt_ros.core import franka, schemas, topics
+from rvt_ros.core.images import decode_image
+from rvt_ros.core.transforms import pose_message_matrix
+from rvt_ros.ros.common import stamp_to_sec
+from rvt_ros.ros.env import environment_env, environment_python, node_env
+from rvt_ros.ros.launcher import Launcher
+from rvt_ros.ros.qos import LATCHED, RELIABLE
+from rvt_ros.sim.camera import CAMERA_NAMES
+
+TASK, SEED = "pick_cube", 3  # a training-range scene: no result is reported from it
+STARTUP_S = 120.0
+
+
+@pytest.fixture
+def maniskill_python():
+    try:
+        return environment_python("maniskill")
+    except ValueError as e:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI installs the ManiSkill environment: {e}")
+        pytest.skip(str(e))
+
+
+def planned(python: str, tmp_path, task: str, seed: int) -> dict:
+    """ManiSkill's planner solution for (task, seed), computed in the ManiSkill environment."""
+    out = tmp_path / f"{task}_{seed}.npz"
+    subprocess.run([python, "-m", "rvt_ros.sim.maniskill_planner", "--task", task, "--seed", str(seed), "--out", str(out)],
+                   env=environment_env(node_env(), python), check=True, timeout=300)
+    return dict(np.load(out))
+
+
+def test_world_topics_match_the_contract_and_the_planner_solves_through_them(maniskill_python, ros_env, ros_client, tmp_path):
+    motion = planned(maniskill_python, tmp_path, TASK, SEED)
+    assert bool(motion["planner_success"])
+    profile = {"nodes": [{"name": "maniskill_node", "environment": "maniskill", "parameters": {"task": TASK, "seed": SEED}}]}
+    with Launcher(profile, output="log", log_dir=tmp_path / "launch") as launch:
+        joints = Rec(ros_client, JointState, topics.JOINT_STATES)
+        clock = Rec(ros_client, Clock, topics.CLOCK)
+        episode = Rec(ros_client, String, topics.EPISODE, LATCHED, parse=lambda m: schemas.parse("sim_episode", m.data))
+        events = Rec(ros_client, String, topics.CONTROLLER_EVENTS)
+        cams = {(n, kind): Rec(ros_client, typ, topics.camera_topic(n, kind), LATCHED if kind in ("camera_info", "pose") else None)
+                for n in CAMERA_NAMES
+                for kind, typ in (("color", Image), ("depth", Image), ("camera_info", CameraInfo), ("pose", PoseStamped))}
+        wait_for(lambda: episode.last() is not None and len(joints.all()) > 10, STARTUP_S,
+                 what=f"maniskill_node up; log:\n{launch.log('maniskill_node')[-3000:]}")
+
+        # /sim/episode: the task's command, ManiSkill's verdict
+        ep = episode.last()
+        assert (ep["task"], ep["seed"], ep["success"]) == (TASK, SEED, False)
+        assert ep["description"] and ep["info"]["env_id"] == "PickCube-v1"
+
+        # /joint_states: the Panda's nine joints in panda_link0, one stamp with /clock, at about 100 Hz of sim time
+        n0, t0 = len(joints.all()), time.monotonic()
+        time.sleep(3.0)
+        rate = (len(joints.all()) - n0) / (time.monotonic() - t0)
+        js = joints.last()
+        assert tuple(js.name) == franka.ARM_JOINTS + franka.FINGER_JOINTS and js.header.frame_id == franka.BASE_FRAME
+        assert rate > 50, f"/joint_states at {rate:.0f} Hz"
+        stamps = [stamp_to_sec(m.header.stamp) for m in joints.all()[-50:]]
+        assert np.allclose(np.diff(stamps), 0.01, atol=1e-6)  # one message per control step of 10 ms
+        assert stamp_to_sec(clock.last().clock) >= stamps[0]
+
+        # a frame set on request: every camera's four topics, one stamp, from after the request
+        capture = ros_client.create_client(Trigger, topics.CAMERA_CAPTURE)
+        assert capture.wait_for_service(timeout_sec=10)
+        asked = float(capture.call(Trigger.Request(), timeout_sec=10).message)
+        wait_for(lambda: all(r.last() is not None for r in cams.values()), 60, what="a frame set on every camera")
+        frame_stamps = set()
+        for name in CAMERA_NAMES:
+            color, depth = cams[name, "color"].last(), cams[name, "depth"].last()
+            info, pose = cams[name, "camera_info"].last(), cams[name, "pose"].last()
+            assert (color.encoding, depth.encoding, color.width, color.height) == ("rgb8", "32FC1", 128, 128)
+            assert color.header.frame_id == depth.header.frame_id == info.header.frame_id == f"{name}_optical_frame"
+            assert pose.header.frame_id == franka.BASE_FRAME
+            frame_stamps |= {stamp_to_sec(m.header.stamp) for m in (color, depth, info, pose)}
+            if name == "front":  # the calibration is consistent: the table top is the plane z = 0 of panda_link0
+                d, K = decode_image(depth), np.array(info.k).reshape(3, 3)
+                T = pose_message_matrix(pose.pose)
+                rows, cols = np.nonzero(np.isfinite(d))
+                z = d[rows, cols]
+                points = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z])
+                heights = (T[:3, :3] @ points + T[:3, 3:4])[2]
+                table = heights[np.abs(heights) < 0.05]
+                assert len(table) > 0.3 * d.size and abs(np.median(table)) < 0.005, np.percentile(heights, [5, 50, 95])
+        assert len(frame_stamps) == 1 and frame_stamps.pop() >= asked - 1e-9
+
+        # a trajectory beyond the joint limits is refused; the arm does not move
+        arm_pub = ros_client.create_publisher(JointTrajectory, topics.ARM_TRAJECTORY, RELIABLE)
+        hand_pub = ros_client.create_publisher(JointTrajectory, topics.HAND_TRAJECTORY, RELIABLE)
+        wait_subscribed(arm_pub)
+        wait_subscribed(hand_pub)
+        before = np.array(joints.last().position[:7])
+        arm_pub.publish(trajectory(franka.ARM_JOINTS, [(1.0, franka.Q_MAX + 0.5)]))
+        wait_for(lambda: any("rejected" in m.data for m in events.all()), 20, what="a rejected trajectory")
+        time.sleep(0.5)
+        assert np.allclose(np.array(joints.last().position[:7]), before, atol=1e-3)
+
+        # ManiSkill's planner, streamed as one arm and one hand trajectory: ManiSkill says success
+        times = motion["times_s"][1:] - motion["times_s"][0] + 0.01
+        arm_pub.publish(trajectory(franka.ARM_JOINTS, zip(times, motion["arm"][1:])))
+        hand_pub.publish(trajectory(franka.FINGER_JOINTS, zip(times, [(f, f) for f in motion["fingers"][1:]])))
+        wait_for(lambda: episode.last()["success"], 60 + 3 * times[-1],
+                 what=f"ManiSkill's success; log:\n{launch.log('maniskill_node')[-2000:]}")
+        assert sum("accepted" in m.data for m in events.all()) >= 2
+        assert launch.alive("maniskill_node")
