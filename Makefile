@@ -36,8 +36,8 @@ MS_APT   := libvulkan1 libllvm15 libdrm2 libelf1 libexpat1 libzstd1 libwayland-c
             libxcb-dri3-0 libxcb-present0 libxcb-randr0 libxcb-shm0 libxcb-sync1 libxcb-xfixes0 libxshmfence1
 MS_DEBS  := mesa-vulkan-drivers libdrm2 libdrm-amdgpu1
 BACKPORTS_SOURCE := /etc/apt/sources.list.d/bookworm-backports.sources
-# What maniskill_node imports beside ManiSkill (from setup.py's install_requires; the rest is not needed there).
-MS_NODE_PACKAGES := "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces "scipy>=1.11" "jsonschema>=4.20" "pyyaml>=6"
+# What maniskill_node and the demonstration recorder import beside ManiSkill (from setup.py's install_requires).
+MS_NODE_PACKAGES := "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces "scipy>=1.11" "jsonschema>=4.20" "pyyaml>=6" "rosbags>=0.10"
 
 install-maniskill: $(MS_STAMP)
 

@@ -147,6 +147,8 @@ class ManiSkillWorld:
             sim_backend="cpu", render_backend="cpu", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
         )
         self.env.reset(seed=0)
+        names = [j.name for j in self.env.agent.robot.get_active_joints()]
+        self._joint_order = [names.index(n) for n in franka.ARM_JOINTS + franka.FINGER_JOINTS]
         self.frames()
 
     @property
@@ -164,6 +166,7 @@ class ManiSkillWorld:
         self.hand = JointTrajectoryController(HAND, np.clip(q[7:9], franka.FINGER_MIN_M, franka.FINGER_MAX_M))
         self.start_s = self.time_s
         self._success = bool(self.env.evaluate()["success"][0])
+        self._previous_q = None
 
     def _robot_qpos(self) -> np.ndarray:
         return self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(float)
@@ -171,6 +174,7 @@ class ManiSkillWorld:
     def step(self, n: int = 1) -> None:
         """n control steps of 1/CONTROL_HZ s: the controllers' set points go to ManiSkill's PD."""
         for _ in range(n):
+            self._previous_q = self._robot_qpos()[self._joint_order]
             self._steps += 1
             t = self.time_s
             arm_q, _ = self.arm.sample(t)
@@ -184,14 +188,14 @@ class ManiSkillWorld:
         return self._success
 
     def snapshot(self) -> SceneState:
-        """The Panda's state now: 7 arm joints and 2 fingers (rad, m), as /joint_states carries it."""
+        """The Panda's state now: 7 arm joints and 2 fingers (rad, m), as /joint_states carries it.
+        Velocity is the change over the last control step, as a driver differentiates its encoders:
+        SAPIEN's own joint velocities of fingers pressed on an object are 10-50x what they move."""
         robot = self.env.agent.robot
-        names = tuple(j.name for j in robot.get_active_joints())
-        q, dq = self._robot_qpos(), robot.get_qvel()[0].cpu().numpy().astype(float)
-        effort = robot.get_qf()[0].cpu().numpy().astype(float)
-        order = [names.index(n) for n in franka.ARM_JOINTS + franka.FINGER_JOINTS]
-        return SceneState(self.time_s, franka.ARM_JOINTS + franka.FINGER_JOINTS, q[order], dq[order], effort[order],
-                          object_poses=np.zeros((0, 7)))
+        q = self._robot_qpos()[self._joint_order]
+        dq = np.zeros_like(q) if self._previous_q is None else (q - self._previous_q) * CONTROL_HZ
+        effort = robot.get_qf()[0].cpu().numpy().astype(float)[self._joint_order]
+        return SceneState(self.time_s, franka.ARM_JOINTS + franka.FINGER_JOINTS, q, dq, effort, object_poses=np.zeros((0, 7)))
 
     def frames(self) -> dict[str, Frame]:
         """Every camera now: rgb (H, W, 3) uint8, depth (H, W) float32 m (NaN: no return), K and

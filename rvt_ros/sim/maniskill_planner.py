@@ -8,7 +8,8 @@ continuous joint motion: what a person teleoperating would have commanded, with 
 `python -m rvt_ros.sim.maniskill_planner --task T --seed S --out motion.npz` writes one for a
 process without ManiSkill (the tests, a recorder). The planner commands the gripper as ManiSkill's
 action -1 (closed) / 1 (open) within 6 control steps; a Panda hand moves at FINGER_SPEED_MPS, so
-the arm holds still while the fingers travel (as a teleoperator waits for the gripper).
+the arm holds still while the fingers travel (as a teleoperator waits for the gripper), and it
+pauses at each of the planner's waypoints (WAYPOINT_PAUSE_S).
 """
 from __future__ import annotations
 
@@ -26,6 +27,11 @@ SOLUTIONS = {
     "pull_cube": "solvePullCube", "lift_peg_upright": "solveLiftPegUpright", "peg_insertion_side": "solvePegInsertionSide",
 }
 GRIP_MARGIN_S = 0.2  # the arm waits this long after the fingers arrive
+#: A person stops at each waypoint before going on: the hold before a motion that starts from rest
+#: (the planner's paths start and end at rest) and before a gripper change. It is what makes the
+#: waypoints keyframes for the heuristic (rvt_ros.data.keyframes: still for hold_s).
+WAYPOINT_PAUSE_S = 0.5
+REST_RAD = 1e-4  # a control step whose set point moves less than this (every joint) is at rest
 
 
 @dataclass
@@ -79,26 +85,36 @@ class _Recorder:
         return getattr(self.env, name)
 
 
-def _retime(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Planner actions (T, 8) at CONTROL_HZ -> times, arm (T', 7), fingers (T',) with the arm held
-    while the fingers travel at FINGER_SPEED_MPS."""
+def _retime(actions: np.ndarray, pause_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Planner actions (T, 8) at CONTROL_HZ -> times, arm (T', 7), fingers (T',): the arm holds for
+    pause_s before each motion that starts from rest and before each gripper change (a person stops
+    at each waypoint), and while the fingers travel at FINGER_SPEED_MPS."""
     dt = 1.0 / CONTROL_HZ
     fingers = (np.clip(actions[:, 7], -1.0, 1.0) + 1.0) / 2.0 * (franka.FINGER_MAX_M - franka.FINGER_MIN_M) + franka.FINGER_MIN_M
     times, arm, opening = [0.0], [actions[0, :7]], [fingers[0]]
+    resting = True
+
+    def hold(duration: float) -> None:
+        times.append(times[-1] + duration)
+        arm.append(arm[-1])
+        opening.append(opening[-1])
+
     for k in range(1, len(actions)):
         change = abs(fingers[k] - opening[-1])
+        moving = float(np.abs(actions[k, :7] - actions[k - 1, :7]).max()) >= REST_RAD
+        if change > 1e-6 or (moving and resting):
+            hold(pause_s)
         if change > 1e-6:  # the fingers travel; the arm holds where it is
-            travel = change / franka.FINGER_SPEED_MPS + GRIP_MARGIN_S
-            times.append(times[-1] + travel)
-            arm.append(arm[-1])
-            opening.append(fingers[k])
+            hold(change / franka.FINGER_SPEED_MPS + GRIP_MARGIN_S)
+            opening[-1] = fingers[k]
+        resting = not moving
         times.append(times[-1] + dt)
         arm.append(actions[k, :7])
         opening.append(fingers[k])
     return np.array(times), np.array(arm), np.array(opening)
 
 
-def planned_motion(task: str, seed: int) -> PlannedMotion:
+def planned_motion(task: str, seed: int, pause_s: float = WAYPOINT_PAUSE_S) -> PlannedMotion:
     """Run ManiSkill's solution for (task, seed) in a physics-only copy of the world's scene."""
     from mani_skill.examples.motionplanning.panda import solutions  # lazy: the ManiSkill environment only
 
@@ -115,7 +131,7 @@ def planned_motion(task: str, seed: int) -> PlannedMotion:
     finally:
         env.close()
     actions = np.array(recorder.actions) if recorder.actions else np.concatenate([q0[:7], [1.0]])[None]
-    times, arm, fingers = _retime(actions)
+    times, arm, fingers = _retime(actions, pause_s)
     return PlannedMotion(task, int(seed), times, arm, fingers, success)
 
 
