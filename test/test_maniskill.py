@@ -123,3 +123,28 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
                  what=f"ManiSkill's success; log:\n{launch.log('maniskill_node')[-2000:]}")
         assert sum("accepted" in m.data for m in events.all()) >= 2
         assert launch.alive("maniskill_node")
+
+
+@pytest.mark.timeout(600)
+def test_a_planner_demonstration_bag_has_keyframes_and_trains(maniskill_python, tmp_path, one_torch_thread):
+    import json
+
+    from rvt_ros.data.dataset import DatasetConfig, load_samples
+    from rvt_ros.learning import train
+
+    bags = tmp_path / "bags"
+    subprocess.run([maniskill_python, "-m", "rvt_ros.learning.maniskill_demos", "--tasks", TASK, "--episodes", "1",
+                    "--seeds", str(SEED), "--cameras", "front", "wrist", "--size", "64", "--out", str(bags)],
+                   env=environment_env(node_env(), maniskill_python), check=True, timeout=400)
+    (bag,) = (bags / TASK).iterdir()
+    # reach, grasp, lift to the goal at least: keyframes found by the heuristic, with the gripper closing once
+    samples = load_samples(bag, DatasetConfig())
+    assert len(samples) >= 3 and {s.source for s in samples} == {"heuristic"}
+    assert samples[0].gripper_open and not samples[-1].gripper_open
+    assert all(s.command == "pick up the red cube and move it to the green ball" for s in samples)
+    out = tmp_path / "run"
+    assert train.main(["--data", str(bags), "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--config", "cpu",
+                       "--batch-size", "2", "--threads", "1", "--log-every", "1", "--steps", "2"]) == 0
+    rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if r["kind"] == "train"] == [1, 2]
+    assert json.loads((out / "checkpoint" / "config.json").read_text())["training"]["data"]["tasks"] == {TASK: len(samples)}
