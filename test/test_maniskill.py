@@ -19,10 +19,11 @@ from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import franka, schemas, topics
+from rvt_ros.core.environments import environment_env, environment_python
 from rvt_ros.core.images import decode_image
 from rvt_ros.core.transforms import pose_message_matrix
 from rvt_ros.ros.common import stamp_to_sec
-from rvt_ros.ros.env import environment_env, environment_python, node_env
+from rvt_ros.ros.env import node_env
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 from rvt_ros.sim.camera import CAMERA_NAMES
@@ -126,11 +127,16 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
 
 
 @pytest.mark.timeout(600)
-def test_a_planner_demonstration_bag_has_keyframes_and_trains(maniskill_python, tmp_path, one_torch_thread):
+def test_a_planner_demonstration_bag_has_keyframes_trains_and_replays_through_our_executor(maniskill_python, tmp_path, one_torch_thread):
     import json
 
     from rvt_ros.data.dataset import DatasetConfig, load_samples
+    from rvt_ros.episode.deciders import ReplayDecider
+    from rvt_ros.episode.loop import EpisodeRunner
+    from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig
     from rvt_ros.learning import train
+    from rvt_ros.sim.maniskill_process import ManiSkillProcess
+    from rvt_ros.sim.tasks.base import Keyframe
 
     bags = tmp_path / "bags"
     subprocess.run([maniskill_python, "-m", "rvt_ros.learning.maniskill_demos", "--tasks", TASK, "--episodes", "1",
@@ -148,3 +154,16 @@ def test_a_planner_demonstration_bag_has_keyframes_and_trains(maniskill_python, 
     rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if r["kind"] == "train"] == [1, 2]
     assert json.loads((out / "checkpoint" / "config.json").read_text())["training"]["data"]["tasks"] == {TASK: len(samples)}
+
+    # the keyframes found, replayed as /rvt/action through our executor (IK, planning, the gripper)
+    # into a ManiSkill world in its own process: ManiSkill's verdict is success
+    keyframes = [Keyframe(s.position, s.quaternion, s.gripper_open, s.ignore_collisions, name=f"k{i}") for i, s in enumerate(samples)]
+    world = ManiSkillProcess(TASK, SEED, cameras=("front", "wrist"), width=64, height=64, python=maniskill_python)
+    try:
+        env = SimEnv(TASK, 0, SEED, SimEnvConfig(cameras=("front", "wrist"), width=64, height=64), world=world)
+        assert not env.success()
+        result = EpisodeRunner(env, ReplayDecider(keyframes)).run(env.description())
+        assert result.success, result.to_dict()
+        assert world.episode()["success"] and not env.rejected
+    finally:
+        world.close()

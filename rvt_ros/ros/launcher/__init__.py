@@ -19,7 +19,7 @@ A profile is YAML (shipped ones live in rvt_ros/profiles/<name>.yaml)::
         active: true         # a managed node (policy_node, executor_node, expert_node) comes up
                              # active, after a respawn too; false holds it configured but inactive
                              # until `rvt-ros lifecycle NAME activate`
-        environment: maniskill  # run in another Python environment (rvt_ros.ros.env.ENVIRONMENTS;
+        environment: maniskill  # run in another Python environment (rvt_ros.core.environments.ENVIRONMENTS;
                              # default: the launcher's own)
 
 Library use (tests, `make demo`)::

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from rvt_ros.ros.env import ENVIRONMENTS
+from rvt_ros.core.environments import ENVIRONMENTS
 
 #: The simulated worlds: they publish /clock, so they run on wall time and the rest on theirs.
 SIM_EXECUTABLES = ("sim_node", "maniskill_node")
@@ -28,7 +28,7 @@ class NodeSpec:
     required: bool = False
     args: list = dataclasses.field(default_factory=list)
     active: bool = True  # a managed node: active at start and after a respawn; false: configured, inactive
-    environment: str = ""  # "": this Python; else one of rvt_ros.ros.env.ENVIRONMENTS (maniskill_node: maniskill)
+    environment: str = ""  # "": this Python; else one of rvt_ros.core.environments.ENVIRONMENTS (maniskill_node: maniskill)
 
     def __post_init__(self):
         self.executable = self.executable or self.name

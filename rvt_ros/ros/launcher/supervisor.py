@@ -15,7 +15,8 @@ from pathlib import Path
 
 import yaml
 
-from rvt_ros.ros.env import claim_domain_id, environment_env, environment_python, node_env
+from rvt_ros.core.environments import environment_env, environment_python
+from rvt_ros.ros.env import claim_domain_id, node_env
 from rvt_ros.ros.launcher.fastdds import SHM_DIR, fastdds_shm_owners, remove_stale_fastdds_files
 from rvt_ros.ros.launcher.profiles import NodeSpec, Profile
 
