@@ -32,6 +32,7 @@ GRIP_MARGIN_S = 0.2  # the arm waits this long after the fingers arrive
 #: waypoints keyframes for the heuristic (rvt_ros.data.keyframes: still for hold_s).
 WAYPOINT_PAUSE_S = 0.5
 REST_RAD = 1e-4  # a control step whose set point moves less than this (every joint) is at rest
+WAYPOINT_SAME_RAD = 0.02  # holds this close (every joint; about a centimetre at the hand) are one waypoint
 
 
 @dataclass
@@ -54,6 +55,25 @@ class PlannedMotion:
         hand = {"joint_names": list(franka.FINGER_JOINTS), "times_s": times,
                 "positions": [np.array([f, f]) for f in self.fingers[1:]], "start_s": start_s}
         return arm, hand
+
+    def waypoints(self) -> list[tuple[np.ndarray, bool]]:
+        """Where the motion holds still (a waypoint, a gripper change) and its end: [(arm q (7,)
+        rad, gripper open after it)], in order; what a keyframe replay of this motion plays."""
+        dt = 1.0 / CONTROL_HZ
+        out = []
+        for k in range(1, len(self.times_s)):
+            if self.times_s[k] - self.times_s[k - 1] > dt + 1e-9:  # a hold: the pause before it ended a motion
+                q, is_open = self.arm[k - 1], bool(self.fingers[k] > 0.5 * (franka.FINGER_MIN_M + franka.FINGER_MAX_M))
+                if out and np.allclose(out[-1][0], q, atol=WAYPOINT_SAME_RAD):
+                    out[-1] = (q, is_open)  # holds at one pose (a pause, a gripper change): one waypoint
+                else:
+                    out.append((q, is_open))
+        end = (self.arm[-1], bool(self.fingers[-1] > 0.5 * (franka.FINGER_MIN_M + franka.FINGER_MAX_M)))
+        if out and np.allclose(out[-1][0], end[0], atol=WAYPOINT_SAME_RAD):
+            out[-1] = end
+        else:
+            out.append(end)
+        return out[1:] if out and np.allclose(out[0][0], self.arm[0], atol=WAYPOINT_SAME_RAD) else out  # not the start pose
 
     def save(self, path) -> None:
         np.savez(path, task=self.task, seed=self.seed, times_s=self.times_s, arm=self.arm, fingers=self.fingers,

@@ -8,9 +8,8 @@ fusion and the executor need numpy 2's environment, ManiSkill needs its own (num
 It offers what SimEnv asks of rvt_ros.sim.world.World: time_s, reset, step, snapshot, frames,
 episode, the arm and hand controllers (submit, sample) and `scene` (its task as a TaskScene, the
 task's verdict as success(); ManiSkill's bodies are not ours, so object_state() has no poses).
-The child is `python -m rvt_ros.sim.maniskill` of that environment (rvt_ros.sim.maniskill.serve):
-each request is one pickled (method, args) on its stdin, each answer one pickled (ok, value) on its
-stdout.
+The child is `python -m rvt_ros.sim.maniskill_server` of that environment: each request is one
+pickled (method, args) on its stdin, each answer one pickled (ok, value) on its stdout.
 """
 from __future__ import annotations
 
@@ -60,7 +59,7 @@ class ManiSkillProcess:
 
     def __init__(self, task: str, seed: int, cameras=CAMERA_NAMES, width: int = 128, height: int = 128, python: str | None = None):
         python = python or environment_python("maniskill")
-        self.proc = subprocess.Popen([python, "-m", "rvt_ros.sim.maniskill"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen([python, "-m", "rvt_ros.sim.maniskill_server"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      env=environment_env(dict(os.environ), python))
         self.arm, self.hand = _Controller(self, "arm"), _Controller(self, "hand")
         self._call("build", task, int(seed), tuple(cameras), int(width), int(height))
@@ -106,6 +105,10 @@ class ManiSkillProcess:
 
     def episode(self, success: bool | None = None) -> dict:
         return self._call("episode", success)
+
+    def planned_motion(self, task: str, seed: int):
+        """ManiSkill's planner solution for (task, seed), run in the child (rvt_ros.sim.maniskill_planner.PlannedMotion)."""
+        return self._call("planned_motion", task, int(seed))
 
     def close(self) -> None:
         if self.proc.poll() is None:

@@ -10,10 +10,12 @@ from rvt_ros.core import seeds as seed_registry
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.learning.evaluate.held_out import held_out_wordings
 from rvt_ros.policy.wordings import WordingFamilies
+from rvt_ros.sim import maniskill
 from rvt_ros.sim.tasks import task_names, variation_for_seed
 
 DEFAULT_SEED_START = seed_registry.VALIDATION.start  # tuning happens on validation scenes
 WORDINGS = ("canonical", "training", "held-out", "held-out-validation")
+WORLDS = ("pybullet", "maniskill")
 
 
 @dataclass
@@ -22,6 +24,9 @@ class EvalConfig:
     (rvt_ros.core.arguments); untrained_seed and ros_timeout_s have no flag."""
 
     checkpoint: str | None = field(default=None, metadata={"help": "checkpoint folder (rvt_ros.policy.checkpoint)"})
+    world: str = field(default="pybullet", metadata={"choices": WORLDS, "help": (
+        "the simulator: our pybullet suite, or ManiSkill3's Panda tasks (make install-maniskill), where success is ManiSkill's "
+        "verdict and the baselines are its motion planner and a replay of another seed's planner waypoints")})
     tasks: list = field(default_factory=lambda: ["all"], metadata={"help": "task names or 'all' (every registered task)"})
     episodes: int = field(default=25, metadata={"help": "episodes per task and repeat"})
     seed_start: int = field(default=DEFAULT_SEED_START, metadata={
@@ -54,11 +59,11 @@ class EvalConfig:
 
     def __post_init__(self):
         if list(self.tasks) == ["all"]:
-            self.tasks = list(task_names())
+            self.tasks = list(task_names()) if self.world == "pybullet" else maniskill.task_names()
 
     def variation_for(self, task: str, seed: int) -> int:
-        """The variation a seed's scene is evaluated with (rvt_ros.learning.evaluate's rule)."""
-        return variation_for_seed(task, seed, self.variations)
+        """The variation a seed's scene is evaluated with (rvt_ros.learning.evaluate's rule; ManiSkill's tasks have one)."""
+        return variation_for_seed(task, seed, self.variations) if self.world == "pybullet" else 0
 
     def command_for(self, task: str, descriptions, index: int) -> str:
         """The words episode `index` sends: --command, else by --wordings: the scene's canonical

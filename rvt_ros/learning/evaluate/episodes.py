@@ -11,7 +11,7 @@ import numpy as np
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.episode.deciders import AgentDecider
 from rvt_ros.episode.loop import EpisodeRunner
-from rvt_ros.episode.sim_env import SimEnvConfig
+from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, make_env
 from rvt_ros.learning.evaluate.config import EvalConfig
 from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.perception.render import OrthoRenderer
@@ -20,6 +20,7 @@ from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.checkpoint import read_config, test_time_shifts
 from rvt_ros.policy.grounding import Grounding, SceneObjects, checkpoint_grounding
 from rvt_ros.sim.camera import CAMERA_NAMES
+from rvt_ros.sim.maniskill_process import ManiSkillProcess
 
 
 def checkpoint_info(config: EvalConfig) -> tuple[dict, str]:
@@ -51,6 +52,18 @@ def env_config(config: EvalConfig, checkpoint_config: dict) -> SimEnvConfig:
     workspace = OrthoRenderer.from_config(checkpoint_config["renderer"]).workspace
     return SimEnvConfig(cameras=camera_names(checkpoint_config), width=config.camera_size, height=config.camera_size,
                         workspace=workspace)
+
+
+def make_world_env(config: EvalConfig, checkpoint_config: dict, task: str, variation: int, seed: int) -> SimEnv:
+    """The in-process environment of config.world: the pybullet World, or a ManiSkill world in a
+    process of its own environment (rvt_ros.sim.maniskill_process) behind the same SimEnv."""
+    env_cfg = env_config(config, checkpoint_config)
+    if config.world == "pybullet":
+        return make_env(task, variation, seed, env_cfg)
+    world = ManiSkillProcess(task, seed, env_cfg.cameras, env_cfg.width, env_cfg.height)
+    env = SimEnv(task, variation, seed, env_cfg, world=world)
+    env.executor.warm_up()
+    return env
 
 
 def step_cap(config: EvalConfig, checkpoint_config: dict) -> int:

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from concurrent.futures import as_completed
 
-from rvt_ros.episode.sim_env import make_env
 from rvt_ros.learning.evaluate.baselines import baseline_episode
 from rvt_ros.learning.evaluate.config import EvalConfig
-from rvt_ros.learning.evaluate.episodes import camera_names, env_config, load_agent, run_policy_episode
+from rvt_ros.learning.evaluate.episodes import camera_names, load_agent, make_world_env, run_policy_episode
 from rvt_ros.learning.workers import spawn_pool
 
 _WORKER: dict = {}
@@ -21,10 +20,10 @@ def _init_worker(config: EvalConfig) -> None:
 def _worker_episode(kind: str, scene: tuple, index: int) -> dict:
     w = _WORKER
     if w["env"] is None:  # one simulator per worker, reset for every scene as in one process
-        w["env"] = make_env(*scene[:3], env_config(w["config"], w["ckpt_config"]))
+        w["env"] = make_world_env(w["config"], w["ckpt_config"], *scene[:3])
     if kind == "policy":
         return run_policy_episode(w["env"], w["agent"], w["config"], *scene, index)
-    return baseline_episode(w["env"], *scene[:3])
+    return baseline_episode(w["env"], *scene[:3], world=w["config"].world)
 
 
 class EpisodePool:

@@ -13,13 +13,13 @@ import torch
 from tqdm import tqdm
 
 from rvt_ros.core import seeds as seed_registry
-from rvt_ros.episode.sim_env import make_env
 from rvt_ros.learning.evaluate.baselines import run_baselines
 from rvt_ros.learning.evaluate.config import EvalConfig, SeedOverlapError
-from rvt_ros.learning.evaluate.episodes import checkpoint_info, env_config, load_agent, resolve_test_time_shifts, run_policy_episode, step_cap
+from rvt_ros.learning.evaluate.episodes import checkpoint_info, load_agent, make_world_env, resolve_test_time_shifts, run_policy_episode, step_cap
 from rvt_ros.learning.evaluate.pool import EpisodePool
 from rvt_ros.learning.evaluate.report import agreement, bar_chart, failure_rows, markdown, task_rows
 from rvt_ros.learning.evaluate.seeds import seed_overlap, training_seeds
+from rvt_ros.sim import maniskill
 from rvt_ros.sim import tasks as registry
 
 
@@ -29,7 +29,11 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
     (rvt_ros.ros.eval_client.run_ros_episodes; the ROS layer passes it, this layer never imports it)."""
     if config.ros and ros_episodes is None:
         raise ValueError("--ros runs the node graph: use `rvt-ros eval` (rvt_ros.ros.eval_client.main), not this module")
-    for t in config.tasks:
+    if config.world == "maniskill":
+        unknown = [t for t in config.tasks if t not in maniskill.TASKS]
+        if unknown or config.wordings.startswith("held-out") or config.variations:
+            raise ValueError(f"ManiSkill tasks are {maniskill.task_names()} (not {unknown}), with one variation and no held-out wordings yet")
+    for t in config.tasks if config.world == "pybullet" else ():
         registry.get_task(t)
         for v in config.variations or ():
             registry.get_task(t).check_variation(v)
@@ -63,7 +67,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
             if config.workers > 1:
                 pool = EpisodePool(config, ckpt_config, config.workers)
             else:
-                env = make_env(*scenes[0][:3], env_config(config, ckpt_config))
+                env = make_world_env(config, ckpt_config, *scenes[0][:3])
         if not config.ros or config.compare:
             bar = None
             if progress:
@@ -106,7 +110,8 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
     rows = task_rows(main_records, baselines, config)
     shifts = f", {config.test_time_shifts} shifted copies per decision" if config.test_time_shifts > 1 else ""
     words = f", command {config.command!r}" if config.command else ("" if config.wordings == "canonical" else f", {config.wordings} wordings")
-    title = (f"rvt-ros eval: {name} ({'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.. ({', '.join(seed_ranges)}), "
+    world = "" if config.world == "pybullet" else "ManiSkill3, "
+    title = (f"rvt-ros eval: {name} ({world}{'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.. ({', '.join(seed_ranges)}), "
              f"{cap} steps max{shifts}{words})")
     summary = {
         "command": "rvt-ros eval",
