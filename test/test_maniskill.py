@@ -167,3 +167,21 @@ def test_a_planner_demonstration_bag_has_keyframes_trains_and_replays_through_ou
         assert world.episode()["success"] and not env.rejected
     finally:
         world.close()
+
+
+@pytest.mark.timeout(600)
+def test_eval_in_maniskills_world_reports_its_verdict(maniskill_python, tmp_path, one_torch_thread, monkeypatch):
+    import json
+
+    from rvt_ros.learning.evaluate import EvalConfig, evaluate
+
+    monkeypatch.setenv("RVT_ROS_MANISKILL_PYTHON", maniskill_python)
+    config = EvalConfig(world="maniskill", tasks=[TASK], episodes=1, seed_start=100000, max_steps=1, allow_untrained=True,
+                        refuse_ungrounded=False, baselines="none", camera_size=64, out=str(tmp_path / "eval"))
+    summary = evaluate(config, progress=False)
+    (episode,) = summary["episodes"]
+    assert (episode["task"], episode["variation"], episode["seed"]) == (TASK, 0, 100000)
+    assert episode["success"] is False and episode["steps"] == 1  # an untrained model: one keyframe, not solved
+    assert episode["command"] == "pick up the red cube and move it to the green ball"
+    saved = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    assert saved["config"]["world"] == "maniskill" and "ManiSkill3" in (tmp_path / "eval" / "eval.md").read_text()
