@@ -185,3 +185,25 @@ def test_eval_in_maniskills_world_reports_its_verdict(maniskill_python, tmp_path
     assert episode["command"] == "pick up the red cube and move it to the green ball"
     saved = json.loads((tmp_path / "eval" / "eval.json").read_text())
     assert saved["config"]["world"] == "maniskill" and "ManiSkill3" in (tmp_path / "eval" / "eval.md").read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_eval_through_the_graph_in_maniskills_world_agrees_with_in_process(maniskill_python, ros_env, tmp_path, monkeypatch):
+    import json
+
+    from test_evaluate import make_checkpoint
+
+    from rvt_ros.ros import eval_client
+
+    monkeypatch.setenv("RVT_ROS_MANISKILL_PYTHON", maniskill_python)
+    ckpt = make_checkpoint(tmp_path / "checkpoint", cameras=["front"])
+    out = tmp_path / "eval"
+    assert eval_client.main(["--world", "maniskill", "--checkpoint", str(ckpt), "--tasks", TASK, "--episodes", "2", "--seeds", "100000",
+                             "--max-steps", "1", "--baselines", "none", "--no-refuse-ungrounded", "--ros", "--compare", "--out", str(out),
+                             "--threads", "1", "--no-progress"]) == 0
+    s = json.loads((out / "eval.json").read_text())
+    assert [e["mode"] for e in s["episodes"]] == ["ros", "ros"] and [e["seed"] for e in s["episodes"]] == [100000, 100001]
+    assert all(e["first_action"] is not None for e in s["episodes"] + s["inprocess_episodes"])
+    ag = s["agreement"]
+    assert ag["max_position_m"] < 0.01, ag  # one scene, the same cameras and model, in the graph and in process

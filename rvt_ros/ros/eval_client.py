@@ -1,8 +1,9 @@
 """`rvt-ros eval --ros`: the evaluation episodes through the node graph.
 
-A Launcher starts sim_node + camera_node + fusion_node + executor_node + policy_node. Per episode
-this client sets sim_node's task/variation/seed through its parameter services, calls /sim/reset,
-sends the command on /rvt/command and reads the outcome from /rvt/status and /sim/episode.
+A Launcher starts sim_node + camera_node + fusion_node + executor_node + policy_node (with --world
+maniskill: maniskill_node, named sim_node, in place of the first two). Per episode this client sets
+sim_node's task/variation/seed through its parameter services, calls /sim/reset, sends the command
+on /rvt/command and reads the outcome from /rvt/status and /sim/episode.
 """
 from __future__ import annotations
 
@@ -26,9 +27,11 @@ def ros_overrides(config: EvalConfig, checkpoint_config: dict, first) -> list[st
     task, variation, seed, _ = first
     cams = camera_names(checkpoint_config)
     cam_list = "[" + ",".join(cams) + "]"
+    cameras = "sim_node" if config.world == "maniskill" else "camera_node"  # the node that renders them
     out = [f"sim_node.task:={task}", f"sim_node.variation:={variation}", f"sim_node.seed:={seed}",
-           f"camera_node.cameras:={cam_list}", f"camera_node.width:={config.camera_size}", f"camera_node.height:={config.camera_size}",
+           f"{cameras}.cameras:={cam_list}", f"{cameras}.width:={config.camera_size}", f"{cameras}.height:={config.camera_size}",
            f"fusion_node.cameras:={cam_list}", f"policy_node.precision:={config.precision}",
+           f"policy_node.refuse_ungrounded:={str(config.refuse_ungrounded).lower()}",
            f"policy_node.test_time_shifts:={config.test_time_shifts or 0}"]
     if config.checkpoint:
         out += [f"fusion_node.checkpoint:={config.checkpoint}", f"policy_node.checkpoint:={config.checkpoint}"]
@@ -50,10 +53,18 @@ ROS_PROFILE = {
 }
 
 
+#: --world maniskill: the ManiSkill world under sim_node's name, so the graph and this client see no difference.
+MANISKILL_PROFILE = {
+    "description": "rvt-ros eval --ros --world maniskill: maniskill_node (as sim_node) + fusion_node + executor_node + policy_node",
+    "nodes": [{"name": "sim_node", "executable": "maniskill_node", "environment": "maniskill", "required": True, "parameters": {}},
+              *ROS_PROFILE["nodes"][2:]],
+}
+
+
 def run_ros_episodes(config: EvalConfig, checkpoint_config: dict, scenes, cap: int, log=print, stop_after_first: bool = False) -> list[dict]:
     """The scenes through the node graph -> episode records, in the same format as the in-process
     ones (rvt_ros.learning.evaluate)."""
-    profile = copy.deepcopy(ROS_PROFILE)
+    profile = copy.deepcopy(MANISKILL_PROFILE if config.world == "maniskill" else ROS_PROFILE)
     with Launcher(profile, ros_overrides(config, checkpoint_config, scenes[0]), output="log") as launch, launch.joined():
         return _ros_episodes(config, scenes, cap, launch, log, stop_after_first)
 

@@ -13,8 +13,8 @@ frame set follows at the next step). /sim/episode (latched) carries the task's c
 ManiSkill's verdict (`success`, from info["success"], checked every step). /sim/reset rebuilds the
 scene from the task and seed parameters.
 
-Parameters: task (str, pick_cube: a key of rvt_ros.sim.maniskill.TASKS), seed (int, 0) - read again
-by /sim/reset; cameras, width, height (rvt_ros.ros.nodes.camera_topics); rate_hz (float, 0: only
+Parameters: task (str, pick_cube: a key of rvt_ros.sim.maniskill.TASKS), variation (int, 0: the
+only one), seed (int, 0) - read again by /sim/reset; cameras, width, height (rvt_ros.ros.nodes.camera_topics); rate_hz (float, 0: only
 on capture); real_time_factor (float in (0, 1], 1.0).
 
 Runs in the ManiSkill environment (`make install-maniskill`; a profile names it with
@@ -46,6 +46,7 @@ class ManiSkillNode(Node):
     def __init__(self):
         super().__init__("maniskill_node")
         self.declare_parameter("task", "pick_cube")
+        self.declare_parameter("variation", 0)  # sim_node's parameter: ManiSkill's tasks have one, 0
         self.declare_parameter("seed", 0)
         self.specs = declare_cameras(self)
         self.declare_parameter("rate_hz", 0.0)
@@ -155,8 +156,9 @@ class ManiSkillNode(Node):
 
     def on_reset(self, request, response):
         task, seed = str(self.get_parameter("task").value), int(self.get_parameter("seed").value)
-        if task not in TASKS:
-            response.success, response.message = False, f"unknown task {task!r}; known: {list(TASKS)}"
+        variation = int(self.get_parameter("variation").value)
+        if task not in TASKS or variation != 0:
+            response.success, response.message = False, f"no scene {task!r} variation {variation}: the tasks are {list(TASKS)}, variation 0"
             self.get_logger().error(f"reset refused: {response.message}")
             return response
         with self.lock:
