@@ -105,10 +105,19 @@ class _Recorder:
         return getattr(self.env, name)
 
 
+def _motion_ahead(actions: np.ndarray, k: int) -> float:
+    """How far (the largest joint, rad) the arm's set point goes from step k - 1 until it rests again."""
+    start, j = actions[k - 1, :7], k
+    while j < len(actions) and float(np.abs(actions[j, :7] - actions[j - 1, :7]).max()) >= REST_RAD:
+        j += 1
+    return float(np.abs(actions[j - 1, :7] - start).max())
+
+
 def _retime(actions: np.ndarray, pause_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Planner actions (T, 8) at CONTROL_HZ -> times, arm (T', 7), fingers (T',): the arm holds for
-    pause_s before each motion that starts from rest and before each gripper change (a person stops
-    at each waypoint), and while the fingers travel at FINGER_SPEED_MPS."""
+    pause_s before each gripper change and before each motion from rest that goes further than
+    WAYPOINT_SAME_RAD (a person stops at each waypoint, not before each small correction), and while
+    the fingers travel at FINGER_SPEED_MPS."""
     dt = 1.0 / CONTROL_HZ
     fingers = (np.clip(actions[:, 7], -1.0, 1.0) + 1.0) / 2.0 * (franka.FINGER_MAX_M - franka.FINGER_MIN_M) + franka.FINGER_MIN_M
     times, arm, opening = [0.0], [actions[0, :7]], [fingers[0]]
@@ -122,7 +131,7 @@ def _retime(actions: np.ndarray, pause_s: float) -> tuple[np.ndarray, np.ndarray
     for k in range(1, len(actions)):
         change = abs(fingers[k] - opening[-1])
         moving = float(np.abs(actions[k, :7] - actions[k - 1, :7]).max()) >= REST_RAD
-        if change > 1e-6 or (moving and resting):
+        if change > 1e-6 or (moving and resting and _motion_ahead(actions, k) > WAYPOINT_SAME_RAD):
             hold(pause_s)
         if change > 1e-6:  # the fingers travel; the arm holds where it is
             hold(change / franka.FINGER_SPEED_MPS + GRIP_MARGIN_S)
