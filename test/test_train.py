@@ -398,7 +398,8 @@ def test_bench_train_runs_the_trainer_step_and_writes_json(tmp_path):
     assert row["samples_per_s"] > 0 and row["data_ms_per_sample"] > 0 and row["model_ms_per_sample"] > 0
     # the profile: every part of the step took time, and the floor is of the order of the model's share
     assert report["parts"] == list(bench_train.PARTS) and all(row[f"{p}_ms_per_sample"] > 0 for p in bench_train.PARTS)
-    assert 0 < row["floor_fp32_ms_per_sample"] < 2 * row["model_ms_per_sample"] and row["floor_bf16_ms_per_sample"] > 0
+    # (two timings taken at different moments: on a loaded machine their ratio moves by 2x and more)
+    assert 0 < row["floor_fp32_ms_per_sample"] < 5 * row["model_ms_per_sample"] and row["floor_bf16_ms_per_sample"] > 0
     assert row["matmul_gflop_per_sample"] > 0 and row["matmul_gflops"] > 0 and row["matmul_bound_ms_per_sample"] > 0
     assert (tmp_path / "train.png").stat().st_size > 10_000
 
