@@ -23,22 +23,16 @@ Runs in the ManiSkill environment (`make install-maniskill`; a profile names it 
 from __future__ import annotations
 
 import threading
-import time
 
 import rclpy
-from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rvt_ros.core import topics
-from rvt_ros.ros.common import json_msg, run
+from rvt_ros.ros.common import run
 from rvt_ros.ros.diagnostics import OK, WARN, Counter, Diagnostics, Health, Rate
 from rvt_ros.ros.nodes.camera_topics import CameraPublishers, declare_cameras
-from rvt_ros.ros.nodes.world_topics import ControllerTopics, state_messages
-from rvt_ros.ros.qos import LATCHED, RELIABLE
+from rvt_ros.ros.nodes.world_topics import ControllerTopics, Pacer, StateTopics
 from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, ManiSkillWorld
 
 
@@ -65,11 +59,7 @@ class ManiSkillNode(Node):
         self.world = ManiSkillWorld(task, seed, [s.name for s in self.specs], self.specs[0].width, self.specs[0].height)
         self.success = self.world.success()
 
-        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, RELIABLE)
-        self.pub_poses = self.create_publisher(PoseArray, topics.OBJECT_POSES, RELIABLE)
-        self.pub_obj_joints = self.create_publisher(JointState, topics.OBJECT_JOINTS, RELIABLE)
-        self.pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED)
+        self.topics = StateTopics(self)
         self.cameras = CameraPublishers(self, self.specs)
         self.counts = Counter()
         self.controllers = ControllerTopics(self, self.world, self.lock, self.counts)
@@ -77,7 +67,7 @@ class ManiSkillNode(Node):
         self.create_service(Trigger, topics.CAMERA_CAPTURE, self.on_capture)
         self.capture_asked = False
         self.next_frame_s = 0.0
-        self.state_rate, self.frame_rate = Rate(), Rate()
+        self.frame_rate = Rate()
         self.diagnostics = Diagnostics(self, self.diagnose, "ManiSkill3 physics and cameras")
         self.publish_episode()
 
@@ -88,8 +78,7 @@ class ManiSkillNode(Node):
 
     # --- physics loop -------------------------------------------------------------------------
     def loop(self) -> None:
-        period = 1.0 / CONTROL_HZ / self.rtf
-        next_wall = time.monotonic()
+        pacer = Pacer(1.0 / CONTROL_HZ / self.rtf)
         while self.running:
             with self.lock:
                 self.world.step()
@@ -103,7 +92,7 @@ class ManiSkillNode(Node):
                     if due:
                         self.next_frame_s = snap.time_s + 1.0 / self.rate_hz
             try:
-                self.publish_state(snap)
+                self.topics.state(snap)
                 if frames is not None:
                     self.cameras.publish(frames, snap.time_s)
                     self.frame_rate.tick()
@@ -114,30 +103,17 @@ class ManiSkillNode(Node):
                 if not rclpy.ok():
                     break
                 raise
-            next_wall += period
-            delay = next_wall - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -0.25:
-                next_wall = time.monotonic()  # far behind (rendering, a loaded machine): never burst
-
-    def publish_state(self, snap) -> None:
-        self.state_rate.tick()
-        joints, poses, object_joints = state_messages(snap)
-        self.pub_clock.publish(Clock(clock=joints.header.stamp))
-        self.pub_joints.publish(joints)
-        self.pub_poses.publish(poses)
-        self.pub_obj_joints.publish(object_joints)
+            pacer.wait()
 
     def publish_episode(self) -> None:
         with self.lock:
             msg = self.world.episode(self.success)
-        self.pub_episode.publish(json_msg("sim_episode", msg))
+        self.topics.episode(msg)
 
     def diagnose(self) -> Health:
         """WARN when the state topics come at under 80 % of their rate (physics or rendering slower than asked)."""
         expected = CONTROL_HZ * self.rtf
-        rate = self.state_rate.rate_hz()
+        rate = self.topics.rate.rate_hz()
         values = {"task": self.world.task_name, "env_id": self.world.task.env_id, "seed": self.world.seed,
                   "success": self.success, "state_hz": rate, "state_hz_expected": expected,
                   "frame_sets_hz": self.frame_rate.rate_hz(), **self.counts.snapshot()}
@@ -164,7 +140,7 @@ class ManiSkillNode(Node):
         with self.lock:
             self.world.reset(task, seed)
             self.success = self.world.success()
-            self.pub_episode.publish(json_msg("sim_episode", self.world.episode(self.success)))
+            self.topics.episode(self.world.episode(self.success))
         d = self.world.task.description
         self.get_logger().info(f"reset: {task} seed {seed}: '{d}'")
         response.success, response.message = True, f"{task} 0 {seed}: {d}"

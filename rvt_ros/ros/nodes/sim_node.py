@@ -15,22 +15,16 @@ real_time_factor (float in (0, 1], 1.0); success_check_hz (float, 10); grip_forc
 from __future__ import annotations
 
 import threading
-import time
 
 import rclpy
-from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rvt_ros.core import topics
 from rvt_ros.core.franka import GRIP_FORCE_N
-from rvt_ros.ros.common import json_msg, run
-from rvt_ros.ros.diagnostics import OK, WARN, Counter, Diagnostics, Health, Rate
-from rvt_ros.ros.nodes.world_topics import ControllerTopics, state_messages
-from rvt_ros.ros.qos import LATCHED, RELIABLE
+from rvt_ros.ros.common import run
+from rvt_ros.ros.diagnostics import OK, WARN, Counter, Diagnostics, Health
+from rvt_ros.ros.nodes.world_topics import ControllerTopics, Pacer, StateTopics
 from rvt_ros.sim.world import PHYSICS_HZ, World
 
 
@@ -75,15 +69,10 @@ class SimNode(Node):
             self.world = World("stack_blocks", 0, 0, gui=gui, grip_force_n=grip)
         self.success = self.world.scene.success()
 
-        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, RELIABLE)
-        self.pub_poses = self.create_publisher(PoseArray, topics.OBJECT_POSES, RELIABLE)
-        self.pub_obj_joints = self.create_publisher(JointState, topics.OBJECT_JOINTS, RELIABLE)
-        self.pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED)
+        self.topics = StateTopics(self)
         self.counts = Counter()
         self.controllers = ControllerTopics(self, self.world, self.lock, self.counts)
         self.create_service(Trigger, topics.SIM_RESET, self.on_reset)
-        self.state_rate = Rate()
         self.diagnostics = Diagnostics(self, self.diagnose, "physics")
         self.publish_episode()
 
@@ -95,8 +84,7 @@ class SimNode(Node):
 
     # --- physics loop -------------------------------------------------------------------------
     def loop(self) -> None:
-        period = self.steps_per_publish / PHYSICS_HZ / self.rtf
-        next_wall = time.monotonic()
+        pacer = Pacer(self.steps_per_publish / PHYSICS_HZ / self.rtf)
         k = 0
         while self.running:
             with self.lock:
@@ -105,7 +93,7 @@ class SimNode(Node):
                 check = k % self.success_every == 0
                 success = self.world.scene.success() if check else self.success
             try:
-                self.publish_state(snap)
+                self.topics.state(snap)
                 if success != self.success:
                     self.success = success
                     self.publish_episode()
@@ -114,31 +102,18 @@ class SimNode(Node):
                     break
                 raise
             k += 1
-            next_wall += period
-            delay = next_wall - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -0.25:
-                next_wall = time.monotonic()  # far behind (loaded machine): run slower, never burst
-
-    def publish_state(self, snap) -> None:
-        self.state_rate.tick()
-        joints, poses, object_joints = state_messages(snap)
-        self.pub_clock.publish(Clock(clock=joints.header.stamp))
-        self.pub_joints.publish(joints)
-        self.pub_poses.publish(poses)
-        self.pub_obj_joints.publish(object_joints)
+            pacer.wait()
 
     def publish_episode(self) -> None:
         with self.lock:
             msg = self.world.episode(self.success)
-        self.pub_episode.publish(json_msg("sim_episode", msg))
+        self.topics.episode(msg)
 
     def diagnose(self) -> Health:
         """WARN when the state topics come at under 80 % of their rate (physics slower than asked)."""
         s = self.world.scene.task
         expected = PHYSICS_HZ / self.steps_per_publish * self.rtf
-        rate = self.state_rate.rate_hz()
+        rate = self.topics.rate.rate_hz()
         values = {"task": s.task, "variation": s.variation, "seed": s.seed, "success": self.success,
                   "state_hz": rate, "state_hz_expected": expected, **self.counts.snapshot()}
         message = f"{s.task} v{s.variation} seed {s.seed}" + (", succeeded" if self.success else "")
@@ -156,7 +131,7 @@ class SimNode(Node):
                 self.success = self.world.scene.success()
                 # Sent before the physics thread can publish any state of the new scene, so
                 # subscribers (the camera mirror) learn of the new scene first.
-                self.pub_episode.publish(json_msg("sim_episode", self.world.episode(self.success)))
+                self.topics.episode(self.world.episode(self.success))
         except ValueError as e:
             self.get_logger().error(f"reset refused: {e}")
             response.success, response.message = False, str(e)

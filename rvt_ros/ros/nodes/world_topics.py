@@ -1,6 +1,8 @@
 """What a simulated world node (sim_node, maniskill_node) publishes and accepts, written once.
 
 - `state_messages(snapshot)`: /joint_states, /sim/object_poses and /sim/object_joints of one stamp;
+- `StateTopics`: those three and /clock from each snapshot, and the latched /sim/episode;
+- `Pacer`: a physics loop at a period of wall time, never faster;
 - `ControllerTopics`: the joint_trajectory_controller topics of panda_arm_controller and
   panda_hand_controller onto a world's `arm` and `hand` controllers (rvt_ros.sim.controller), with
   every accepted or rejected trajectory reported on /sim/controller_events.
@@ -8,19 +10,21 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from rvt_ros.core import topics
 from rvt_ros.core.franka import BASE_FRAME
-from rvt_ros.ros.common import sec_to_stamp, stamp_to_sec
-from rvt_ros.ros.diagnostics import Counter
-from rvt_ros.ros.qos import RELIABLE
+from rvt_ros.ros.common import json_msg, sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.diagnostics import Counter, Rate
+from rvt_ros.ros.qos import LATCHED, RELIABLE
 from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.state import SceneState
 
@@ -64,6 +68,48 @@ def state_messages(snap: SceneState) -> tuple[JointState, PoseArray, JointState]
     oj.velocity = snap.object_joint_velocity.tolist()
     oj.effort = [0.0] * len(oj.name)  # always filled (rosbags rejects Fast CDR's padded empty array)
     return js, poses, oj
+
+
+class StateTopics:
+    """/clock, /joint_states, /sim/object_poses and /sim/object_joints of each snapshot, one stamp;
+    the latched /sim/episode. `rate` ticks at every snapshot (for diagnostics)."""
+
+    def __init__(self, node: Node):
+        self.clock = node.create_publisher(Clock, topics.CLOCK, RELIABLE)
+        self.joints = node.create_publisher(JointState, topics.JOINT_STATES, RELIABLE)
+        self.poses = node.create_publisher(PoseArray, topics.OBJECT_POSES, RELIABLE)
+        self.object_joints = node.create_publisher(JointState, topics.OBJECT_JOINTS, RELIABLE)
+        self.episodes = node.create_publisher(String, topics.EPISODE, LATCHED)
+        self.rate = Rate()
+
+    def state(self, snap: SceneState) -> None:
+        self.rate.tick()
+        joints, poses, object_joints = state_messages(snap)
+        self.clock.publish(Clock(clock=joints.header.stamp))
+        self.joints.publish(joints)
+        self.poses.publish(poses)
+        self.object_joints.publish(object_joints)
+
+    def episode(self, message: dict) -> None:
+        """/sim/episode, validated against its schema."""
+        self.episodes.publish(json_msg("sim_episode", message))
+
+
+class Pacer:
+    """Holds a loop to one pass per `period_s` of wall time, never faster; a loop far behind (a
+    loaded machine, rendering) starts over from now instead of bursting to catch up."""
+
+    def __init__(self, period_s: float, give_up_s: float = 0.25):
+        self.period_s, self.give_up_s = period_s, give_up_s
+        self.next = time.monotonic()
+
+    def wait(self) -> None:
+        self.next += self.period_s
+        delay = self.next - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -self.give_up_s:
+            self.next = time.monotonic()
 
 
 class ControllerTopics:
