@@ -37,7 +37,6 @@ from rvt_ros.sim.state import SceneState
 #: Where `make install-maniskill` puts the Vulkan driver's manifest, inside the environment.
 VULKAN_ICD = Path(sys.prefix) / "vulkan" / "lvp_icd.json"
 CONTROL_HZ = 100  # physics and control at once (ManiSkill's sim_freq; its tasks default to 20 Hz control)
-GRIPPER_CLOSED_M, GRIPPER_OPEN_M = -0.01, 0.04  # ManiSkill's Panda gripper targets at actions -1 and 1
 
 
 @dataclass(frozen=True)
@@ -81,7 +80,7 @@ def task_names() -> list[str]:
     return list(TASKS)
 
 
-def _env_class(task: ManiSkillTask, specs: list):
+def env_class(task: ManiSkillTask, specs: list):
     """ManiSkill's environment class for `task` with our camera rig in place of its sensors."""
     os.environ.setdefault("VK_ICD_FILENAMES", str(VULKAN_ICD))  # before sapien loads Vulkan
     import sapien  # lazy: the ManiSkill environment only (make install-maniskill)
@@ -142,7 +141,7 @@ class ManiSkillWorld:
         if self.env is not None:
             self.env.close()
         self.task_name, self.task = task, TASKS[task]
-        self.env = _env_class(self.task, self.specs)(
+        self.env = env_class(self.task, self.specs)(
             obs_mode="state_dict", control_mode="pd_joint_pos", robot_uids=self.task.robot, num_envs=1,
             sim_backend="cpu", render_backend="cpu", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
         )
