@@ -131,7 +131,12 @@ def test_profile_errors_are_clear(tmp_path):
 
 def test_every_shipped_profile_names_real_nodes():
     for name in shipped_profiles():
-        Launcher(name)  # raises when a node's module does not exist
+        try:
+            Launcher(name)  # raises when a node's module does not exist, or its environment is not installed
+        except ValueError as e:
+            uses_environment = any(n.environment for n in Profile.load(name).nodes)
+            if not (uses_environment and "make install-" in str(e) and not os.environ.get("CI")):
+                raise
 
 
 # ---------------------------------------------------------------------------------- real processes
