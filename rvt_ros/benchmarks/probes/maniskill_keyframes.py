@@ -5,8 +5,8 @@ rvt_ros.learning.maniskill_demos), against the waypoints of the planner's own mo
 
 Per bag: the keyframes rvt_ros.data.dataset finds (the samples training gets) and the waypoints of
 the planner's motion for the same (task, seed) (rvt_ros.sim.maniskill_planner.PlannedMotion.waypoints,
-recomputed in a ManiSkill process). Per task it prints the mean of each, how often they agree,
-and how the gripper states of the two sequences compare; it writes the rows as JSON.
+recomputed in a ManiSkill process). Per task it prints the mean of each and how often the counts
+agree; it writes the rows as JSON.
 """
 from __future__ import annotations
 
@@ -41,18 +41,16 @@ def main(argv=None) -> list[dict]:
             found = sorted(found)[: args.per_task]
             if world is None:
                 world = ManiSkillProcess(task, found[0][0], cameras=("front",), width=16, height=16)
-            heuristic, planner, same_gripper = [], [], []
+            heuristic, planner = [], []
             for seed, path in tqdm(found, desc=task, unit="bag"):
                 samples = load_samples(path, DatasetConfig())
                 waypoints = world.planned_motion(task, seed).waypoints()
                 heuristic.append(len(samples))
                 planner.append(len(waypoints))
-                same_gripper.append([s.gripper_open for s in samples][-len(waypoints):] == [o for _, o in waypoints])
             rows.append({"task": task, "bags": len(found), "heuristic_keyframes": round(float(np.mean(heuristic)), 2),
                          "planner_waypoints": round(float(np.mean(planner)), 2),
                          "equal_count": round(float(np.mean(np.array(heuristic) == np.array(planner))), 2),
-                         "more_than_waypoints": round(float(np.mean(np.array(heuristic) > np.array(planner))), 2),
-                         "gripper_sequence_agrees": round(float(np.mean(same_gripper)), 2)})
+                         "more_than_waypoints": round(float(np.mean(np.array(heuristic) > np.array(planner))), 2)})
     finally:
         if world is not None:
             world.close()
