@@ -27,6 +27,7 @@ from rvt_ros.ros.env import node_env
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 from rvt_ros.sim.camera import CAMERA_NAMES
+from rvt_ros.sim.maniskill_planner import PlannedMotion
 
 TASK, SEED = "pick_cube", 3  # a training-range scene: no result is reported from it
 STARTUP_S = 120.0
@@ -42,17 +43,17 @@ def maniskill_python():
         pytest.skip(str(e))
 
 
-def planned(python: str, tmp_path, task: str, seed: int) -> dict:
+def planned(python: str, tmp_path, task: str, seed: int) -> PlannedMotion:
     """ManiSkill's planner solution for (task, seed), computed in the ManiSkill environment."""
     out = tmp_path / f"{task}_{seed}.npz"
     subprocess.run([python, "-m", "rvt_ros.sim.maniskill_planner", "--task", task, "--seed", str(seed), "--out", str(out)],
                    env=environment_env(node_env(), python), check=True, timeout=300)
-    return dict(np.load(out))
+    return PlannedMotion.load(out)
 
 
 def test_world_topics_match_the_contract_and_the_planner_solves_through_them(maniskill_python, ros_env, ros_client, tmp_path):
     motion = planned(maniskill_python, tmp_path, TASK, SEED)
-    assert bool(motion["planner_success"])
+    assert motion.planner_success
     profile = {"nodes": [{"name": "maniskill_node", "environment": "maniskill", "parameters": {"task": TASK, "seed": SEED}}]}
     with Launcher(profile, output="log", log_dir=tmp_path / "launch") as launch:
         joints = Rec(ros_client, JointState, topics.JOINT_STATES)
@@ -117,9 +118,10 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         assert np.allclose(np.array(joints.last().position[:7]), before, atol=1e-3)
 
         # ManiSkill's planner, streamed as one arm and one hand trajectory: ManiSkill says success
-        times = motion["times_s"][1:] - motion["times_s"][0] + 0.01
-        arm_pub.publish(trajectory(franka.ARM_JOINTS, zip(times, motion["arm"][1:])))
-        hand_pub.publish(trajectory(franka.FINGER_JOINTS, zip(times, [(f, f) for f in motion["fingers"][1:]])))
+        arm, hand = motion.trajectories()
+        arm_pub.publish(trajectory(arm["joint_names"], zip(arm["times_s"], arm["positions"])))
+        hand_pub.publish(trajectory(hand["joint_names"], zip(hand["times_s"], hand["positions"])))
+        times = arm["times_s"]
         wait_for(lambda: episode.last()["success"], 60 + 3 * times[-1],
                  what=f"ManiSkill's success; log:\n{launch.log('maniskill_node')[-2000:]}")
         assert sum("accepted" in m.data for m in events.all()) >= 2

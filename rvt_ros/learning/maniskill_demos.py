@@ -112,13 +112,13 @@ def existing_seeds(out: Path, task: str) -> set[int]:
 
 def generate(config: ManiSkillDemoConfig, log=print) -> dict:
     """Record config.episodes successful demonstrations per task; returns the summary."""
+    if config.seed_start not in seed_registry.TRAIN:
+        raise ValueError(f"demonstrations come from the train range {seed_registry.TRAIN}, not seed {config.seed_start}")
     keep_freed_memory()
     out = Path(config.out)
     summary = {"config": asdict(config), "tasks": {}}
     world = None
     for task in config.task_list():
-        if config.seed_start not in seed_registry.TRAIN:
-            raise ValueError(f"demonstrations come from the train range {seed_registry.TRAIN}, not seed {config.seed_start}")
         done = existing_seeds(out, task)
         stats = {"kept": len(done), "planner_failed": 0, "replay_failed": 0, "seconds": 0.0, "attempts": 0}
         limit = config.max_attempts if config.max_attempts is not None else 2 * config.episodes + 10

@@ -56,4 +56,3 @@ def node_env(domain_id: int | None = None, base: dict | None = None) -> dict:
     env.setdefault("HF_HUB_OFFLINE", "1")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
-

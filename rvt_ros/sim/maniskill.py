@@ -80,6 +80,16 @@ def task_names() -> list[str]:
     return list(TASKS)
 
 
+def gripper_action(finger_m: float) -> float:
+    """Our finger opening [FINGER_MIN_M, FINGER_MAX_M] m -> ManiSkill's gripper action [-1, 1]."""
+    return 2.0 * (float(finger_m) - franka.FINGER_MIN_M) / (franka.FINGER_MAX_M - franka.FINGER_MIN_M) - 1.0
+
+
+def finger_opening(action):
+    """ManiSkill's gripper action(s) [-1, 1] -> our finger opening, m (gripper_action's inverse)."""
+    return (np.clip(action, -1.0, 1.0) + 1.0) / 2.0 * (franka.FINGER_MAX_M - franka.FINGER_MIN_M) + franka.FINGER_MIN_M
+
+
 def env_class(task: ManiSkillTask, specs: list):
     """ManiSkill's environment class for `task` with our camera rig in place of its sensors."""
     os.environ.setdefault("VK_ICD_FILENAMES", str(VULKAN_ICD))  # before sapien loads Vulkan
@@ -181,8 +191,7 @@ class ManiSkillWorld:
             t = self.time_s
             arm_q, _ = self.arm.sample(t)
             finger, _ = self.hand.sample(t)
-            grip = 2.0 * (float(finger[0]) - franka.FINGER_MIN_M) / (franka.FINGER_MAX_M - franka.FINGER_MIN_M) - 1.0
-            _, _, _, _, info = self.env.step(np.concatenate([arm_q, [grip]]).astype(np.float32))
+            _, _, _, _, info = self.env.step(np.concatenate([arm_q, [gripper_action(finger[0])]]).astype(np.float32))
             self._success = bool(info["success"][0])
 
     def success(self) -> bool:
@@ -232,4 +241,3 @@ class ManiSkillWorld:
 
     def close(self) -> None:
         self.env.close()
-

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rvt_ros.core import franka
-from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, env_class
+from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, env_class, finger_opening
 
 #: ManiSkill's solve() per task (mani_skill.examples.motionplanning.panda.solutions).
 SOLUTIONS = {
@@ -33,6 +33,7 @@ GRIP_MARGIN_S = 0.2  # the arm waits this long after the fingers arrive
 WAYPOINT_PAUSE_S = 0.5
 REST_RAD = 1e-4  # a control step whose set point moves less than this (every joint) is at rest
 WAYPOINT_SAME_RAD = 0.02  # holds this close (every joint; about a centimetre at the hand) are one waypoint
+OPEN_ABOVE_M = 0.5 * (franka.FINGER_MIN_M + franka.FINGER_MAX_M)  # a finger opening above this is an open gripper
 
 
 @dataclass
@@ -63,12 +64,12 @@ class PlannedMotion:
         out = []
         for k in range(1, len(self.times_s)):
             if self.times_s[k] - self.times_s[k - 1] > dt + 1e-9:  # a hold: the pause before it ended a motion
-                q, is_open = self.arm[k - 1], bool(self.fingers[k] > 0.5 * (franka.FINGER_MIN_M + franka.FINGER_MAX_M))
+                q, is_open = self.arm[k - 1], bool(self.fingers[k] > OPEN_ABOVE_M)
                 if out and np.allclose(out[-1][0], q, atol=WAYPOINT_SAME_RAD):
                     out[-1] = (q, is_open)  # holds at one pose (a pause, a gripper change): one waypoint
                 else:
                     out.append((q, is_open))
-        end = (self.arm[-1], bool(self.fingers[-1] > 0.5 * (franka.FINGER_MIN_M + franka.FINGER_MAX_M)))
+        end = (self.arm[-1], bool(self.fingers[-1] > OPEN_ABOVE_M))
         if out and np.allclose(out[-1][0], end[0], atol=WAYPOINT_SAME_RAD):
             out[-1] = end
         else:
@@ -119,7 +120,7 @@ def _retime(actions: np.ndarray, pause_s: float) -> tuple[np.ndarray, np.ndarray
     WAYPOINT_SAME_RAD (a person stops at each waypoint, not before each small correction), and while
     the fingers travel at FINGER_SPEED_MPS."""
     dt = 1.0 / CONTROL_HZ
-    fingers = (np.clip(actions[:, 7], -1.0, 1.0) + 1.0) / 2.0 * (franka.FINGER_MAX_M - franka.FINGER_MIN_M) + franka.FINGER_MIN_M
+    fingers = finger_opening(actions[:, 7])
     times, arm, opening = [0.0], [actions[0, :7]], [fingers[0]]
     resting = True
 

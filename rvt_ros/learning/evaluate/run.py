@@ -33,10 +33,11 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
         unknown = [t for t in config.tasks if t not in maniskill.TASKS]
         if unknown or config.wordings.startswith("held-out") or config.variations:
             raise ValueError(f"ManiSkill tasks are {maniskill.task_names()} (not {unknown}), with one variation and no held-out wordings yet")
-    for t in config.tasks if config.world == "pybullet" else ():
-        registry.get_task(t)
-        for v in config.variations or ():
-            registry.get_task(t).check_variation(v)
+    else:
+        for t in config.tasks:
+            registry.get_task(t)
+            for v in config.variations or ():
+                registry.get_task(t).check_variation(v)
     if config.command and len(config.tasks) != 1:
         raise ValueError("--command is a goal for one task: give exactly one --tasks (and its --variations)")
     ckpt_config, name = checkpoint_info(config)

@@ -244,7 +244,8 @@ class Launcher:
 
     def command(self, name: str) -> list[str]:
         """The command line that starts the node (writes its params file into log_dir)."""
-        return self._command(self.profile.node(name))
+        spec = self.profile.node(name)
+        return self._command(spec, self._python(spec))
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until the launch has stopped (stop(), a required node exited, or every node exited
@@ -278,11 +279,15 @@ class Launcher:
             self.domain_id, self._domain_lock = claim_domain_id()
             self.domain_claimed = True
 
-    def _command(self, spec: NodeSpec) -> list[str]:
+    @staticmethod
+    def _python(spec: NodeSpec) -> str:
+        """The interpreter the node runs in: its environment's, else the launcher's own."""
+        return environment_python(spec.environment) if spec.environment else sys.executable
+
+    def _command(self, spec: NodeSpec, python: str) -> list[str]:
         params_file = self.log_dir / f"{spec.name}.params.yaml"
         # `/**` applies to the one node the process hosts, whatever its name or namespace.
         params_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": self.profile.node_parameters(spec)}}))
-        python = environment_python(spec.environment) if spec.environment else sys.executable
         return [
             python, "-m", spec.module, *spec.args,
             "--ros-args", "-r", f"__node:={spec.name}", "--params-file", str(params_file),
@@ -290,8 +295,9 @@ class Launcher:
 
     def _spawn(self, spec: NodeSpec) -> None:
         echo = self._write if self.output == "screen" else None
-        env = environment_env(self.env, environment_python(spec.environment)) if spec.environment else self.env
-        child = _Child(spec, self._command(spec), env, self.log_path(spec.name), echo)
+        python = self._python(spec)
+        env = environment_env(self.env, python) if spec.environment else self.env
+        child = _Child(spec, self._command(spec, python), env, self.log_path(spec.name), echo)
         self._children[spec.name] = child
         verb = "respawned" if self._restarts[spec.name] else "started"
         self._say(f"{verb} {spec.name:<14} pid {child.pid:<7} domain {self.domain_id}  log {child.log_path}")

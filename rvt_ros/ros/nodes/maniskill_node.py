@@ -14,8 +14,9 @@ ManiSkill's verdict (`success`, from info["success"], checked every step). /sim/
 scene from the task and seed parameters.
 
 Parameters: task (str, pick_cube: a key of rvt_ros.sim.maniskill.TASKS), variation (int, 0: the
-only one), seed (int, 0) - read again by /sim/reset; cameras, width, height (rvt_ros.ros.nodes.camera_topics); rate_hz (float, 0: only
-on capture); real_time_factor (float in (0, 1], 1.0).
+only one), seed (int, 0) - read again by /sim/reset; cameras, width, height
+(rvt_ros.ros.nodes.camera_topics); rate_hz (float, 0: only on capture); real_time_factor (float
+in (0, 1], 1.0).
 
 Runs in the ManiSkill environment (`make install-maniskill`; a profile names it with
 `environment: maniskill`).
