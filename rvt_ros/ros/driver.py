@@ -111,7 +111,7 @@ class PolicyGraph:
         req = SetParameters.Request(parameters=[Parameter("task", value=task).to_parameter_msg(),
                                                 Parameter("variation", value=int(variation)).to_parameter_msg(),
                                                 Parameter("seed", value=int(seed)).to_parameter_msg()])
-        ans = tools._call(self.node, self.executor, SetParameters, "/sim_node/set_parameters", req, 30.0)
+        ans = tools._call(self.node, self.executor, SetParameters, "/sim_node/set_parameters", req, 30.0, tools.RESEND_S)
         if ans is None or not all(r.successful for r in ans.results):
             raise RuntimeError(f"sim_node refused task/variation/seed {task}/{variation}/{seed}")
         ans = tools._call(self.node, self.executor, Trigger, topics.SIM_RESET, Trigger.Request(), timeout_s)

@@ -74,17 +74,31 @@ def _err(text: str) -> int:
     return 1
 
 
-def _call(node, executor, srv_type, name: str, request, timeout: float):
-    """Call a service; returns the response, or None after printing why there is none."""
+RESEND_S = 2.0  # seconds between resends of an unanswered idempotent request
+
+
+def _call(node, executor, srv_type, name: str, request, timeout: float, resend_s: float | None = None):
+    """Call a service; returns the response, or None after printing why there is none.
+
+    `resend_s`: for idempotent requests, send again every `resend_s` seconds until one is answered.
+    A request goes to the servers matched at that moment; when a node has just respawned, the graph
+    can still hold the dead one's endpoint, and a request sent to it alone is never answered.
+    """
     client = node.create_client(srv_type, name)
+    deadline = time.monotonic() + timeout
     if not spin_until(executor, client.service_is_ready, timeout):
         _err(f"no service {name} after {timeout:g} s (ROS_DOMAIN_ID={_domain()}); is the node running?")
         return None
-    future = client.call_async(request)
-    if not spin_until(executor, future.done, timeout):
-        _err(f"{name} did not answer within {timeout:g} s")
-        return None
-    return future.result()
+    futures = [client.call_async(request)]
+    while True:
+        left = deadline - time.monotonic()
+        wait = left if resend_s is None else min(left, resend_s)
+        if spin_until(executor, lambda: any(f.done() for f in futures), max(wait, 0.0)):
+            return next(f for f in futures if f.done()).result()
+        if time.monotonic() >= deadline:
+            _err(f"{name} did not answer within {timeout:g} s")
+            return None
+        futures.append(client.call_async(request))
 
 
 def resolve_type(type_name: str):
@@ -250,7 +264,7 @@ def lifecycle(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     node_name = "/" + args.node.lstrip("/")
     with ros_client("lifecycle") as (node, executor):
-        got = _call(node, executor, GetState, f"{node_name}/get_state", GetState.Request(), args.timeout)
+        got = _call(node, executor, GetState, f"{node_name}/get_state", GetState.Request(), args.timeout, RESEND_S)
         if got is None:
             return 1
         before = got.current_state.label
@@ -263,7 +277,7 @@ def lifecycle(argv: list[str]) -> int:
         answer = _call(node, executor, ChangeState, f"{node_name}/change_state", request, args.timeout)
         if answer is None:
             return 1
-        after = _call(node, executor, GetState, f"{node_name}/get_state", GetState.Request(), args.timeout)
+        after = _call(node, executor, GetState, f"{node_name}/get_state", GetState.Request(), args.timeout, RESEND_S)
         now = after.current_state.label if after is not None else "?"
         if not answer.success:
             return _err(f"{args.node}: {args.verb} refused or failed in state {before!r}; now {now!r} (its log and /diagnostics say why)")
@@ -441,7 +455,7 @@ def param(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     fqn = args.node if args.node.startswith("/") else "/" + args.node
     with ros_client("param") as (node, executor):
-        got = _call(node, executor, GetParameters, f"{fqn}/get_parameters", GetParameters.Request(names=[args.name]), args.timeout)
+        got = _call(node, executor, GetParameters, f"{fqn}/get_parameters", GetParameters.Request(names=[args.name]), args.timeout, RESEND_S)
         if got is None:
             return 1
         current = got.values[0] if got.values else None
@@ -457,7 +471,7 @@ def param(argv: list[str]) -> int:
             return _err(f"{fqn}: {e}")
         answer = _call(
             node, executor, SetParameters, f"{fqn}/set_parameters",
-            SetParameters.Request(parameters=[new.to_parameter_msg()]), args.timeout,
+            SetParameters.Request(parameters=[new.to_parameter_msg()]), args.timeout, RESEND_S,
         )  # fmt: skip
         if answer is None:
             return 1
