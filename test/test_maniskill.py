@@ -27,7 +27,7 @@ from rvt_ros.ros.env import node_env
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 from rvt_ros.sim.camera import CAMERA_NAMES
-from rvt_ros.sim.maniskill_planner import PlannedMotion
+from rvt_ros.sim.maniskill_planner import OPEN_ABOVE_M, REST_RAD, PlannedMotion
 
 TASK, SEED = "pick_cube", 3  # a training-range scene: no result is reported from it
 STARTUP_S = 120.0
@@ -129,6 +129,16 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
 
 
 @pytest.mark.timeout(600)
+def test_a_planned_motion_starts_from_the_robots_state_at_reset(maniskill_python, tmp_path):
+    # push_cube's solution closes the gripper with its first action; a motion that began closed
+    # would be replayed with the fingers open, and they pass on both sides of the cube
+    motion = planned(maniskill_python, tmp_path, "push_cube", SEED)
+    assert motion.planner_success
+    assert motion.fingers[0] > OPEN_ABOVE_M and motion.fingers[-1] < OPEN_ABOVE_M
+    first_move = next(k for k in range(1, len(motion.times_s)) if np.abs(motion.arm[k] - motion.arm[k - 1]).max() >= REST_RAD)
+    assert motion.fingers[first_move] < OPEN_ABOVE_M  # closed before the arm moves
+
+
 def test_a_planner_demonstration_bag_has_keyframes_trains_and_replays_through_our_executor(maniskill_python, tmp_path, one_torch_thread):
     import json
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rvt_ros.core import franka
-from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, env_class, finger_opening
+from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, env_class, finger_opening, gripper_action
 
 #: ManiSkill's solve() per task (mani_skill.examples.motionplanning.panda.solutions).
 SOLUTIONS = {
@@ -87,14 +87,18 @@ class PlannedMotion:
 
 
 class _Recorder:
-    """Stands in for the gym environment the solutions step: records every action they send."""
+    """Stands in for the gym environment the solutions step: records every action they send, after
+    the robot's state at reset as action 0 (a solution's first action can change the gripper)."""
 
     def __init__(self, env):
         self.env, self.unwrapped, self.actions = env, env, []
         self.info = {}
 
     def reset(self, **kwargs):
-        return self.env.reset(**kwargs)
+        out = self.env.reset(**kwargs)
+        q = self.env.agent.robot.get_qpos()[0].cpu().numpy()
+        self.actions = [np.concatenate([q[:7], [gripper_action(q[7])]])]
+        return out
 
     def step(self, action):
         self.actions.append(np.asarray(action, dtype=float).copy())
@@ -157,11 +161,9 @@ def planned_motion(task: str, seed: int, pause_s: float = WAYPOINT_PAUSE_S) -> P
         recorder = _Recorder(env)
         result = getattr(solutions, SOLUTIONS[task])(recorder, seed=int(seed))
         success = result != -1 and bool(recorder.info.get("success", [False])[0])
-        q0 = env.agent.robot.get_qpos()[0].cpu().numpy() if not recorder.actions else None
     finally:
         env.close()
-    actions = np.array(recorder.actions) if recorder.actions else np.concatenate([q0[:7], [1.0]])[None]
-    times, arm, fingers = _retime(actions, pause_s)
+    times, arm, fingers = _retime(np.array(recorder.actions), pause_s)
     return PlannedMotion(task, int(seed), times, arm, fingers, success)
 
 
