@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 from conftest import Rec, wait_for
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
@@ -58,6 +58,7 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
     with Launcher(profile, output="log", log_dir=tmp_path / "launch") as launch:
         joints = Rec(ros_client, JointState, topics.JOINT_STATES)
         clock = Rec(ros_client, Clock, topics.CLOCK)
+        poses = Rec(ros_client, PoseArray, topics.OBJECT_POSES)
         episode = Rec(ros_client, String, topics.EPISODE, LATCHED, parse=lambda m: schemas.parse("sim_episode", m.data))
         events = Rec(ros_client, String, topics.CONTROLLER_EVENTS)
         cams = {(n, kind): Rec(ros_client, typ, topics.camera_topic(n, kind), LATCHED if kind in ("camera_info", "pose") else None)
@@ -81,6 +82,12 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         stamps = [stamp_to_sec(m.header.stamp) for m in joints.all()[-50:]]
         assert np.allclose(np.diff(stamps), 0.01, atol=1e-6)  # one message per control step of 10 ms
         assert stamp_to_sec(clock.last().clock) >= stamps[0]
+
+        # /sim/object_poses: one pose per /sim/episode body, in panda_link0; the cube rests on the table
+        pa = poses.last()
+        assert pa.header.frame_id == franka.BASE_FRAME and len(pa.poses) == len(ep["bodies"]) == 2
+        cube = np.array([pa.poses[0].position.x, pa.poses[0].position.y, pa.poses[0].position.z])
+        assert abs(cube[2] - 0.02) < 0.003 and 0.3 < np.linalg.norm(cube[:2]) < 0.9, cube  # a 4 cm cube in reach
 
         # a frame set on request: every camera's four topics, one stamp, from after the request
         capture = ros_client.create_client(Trigger, topics.CAMERA_CAPTURE)
@@ -125,6 +132,8 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         wait_for(lambda: episode.last()["success"], 60 + 3 * times[-1],
                  what=f"ManiSkill's success; log:\n{launch.log('maniskill_node')[-2000:]}")
         assert sum("accepted" in m.data for m in events.all()) >= 2
+        cube, goal = ([p.position.x, p.position.y, p.position.z] for p in poses.last().poses)
+        assert np.linalg.norm(np.subtract(cube, goal)) < 0.025  # PickCube's success: the cube at the goal
         assert launch.alive("maniskill_node")
 
 

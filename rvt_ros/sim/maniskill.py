@@ -3,7 +3,7 @@ facts, stepped by our joint_trajectory_controller, seen by our camera rig, judge
 
     world = ManiSkillWorld("pick_cube", seed=400000)
     world.arm.submit(...); world.step()          # the same controllers as rvt_ros.sim.world.World
-    world.snapshot()                             # SceneState: the Panda's 9 joints, no task bodies
+    world.snapshot()                             # SceneState: the Panda's 9 joints, the task's props
     world.frames()                               # {camera: rvt_ros.sim.camera.Frame}, poses in panda_link0
     world.success()                              # the task's own verdict (info["success"])
 
@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from rvt_ros.core import franka
+from rvt_ros.core.transforms import invert, matrix_pose
 from rvt_ros.sim.camera import CAMERA_NAMES, Frame, camera_specs
 from rvt_ros.sim.controller import ARM, HAND, JointTrajectoryController
 from rvt_ros.sim.state import SceneState
@@ -41,11 +42,13 @@ CONTROL_HZ = 100  # physics and control at once (ManiSkill's sim_freq; its tasks
 
 @dataclass(frozen=True)
 class ManiSkillTask:
-    """One task: ManiSkill's environment id, our command for it, its props for /sim/episode."""
+    """One task: ManiSkill's environment id, our command for it, its props for /sim/episode and
+    the environment's attribute holding each prop (for /sim/object_poses, in bodies' order)."""
 
     env_id: str
     description: str
     bodies: tuple[dict, ...]
+    actors: tuple[str, ...]
     robot: str = "panda"  # ManiSkill's robot id (PegInsertionSide supports only its panda_wristcam)
 
 
@@ -53,25 +56,29 @@ TASKS: dict[str, ManiSkillTask] = {
     "pick_cube": ManiSkillTask(
         "PickCube-v1", "pick up the red cube and move it to the green ball",
         ({"name": "cube", "kind": "cube", "color": "red"}, {"name": "goal", "kind": "ball", "color": "green"}),
+        ("cube", "goal_site"),
     ),
     "stack_cube": ManiSkillTask(
         "StackCube-v1", "stack the red cube on the green cube",
         ({"name": "cubeA", "kind": "cube", "color": "red"}, {"name": "cubeB", "kind": "cube", "color": "green"}),
+        ("cubeA", "cubeB"),
     ),
     "push_cube": ManiSkillTask(
         "PushCube-v1", "push the blue cube onto the target",
         ({"name": "cube", "kind": "cube", "color": "blue"}, {"name": "goal", "kind": "target", "color": "red"}),
+        ("obj", "goal_region"),
     ),
     "pull_cube": ManiSkillTask(
         "PullCube-v1", "pull the blue cube onto the target",
         ({"name": "cube", "kind": "cube", "color": "blue"}, {"name": "goal", "kind": "target", "color": "red"}),
+        ("obj", "goal_region"),
     ),
     "lift_peg_upright": ManiSkillTask(
-        "LiftPegUpright-v1", "stand the peg upright", ({"name": "peg", "kind": "peg"},),
+        "LiftPegUpright-v1", "stand the peg upright", ({"name": "peg", "kind": "peg"},), ("peg",),
     ),
     "peg_insertion_side": ManiSkillTask(
         "PegInsertionSide-v1", "insert the peg into the hole in the box",
-        ({"name": "peg", "kind": "peg"}, {"name": "box", "kind": "box"}), robot="panda_wristcam",
+        ({"name": "peg", "kind": "peg"}, {"name": "box", "kind": "box"}), ("peg", "box"), robot="panda_wristcam",
     ),
 }
 
@@ -206,7 +213,20 @@ class ManiSkillWorld:
         q = self._robot_qpos()[self._joint_order]
         dq = np.zeros_like(q) if self._previous_q is None else (q - self._previous_q) * CONTROL_HZ
         effort = robot.get_qf()[0].cpu().numpy().astype(float)[self._joint_order]
-        return SceneState(self.time_s, franka.ARM_JOINTS + franka.FINGER_JOINTS, q, dq, effort, object_poses=np.zeros((0, 7)))
+        return SceneState(self.time_s, franka.ARM_JOINTS + franka.FINGER_JOINTS, q, dq, effort, self._object_poses())
+
+    def _world_to_base(self) -> np.ndarray:
+        """(4, 4) ManiSkill's world -> the robot base frame (panda_link0): our frame for everything."""
+        return invert(self.env.agent.robot.pose.sp.to_transformation_matrix())
+
+    def _object_poses(self) -> np.ndarray:
+        """(N, 7) x, y, z (m), qx, qy, qz, qw of the task's props, in the robot base frame."""
+        world_to_base = self._world_to_base()
+        rows = []
+        for name in self.task.actors:
+            position, quaternion = matrix_pose(world_to_base @ getattr(self.env.unwrapped, name).pose.sp.to_transformation_matrix())
+            rows.append(np.concatenate([position, quaternion]))
+        return np.array(rows).reshape(-1, 7)
 
     def frames(self) -> dict[str, Frame]:
         """Every camera now: rgb (H, W, 3) uint8, depth (H, W) float32 m (NaN: no return), K and
@@ -215,7 +235,7 @@ class ManiSkillWorld:
         env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         for sensor in env._sensors.values():
             sensor.capture()
-        world_to_base = np.linalg.inv(env.agent.robot.pose.sp.to_transformation_matrix())
+        world_to_base = self._world_to_base()
         frames = {}
         for spec in self.specs:
             sensor = env._sensors[spec.name]

@@ -3,8 +3,8 @@ pybullet world: sim_node's and camera_node's in one node, so fusion, policy, exe
 run unchanged.
 
 Control steps at CONTROL_HZ (100 Hz of sim time), no faster than real time (times
-real_time_factor <= 1); each publishes /clock and /joint_states. /sim/object_poses and
-/sim/object_joints stay empty (the task's bodies are ManiSkill's). It emulates the
+real_time_factor <= 1); each publishes /clock, /joint_states and /sim/object_poses (the task's props,
+in /sim/episode's bodies order); /sim/object_joints stays empty (no prop has joints). It emulates the
 joint_trajectory_controller topics like sim_node (rvt_ros.ros.nodes.world_topics). Cameras render
 in the physics thread between two steps, so a frame set shows exactly the state of its stamp and
 sim time waits while they render (about 40 ms a camera): at rate_hz of sim time, or on
