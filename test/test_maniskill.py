@@ -148,6 +148,25 @@ def test_a_planned_motion_starts_from_the_robots_state_at_reset(maniskill_python
     assert motion.fingers[first_move] < OPEN_ABOVE_M  # closed before the arm moves
 
 
+def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(maniskill_python, tmp_path):
+    import json
+
+    bags = tmp_path / "bags"
+
+    def run(episodes):
+        subprocess.run([maniskill_python, "-m", "rvt_ros.learning.maniskill_demos", "--tasks", "pull_cube", "--episodes", str(episodes),
+                        "--seeds", str(SEED), "--cameras", "front", "--size", "32", "--workers", "2", "--out", str(bags)],
+                       env=environment_env(node_env(), maniskill_python), check=True, timeout=400)
+        return json.loads((bags / "maniskill_demos.json").read_text())["tasks"]["pull_cube"]
+
+    first = run(2)
+    assert first["kept"] == 2 and first["attempts"] == 2 + first["planner_failed"] + first["replay_failed"]
+    assert len(list((bags / "pull_cube").iterdir())) == 2  # never more bags than asked, with two at once
+    second = run(3)  # the two bags there count: one more scene
+    assert second["kept"] == 3 and len(list((bags / "pull_cube").iterdir())) == 3
+    assert second["attempts"] == 1 + second["planner_failed"] + second["replay_failed"]
+
+
 def test_a_planner_demonstration_bag_has_keyframes_trains_and_replays_through_our_executor(maniskill_python, tmp_path, one_torch_thread):
     import json
 

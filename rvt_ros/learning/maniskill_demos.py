@@ -13,13 +13,16 @@ cameras at --camera-hz of sim time, and the recording runs --settle-s past the l
 scene becomes the bag `<out>/<task>/<task>_v0_s<seed>_t<start>` (the live recorder's naming) when
 ManiSkill's verdict at the end is success; a planner failure or a failed replay is counted, and
 the next seed is tried. Bags already there for a (task, seed) count, so a rerun continues.
+--workers W plays W scenes at once, in W processes.
 A summary (JSON) goes to <out>/maniskill_demos.json.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -33,6 +36,7 @@ from rvt_ros.core.arguments import add_arguments, from_arguments
 from rvt_ros.core.memory import keep_freed_memory
 from rvt_ros.data.episode_bag import EpisodeBag
 from rvt_ros.data.recording import episode_name, parse_episode_name
+from rvt_ros.learning.workers import spawn_pool
 from rvt_ros.sim.camera import CAMERA_NAMES
 from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, ManiSkillWorld
 from rvt_ros.sim.maniskill_planner import PlannedMotion, planned_motion
@@ -49,6 +53,7 @@ class ManiSkillDemoConfig:
     size: int = field(default=128, metadata={"help": "camera width = height, px"})
     camera_hz: float = field(default=5.0, metadata={"help": "frame sets per second of sim time (camera_node's default rate)"})
     settle_s: float = field(default=1.0, metadata={"help": "recording after the last command, s of sim time"})
+    workers: int = field(default=1, metadata={"help": "processes, each with its own ManiSkill world"})
 
     def task_list(self) -> list[str]:
         return list(TASKS) if list(self.tasks) == ["all"] else list(self.tasks)
@@ -110,48 +115,81 @@ def existing_seeds(out: Path, task: str) -> set[int]:
     return found
 
 
+_world: ManiSkillWorld | None = None  # this process's world, built at its first scene
+
+
+def _close_world() -> None:
+    global _world
+    if _world is not None:
+        _world.close()
+        _world = None
+
+
+def attempt(config: ManiSkillDemoConfig, task: str, seed: int) -> str:
+    """One scene in this process's world: "kept" (its bag written), "planner_failed" or "replay_failed"."""
+    global _world
+    motion = planned_motion(task, seed)
+    if not motion.planner_success:
+        return "planner_failed"
+    if _world is None:
+        _world = ManiSkillWorld(task, seed, config.cameras, config.size, config.size)
+    rec, success = record(_world, motion, config)
+    if not success:
+        return "replay_failed"
+    out = Path(config.out) / task
+    out.mkdir(parents=True, exist_ok=True)
+    rec.write(out / episode_name(rec.episode))
+    return "kept"
+
+
+def _in_this_process(fn, *args) -> Future:
+    future = Future()
+    future.set_result(fn(*args))
+    return future
+
+
 def generate(config: ManiSkillDemoConfig, log=print) -> dict:
-    """Record config.episodes successful demonstrations per task; returns the summary."""
+    """Record config.episodes successful demonstrations per task; returns the summary. With
+    config.workers > 1 the scenes run in that many spawned processes, each with its own world; no
+    more scenes run at once than are still wanted, so no bag is recorded beyond --episodes."""
     if config.seed_start not in seed_registry.TRAIN:
         raise ValueError(f"demonstrations come from the train range {seed_registry.TRAIN}, not seed {config.seed_start}")
     keep_freed_memory()
     out = Path(config.out)
     summary = {"config": asdict(config), "tasks": {}}
-    world = None
-    for task in config.task_list():
-        done = existing_seeds(out, task)
-        stats = {"kept": len(done), "planner_failed": 0, "replay_failed": 0, "seconds": 0.0, "attempts": 0}
-        limit = config.max_attempts if config.max_attempts is not None else 2 * config.episodes + 10
-        seed, t0 = config.seed_start, time.monotonic()
-        bar = tqdm(total=config.episodes, initial=min(len(done), config.episodes), desc=task, unit="demo")
-        while stats["kept"] < config.episodes and stats["attempts"] < limit:
-            if seed in done:
-                seed += 1
-                continue
-            stats["attempts"] += 1
-            motion = planned_motion(task, seed)
-            if not motion.planner_success:
-                stats["planner_failed"] += 1
-                seed += 1
-                continue
-            if world is None:
-                world = ManiSkillWorld(task, seed, config.cameras, config.size, config.size)
-            rec, success = record(world, motion, config)
-            if success:
-                (out / task).mkdir(parents=True, exist_ok=True)
-                rec.write(out / task / episode_name(rec.episode))
-                stats["kept"] += 1
-                bar.update(1)
-            else:
-                stats["replay_failed"] += 1
-                log(f"{task} seed {seed}: the planner's motion did not succeed when replayed")
-            seed += 1
-        bar.close()
-        stats["seconds"] = round(time.monotonic() - t0, 1)
-        summary["tasks"][task] = stats
-        log(f"{task}: {stats}")
-    if world is not None:
-        world.close()
+    pool = spawn_pool(config.workers) if config.workers > 1 else None
+    submit = pool.submit if pool is not None else _in_this_process
+    try:
+        for task in config.task_list():
+            done = existing_seeds(out, task)
+            stats = {"kept": len(done), "planner_failed": 0, "replay_failed": 0, "seconds": 0.0, "attempts": 0}
+            limit = config.max_attempts if config.max_attempts is not None else 2 * config.episodes + 10
+            seeds = (s for s in itertools.count(config.seed_start) if s not in done)
+            t0, running = time.monotonic(), {}
+            bar = tqdm(total=config.episodes, initial=min(len(done), config.episodes), desc=task, unit="demo")
+            while True:
+                while stats["kept"] + len(running) < config.episodes and stats["attempts"] < limit:
+                    seed = next(seeds)
+                    stats["attempts"] += 1
+                    running[submit(attempt, config, task, seed)] = seed
+                if not running:
+                    break
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    seed, outcome = running.pop(future), future.result()
+                    stats[outcome] += 1
+                    if outcome == "kept":
+                        bar.update(1)
+                    elif outcome == "replay_failed":
+                        log(f"{task} seed {seed}: the planner's motion did not succeed when replayed")
+            bar.close()
+            stats["seconds"] = round(time.monotonic() - t0, 1)
+            summary["tasks"][task] = stats
+            log(f"{task}: {stats}")
+    finally:
+        if pool is not None:
+            pool.shutdown()
+        _close_world()
     out.mkdir(parents=True, exist_ok=True)
     (out / "maniskill_demos.json").write_text(json.dumps(summary, indent=2))
     return summary

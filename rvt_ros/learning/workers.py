@@ -14,11 +14,12 @@ from rvt_ros.core.memory import keep_freed_memory
 def _start(initializer, initargs: tuple) -> None:
     torch.set_num_threads(1)
     keep_freed_memory()
-    initializer(*initargs)
+    if initializer is not None:
+        initializer(*initargs)
 
 
-def spawn_pool(workers: int, initializer, initargs: tuple = ()) -> ProcessPoolExecutor:
-    """`workers` spawned processes that each run initializer(*initargs) once (a module-level function:
-    it is pickled by name)."""
+def spawn_pool(workers: int, initializer=None, initargs: tuple = ()) -> ProcessPoolExecutor:
+    """`workers` spawned processes that each run initializer(*initargs) once if given (a module-level
+    function: it is pickled by name)."""
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_start,
                                initargs=(initializer, tuple(initargs)))
