@@ -3,6 +3,7 @@
 solves its scene by ManiSkill's verdict. In CI the environment must be there: no silent skip."""
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import time
@@ -11,10 +12,13 @@ import numpy as np
 import pytest
 from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseArray, PoseStamped
+from PIL import Image
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo, Image, JointState
+from sensor_msgs.msg import CameraInfo, JointState
+from sensor_msgs.msg import Image as ImageMessage
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from test_demo import run_demo
 from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
@@ -27,6 +31,7 @@ from rvt_ros.ros.env import node_env
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 from rvt_ros.sim.camera import CAMERA_NAMES
+from rvt_ros.sim.maniskill import TASKS
 from rvt_ros.sim.maniskill_planner import OPEN_ABOVE_M, REST_RAD, PlannedMotion
 
 TASK, SEED = "pick_cube", 3  # a training-range scene: no result is reported from it
@@ -63,7 +68,7 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         events = Rec(ros_client, String, topics.CONTROLLER_EVENTS)
         cams = {(n, kind): Rec(ros_client, typ, topics.camera_topic(n, kind), LATCHED if kind in ("camera_info", "pose") else None)
                 for n in CAMERA_NAMES
-                for kind, typ in (("color", Image), ("depth", Image), ("camera_info", CameraInfo), ("pose", PoseStamped))}
+                for kind, typ in (("color", ImageMessage), ("depth", ImageMessage), ("camera_info", CameraInfo), ("pose", PoseStamped))}
         wait_for(lambda: episode.last() is not None and len(joints.all()) > 10, STARTUP_S,
                  what=f"maniskill_node up; log:\n{launch.log('maniskill_node')[-3000:]}")
 
@@ -137,6 +142,20 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         assert launch.alive("maniskill_node")
 
 
+def test_demo_in_maniskills_world_writes_its_pictures(maniskill_python, ros_env, tmp_path):
+    # an untrained policy: the pictures and the summary of one decision in ManiSkill's world
+    out = tmp_path / "demo"
+    result = run_demo(ros_env, out, "--profile", "maniskill_demo", "--untrained", "--task", TASK, "--seed", str(SEED), "--timeout", "300")
+    log = result.stdout + result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["profile"], summary["task"], summary["seed"]) == ("maniskill_demo", TASK, SEED), log
+    assert summary["command"] == TASKS[TASK].description and summary["actions"] >= 1
+    assert result.returncode == (0 if summary["success"] else 1), log
+    sheet = np.asarray(Image.open(out / "frame_set.png"))  # ManiSkill's four cameras
+    assert sheet.shape[1] > 1000 and sheet[..., :3].std() > 20
+    assert np.asarray(Image.open(summary["step_details"][0]["png"]))[..., :3].std() > 20
+
+
 @pytest.mark.timeout(600)
 def test_a_planned_motion_starts_from_the_robots_state_at_reset(maniskill_python, tmp_path):
     # push_cube's solution closes the gripper with its first action; a motion that began closed
@@ -149,7 +168,6 @@ def test_a_planned_motion_starts_from_the_robots_state_at_reset(maniskill_python
 
 
 def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(maniskill_python, tmp_path):
-    import json
 
     bags = tmp_path / "bags"
 
@@ -168,7 +186,6 @@ def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(manisk
 
 
 def test_a_planner_demonstration_bag_has_keyframes_trains_and_replays_through_our_executor(maniskill_python, tmp_path, one_torch_thread):
-    import json
 
     from rvt_ros.data.dataset import DatasetConfig, load_samples
     from rvt_ros.episode.deciders import ReplayDecider
@@ -211,7 +228,6 @@ def test_a_planner_demonstration_bag_has_keyframes_trains_and_replays_through_ou
 
 @pytest.mark.timeout(600)
 def test_eval_in_maniskills_world_reports_its_verdict(maniskill_python, tmp_path, one_torch_thread, monkeypatch):
-    import json
 
     from rvt_ros.learning.evaluate import EvalConfig, evaluate
 
@@ -230,7 +246,6 @@ def test_eval_in_maniskills_world_reports_its_verdict(maniskill_python, tmp_path
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_eval_through_the_graph_in_maniskills_world_agrees_with_in_process(maniskill_python, ros_env, tmp_path, monkeypatch):
-    import json
 
     from test_evaluate import make_checkpoint
 

@@ -1,6 +1,6 @@
 """`make demo` / `rvt-ros demo`: the whole ROS stack on one language command, with pictures.
 
-Launches the `sim_demo` profile (sim_node, camera_node, fusion_node, policy_node, executor_node as
+Launches the `sim_demo` profile, or --profile's (sim_node, camera_node, fusion_node, policy_node, executor_node as
 separate processes), waits until the policy is ready, sends the task's language command on
 /rvt/command, waits for the episode's end on /rvt/status (succeeded | failed | stopped | error),
 stops the graph and writes under --out:
@@ -47,8 +47,6 @@ from rvt_ros.ros.demo.figures import contact_sheet, step_figure, write_gif
 from rvt_ros.ros.driver import GraphNotReady
 from rvt_ros.ros.launcher import Launcher, NodeSpec, Profile
 
-PROFILE = "sim_demo"
-
 
 @dataclass
 class DemoConfig:
@@ -56,6 +54,7 @@ class DemoConfig:
     profile's (a validation scene the shipped checkpoint solves, in process and through ROS)."""
 
     out: str = field(default="demo_output", metadata={"help": "output folder"})
+    profile: str = field(default="sim_demo", metadata={"help": "launch profile (maniskill_demo: a ManiSkill3 task; make install-maniskill)"})
     task: str | None = field(default=None, metadata={"help": "task (default: the sim_demo profile's)"})
     variation: int | None = field(default=None, metadata={"help": "variation (default: the profile's)"})
     seed: int | None = field(default=None, metadata={"help": "scene seed (default: the profile's)"})
@@ -73,7 +72,7 @@ class DemoConfig:
 
 
 def build_profile(args: DemoConfig, checkpoint: Path | None) -> tuple[Profile, list[str]]:
-    profile = Profile.load(PROFILE)
+    profile = Profile.load(args.profile)
     overrides = [f"sim_node.{name}:={value}" for name, value in (("task", args.task), ("variation", args.variation), ("seed", args.seed))
                  if value is not None]
     if checkpoint is not None:
@@ -320,7 +319,7 @@ def main(argv=None, during_episode=None) -> int:
         say("stopping the graph")
     client.close()
     meta = {"checkpoint": str(checkpoint) if checkpoint else "untrained", "untrained": checkpoint is None,
-            "profile": PROFILE, "overrides": overrides, "restarts": restarts, "log_dir": str(launch.log_dir),
+            "profile": args.profile, "overrides": overrides, "restarts": restarts, "log_dir": str(launch.log_dir),
             "wall_s": round(time.monotonic() - t_start, 1)}
     if checkpoint is None and outcome.state != "succeeded":
         outcome.reason += " (an untrained model: not expected to succeed)"
