@@ -167,6 +167,14 @@ def test_a_planned_motion_starts_from_the_robots_state_at_reset(maniskill_python
     assert motion.fingers[first_move] < OPEN_ABOVE_M  # closed before the arm moves
 
 
+def test_a_planned_step_faster_than_the_panda_is_slowed_to_its_limits(maniskill_python, tmp_path):
+    # pull_cube seed 19: one of the planner's set-point steps moves joint 2 at 1.76x its speed limit
+    motion = planned(maniskill_python, tmp_path, "pull_cube", 19)
+    speed = np.abs(np.diff(motion.arm, axis=0)) / np.diff(motion.times_s)[:, None]
+    assert motion.planner_success and (speed <= franka.DQ_MAX).all(), (speed / franka.DQ_MAX).max()
+    assert len(motion.waypoints()) == 3  # reach behind the cube, lower, pull: no waypoint where a step was slowed
+
+
 def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(maniskill_python, tmp_path):
 
     bags = tmp_path / "bags"

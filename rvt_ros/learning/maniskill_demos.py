@@ -11,8 +11,8 @@ the next, each at the moment it starts; each gripper change is one hand JointTra
 moment the planner gives it. The state topics are recorded at every control step (100 Hz), the
 cameras at --camera-hz of sim time, and the recording runs --settle-s past the last command. A
 scene becomes the bag `<out>/<task>/<task>_v0_s<seed>_t<start>` (the live recorder's naming) when
-ManiSkill's verdict at the end is success; a planner failure or a failed replay is counted, and
-the next seed is tried. Bags already there for a (task, seed) count, so a rerun continues.
+ManiSkill's verdict at the end is success; a planner failure, a motion our controllers refuse
+(faster than the Panda's limits) or a failed replay is counted, and the next seed is tried. Bags already there for a (task, seed) count, so a rerun continues.
 --workers W plays W scenes at once, in W processes.
 A summary (JSON) goes to <out>/maniskill_demos.json.
 """
@@ -38,6 +38,7 @@ from rvt_ros.data.episode_bag import EpisodeBag
 from rvt_ros.data.recording import episode_name, parse_episode_name
 from rvt_ros.learning.workers import spawn_pool
 from rvt_ros.sim.camera import CAMERA_NAMES
+from rvt_ros.sim.controller import TrajectoryError
 from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, ManiSkillWorld
 from rvt_ros.sim.maniskill_planner import PlannedMotion, planned_motion
 
@@ -125,21 +126,26 @@ def _close_world() -> None:
         _world = None
 
 
-def attempt(config: ManiSkillDemoConfig, task: str, seed: int) -> str:
-    """One scene in this process's world: "kept" (its bag written), "planner_failed" or "replay_failed"."""
+def attempt(config: ManiSkillDemoConfig, task: str, seed: int) -> tuple[str, str]:
+    """One scene in this process's world -> (outcome, why): "kept" (its bag written),
+    "planner_failed", "refused" (our controllers refused the planner's motion: faster than the
+    Panda's limits) or "replay_failed"."""
     global _world
     motion = planned_motion(task, seed)
     if not motion.planner_success:
-        return "planner_failed"
+        return "planner_failed", ""
     if _world is None:
         _world = ManiSkillWorld(task, seed, config.cameras, config.size, config.size)
-    rec, success = record(_world, motion, config)
+    try:
+        rec, success = record(_world, motion, config)
+    except TrajectoryError as e:
+        return "refused", str(e)
     if not success:
-        return "replay_failed"
+        return "replay_failed", "the planner's motion did not succeed when replayed"
     out = Path(config.out) / task
     out.mkdir(parents=True, exist_ok=True)
     rec.write(out / episode_name(rec.episode))
-    return "kept"
+    return "kept", ""
 
 
 def _in_this_process(fn, *args) -> Future:
@@ -162,7 +168,7 @@ def generate(config: ManiSkillDemoConfig, log=print) -> dict:
     try:
         for task in config.task_list():
             done = existing_seeds(out, task)
-            stats = {"kept": len(done), "planner_failed": 0, "replay_failed": 0, "seconds": 0.0, "attempts": 0}
+            stats = {"kept": len(done), "planner_failed": 0, "refused": 0, "replay_failed": 0, "seconds": 0.0, "attempts": 0}
             limit = config.max_attempts if config.max_attempts is not None else 2 * config.episodes + 10
             seeds = (s for s in itertools.count(config.seed_start) if s not in done)
             t0, running = time.monotonic(), {}
@@ -176,12 +182,12 @@ def generate(config: ManiSkillDemoConfig, log=print) -> dict:
                     break
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in finished:
-                    seed, outcome = running.pop(future), future.result()
+                    seed, (outcome, why) = running.pop(future), future.result()
                     stats[outcome] += 1
                     if outcome == "kept":
                         bar.update(1)
-                    elif outcome == "replay_failed":
-                        log(f"{task} seed {seed}: the planner's motion did not succeed when replayed")
+                    elif why:
+                        log(f"{task} seed {seed}: {why}")
             bar.close()
             stats["seconds"] = round(time.monotonic() - t0, 1)
             summary["tasks"][task] = stats

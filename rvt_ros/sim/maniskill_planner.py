@@ -34,6 +34,10 @@ WAYPOINT_PAUSE_S = 0.5
 REST_RAD = 1e-4  # a control step whose set point moves less than this (every joint) is at rest
 WAYPOINT_SAME_RAD = 0.02  # holds this close (every joint; about a centimetre at the hand) are one waypoint
 OPEN_ABOVE_M = 0.5 * (franka.FINGER_MIN_M + franka.FINGER_MAX_M)  # a finger opening above this is an open gripper
+#: A step of the planner's set point may be faster than the Panda's joint speed limits (where one of
+#: its paths starts from where the arm lagged, not from the last set point); it then takes as many
+#: control steps as it needs at this fraction of the limits, or our controllers would refuse it.
+SPEED_FRACTION = 0.9
 
 
 @dataclass
@@ -63,7 +67,8 @@ class PlannedMotion:
         dt = 1.0 / CONTROL_HZ
         out = []
         for k in range(1, len(self.times_s)):
-            if self.times_s[k] - self.times_s[k - 1] > dt + 1e-9:  # a hold: the pause before it ended a motion
+            held = self.times_s[k] - self.times_s[k - 1] > dt + 1e-9 and np.array_equal(self.arm[k], self.arm[k - 1])
+            if held:  # a hold (not a step slowed to the speed limits): the pause before it ended a motion
                 q, is_open = self.arm[k - 1], bool(self.fingers[k] > OPEN_ABOVE_M)
                 if out and np.allclose(out[-1][0], q, atol=WAYPOINT_SAME_RAD):
                     out[-1] = (q, is_open)  # holds at one pose (a pause, a gripper change): one waypoint
@@ -122,7 +127,7 @@ def _retime(actions: np.ndarray, pause_s: float) -> tuple[np.ndarray, np.ndarray
     """Planner actions (T, 8) at CONTROL_HZ -> times, arm (T', 7), fingers (T',): the arm holds for
     pause_s before each gripper change and before each motion from rest that goes further than
     WAYPOINT_SAME_RAD (a person stops at each waypoint, not before each small correction), and while
-    the fingers travel at FINGER_SPEED_MPS."""
+    the fingers travel at FINGER_SPEED_MPS; a step too fast for the Panda is slowed (SPEED_FRACTION)."""
     dt = 1.0 / CONTROL_HZ
     fingers = finger_opening(actions[:, 7])
     times, arm, opening = [0.0], [actions[0, :7]], [fingers[0]]
@@ -142,7 +147,8 @@ def _retime(actions: np.ndarray, pause_s: float) -> tuple[np.ndarray, np.ndarray
             hold(change / franka.FINGER_SPEED_MPS + GRIP_MARGIN_S)
             opening[-1] = fingers[k]
         resting = not moving
-        times.append(times[-1] + dt)
+        fastest = float(np.max(np.abs(actions[k, :7] - arm[-1]) / (SPEED_FRACTION * franka.DQ_MAX)))
+        times.append(times[-1] + dt * max(1, np.ceil(fastest / dt - 1e-9)))
         arm.append(actions[k, :7])
         opening.append(fingers[k])
     return np.array(times), np.array(arm), np.array(opening)
