@@ -175,6 +175,18 @@ def test_a_planned_step_faster_than_the_panda_is_slowed_to_its_limits(maniskill_
     assert len(motion.waypoints()) == 3  # reach behind the cube, lower, pull: no waypoint where a step was slowed
 
 
+def test_the_planners_copy_plays_what_the_world_replays_so_a_peg_insertion_succeeds(maniskill_python, tmp_path):
+    # peg_insertion_side seed 2: the solution plans the insertion from the peg as grasped in its copy;
+    # a copy whose gripper closed at once (not as our hand controller closes it) grasped the peg
+    # elsewhere, and the world's replay missed the hole
+    bags = tmp_path / "bags"
+    subprocess.run([maniskill_python, "-m", "rvt_ros.learning.maniskill_demos", "--tasks", "peg_insertion_side", "--episodes", "1",
+                    "--seeds", "2", "--max-attempts", "1", "--cameras", "front", "--size", "32", "--out", str(bags)],
+                   env=environment_env(node_env(), maniskill_python), check=True, timeout=400)
+    stats = json.loads((bags / "maniskill_demos.json").read_text())["tasks"]["peg_insertion_side"]
+    assert (stats["attempts"], stats["kept"]) == (1, 1), stats
+
+
 def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(maniskill_python, tmp_path):
 
     bags = tmp_path / "bags"

@@ -9,7 +9,9 @@ continuous joint motion: what a person teleoperating would have commanded, with 
 process without ManiSkill (the tests, a recorder). The planner commands the gripper as ManiSkill's
 action -1 (closed) / 1 (open) within 6 control steps; a Panda hand moves at FINGER_SPEED_MPS, so
 the arm holds still while the fingers travel (as a teleoperator waits for the gripper), and it
-pauses at each of the planner's waypoints (WAYPOINT_PAUSE_S).
+pauses at each of the planner's waypoints (WAYPOINT_PAUSE_S). The copy the planner runs in plays
+its actions the same way (_Recorder), so that a plan made from the copy's state (PegInsertionSide's
+insertion, from the peg as grasped) holds in the world that replays it.
 """
 from __future__ import annotations
 
@@ -91,12 +93,29 @@ class PlannedMotion:
         return cls(str(d["task"]), int(d["seed"]), d["times_s"], d["arm"], d["fingers"], bool(d["planner_success"]))
 
 
+def _grip_steps(change_m: float) -> int:
+    """Control steps the arm holds while the fingers travel change_m (at FINGER_SPEED_MPS, plus GRIP_MARGIN_S)."""
+    return max(1, round((change_m / franka.FINGER_SPEED_MPS + GRIP_MARGIN_S) * CONTROL_HZ))
+
+
+def _slowed_steps(step_rad: np.ndarray) -> int:
+    """Control steps a set-point step (7,) rad takes at SPEED_FRACTION of the Panda's joint speed limits (at least 1)."""
+    return max(1, int(np.ceil(float(np.max(np.abs(step_rad) / (SPEED_FRACTION * franka.DQ_MAX))) * CONTROL_HZ - 1e-9)))
+
+
 class _Recorder:
     """Stands in for the gym environment the solutions step: records every action they send, after
-    the robot's state at reset as action 0 (a solution's first action can change the gripper)."""
+    the robot's state at reset as action 0 (a solution's first action can change the gripper).
 
-    def __init__(self, env):
+    The copy plays each action as the world will replay it (_retime): before a gripper change the
+    arm pauses and holds while the fingers travel, and a step too fast for the Panda is slowed, so
+    what the solution plans later (the peg's insertion, from the peg as grasped) starts from the
+    state the world will be in. Only the pauses before motions from rest, with everything still,
+    are left out here (whether a motion is one the pause is for is known only after it)."""
+
+    def __init__(self, env, pause_s: float):
         self.env, self.unwrapped, self.actions = env, env, []
+        self.pause_steps = round(pause_s * CONTROL_HZ)
         self.info = {}
 
     def reset(self, **kwargs):
@@ -106,8 +125,20 @@ class _Recorder:
         return out
 
     def step(self, action):
-        self.actions.append(np.asarray(action, dtype=float).copy())
-        out = self.env.step(action)
+        action = np.asarray(action, dtype=float).copy()
+        last = self.actions[-1]
+        before, after = finger_opening(last[7]), finger_opening(action[7])
+        if abs(after - before) > 1e-6:
+            for _ in range(self.pause_steps):
+                self.env.step(last.astype(np.float32))
+            n = _grip_steps(abs(after - before))
+            for i in range(1, n + 1):  # the fingers' set point moves linearly, as our hand controller's
+                self.env.step(np.concatenate([last[:7], [gripper_action(before + (after - before) * i / n)]]).astype(np.float32))
+        n = _slowed_steps(action[:7] - last[:7])
+        for i in range(1, n):
+            self.env.step(np.concatenate([last[:7] + (action[:7] - last[:7]) * i / n, action[7:]]).astype(np.float32))
+        self.actions.append(action)
+        out = self.env.step(action.astype(np.float32))
         self.info = out[4]
         return out
 
@@ -144,11 +175,10 @@ def _retime(actions: np.ndarray, pause_s: float) -> tuple[np.ndarray, np.ndarray
         if change > 1e-6 or (moving and resting and _motion_ahead(actions, k) > WAYPOINT_SAME_RAD):
             hold(pause_s)
         if change > 1e-6:  # the fingers travel; the arm holds where it is
-            hold(change / franka.FINGER_SPEED_MPS + GRIP_MARGIN_S)
+            hold(_grip_steps(change) * dt)
             opening[-1] = fingers[k]
         resting = not moving
-        fastest = float(np.max(np.abs(actions[k, :7] - arm[-1]) / (SPEED_FRACTION * franka.DQ_MAX)))
-        times.append(times[-1] + dt * max(1, np.ceil(fastest / dt - 1e-9)))
+        times.append(times[-1] + dt * _slowed_steps(actions[k, :7] - arm[-1]))
         arm.append(actions[k, :7])
         opening.append(fingers[k])
     return np.array(times), np.array(arm), np.array(opening)
@@ -164,7 +194,7 @@ def planned_motion(task: str, seed: int, pause_s: float = WAYPOINT_PAUSE_S) -> P
         render_backend="none", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
     )
     try:
-        recorder = _Recorder(env)
+        recorder = _Recorder(env, pause_s)
         result = getattr(solutions, SOLUTIONS[task])(recorder, seed=int(seed))
         success = result != -1 and bool(recorder.info.get("success", [False])[0])
     finally:
