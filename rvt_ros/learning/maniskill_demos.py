@@ -12,8 +12,9 @@ moment the planner gives it. The state topics are recorded at every control step
 cameras at --camera-hz of sim time, and the recording runs --settle-s past the last command. A
 scene becomes the bag `<out>/<task>/<task>_v0_s<seed>_t<start>` (the live recorder's naming) when
 ManiSkill's verdict at the end is success; a planner failure, a motion our controllers refuse
-(faster than the Panda's limits) or a failed replay is counted, and the next seed is tried. Bags already there for a (task, seed) count, so a rerun continues.
---workers W plays W scenes at once, in W processes.
+(faster than the Panda's limits) or a failed replay is counted, and the next seed is tried. Bags
+already there for a (task, seed) count, so a rerun continues. --workers W plays W scenes at once,
+in W processes.
 A summary (JSON) goes to <out>/maniskill_demos.json.
 """
 from __future__ import annotations

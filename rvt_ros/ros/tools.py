@@ -85,10 +85,10 @@ def _call(node, executor, srv_type, name: str, request, timeout: float, resend_s
     can still hold the dead one's endpoint, and a request sent to it alone is never answered.
     """
     client = node.create_client(srv_type, name)
-    deadline = time.monotonic() + timeout
     if not spin_until(executor, client.service_is_ready, timeout):
         _err(f"no service {name} after {timeout:g} s (ROS_DOMAIN_ID={_domain()}); is the node running?")
         return None
+    deadline = time.monotonic() + timeout  # for the answer, as long again
     futures = [client.call_async(request)]
     while True:
         left = deadline - time.monotonic()
