@@ -188,7 +188,6 @@ def test_the_planners_copy_plays_what_the_world_replays_so_a_peg_insertion_succe
 
 
 def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(maniskill_python, tmp_path):
-
     bags = tmp_path / "bags"
 
     def run(episodes):
@@ -198,11 +197,11 @@ def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(manisk
         return json.loads((bags / "maniskill_demos.json").read_text())["tasks"]["pull_cube"]
 
     first = run(2)
-    assert first["kept"] == 2 and first["attempts"] == 2 + first["planner_failed"] + first["replay_failed"]
+    assert first["kept"] == 2 and first["attempts"] == 2 + first["planner_failed"] + first["refused"] + first["replay_failed"]
     assert len(list((bags / "pull_cube").iterdir())) == 2  # never more bags than asked, with two at once
     second = run(3)  # the two bags there count: one more scene
     assert second["kept"] == 3 and len(list((bags / "pull_cube").iterdir())) == 3
-    assert second["attempts"] == 1 + second["planner_failed"] + second["replay_failed"]
+    assert second["attempts"] == 1 + second["planner_failed"] + second["refused"] + second["replay_failed"]
 
 
 def test_a_planner_demonstration_bag_has_keyframes_trains_and_replays_through_our_executor(maniskill_python, tmp_path, one_torch_thread):
