@@ -187,6 +187,20 @@ def test_the_planners_copy_plays_what_the_world_replays_so_a_peg_insertion_succe
     assert (stats["attempts"], stats["kept"]) == (1, 1), stats
 
 
+def test_no_camera_draws_the_wrist_cameras_model_but_its_link_stays_in_the_physics(maniskill_python):
+    # panda_wristcam's RealSense model made every PegInsertionSide frame set about 3x slower to render
+    script = (
+        "import sapien\n"
+        "from rvt_ros.sim.maniskill import ManiSkillWorld\n"
+        "world = ManiSkillWorld('peg_insertion_side', 0, ('front',), 32, 32)\n"
+        "link = world.env.agent.robot.links_map['camera_link']._objs[0]\n"
+        "print(link.entity.find_component_by_type(sapien.render.RenderBodyComponent) is None, len(link.collision_shapes) > 0)\n"
+    )
+    out = subprocess.run([maniskill_python, "-c", script], env=environment_env(node_env(), maniskill_python), check=True,
+                         timeout=300, capture_output=True, text=True).stdout.split()
+    assert out[-2:] == ["True", "True"], out
+
+
 def test_the_recorder_in_two_processes_keeps_what_was_asked_and_continues(maniskill_python, tmp_path):
     bags = tmp_path / "bags"
 

@@ -37,6 +37,12 @@ from rvt_ros.sim.state import SceneState
 
 #: Where `make install-maniskill` puts the Vulkan driver's manifest, inside the environment.
 VULKAN_ICD = Path(sys.prefix) / "vulkan" / "lvp_icd.json"
+#: lavapipe's rasterizer threads: on a 2-core machine its default (one per core) competes with the
+#: physics and the other worker, and a 128 px camera renders about twice as fast without them.
+RENDER_THREADS = "0"
+#: Robot links drawn by no camera: panda_wristcam's RealSense model (PegInsertionSide's robot) is
+#: 425k triangles, three quarters of its scene's, and our rig's wrist camera stands in for it.
+UNRENDERED_LINKS = ("camera_link",)
 CONTROL_HZ = 100  # physics and control at once (ManiSkill's sim_freq; its tasks default to 20 Hz control)
 
 
@@ -100,6 +106,7 @@ def finger_opening(action):
 def env_class(task: ManiSkillTask, specs: list):
     """ManiSkill's environment class for `task` with our camera rig in place of its sensors."""
     os.environ.setdefault("VK_ICD_FILENAMES", str(VULKAN_ICD))  # before sapien loads Vulkan
+    os.environ.setdefault("LP_NUM_THREADS", RENDER_THREADS)  # as above
     import sapien  # lazy: the ManiSkill environment only (make install-maniskill)
     from mani_skill.sensors.camera import CameraConfig  # lazy: as above
     from mani_skill.utils.registration import REGISTERED_ENVS  # lazy: as above (also registers the tasks)
@@ -130,6 +137,12 @@ def env_class(task: ManiSkillTask, specs: list):
         def _load_scene(self, options: dict):
             super()._load_scene(options)
             self._hidden_objects.clear()
+            for link in self.agent.robot.links:
+                if link.name in UNRENDERED_LINKS:
+                    for part in link._objs:
+                        body = part.entity.find_component_by_type(sapien.render.RenderBodyComponent)
+                        if body is not None:
+                            part.entity.remove_component(body)
 
         def _setup_sensors(self, options: dict):
             super()._setup_sensors(options)
@@ -159,7 +172,7 @@ class ManiSkillWorld:
             self.env.close()
         self.task_name, self.task = task, TASKS[task]
         self.env = env_class(self.task, self.specs)(
-            obs_mode="state_dict", control_mode="pd_joint_pos", robot_uids=self.task.robot, num_envs=1,
+            obs_mode="state_dict", control_mode="pd_joint_pos", robot_uids=self.task.robot, num_envs=1, reward_mode="none",
             sim_backend="cpu", render_backend="cpu", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
         )
         self.env.reset(seed=0)

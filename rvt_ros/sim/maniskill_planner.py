@@ -190,7 +190,7 @@ def planned_motion(task: str, seed: int, pause_s: float = WAYPOINT_PAUSE_S) -> P
 
     spec = TASKS[task]
     env = env_class(spec, [])(
-        obs_mode="none", control_mode="pd_joint_pos", robot_uids=spec.robot, num_envs=1, sim_backend="cpu",
+        obs_mode="none", control_mode="pd_joint_pos", robot_uids=spec.robot, num_envs=1, reward_mode="none", sim_backend="cpu",
         render_backend="none", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
     )
     try:

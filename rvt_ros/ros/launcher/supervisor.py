@@ -3,7 +3,6 @@ respawn, clean stop (SIGINT, SIGTERM, SIGKILL) and death with the parent (PR_SET
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import importlib.util
 import os
 import signal
@@ -16,21 +15,10 @@ from pathlib import Path
 import yaml
 
 from rvt_ros.core.environments import environment_env, environment_python
+from rvt_ros.core.processes import CAN_DIE_WITH_PARENT, die_with_parent
 from rvt_ros.ros.env import claim_domain_id, node_env
 from rvt_ros.ros.launcher.fastdds import SHM_DIR, fastdds_shm_owners, remove_stale_fastdds_files
 from rvt_ros.ros.launcher.profiles import NodeSpec, Profile
-
-try:  # resolved here, in the parent: the child between fork and exec should do as little as possible
-    _prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
-except (OSError, AttributeError):
-    _prctl = None
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: get SIGTERM if the launcher dies without stopping us (e.g. SIGKILL).
-    The setting survives exec, including the ROS wheels' re-exec of Python."""
-    _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 class _Child:
@@ -49,7 +37,7 @@ class _Child:
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             start_new_session=True,  # its own process group: a Ctrl-C in our terminal reaches only us
-            preexec_fn=_die_with_parent if _prctl is not None else None,
+            preexec_fn=die_with_parent if CAN_DIE_WITH_PARENT else None,  # in the child before exec
         )
         self._pump = threading.Thread(target=self._forward, args=(echo,), name=f"pump-{spec.name}", daemon=True)
         self._pump.start()
