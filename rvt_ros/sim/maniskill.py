@@ -103,8 +103,9 @@ def finger_opening(action):
     return (np.clip(action, -1.0, 1.0) + 1.0) / 2.0 * (franka.FINGER_MAX_M - franka.FINGER_MIN_M) + franka.FINGER_MIN_M
 
 
-def env_class(task: ManiSkillTask, specs: list):
-    """ManiSkill's environment class for `task` with our camera rig in place of its sensors."""
+def env_class(task: ManiSkillTask, specs: list, unrendered_links: tuple = UNRENDERED_LINKS):
+    """ManiSkill's environment class for `task` with our camera rig in place of its sensors, and
+    the robot's `unrendered_links` drawn by no camera."""
     os.environ.setdefault("VK_ICD_FILENAMES", str(VULKAN_ICD))  # before sapien loads Vulkan
     os.environ.setdefault("LP_NUM_THREADS", RENDER_THREADS)  # as above
     import sapien  # lazy: the ManiSkill environment only (make install-maniskill)
@@ -138,7 +139,7 @@ def env_class(task: ManiSkillTask, specs: list):
             super()._load_scene(options)
             self._hidden_objects.clear()
             for link in self.agent.robot.links:
-                if link.name in UNRENDERED_LINKS:
+                if link.name in unrendered_links:
                     for part in link._objs:
                         body = part.entity.find_component_by_type(sapien.render.RenderBodyComponent)
                         if body is not None:
@@ -156,10 +157,13 @@ class ManiSkillWorld:
     """A ManiSkill3 task stepped at CONTROL_HZ under our arm and hand controllers, with sim time.
 
     task: a key of TASKS; seed: ManiSkill's episode seed (a scene is a function of task and seed);
-    cameras: any subset of CAMERA_NAMES, width x height pixels each."""
+    cameras: any subset of CAMERA_NAMES, width x height pixels each; unrendered_links: robot links
+    no camera draws."""
 
-    def __init__(self, task: str, seed: int, cameras=CAMERA_NAMES, width: int = 128, height: int = 128):
+    def __init__(self, task: str, seed: int, cameras=CAMERA_NAMES, width: int = 128, height: int = 128,
+                 unrendered_links: tuple = UNRENDERED_LINKS):
         self.specs = camera_specs(tuple(cameras), width, height)
+        self.unrendered_links = tuple(unrendered_links)
         self._steps = 0
         self.task_name, self.env = "", None
         self.reset(task, seed)
@@ -171,7 +175,7 @@ class ManiSkillWorld:
         if self.env is not None:
             self.env.close()
         self.task_name, self.task = task, TASKS[task]
-        self.env = env_class(self.task, self.specs)(
+        self.env = env_class(self.task, self.specs, self.unrendered_links)(
             obs_mode="state_dict", control_mode="pd_joint_pos", robot_uids=self.task.robot, num_envs=1, reward_mode="none",
             sim_backend="cpu", render_backend="cpu", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
         )
