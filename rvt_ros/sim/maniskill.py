@@ -37,8 +37,9 @@ from rvt_ros.sim.state import SceneState
 
 #: Where `make install-maniskill` puts the Vulkan driver's manifest, inside the environment.
 VULKAN_ICD = Path(sys.prefix) / "vulkan" / "lvp_icd.json"
-#: lavapipe's rasterizer threads: on a 2-core machine its default (one per core) competes with the
-#: physics and the other worker, and a 128 px camera renders about twice as fast without them.
+#: lavapipe's rasterizer threads: none (it draws in the calling thread). Alone that costs about
+#: what its default of one thread per core does, and the recorder's and the evaluation's workers
+#: already keep every core busy (probe maniskill_world).
 RENDER_THREADS = "0"
 #: Robot links drawn by no camera: panda_wristcam's RealSense model (PegInsertionSide's robot) is
 #: 425k triangles, three quarters of its scene's, and our rig's wrist camera stands in for it.
