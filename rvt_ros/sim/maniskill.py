@@ -154,6 +154,16 @@ def env_class(task: ManiSkillTask, specs: list, unrendered_links: tuple = UNREND
     return RigEnv
 
 
+def make_env(task: ManiSkillTask, specs: list, obs_mode: str, render_backend: str, unrendered_links: tuple = UNRENDERED_LINKS):
+    """ManiSkill's environment for `task` as both the world and the planner's copy run it: one
+    scene, CPU physics, joint position control, physics and control at CONTROL_HZ, and no reward
+    (nothing reads one). obs_mode and render_backend are ManiSkill's ("none": a physics-only copy)."""
+    return env_class(task, specs, unrendered_links)(
+        obs_mode=obs_mode, control_mode="pd_joint_pos", robot_uids=task.robot, num_envs=1, reward_mode="none",
+        sim_backend="cpu", render_backend=render_backend, sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
+    )
+
+
 class ManiSkillWorld:
     """A ManiSkill3 task stepped at CONTROL_HZ under our arm and hand controllers, with sim time.
 
@@ -176,10 +186,7 @@ class ManiSkillWorld:
         if self.env is not None:
             self.env.close()
         self.task_name, self.task = task, TASKS[task]
-        self.env = env_class(self.task, self.specs, self.unrendered_links)(
-            obs_mode="state_dict", control_mode="pd_joint_pos", robot_uids=self.task.robot, num_envs=1, reward_mode="none",
-            sim_backend="cpu", render_backend="cpu", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
-        )
+        self.env = make_env(self.task, self.specs, "state_dict", "cpu", self.unrendered_links)
         self.env.reset(seed=0)
         names = [j.name for j in self.env.agent.robot.get_active_joints()]
         self._joint_order = [names.index(n) for n in franka.ARM_JOINTS + franka.FINGER_JOINTS]

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rvt_ros.core import franka
-from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, env_class, finger_opening, gripper_action
+from rvt_ros.sim.maniskill import CONTROL_HZ, TASKS, finger_opening, gripper_action, make_env
 
 #: ManiSkill's solve() per task (mani_skill.examples.motionplanning.panda.solutions).
 SOLUTIONS = {
@@ -189,10 +189,7 @@ def planned_motion(task: str, seed: int, pause_s: float = WAYPOINT_PAUSE_S) -> P
     from mani_skill.examples.motionplanning.panda import solutions  # lazy: the ManiSkill environment only
 
     spec = TASKS[task]
-    env = env_class(spec, [])(
-        obs_mode="none", control_mode="pd_joint_pos", robot_uids=spec.robot, num_envs=1, reward_mode="none", sim_backend="cpu",
-        render_backend="none", sim_config={"sim_freq": CONTROL_HZ, "control_freq": CONTROL_HZ},
-    )
+    env = make_env(spec, [], "none", "none")
     try:
         recorder = _Recorder(env, pause_s)
         result = getattr(solutions, SOLUTIONS[task])(recorder, seed=int(seed))
