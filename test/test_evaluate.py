@@ -329,5 +329,14 @@ def test_in_process_episodes_refuse_what_policy_node_refuses(one_torch_thread):
         assert "drawer" in refused["reason"]
         unchecked = evaluate_episodes.run_policy_episode(env, agent, replace(config, refuse_ungrounded=False), "stack_blocks", 0, 100000, 0, 0)
         assert unchecked["steps"] == 1 and not unchecked["reason"].startswith("refused")
+        assert unchecked["acted_on"] == "open the left drawer"  # what the check refuses is acted on as sent when it is off
+        env.reset("stack_blocks", 0, 100000)
+        canonical = env.description()  # "stack N COLOUR blocks"
+        typed = canonical.replace("stack", "build a tower of", 1) + ", one on another"
+        other_words = evaluate_episodes.run_policy_episode(env, agent, replace(config, command=typed), "stack_blocks", 0, 100000, 0, 0)
+        assert other_words["command"] == typed and other_words["acted_on"] == canonical and other_words["steps"] == 1
+        as_typed = evaluate_episodes.run_policy_episode(env, agent, replace(config, command=typed, nearest_trained_command=False),
+                                                        "stack_blocks", 0, 100000, 0, 0)
+        assert as_typed["acted_on"] == typed
     finally:
         env.close()

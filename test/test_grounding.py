@@ -15,11 +15,16 @@ RECORD = {
     "commands": [
         {"task": "open_drawer", "command": "open the left drawer", "wordings": ["open the left drawer", "slide the left drawer open"]},
         {"task": "turn_tap", "command": "turn the left tap clockwise", "wordings": ["turn the left tap clockwise"]},
+        {"task": "turn_tap", "command": "turn the left tap anticlockwise", "wordings": ["turn the left tap anticlockwise"]},
+        {"task": "push_buttons", "command": "push the red button, then the blue button", "wordings": ["push the red button, then the blue button"]},
+        {"task": "push_buttons", "command": "push the blue button, then the red button", "wordings": ["push the blue button, then the red button"]},
+        {"task": "push_buttons", "command": "push the blue button", "wordings": ["push the blue button"]},
         {"task": "place_in_tray", "command": "put the red block in the tray", "wordings": ["put the red block in the tray",
                                                                                          "move the red block into the grey tray"]},
     ],
     "scenes": {"open_drawer": {"kinds": ["cabinet"], "colors": [], "free_colors": []},
                "turn_tap": {"kinds": ["tap"], "colors": ["silver"], "free_colors": []},
+               "push_buttons": {"kinds": ["button"], "colors": ["red", "blue", "lime"], "free_colors": []},
                "place_in_tray": {"kinds": ["block", "tray"], "colors": ["red", "blue"], "free_colors": ["grey"]}},
     "min_similarity": 0.5,
 }
@@ -50,6 +55,29 @@ def test_what_cannot_be_grounded_is_refused_with_the_reason(grounding):
         v = grounding.check(bad, TAP_SCENE)
         assert not v.ok and why in v.reason and v.similarity is None
     assert [v.ok for v in grounding.check_many(["open the left drawer", "", "sing"], [None, None, None])] == [True, False, False]
+
+
+def test_a_command_is_acted_on_as_the_nearest_trained_command_with_its_slot_words(grounding):
+    """Slot words (the words that tell a task's commands apart) in their order pick the trained command;
+    a combination no trained command has is acted on as typed."""
+    assert grounding.slot_words["push_buttons"] == {"red", "blue"}  # "then" only orders them
+    assert grounding.slot_words["turn_tap"] == {"clockwise", "anticlockwise"}
+    acted = lambda text: grounding.check(text, None).trained_command  # noqa: E731
+    assert acted("first the red button, next the blue button") == "push the red button, then the blue button"
+    assert acted("the blue button and after that the red one") == "push the blue button, then the red button"
+    assert acted("hit the blue button") == "push the blue button"
+    assert acted("rotate the left faucet counter-clockwise") == "turn the left tap anticlockwise"  # the generator's synonym
+    assert acted("give the left tap a clockwise twist") == "turn the left tap clockwise"
+    assert acted("put the red block into the grey tray") == "put the red block in the tray"  # grey: the tray's own colour
+    assert acted("push the lime button") is None  # a trained colour of the scenes, in no trained command
+    assert acted("press the blue button, then the red button, then the blue button") == "push the blue button, then the red button"
+    assert acted("push the purple button") is None  # a colour the task's scenes never had
+    assert grounding.interpret("hit the blue button") == (None, "push the blue button")
+    assert grounding.interpret("push the lime button") == (None, "push the lime button")
+    assert grounding.interpret("hit the blue button", nearest_trained=False) == (None, "hit the blue button")
+    reason, words = grounding.interpret("open the left drawer", TAP_SCENE)
+    assert "no cabinet" in reason and words == "open the left drawer"
+    assert grounding.interpret("open the left drawer", TAP_SCENE, refuse=False) == (None, "open the left drawer")
 
 
 def test_scene_objects_come_from_the_sim_episode():

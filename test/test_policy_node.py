@@ -373,6 +373,7 @@ def test_commands_the_checkpoint_cannot_ground_in_the_scene_are_refused_and_noth
         assert why in s["reason"] and s["state"] == "idle", s
     assert g.actions.all() == [] and g.proc.alive()
     n = len(g.status.all())
-    g.command("wind the left tap clockwise")  # a held-out test wording: taken
+    g.command("wind the left tap clockwise")  # a held-out test wording: taken, acted on as the trained command
     s = g.wait_state("waiting_for_views", n)
     assert s["command"] == "wind the left tap clockwise" and not any("refused" in x["reason"] for x in g.status.all()[n:])
+    assert s["acted_on"] == "turn the left tap clockwise"

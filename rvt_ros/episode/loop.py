@@ -130,17 +130,20 @@ class EpisodeResult:
 class EpisodeLoop:
     """The episode state machine (see the module docstring). Not thread-safe: callers serialize.
 
-    decider: a Decider; command: the language goal; max_steps: keyframes at most (the agent's
-    max_steps for a policy); start_s: the clock at the start (observations must come after it);
+    decider: a Decider; command: the language goal; acted_on: the words the decider gets in its
+    place (default: the command; policy_node's nearest trained command, rvt_ros.policy.grounding);
+    max_steps: keyframes at most (the agent's max_steps for a policy); start_s: the clock at the
+    start (observations must come after it);
     stop_on_success: end as soon as success is reported (else run to max_steps / the decider's end).
     """
 
     def __init__(self, decider: Decider, command: str, max_steps: int = MAX_STEPS, start_s: float = 0.0,
-                 proprio: ProprioSpec | None = None, id_prefix: str | None = None):
+                 proprio: ProprioSpec | None = None, id_prefix: str | None = None, acted_on: str | None = None):
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         self.decider = decider
         self.command = command
+        self.acted_on = acted_on or command
         self.max_steps = int(max_steps)
         self.proprio = proprio or getattr(decider, "proprio", None) or ProprioSpec(max_steps=max(2, self.max_steps))
         self.id_prefix = id_prefix or uuid.uuid4().hex[:8]
@@ -153,7 +156,7 @@ class EpisodeLoop:
         self.records: list[StepRecord] = []
         self.pending: StepRecord | None = None
         self.transitions: list[tuple[str, str, float]] = [("waiting_for_views", "", float(start_s))]
-        decider.reset(command)
+        decider.reset(self.acted_on)
 
     # ---- queries -------------------------------------------------------------------------------
     @property
@@ -183,7 +186,7 @@ class EpisodeLoop:
         self._go("deciding", now_s)
         try:
             proprio = self.proprio.build(self.gripper_open, obs.fingers_m, self.step)
-            d = self.decider.decide(obs, self.command, proprio, self.step)
+            d = self.decider.decide(obs, self.acted_on, proprio, self.step)
         except DeciderDone as e:
             self._go("failed", now_s, f"{e}, and the task did not succeed")
             return None
@@ -286,11 +289,12 @@ class EpisodeRunner:
         self.on_step = on_step
         self.loop: EpisodeLoop | None = None
 
-    def run(self, command: str | None = None) -> EpisodeResult:
-        """command: the language goal (default: the scene's canonical description)."""
+    def run(self, command: str | None = None, acted_on: str | None = None) -> EpisodeResult:
+        """command: the language goal (default: the scene's canonical description); acted_on: the
+        words the decider gets in its place (EpisodeLoop)."""
         env = self.env
         command = command or env.description()
-        self.loop = loop = EpisodeLoop(self.decider, command, self.max_steps, start_s=env.time_s - 1e-9)
+        self.loop = loop = EpisodeLoop(self.decider, command, self.max_steps, start_s=env.time_s - 1e-9, acted_on=acted_on)
         while loop.running:
             if self.should_stop():
                 loop.stop("stop requested", env.time_s)

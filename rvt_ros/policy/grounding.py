@@ -8,6 +8,12 @@ record: per task, its commands with examples of their wordings), and (3) where t
 simulator's /sim/episode bodies), the scene has every kind of object the nearest task's training
 scenes all had, and an object of every colour the command names. The threshold is tuned on
 validation commands and measured on a frozen test set (`rvt-ros eval grounding`, docs/training.md).
+
+A groundable command also names the trained command the policy acts on in its place
+(`Verdict.trained_command`): the most similar trained command of the nearest task whose slot words
+(the words that tell its commands apart: colours, counts, sides, directions) are the typed ones, in
+their order. A command whose slot words no trained command of its task has, in that order, is acted
+on as typed.
 """
 from __future__ import annotations
 
@@ -17,6 +23,7 @@ from dataclasses import dataclass
 import torch
 
 from rvt_ros.policy.text import TextEncoderError, validate_command
+from rvt_ros.policy.wordings import SYNONYMS
 
 #: Cosine similarity below which a command matches no trained wording (tuned on validation
 #: commands, rvt_ros.learning.evaluate.grounding; the checkpoint's record may give its own).
@@ -24,18 +31,31 @@ DEFAULT_MIN_SIMILARITY = 0.5
 #: How much less similar the nearest wording of a task the scene can hold may be than the nearest
 #: overall (validation: held-out wordings <= 0.07 less, commands for absent objects >= 0.37).
 DEFAULT_MAX_GAP = 0.2
+#: Words that order a command's parts; they tell trained commands apart ("then") but are no slot.
+CONNECTIVES = frozenset({"then", "and", "after", "before", "first", "next", "finally", "last", "second", "third"})
+#: Counts as the trained commands write them ("stack 2 red blocks"); not "one" ("the blue one").
+NUMBER_WORDS = {"two": "2", "three": "3", "four": "4", "five": "5", "six": "6", "seven": "7", "eight": "8", "nine": "9"}
+_WORD = re.compile(r"[a-z0-9]+(?:-[a-z0-9]+)*")
+
+
+def words(text: str) -> list[str]:
+    """Lower-case words of a text, counts as digits, hyphens dropped: "Stack two red blocks" ->
+    ["stack", "2", "red", "blocks"], "counter-clockwise" -> ["counterclockwise"]."""
+    return [NUMBER_WORDS.get(w, w) for w in (m.replace("-", "") for m in _WORD.findall(text.lower()))]
 
 
 @dataclass
 class Verdict:
     """ok: the command may be acted on; reason: why not ("" when ok); task / command: the nearest
-    trained task and command; similarity: the cosine to the nearest trained wording."""
+    trained task and command; similarity: the cosine to the nearest trained wording; trained_command:
+    the trained command to act on in the typed one's place (None: act on the typed text)."""
 
     ok: bool
     reason: str = ""
     task: str | None = None
     command: str | None = None
     similarity: float | None = None
+    trained_command: str | None = None
 
 
 @dataclass
@@ -83,6 +103,37 @@ class Grounding:
         # colour words: the CSS names and every colour a trained scene shows
         self.colors = color_words() | {c for f in self.scenes.values() for c in f.get("colors", []) + f.get("free_colors", [])}
         self._color_words = re.compile(r"\b(" + "|".join(sorted(map(re.escape, self.colors), key=len, reverse=True)) + r")\b")
+        # slot words per task: in some of its trained commands but not all (no connective), and every colour
+        # and count they name; a colour of a fixed part (the grey tray) is none
+        self.slot_words = {}
+        for task in self.task_names:
+            sets = [set(words(c)) for c in set(c for t, c in zip(self.tasks, self.commands) if t == task)]
+            named = set().union(*sets)
+            free = set((self.scenes.get(task) or {}).get("free_colors", []))
+            values = {w for w in named if w in self.colors or w.isdigit()}
+            self.slot_words[task] = frozenset(((named - set.intersection(*sets) - CONNECTIVES) | values) - free)
+        # one-word synonyms of slot words (the wording generator's: "centre" for "middle")
+        self.slot_synonyms = {w: v for v, alternatives in SYNONYMS.items() for a in alternatives for w in [" ".join(words(a))]
+                              if " " not in w and any(v in vocabulary for vocabulary in self.slot_words.values())}
+        self.slots_of_wording = [self.slots(t, c) for t, c in zip(self.tasks, self.commands)]  # (W,) of its command
+
+    def slots(self, task: str, text: str) -> tuple:
+        """The slot words of `task` in a text, each once, in order of first mention: ("2", "red") for
+        "stack two red blocks". A count, or a colour the task's training scenes never showed, is a slot too
+        (one that no trained command names)."""
+        vocabulary = self.slot_words.get(task, frozenset())
+        facts = self.scenes.get(task) or {}
+        seen = set(facts.get("colors", [])) | set(facts.get("free_colors", []))
+        typed = (self.slot_synonyms.get(w, w) for w in words(text))
+        return tuple(dict.fromkeys(w for w in typed if w in vocabulary or w.isdigit() or (w in self.colors and w not in seen)))
+
+    def trained_command(self, task: str, text: str, sims: torch.Tensor) -> str | None:
+        """The trained command of `task` to act on for `text` (sims (W,): its similarity to every
+        trained wording): the most similar one whose slots are the text's, in the same order; None
+        when none is (the text names a combination no trained command has)."""
+        typed = self.slots(task, text)
+        candidates = [i for i, t in enumerate(self.tasks) if t == task and self.slots_of_wording[i] == typed]
+        return self.commands[max(candidates, key=lambda i: float(sims[i]))] if candidates else None
 
     def similarities(self, commands) -> torch.Tensor:
         """(N,) validated commands -> (N, W) cosine similarity to every trained wording."""
@@ -91,6 +142,15 @@ class Grounding:
     def check(self, command, scene: SceneObjects | None = None) -> Verdict:
         """-> Verdict for one command in a scene (None: the world does not name its objects)."""
         return self.check_many([command], [scene])[0]
+
+    def interpret(self, command: str, scene: SceneObjects | None = None, refuse: bool = True,
+                  nearest_trained: bool = True) -> tuple[str | None, str]:
+        """A command in a scene -> (why it is refused, or None; the words to act on: with
+        nearest_trained its Verdict's trained_command where it has one, else the command)."""
+        verdict = self.check(command, scene)
+        if refuse and not verdict.ok:
+            return verdict.reason, command
+        return None, (verdict.trained_command if nearest_trained and verdict.trained_command else command)
 
     def check_many(self, commands, scenes) -> list[Verdict]:
         """-> a Verdict per command, each in its scene (a SceneObjects or None)."""
@@ -131,6 +191,7 @@ class Grounding:
         if best.similarity < self.min_similarity:
             return Verdict(False, f"the command matches no task this policy was trained on (nearest: {best.command!r}, "
                                   f"similarity {best.similarity:.2f} < {self.min_similarity:.2f})", best.task, best.command, best.similarity)
+        best.trained_command = self.trained_command(best.task, text, sims)
         if scene is None:
             return best
         facts = self.scenes.get(best.task, {})

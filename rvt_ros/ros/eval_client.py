@@ -32,6 +32,7 @@ def ros_overrides(config: EvalConfig, checkpoint_config: dict, first) -> list[st
            f"{cameras}.cameras:={cam_list}", f"{cameras}.width:={config.camera_size}", f"{cameras}.height:={config.camera_size}",
            f"fusion_node.cameras:={cam_list}", f"policy_node.precision:={config.precision}",
            f"policy_node.refuse_ungrounded:={str(config.refuse_ungrounded).lower()}",
+           f"policy_node.nearest_trained_command:={str(config.nearest_trained_command).lower()}",
            f"policy_node.test_time_shifts:={config.test_time_shifts or 0}"]
     if config.checkpoint:
         out += [f"fusion_node.checkpoint:={config.checkpoint}", f"policy_node.checkpoint:={config.checkpoint}"]
@@ -108,7 +109,8 @@ def _ros_episodes(config: EvalConfig, scenes, cap: int, launch, log, stop_after_
                 reason = f"max_steps: {cap} keyframes without success" if not stop_after_first else "stopped after the first action"
             success = bool(success_ep or outcome == "succeeded")
             records.append(EpisodeRecord(task, variation, seed, repeat, "ros", command, success, reason, len(actions),
-                                         first_action([{"action": a} for a in actions]), time.perf_counter() - wall0).to_dict())
+                                         first_action([{"action": a} for a in actions]), time.perf_counter() - wall0,
+                                         acted_on=st.get("acted_on") if st else None).to_dict())
             log(f"ros {task} v{variation} s{seed}: {'ok' if success else 'FAIL'} ({len(actions)} keyframes) {reason}")
     return records
 

@@ -42,6 +42,9 @@ class EvalConfig:
         "held-out (the frozen test wordings), held-out-validation (the wordings for tuning)")})
     refuse_ungrounded: bool = field(default=True, metadata={"help": "check each command first, as policy_node does "
                                     "(rvt_ros.policy.grounding): a refused command is a failed episode, no keyframe decided"})
+    nearest_trained_command: bool = field(default=True, metadata={"help": "act, as policy_node does, on the nearest trained command "
+                                          "with the command's slot words (colours, counts, sides) in their order, where one exists "
+                                          "(rvt_ros.policy.grounding); else on the words sent"})
     allow_untrained: bool = field(default=False, metadata={"help": "without --checkpoint: a random cpu-preset model (fixed seed)"})
     untrained_seed: int = 0
     baselines: str = field(default="run", metadata={"help": "'run' (expert + replay on the same scenes), 'none', or a baselines.json"})

@@ -99,11 +99,12 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     wall0 = time.perf_counter()
     env.reset(task, variation, seed)
     command = config.command_for(task, env.scene.task.descriptions, index)
-    grounding = command_check(agent) if config.refuse_ungrounded else None
-    verdict = grounding.check(command, SceneObjects.from_episode(env.episode())) if grounding is not None else None
-    if verdict is not None and not verdict.ok:  # policy_node's refusal: nothing moves
-        return EpisodeRecord(task, variation, seed, repeat, "inprocess", command, False, f"refused: {verdict.reason}", 0, None,
-                             time.perf_counter() - wall0, keyframes=[], object_joints={}, sim_s=0.0).to_dict()
+    grounding = command_check(agent) if config.refuse_ungrounded or config.nearest_trained_command else None
+    refusal, acted_on = (grounding.interpret(command, SceneObjects.from_episode(env.episode()), config.refuse_ungrounded,
+                                             config.nearest_trained_command) if grounding is not None else (None, command))
+    if refusal:  # policy_node's refusal: nothing moves
+        return EpisodeRecord(task, variation, seed, repeat, "inprocess", command, False, f"refused: {refusal}", 0, None,
+                             time.perf_counter() - wall0, keyframes=[], object_joints={}, sim_s=0.0, acted_on=acted_on).to_dict()
     cap = step_cap(config, agent.checkpoint.config)
     holder = {}
     # max_steps stays the checkpoint's (its proprio's step encoding); a smaller cap stops the loop
@@ -111,7 +112,7 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
                            should_stop=lambda: holder["r"].loop is not None and holder["r"].loop.step >= cap)
     holder["r"] = runner
     t0 = env.time_s
-    result = runner.run(command)
+    result = runner.run(command, acted_on)
     reason = result.reason
     if result.outcome == "stopped" and len(result.steps) >= cap:
         reason = f"max_steps: {cap} keyframes without success"
@@ -120,7 +121,7 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
         task, variation, seed, repeat, "inprocess", command, bool(result.success), reason, len(steps), first_action(steps),
         time.perf_counter() - wall0, keyframes=keyframes(steps),
         object_joints={k: round(float(v), 4) for k, v in env.scene.object_state().joints.items()}, sim_s=env.time_s - t0,
-        decision_latency_s=float(np.mean([s["decision_latency_s"] for s in steps])) if steps else None,
+        decision_latency_s=float(np.mean([s["decision_latency_s"] for s in steps])) if steps else None, acted_on=acted_on,
     ).to_dict()
 
 

@@ -7,7 +7,10 @@ Groundable: every variation's canonical command, its training templates and its 
 of the split (rvt_ros.learning.evaluate.held_out), each in a scene of its own task. Ungroundable:
 the split of ungroundable.yaml, each in the scene it names (else the suite's scenes in turn).
 Scenes are built at seeds of the split's range (validation 100000-, test 400000-) and give the
-check their objects as the simulator's /sim/episode does. Prints refusals per task and overall;
+check their objects as the simulator's /sim/episode does. Prints refusals per task and overall, and
+how many groundable commands of trained variations are acted on as their canonical command (the
+nearest trained command, Verdict.trained_command; a variation the checkpoint was not trained on is
+acted on as typed);
 writes grounding.json and grounding.png (the similarity of each command to its nearest trained
 wording, groundable against ungroundable, with the threshold).
 
@@ -85,20 +88,21 @@ def record_from_episodes(episodes: list[dict], wordings: dict) -> dict:
 
 
 def cases(split: str, scenes: Scenes) -> list[dict]:
-    """Every command of the measurement: {"command", "task", "kind" (canonical|template|held-out|ungroundable), "episode"}."""
+    """Every command of the measurement: {"command", "task", "kind" (canonical|template|held-out|ungroundable), "episode",
+    "canonical" (the variation's canonical command; None for an ungroundable one)}."""
     out = []
     for task in registry.task_names():
         t = registry.get_task(task)
         for v in range(t.num_variations()):
             ep = scenes.episode(task, v)
             d = ep["descriptions"]
-            out.append({"command": d[0], "task": task, "kind": "canonical", "episode": ep})
-            out += [{"command": w, "task": task, "kind": "template", "episode": ep} for w in d[1:]]
-            out += [{"command": w, "task": task, "kind": "held-out", "episode": ep} for w in held_out_wordings(task, d[0], split)]
+            out += [{"command": w, "task": task, "kind": kind, "episode": ep, "canonical": d[0]}
+                    for kind, ws in (("canonical", d[:1]), ("template", d[1:]), ("held-out", held_out_wordings(task, d[0], split)))
+                    for w in ws]
     names = registry.task_names()
     for k, e in enumerate(ungroundable_commands(split)):
         task = e["scene"] or names[k % len(names)]
-        out.append({"command": e["command"], "task": task, "kind": "ungroundable", "episode": scenes.episode(task, 0)})
+        out.append({"command": e["command"], "task": task, "kind": "ungroundable", "episode": scenes.episode(task, 0), "canonical": None})
     return out
 
 
@@ -111,13 +115,16 @@ def compare(grounding: Grounding, todo: list[dict]) -> list:
 
 
 def summarize(results: list[dict]) -> dict:
-    """{kind: {"refused", "of"}} and per task for the groundable kinds."""
+    """{kind: {"refused", "of", "trained", "as_canonical"}} and per task for the groundable kinds;
+    trained: commands of a trained variation; as_canonical: of them, those acted on as its canonical command."""
     summary = {}
     for r in results:
         for key in (r["kind"], f"{r['kind']}/{r['task']}"):
-            s = summary.setdefault(key, {"refused": 0, "of": 0})
+            s = summary.setdefault(key, {"refused": 0, "of": 0, "trained": 0, "as_canonical": 0})
             s["refused"] += int(not r["ok"])
             s["of"] += 1
+            s["trained"] += int(r["trained"])
+            s["as_canonical"] += int(r["trained"] and r["ok"] and r["acted_on"] == r["canonical"])
     return summary
 
 
@@ -178,21 +185,26 @@ def main(argv=None) -> int:
         config["language"] = record
         config_path.write_text(json.dumps(config, indent=2))  # as rvt_ros.policy.checkpoint writes it
         print(f"threshold {record['min_similarity']:.3f} written into {config_path}")
+    trained = set(grounding.commands)
     results = [{"command": c["command"][:120], "task": c["task"], "kind": c["kind"], "ok": v.ok, "reason": v.reason,
-                "nearest": v.command, "similarity": v.similarity} for c, v in zip(todo, verdicts)]
+                "nearest": v.command, "similarity": v.similarity, "acted_on": v.trained_command or c["command"][:120],
+                "canonical": c["canonical"], "trained": c["canonical"] in trained} for c, v in zip(todo, verdicts)]
     summary = summarize(results)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"{'commands':<28} refused")
+    print(f"{'commands':<32} refused      of a trained variation: acted on as its canonical command")
     for key in sorted(summary):
         s = summary[key]
-        print(f"{key:<28} {s['refused']:>4} of {s['of']}")
+        print(f"{key:<32} {s['refused']:>4} of {s['of']:<5}"
+              + ("" if key.startswith("ungroundable") else f"  {s['as_canonical']:>4} of {s['trained']}"))
     missed = [r for r in results if r["kind"] == "ungroundable" and r["ok"]]
     false = [r for r in results if r["kind"] != "ungroundable" and not r["ok"]]
     for r in missed[:20]:
         print(f"  not refused: {r['command']!r} in a {r['task']} scene (nearest {r['nearest']!r}, {r['similarity']:.2f})")
     for r in false[:20]:
         print(f"  refused: {r['command']!r} ({r['reason']})")
+    for r in [r for r in results if r["ok"] and r["trained"] and r["acted_on"] != r["canonical"]][:20]:
+        print(f"  acted on {r['acted_on']!r}, not {r['canonical']!r}: {r['command']!r}")
     write_result(out / "grounding.json", {"checkpoint": str(path), "split": args.split, "threshold": grounding.min_similarity,
                                           "summary": summary, "results": results})
     print(f"wrote {plot(results, grounding.min_similarity, out / 'grounding.png')}")

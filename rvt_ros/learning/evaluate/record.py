@@ -12,6 +12,7 @@ IN_PROCESS_ONLY = ("keyframes", "object_joints", "sim_s", "decision_latency_s")
 @dataclass
 class EpisodeRecord:
     """task, variation, seed, repeat: the scene; mode: "inprocess" | "ros"; command: the words sent;
+    acted_on: the words the policy got in their place (its nearest trained command, or the same);
     success and reason: how it ended ("max_steps: ..." when the cap stopped it); steps: keyframes
     decided; first_action: position, quaternion, flags and observation_stamp of the first one;
     wall_s: wall time. In process also: keyframes (each step in short), object_joints (where the
@@ -32,6 +33,7 @@ class EpisodeRecord:
     object_joints: dict | None = None
     sim_s: float | None = None
     decision_latency_s: float | None = None
+    acted_on: str | None = None
 
     @property
     def outcome(self) -> str:

@@ -96,9 +96,10 @@ class EpisodeNode(ManagedNode):
     def checkpoint_name(self) -> str:
         return ""
 
-    def refusal(self, text: str) -> str | None:
-        """Why this node will not act on a (valid) command in the current scene, or None."""
-        return None
+    def interpret(self, text: str) -> tuple[str | None, str]:
+        """A (valid) command in the current scene -> (why this node will not act on it, or None;
+        the words its decider gets in the command's place)."""
+        return None, text
 
     def published(self, action: dict, obs: Observation) -> None:
         """Hook after /rvt/action went out (policy_node: target pose, heatmaps)."""
@@ -125,6 +126,7 @@ class EpisodeNode(ManagedNode):
             "step": loop.step if loop is not None else 0,
             "max_steps": int(loop.max_steps if loop is not None else max(1, self.max_steps)),
             "command": loop.command if loop is not None else "",
+            "acted_on": loop.acted_on if loop is not None else "",
             "source": self.source,
             "action_id": last.action["id"] if last else "",
             "observation_stamp": last.observation_stamp if last else None,
@@ -217,7 +219,7 @@ class EpisodeNode(ManagedNode):
             except TextEncoderError as e:
                 self.publish_status(self.loop.state if self.loop and self.loop.running else "idle", f"rejected command: {e}")
                 return
-            refusal = self.refusal(text)
+            refusal, acted_on = self.interpret(text)
             if refusal:
                 self.get_logger().warning(f"command {text!r} refused: {refusal}")
                 self.publish_status(self.loop.state if self.loop and self.loop.running else "idle", f"command refused {text!r}: {refusal}")
@@ -250,11 +252,12 @@ class EpisodeNode(ManagedNode):
             # lag the reset that a client made before sending the command.
             scene_start = float(self.episode.get("start_stamp", now)) if self.episode else now
             start = max(now, scene_start, settled if settled is not None else now)
-            self.loop = EpisodeLoop(decider, text, self.max_steps, start_s=start)
+            self.loop = EpisodeLoop(decider, text, self.max_steps, start_s=start, acted_on=acted_on)
             self.loop_episode_key = self._episode_key(self.episode)
             self.loop_start_s = start
             self.last_latency_s = None
-            self.get_logger().info(f"command {text!r}: up to {self.max_steps} keyframes")
+            self.get_logger().info(f"command {text!r}: up to {self.max_steps} keyframes"
+                                   + (f", acting on the trained command {acted_on!r}" if acted_on != text else ""))
             self._wait_for_views(now)
 
     def _wait_for_views(self, now: float) -> None:

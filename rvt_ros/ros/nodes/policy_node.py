@@ -19,6 +19,8 @@ true: with no checkpoint, a random cpu-preset model for interface tests), precis
 test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
 refuse_ungrounded (true: a command that matches nothing the checkpoint was trained on, or names an
 object the scene lacks, is refused with the reason on /rvt/status; rvt_ros.policy.grounding),
+nearest_trained_command (true: the model gets the nearest trained command with the command's slot
+words in its place, /rvt/status "acted_on"; rvt_ros.policy.grounding),
 plus rvt_ros.ros.nodes.episode's views_timeout_s, executor_timeout_s, capture_service, and autostart
 (ros.nodes.managed). A managed node: configure loads, checks and warms up the model; activate takes
 commands; deactivate ends a running episode; cleanup frees the model. A missing or bad checkpoint
@@ -70,6 +72,7 @@ class PolicyNode(EpisodeNode):
         self.declare_parameter("torch_threads", 0)
         self.declare_parameter("test_time_shifts", 0)
         self.declare_parameter("refuse_ungrounded", True)
+        self.declare_parameter("nearest_trained_command", True)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         if int(p("torch_threads")) > 0:
             torch.set_num_threads(int(p("torch_threads")))
@@ -109,7 +112,8 @@ class PolicyNode(EpisodeNode):
             self.get_logger().error(self.error)
             self.agent = None
             return FAILURE
-        self.grounding = self._make_grounding(checkpoint) if p("refuse_ungrounded") else None
+        self.refuse_ungrounded, self.nearest_trained_command = bool(p("refuse_ungrounded")), bool(p("nearest_trained_command"))
+        self.grounding = self._make_grounding(checkpoint) if self.refuse_ungrounded or self.nearest_trained_command else None
         self._warm_up()
         if self.views_config_text is not None:
             self._check_views_config()
@@ -128,11 +132,10 @@ class PolicyNode(EpisodeNode):
                                f"(similarity >= {grounding.min_similarity:.2f}) and the scene's objects")
         return grounding
 
-    def refusal(self, text: str) -> str | None:
+    def interpret(self, text: str) -> tuple[str | None, str]:
         if self.grounding is None:
-            return None
-        verdict = self.grounding.check(text, SceneObjects.from_episode(self.episode))
-        return None if verdict.ok else verdict.reason
+            return None, text
+        return self.grounding.interpret(text, SceneObjects.from_episode(self.episode), self.refuse_ungrounded, self.nearest_trained_command)
 
     def on_cleanup(self, state):
         """Free the model; configure loads it again."""
