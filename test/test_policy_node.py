@@ -154,6 +154,24 @@ def test_command_views_action_loop_and_stop(graph):
     assert g.proc.alive()
 
 
+def test_max_steps_caps_the_episode_below_the_checkpoints(graph):
+    """policy_node.max_steps:=1 ends the episode after one keyframe, as `rvt-ros eval --max-steps 1` does."""
+    g = graph(max_steps=1)
+    g.ready()
+    n = len(g.status.all())
+    g.command("stack 2 red blocks")
+    wait = g.wait_state("waiting_for_views", n)
+    assert wait["max_steps"] == 1
+    g.send_views(wait["settled_stamp"] + 0.05)
+    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action")
+    g.wait_state("executing", n)
+    g.executor(a["id"], "succeeded", g.now())
+    assert g.wait_state("failed", n)["reason"] == "max_steps: 1 keyframes without success"
+    g.send_views(g.now() + 0.1)
+    time.sleep(1.0)
+    assert len(g.actions.all()) == 1 and g.proc.alive()
+
+
 def _sim_episode(variation: int, start_s: float) -> String:
     return json_msg("sim_episode", {"task": "open_drawer", "variation": variation, "seed": 7, "description": "open the drawer",
                                     "bodies": [], "success": False, "start_stamp": start_s, "stamp": start_s})

@@ -5,7 +5,7 @@ On a /rvt/command (std_msgs/String): wait for /rvt/virtual_views stamped after t
 settled_stamp (asking /cameras/capture for a fresh frame set), act, publish /rvt/action (schema
 keyframe_action), /rvt/target_pose (PoseStamped, panda_link0) and /rvt/heatmaps (Image 32FC1: the
 5 per-view translation probability maps, each scaled to max 1, stacked vertically like the views),
-wait for the executor, repeat. Ends at the checkpoint's max_steps, on /rvt/stop (Trigger), on
+wait for the executor, repeat. Ends at max_steps keyframes, on /rvt/stop (Trigger), on
 success on /sim/episode, on an executor failure or a timeout. /rvt/status (latched, schema
 policy_status) at each transition.
 
@@ -17,6 +17,8 @@ Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped sa
 the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
 true: with no checkpoint, a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (0 = torch's default, one per core),
 test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
+max_steps (0 = the checkpoint's: keyframes per episode at most; a larger value is capped at it, whose
+proprio encodes the step; `rvt-ros eval --max-steps` is the same cap),
 refuse_ungrounded (true: a command that matches nothing the checkpoint was trained on, or names an
 object the scene lacks, is refused with the reason on /rvt/status; rvt_ros.policy.grounding),
 nearest_trained_command (true: the model gets the nearest trained command with the command's slot
@@ -71,6 +73,7 @@ class PolicyNode(EpisodeNode):
         self.declare_parameter("precision", "fp32")
         self.declare_parameter("torch_threads", 0)
         self.declare_parameter("test_time_shifts", 0)
+        self.declare_parameter("max_steps", 0)
         self.declare_parameter("refuse_ungrounded", True)
         self.declare_parameter("nearest_trained_command", True)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
@@ -152,7 +155,9 @@ class PolicyNode(EpisodeNode):
 
     @property
     def max_steps(self) -> int:
-        return int(self.agent.max_steps) if self.agent is not None else MAX_STEPS
+        cap = int(self.agent.max_steps) if self.agent is not None else MAX_STEPS
+        asked = int(self.get_parameter("max_steps").value)
+        return min(asked, cap) if asked > 0 else cap
 
     def checkpoint_name(self) -> str:
         return self.ckpt_name
