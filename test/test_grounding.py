@@ -72,6 +72,8 @@ def test_a_command_is_acted_on_as_the_nearest_trained_command_with_its_slot_word
     assert acted("push the lime button") is None  # a trained colour of the scenes, in no trained command
     assert acted("press the blue button, then the red button, then the blue button") == "push the blue button, then the red button"
     assert acted("push the purple button") is None  # a colour the task's scenes never had
+    _, sims = grounding.compare(["hit the blue button"])[0]
+    assert grounding.trained_command("hit the blue button", sims, TAP_SCENE) is None  # no button in the scene
     assert grounding.interpret("hit the blue button") == (None, "push the blue button")
     assert grounding.interpret("push the lime button") == (None, "push the lime button")
     assert grounding.interpret("hit the blue button", nearest_trained=False) == (None, "hit the blue button")

@@ -10,10 +10,10 @@ scenes all had, and an object of every colour the command names. The threshold i
 validation commands and measured on a frozen test set (`rvt-ros eval grounding`, docs/training.md).
 
 A groundable command also names the trained command the policy acts on in its place
-(`Verdict.trained_command`): the most similar trained command of the nearest task whose slot words
-(the words that tell its commands apart: colours, counts, sides, directions) are the typed ones, in
-their order. A command whose slot words no trained command of its task has, in that order, is acted
-on as typed.
+(`Verdict.trained_command`): of the trained commands whose slot words (the words that tell their
+task's commands apart: colours, counts, sides, directions) are the typed ones in their order, and
+whose task's objects the scene has, the one whose recorded wordings' mean embedding is most similar.
+A command whose slot words no trained command has, in that order, is acted on as typed.
 """
 from __future__ import annotations
 
@@ -113,9 +113,17 @@ class Grounding:
             values = {w for w in named if w in self.colors or w.isdigit()}
             self.slot_words[task] = frozenset(((named - set.intersection(*sets) - CONNECTIVES) | values) - free)
         # one-word synonyms of slot words (the wording generator's: "centre" for "middle")
-        self.slot_synonyms = {w: v for v, alternatives in SYNONYMS.items() for a in alternatives for w in [" ".join(words(a))]
-                              if " " not in w and any(v in vocabulary for vocabulary in self.slot_words.values())}
-        self.slots_of_wording = [self.slots(t, c) for t, c in zip(self.tasks, self.commands)]  # (W,) of its command
+        every_slot = set().union(*self.slot_words.values())
+        self.slot_synonyms = {alias[0]: word for word, alternatives in SYNONYMS.items() if word in every_slot
+                              for alias in map(words, alternatives) if len(alias) == 1}
+        # per trained command: its task, its slots, and weights (C, W) that turn similarities to every
+        # wording into the cosine to the mean embedding of its own wordings (steadier than the nearest one)
+        self.trained = list(dict.fromkeys(self.commands))
+        self.task_of_trained = [self.tasks[self.commands.index(c)] for c in self.trained]
+        self.slots_of_trained = [self.slots(t, c) for t, c in zip(self.task_of_trained, self.trained)]
+        member = torch.tensor([[float(c == w) for w in self.commands] for c in self.trained])  # (C, W)
+        member = member / member.sum(1, keepdim=True)
+        self.centroid_weights = member / (member @ self.embeddings).norm(dim=1, keepdim=True)
 
     def slots(self, task: str, text: str) -> tuple:
         """The slot words of `task` in a text, each once, in order of first mention: ("2", "red") for
@@ -127,13 +135,18 @@ class Grounding:
         typed = (self.slot_synonyms.get(w, w) for w in words(text))
         return tuple(dict.fromkeys(w for w in typed if w in vocabulary or w.isdigit() or (w in self.colors and w not in seen)))
 
-    def trained_command(self, task: str, text: str, sims: torch.Tensor) -> str | None:
-        """The trained command of `task` to act on for `text` (sims (W,): its similarity to every
-        trained wording): the most similar one whose slots are the text's, in the same order; None
-        when none is (the text names a combination no trained command has)."""
-        typed = self.slots(task, text)
-        candidates = [i for i, t in enumerate(self.tasks) if t == task and self.slots_of_wording[i] == typed]
-        return self.commands[max(candidates, key=lambda i: float(sims[i]))] if candidates else None
+    def trained_command(self, text: str, sims: torch.Tensor, scene: SceneObjects | None = None) -> str | None:
+        """The trained command to act on for `text` (sims (W,): its similarity to every trained
+        wording): of those whose slots are the text's, in the same order, and whose task's objects
+        the scene has, the one whose wordings' mean is most similar; None when none is (the text
+        names a combination no trained command has)."""
+        typed = {t: self.slots(t, text) for t in self.task_names}
+        fits = {t: scene is None or set(self.scenes.get(t, {}).get("kinds", [])) <= scene.kinds for t in self.task_names}
+        candidates = [j for j, t in enumerate(self.task_of_trained) if fits[t] and self.slots_of_trained[j] == typed[t]]
+        if not candidates:
+            return None
+        similarity = self.centroid_weights @ sims  # (C,)
+        return self.trained[max(candidates, key=lambda j: float(similarity[j]))]
 
     def similarities(self, commands) -> torch.Tensor:
         """(N,) validated commands -> (N, W) cosine similarity to every trained wording."""
@@ -191,7 +204,7 @@ class Grounding:
         if best.similarity < self.min_similarity:
             return Verdict(False, f"the command matches no task this policy was trained on (nearest: {best.command!r}, "
                                   f"similarity {best.similarity:.2f} < {self.min_similarity:.2f})", best.task, best.command, best.similarity)
-        best.trained_command = self.trained_command(best.task, text, sims)
+        best.trained_command = self.trained_command(text, sims, scene)
         if scene is None:
             return best
         facts = self.scenes.get(best.task, {})
