@@ -105,3 +105,15 @@ def test_eval_grounding_tunes_on_validation_writes_the_threshold_and_refuses_to_
     assert result["summary"]["held-out"]["refused"] == 0 and result["summary"]["canonical"]["refused"] == 0
     assert result["summary"]["ungroundable"]["of"] == len(tool.ungroundable_commands("validation"))
     assert (tmp_path / "c" / "grounding.png").stat().st_size > 5000
+
+
+def test_trained_command_probe_counts_training_draws_of_the_shipped_checkpoint(tmp_path):
+    """rvt_ros.benchmarks.probes.trained_command_probe: one training draw per trained variation, almost
+    all acted on as their own canonical command."""
+    from rvt_ros.benchmarks.probes import trained_command_probe
+
+    assert trained_command_probe.main(["--draws", "1", "--out", str(tmp_path / "probe.json")]) == 0
+    out = json.loads((tmp_path / "probe.json").read_text())
+    counts = out["counts"]["all"]
+    assert sum(counts.values()) == len(json.loads((default_checkpoint()[0] / "config.json").read_text())["language"]["commands"])
+    assert counts["canonical"] >= 0.95 * sum(counts.values()) and len(out["misses"]) == sum(counts.values()) - counts["canonical"]
