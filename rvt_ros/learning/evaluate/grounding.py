@@ -185,7 +185,7 @@ def main(argv=None) -> int:
         config["language"] = record
         config_path.write_text(json.dumps(config, indent=2))  # as rvt_ros.policy.checkpoint writes it
         print(f"threshold {record['min_similarity']:.3f} written into {config_path}")
-    trained = set(grounding.commands)
+    trained = set(grounding.trained)
     results = [{"command": c["command"][:120], "task": c["task"], "kind": c["kind"], "ok": v.ok, "reason": v.reason,
                 "nearest": v.command, "similarity": v.similarity, "acted_on": v.trained_command or c["command"][:120],
                 "canonical": c["canonical"], "trained": c["canonical"] in trained} for c, v in zip(todo, verdicts)]
