@@ -118,10 +118,12 @@ class Grounding:
                               for alias in map(words, alternatives) if len(alias) == 1}
         # per trained command: its task, its slots, and weights (C, W) that turn similarities to every
         # wording into the cosine to the mean embedding of its own wordings (steadier than the nearest one)
-        self.trained = list(dict.fromkeys(self.commands))
-        self.task_of_trained = [self.tasks[self.commands.index(c)] for c in self.trained]
+        task_of_command = dict(zip(self.commands, self.tasks))
+        self.trained = list(task_of_command)
+        self.task_of_trained = [task_of_command[c] for c in self.trained]
         self.slots_of_trained = [self.slots(t, c) for t, c in zip(self.task_of_trained, self.trained)]
-        member = torch.tensor([[float(c == w) for w in self.commands] for c in self.trained])  # (C, W)
+        index = {c: j for j, c in enumerate(self.trained)}
+        member = torch.nn.functional.one_hot(torch.tensor([index[c] for c in self.commands]), len(self.trained)).T.float()  # (C, W)
         member = member / member.sum(1, keepdim=True)
         self.centroid_weights = member / (member @ self.embeddings).norm(dim=1, keepdim=True)
 
@@ -141,12 +143,17 @@ class Grounding:
         the scene has, the one whose wordings' mean is most similar; None when none is (the text
         names a combination no trained command has)."""
         typed = {t: self.slots(t, text) for t in self.task_names}
-        fits = {t: scene is None or set(self.scenes.get(t, {}).get("kinds", [])) <= scene.kinds for t in self.task_names}
+        fits = dict(zip(self.task_names, self.tasks_the_scene_holds(scene)))
         candidates = [j for j, t in enumerate(self.task_of_trained) if fits[t] and self.slots_of_trained[j] == typed[t]]
         if not candidates:
             return None
         similarity = self.centroid_weights @ sims  # (C,)
         return self.trained[max(candidates, key=lambda j: float(similarity[j]))]
+
+    def tasks_the_scene_holds(self, scene: SceneObjects | None) -> list[bool]:
+        """Per task of task_names: does the scene have every kind of object its training scenes all had
+        (always, for a world that names nothing)?"""
+        return [scene is None or set(self.scenes.get(t, {}).get("kinds", [])) <= scene.kinds for t in self.task_names]
 
     def similarities(self, commands) -> torch.Tensor:
         """(N,) validated commands -> (N, W) cosine similarity to every trained wording."""
@@ -196,7 +203,7 @@ class Grounding:
         k = int(sims.argmax())
         best = Verdict(True, "", self.tasks[k], self.commands[k], float(sims[k]))
         if scene is not None:
-            fits = torch.tensor([set(self.scenes.get(t, {}).get("kinds", [])) <= scene.kinds for t in self.task_names])[self.task_of_wording]
+            fits = torch.tensor(self.tasks_the_scene_holds(scene))[self.task_of_wording]
             if bool(fits.any()):
                 j = int(torch.where(fits, sims, torch.full_like(sims, -2.0)).argmax())
                 if best.similarity - float(sims[j]) <= self.max_gap:

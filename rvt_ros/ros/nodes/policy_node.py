@@ -77,6 +77,7 @@ class PolicyNode(EpisodeNode):
         self.declare_parameter("refuse_ungrounded", True)
         self.declare_parameter("nearest_trained_command", True)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
+        self.max_steps_asked = int(p("max_steps"))
         if int(p("torch_threads")) > 0:
             torch.set_num_threads(int(p("torch_threads")))
         self.agent = None
@@ -156,8 +157,7 @@ class PolicyNode(EpisodeNode):
     @property
     def max_steps(self) -> int:
         cap = int(self.agent.max_steps) if self.agent is not None else MAX_STEPS
-        asked = int(self.get_parameter("max_steps").value)
-        return min(asked, cap) if asked > 0 else cap
+        return min(self.max_steps_asked, cap) if self.max_steps_asked > 0 else cap
 
     def checkpoint_name(self) -> str:
         return self.ckpt_name
