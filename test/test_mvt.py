@@ -210,3 +210,23 @@ def test_official_style_computation_gives_the_same_outputs_and_gradients(decoder
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
     for name, grad in ours_grads.items():
         torch.testing.assert_close(grad, official_grads[name], atol=1e-3, rtol=1e-3, msg=lambda m, n=name: f"{n}: {m}")
+
+
+def test_language_positions_no_sample_fills_are_left_out():
+    """A real token after padding (the text encoder's sentence token, in the last position) keeps its
+    own position embedding; the padding before it is left out as after the last real token."""
+    c = tiny("light")
+    m = MVT(c).eval()
+    m.language_position.data.normal_(0.0, 1.0)  # positions that matter (their 0.02 initial scale hardly does)
+    views, proprio, lang = inputs(c, B=1)
+    mask = torch.tensor([[True, True, False, False, False, True]])
+    with torch.no_grad():
+        full = m(views, proprio, lang, mask)
+        other = lang.clone()
+        other[:, 2:5] = torch.randn(1, 3, c.lang_dim) * 10  # the padding's values do not matter
+        torch.testing.assert_close(m(views, proprio, other, mask).heatmaps, full.heatmaps, atol=1e-5, rtol=1e-5)
+        # the last token counts, at its own position: moving it next to the words changes the outputs
+        moved = lang.clone()
+        moved[:, 2] = lang[:, 5]
+        assert not torch.allclose(m(views, proprio, moved, torch.tensor([[True, True, True, False, False, False]])).heatmaps,
+                                  full.heatmaps, atol=1e-4)

@@ -116,3 +116,22 @@ def test_minilm_layers_concatenate_hidden_states(minilm):
             make_text_encoder({"name": "minilm", "layers": bad})
     with pytest.raises(TextEncoderError, match="768"):
         make_text_encoder({"name": "minilm", "layers": [0, 6], "token_dim": 384})
+
+
+def test_sentence_token_is_the_pooled_embedding_in_the_last_position(minilm):
+    enc = make_text_encoder({"name": "minilm", "sentence_token": True})
+    assert enc.to_config() == {**minilm.to_config(), "sentence_token": True}
+    assert "sentence_token" not in minilm.to_config()  # configs from before the option stay equal
+    e, words = enc.encode("open the left drawer"), minilm.encode("open the left drawer")
+    n = int(words.mask.sum())
+    assert torch.equal(e.mask[:-1], words.mask[:-1]) and bool(e.mask[-1]) and int(e.mask.sum()) == n + 1
+    torch.testing.assert_close(e.tokens[:-1], words.tokens[:-1])  # the word tokens are unchanged
+    torch.testing.assert_close(e.tokens[-1], minilm.sentence_embeddings(["open the left drawer"])[0], atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(e.tokens[-1], enc.encode("push the red button").tokens[-1])
+    # the words get one position fewer; a sentence embedding of several layers' width does not exist
+    longest = " ".join(["xq"] * 37) + " a"  # [CLS] + 75 word pieces + [SEP] = 77
+    assert int(minilm.encode(longest).mask.sum()) == 77
+    with pytest.raises(TextEncoderError, match="at most 76"):
+        enc.encode(longest)
+    with pytest.raises(TextEncoderError, match="one layer"):
+        make_text_encoder({"name": "minilm", "layers": [0, 6], "sentence_token": True})

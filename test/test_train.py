@@ -4,7 +4,8 @@ with, determinism with --seed, --resume, the task-uniform sampler, configs and o
 from __future__ import annotations
 
 import json
-from dataclasses import fields
+import shutil
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from rvt_ros.benchmarks.probes import augmentation_coverage, first_decision_prob
 from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning import train as T
 from rvt_ros.learning.metrics import sample_errors, summarize
+from rvt_ros.policy.checkpoint import CheckpointError
 from rvt_ros.policy.mvt import MVTOutput
 from rvt_ros.policy.precision import resolve_precision
 from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_to_bins
@@ -191,6 +193,17 @@ def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(b
     trainer.warm_start(config.init_from)
     model = trainer.model.state_dict()
     assert set(model) == set(start) and all(torch.equal(model[k], start[k]) for k in start)
+    # a run may add the text encoder's sentence token to weights trained without it, not drop one
+    with_sentence = T.Trainer(replace(config, text_encoder={"name": "minilm", "sentence_token": True}), T.SampleSet(ds, tasks))
+    with_sentence.warm_start(config.init_from)
+    assert all(torch.equal(with_sentence.model.state_dict()[k], start[k]) for k in start)
+    sentence_ckpt = tmp_path / "sentence_checkpoint"
+    shutil.copytree(first / "checkpoint", sentence_ckpt)
+    sentence_config = json.loads((sentence_ckpt / "config.json").read_text())
+    sentence_config["text_encoder"]["sentence_token"] = True
+    (sentence_ckpt / "config.json").write_text(json.dumps(sentence_config))
+    with pytest.raises(CheckpointError, match="text encoder"):
+        trainer.warm_start(sentence_ckpt)
 
     _run(bags, cache, tuned, "--steps", 2, "--stop-at", 1, "--init-from", first / "checkpoint", "--eval-every", 100)
     assert json.loads((tuned / "checkpoint" / "config.json").read_text())["training"]["config"]["init_from"] == str(first / "checkpoint")
@@ -436,6 +449,9 @@ def test_language_probe_sees_no_shift_in_a_model_deaf_to_language(bags, cache, t
     for result in (hearing, deaf):  # the commands differ (another count or colour): the encoder sees it
         assert all(0 < r["token_cosine_median"] < 0.999 for r in result["tasks"]["stack_blocks"].values())
     assert json.loads((tmp_path / "deaf.json").read_text())["tasks"] == deaf["tasks"]
+    for phase, pooled in hearing["all"].items():  # one task: the rows pooled over tasks are its rows
+        own = hearing["tasks"]["stack_blocks"][phase]
+        assert {k: own[k] for k in pooled} == pooled
 
 
 @pytest.mark.timeout(600)

@@ -515,14 +515,14 @@ class MVT(nn.Module):
         p = F.leaky_relu(self.proprio(proprio), c.leaky_relu_slope)  # (B, 64)
         x = torch.cat([x, p[:, None, :].expand(-1, V * T, -1).to(x.dtype)], dim=-1)  # (B, V*T, 128)
         x = x + self.image_position
-        L = c.lang_len
+        positions = self.language_position
         if lang_mask is not None:
-            # padding past the last real token is masked out of every attention and its outputs are
-            # dropped: leaving it out gives the same numbers with fewer tokens
-            real = lang_mask.bool().any(0).nonzero()
-            L = int(real.max()) + 1 if len(real) else 0
-            lang, lang_mask = lang[:, :L], lang_mask[:, :L]
-        words = F.leaky_relu(self.language(lang), c.leaky_relu_slope) + self.language_position[:, :L]  # (B, L, 128)
+            # positions no sample fills (padding) are masked out of every attention and their outputs
+            # are dropped: leaving them out gives the same numbers with fewer tokens
+            used = lang_mask.bool().any(0).nonzero()[:, 0]
+            lang, lang_mask, positions = lang[:, used], lang_mask[:, used], positions[:, used]
+        L = lang.shape[1]
+        words = F.leaky_relu(self.language(lang), c.leaky_relu_slope) + positions  # (B, L, 128)
 
         x = self.to_attention(x)  # (B, V*T, A)
         x = x.reshape(B * V, T, -1)  # each view attends to itself

@@ -18,7 +18,8 @@ command (mm) and the share of samples within HIT_MM of the demonstration's targe
 shift of the target under the other command (mm), the share of samples whose gripper flag flips,
 how far apart the text encoder puts the two commands (the lowest cosine similarity between
 their tokens at the same position: 1 = the same words), and with the held-out wording the share
-within HIT_MM and the median shift from the own command's target; writes the same numbers as JSON.
+within HIT_MM and the median shift from the own command's target; then the same pooled over all
+tasks ("all" in the JSON, beside "tasks"). Writes the numbers as JSON.
 Given rvt_ros/benchmarks/probes/paired_scenes.py bags, every scene is probed under each of its commands.
 """
 from __future__ import annotations
@@ -108,6 +109,19 @@ def main(argv=None) -> dict:
               f"{100 * summary['hit_share']:.0f} % | "
               f"{', '.join(f'v{v} {h}/{n}' for v, (h, n) in summary['hits_by_variation'].items())} | {summary['shift_median_mm']:.0f} mm | {100 * summary['gripper_flip']:.0f} % | {summary['token_cosine_median']:.2f} | "
               f"{100 * summary['wording_hit_share']:.0f} % | {summary['wording_shift_median_mm']:.0f} mm |")
+    print(f"\n| all tasks | samples | within {HIT_MM:.0f} mm, own command | within {HIT_MM:.0f} mm, held-out wording | "
+          "median target shift, held-out wording | median target shift, other command |")
+    print("|---|---|---|---|---|---|")
+    for phase in ("step 0", "later"):
+        r = {k: [x for (_, p), row in rows.items() if p == phase for x in row[k]] for k in ("error_mm", "wording_error_mm", "wording_shift_mm", "shift_mm")}
+        if not r["error_mm"]:
+            continue
+        summary = {"samples": len(r["error_mm"]), "hit_share": float(np.mean(np.asarray(r["error_mm"]) < HIT_MM)),
+                   "wording_hit_share": float(np.mean(np.asarray(r["wording_error_mm"]) < HIT_MM)),
+                   "wording_shift_median_mm": float(np.median(r["wording_shift_mm"])), "shift_median_mm": float(np.median(r["shift_mm"]))}
+        result.setdefault("all", {})[phase] = summary
+        print(f"| {phase} | {summary['samples']} | {100 * summary['hit_share']:.0f} % | {100 * summary['wording_hit_share']:.0f} % | "
+              f"{summary['wording_shift_median_mm']:.1f} mm | {summary['shift_median_mm']:.0f} mm |")
     write_result(args.out, result)
     return result
 

@@ -103,14 +103,21 @@ class Trainer:
         theirs = ckpt.model_config.to_dict()
         diffs = [f"model.{k}: checkpoint {theirs[k]!r}, this run {ours[k]!r}" for k in ours if theirs.get(k) != ours[k]]
         diffs += ckpt.views_config_differences(self.renderer.to_config())
-        if ckpt.text_encoder_config != self.text_encoder.to_config():
-            diffs.append(f"text encoder: checkpoint {ckpt.text_encoder_config}, this run {self.text_encoder.to_config()}")
+        ours_text = self.text_encoder.to_config()
+        # A run may add the sentence token to a checkpoint trained without it: the token takes the last
+        # language position, which that checkpoint only ever saw as padding.
+        adds_sentence = ours_text.get("sentence_token", False) and not ckpt.text_encoder_config.get("sentence_token", False)
+        theirs_text = {**ckpt.text_encoder_config, "sentence_token": True} if adds_sentence else ckpt.text_encoder_config
+        if theirs_text != ours_text:
+            diffs.append(f"text encoder: checkpoint {ckpt.text_encoder_config}, this run {ours_text}")
         if ckpt.proprio != self.proprio:
             diffs.append(f"proprio: checkpoint {ckpt.proprio.to_config()}, this run {self.proprio.to_config()}")
         if diffs:
             raise CheckpointError(f"cannot start from {path}: it is not the model this config trains: " + "; ".join(diffs))
         self.model.load_state_dict(ckpt.model.state_dict())
         self.inference = ckpt.config.get("inference")
+        if adds_sentence:
+            self.log("the text encoder's sentence token is new to these weights: it starts in the checkpoint's last language position")
         self.log(f"weights from {path} (step {ckpt.metadata.get('step', '?')} of its run)"
                  + (f"; its inference settings {self.inference} go into this run's checkpoints" if self.inference else ""))
 
