@@ -46,10 +46,10 @@ def other_command(task: str, variation: int) -> str:
 
 def token_cosine(encoder, a: str, b: str) -> float:
     """Lowest cosine similarity between the token embeddings of commands a and b, position by
-    position over the tokens both have (1.0: the encoder cannot tell them apart there)."""
+    position over the positions both fill (1.0: the encoder cannot tell them apart there)."""
     ea, eb = encoder.encode(a), encoder.encode(b)
-    n = int(min(ea.mask.sum(), eb.mask.sum()))
-    return float(torch.nn.functional.cosine_similarity(ea.tokens[:n], eb.tokens[:n], dim=1).min())
+    both = ea.mask & eb.mask
+    return float(torch.nn.functional.cosine_similarity(ea.tokens[both], eb.tokens[both], dim=1).min())
 
 
 def hits_by_variation(errors_mm, variations) -> dict:
