@@ -396,15 +396,19 @@ class LightDecoder(nn.Module):
         up = self.upsample.weight  # (token_dim, F, p, p)
         Fc = up.shape[1]
         x = F.linear(tokens.permute(0, 2, 3, 1), up.permute(0, 2, 3, 1).flatten(1).t(), self.upsample.bias.repeat(p * p))
-        x = F.leaky_relu(x, self.slope).view(N, t, t, p, p, Fc)  # (N, t, t, p, p, F)
+        x = F.leaky_relu_(x, self.slope).view(N, t, t, p, p, Fc)  # (N, t, t, p, p, F)
         # the 3x3 conv: each pixel's features mixed into the k*k taps, then the taps summed shifted
         taps = self.heatmap.weight[0].flatten(1)  # (F + 10, k*k)
-        mixed = F.linear(x, taps[:Fc].t()) + F.linear(input_blocks.to(x.dtype), taps[Fc:].t())  # (N, t, t, p, p, k*k)
-        mixed = F.pad(from_blocks(mixed), (k // 2,) * 4)  # (N, k*k, S + k - 1, S + k - 1)
-        heatmaps = self.heatmap.bias.to(mixed.dtype).view(1, 1, 1).expand(N, S, S)
-        for dy in range(k):
-            for dx in range(k):
-                heatmaps = heatmaps + mixed[:, dy * k + dx, dy : dy + S, dx : dx + S]
+        mixed = F.linear(input_blocks.to(x.dtype), taps[Fc:].t())  # (N, t, t, p, p, k*k)
+        mixed.view(-1, k * k).addmm_(x.view(-1, Fc), taps[:Fc].to(x.dtype))
+        # into a zero border of k // 2 in one copy, the blocks put back in image order on the way
+        h = k // 2
+        padded = mixed.new_zeros(N, k * k, S + 2 * h, S + 2 * h)
+        padded[:, :, h : h + S, h : h + S].unflatten(2, (t, p)).unflatten(4, (t, p)).copy_(mixed.permute(0, 5, 1, 3, 2, 4))
+        heatmaps = padded[:, 0, :S, :S] + self.heatmap.bias.to(mixed.dtype)
+        for tap in range(1, k * k):
+            dy, dx = divmod(tap, k)
+            heatmaps += padded[:, tap, dy : dy + S, dx : dx + S]
         weights = heatmap_weights(heatmaps)  # (N, S*S)
         block_weights = to_blocks(weights.view(N, 1, S, S), p).reshape(N, 1, -1)  # (N, 1, S*S) in x's pixel order
         weighted_x = torch.bmm(block_weights.to(x.dtype), x.reshape(N, -1, Fc))[:, 0]  # (N, F): x stays channels last
@@ -464,10 +468,10 @@ class MVT(nn.Module):
         two matmuls on pixel blocks: patches do not overlap, so these are the convolutions' numbers
         without their full-resolution passes. (N, t, t, p, p, 10) -> (N, t, t, 64) tokens."""
         first, patch, slope = self.input_conv.conv, self.patchify.conv, self.config.leaky_relu_slope
-        x = F.leaky_relu(F.linear(input_blocks, first.weight.flatten(1), first.bias), slope)  # (N, t, t, p, p, 64)
+        x = F.leaky_relu_(F.linear(input_blocks, first.weight.flatten(1), first.bias), slope)  # (N, t, t, p, p, 64)
         x = F.linear(x.flatten(3), patch.weight.permute(0, 2, 3, 1).flatten(1), patch.bias)  # (N, t, t, 64)
         x = self.patchify.norm(x.permute(0, 3, 1, 2))  # GroupNorm over (N, 64, t, t)
-        return F.leaky_relu(x, slope).permute(0, 2, 3, 1)
+        return F.leaky_relu_(x, slope).permute(0, 2, 3, 1)
 
     def encode_patches_reference(self, input_blocks: torch.Tensor) -> torch.Tensor:
         """encode_patches with the two convolutions; for tests and benchmarks."""
