@@ -137,7 +137,8 @@ def test_train_writes_checkpoints_an_agent_acts_with(bags, cache, tmp_path):
 @pytest.mark.ci
 @pytest.mark.timeout(600)
 def test_seed_determinism_and_resume(bags, cache, tmp_path):
-    common = ("--steps", 4, "--seed", 7, "--eval-every", 100, "--checkpoint-every", 100, "--warmup-steps", 1, "--lr", 1e-3)
+    # fp32: where the CPU has native bf16, bf16 kernels round the resumed steps differently (losses off by 1e-6)
+    common = ("--steps", 4, "--seed", 7, "--eval-every", 100, "--checkpoint-every", 100, "--warmup-steps", 1, "--lr", 1e-3, "--precision", "fp32")
     straight, split, other = tmp_path / "straight", tmp_path / "split", tmp_path / "other"
     _run(bags, cache, straight, *common)
     _run(bags, cache, split, *common, "--stop-at", 2)
@@ -158,7 +159,9 @@ def test_seed_determinism_and_resume(bags, cache, tmp_path):
     pa, pb = load_file(str(straight / "checkpoint" / "model.safetensors")), load_file(str(split / "checkpoint" / "model.safetensors"))
     # the losses are equal to the bit; the weights to float rounding, since a CPU's BLAS may pick other
     # kernels for the resumed process's tensors (seen on an Intel Xeon: 58 of 70 tensors off by <= 3e-7)
-    assert all(torch.allclose(pa[k], pb[k], rtol=0, atol=1e-5) for k in pa)
+    # but the heatmap's bias: its gradient is zero but for rounding (the softmax over the pixels cancels
+    # a shared offset), and the optimizer's normalized step turns that noise into moves of up to lr
+    assert all(torch.allclose(pa[k], pb[k], rtol=0, atol=1e-5) for k in pa if k != "decoder.heatmap.bias")
     _run(bags, cache, other, *("--steps", 2, "--seed", 8, "--eval-every", 100, "--checkpoint-every", 100))
     assert _train_losses(other)[0][1] != a[0][1]  # another seed: other data order, augmentation and init
 
