@@ -159,9 +159,12 @@ def test_seed_determinism_and_resume(bags, cache, tmp_path):
     pa, pb = load_file(str(straight / "checkpoint" / "model.safetensors")), load_file(str(split / "checkpoint" / "model.safetensors"))
     # the losses are equal to the bit; the weights to float rounding, since a CPU's BLAS may pick other
     # kernels for the resumed process's tensors (seen on an Intel Xeon: 58 of 70 tensors off by <= 3e-7)
-    # but the heatmap's bias: its gradient is zero but for rounding (the softmax over the pixels cancels
-    # a shared offset), and the optimizer's normalized step turns that noise into moves of up to lr
-    assert all(torch.allclose(pa[k], pb[k], rtol=0, atol=1e-5) for k in pa if k != "decoder.heatmap.bias")
+    # but the heatmap's bias, to its own step size: its gradient is zero but for rounding (a shared
+    # offset cancels in the softmax), and LAMB's trust ratio makes each step lr * |w| whatever the
+    # gradient's size, so each of the two resumed steps may go either way in either run
+    bias = "decoder.heatmap.bias"
+    assert all(torch.allclose(pa[k], pb[k], rtol=0, atol=1e-5) for k in pa if k != bias)
+    assert torch.allclose(pa[bias], pb[bias], rtol=0, atol=1e-5 + 2 * 2 * 1e-3 * pa[bias].abs().max().item())
     _run(bags, cache, other, *("--steps", 2, "--seed", 8, "--eval-every", 100, "--checkpoint-every", 100))
     assert _train_losses(other)[0][1] != a[0][1]  # another seed: other data order, augmentation and init
 
