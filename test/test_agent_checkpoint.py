@@ -10,6 +10,7 @@ from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.agent import Agent
 from rvt_ros.policy.checkpoint import CheckpointError, load_checkpoint, make_config, save_checkpoint
 from rvt_ros.policy.mvt import MVT, MVTConfig
+from rvt_ros.policy.precision import native_bf16
 from rvt_ros.policy.proprio import ProprioSpec, make_proprio
 from rvt_ros.policy.text import MiniLMEncoder
 
@@ -88,6 +89,7 @@ def test_inconsistent_config_is_a_clear_error(tmp_path, agent):
         (lambda c: c["renderer"]["workspace"].update(size=1.0), "workspace"),
         (lambda c: c.update(inference={"test_time_shifts": 0}), "test_time_shifts"),
         (lambda c: c.update(inference={"test_time_shifts": "3"}), "test_time_shifts"),
+        (lambda c: c.update(inference={"precision": "fp16"}), "inference precision must be one of auto, fp32, bf16"),
     ]
     for mutate, message in cases:
         config = json.loads(json.dumps(good))
@@ -118,3 +120,17 @@ def test_the_checkpoint_says_how_many_shifted_copies_to_decide_from(tmp_path, ag
     (folder / "config.json").write_text(json.dumps({**config, "inference": {"test_time_shifts": 3}}))
     assert len(Agent.from_checkpoint(folder, text_encoder=encoder).shift_moves) == 3
     assert len(Agent.from_checkpoint(folder, text_encoder=encoder, test_time_shifts=1).shift_moves) == 1
+
+
+def test_the_checkpoint_says_which_precision_to_decide_in(tmp_path, agent, encoder):
+    folder = save_checkpoint(tmp_path / "ckpt", agent.model, agent.checkpoint_config(CAMERAS))
+    assert Agent.from_checkpoint(folder, text_encoder=encoder).precision == "fp32"  # no inference section
+    config = json.loads((folder / "config.json").read_text())
+    (folder / "config.json").write_text(json.dumps({**config, "inference": {"test_time_shifts": 1, "precision": "auto"}}))
+    assert load_checkpoint(folder).precision == "auto"
+    native = "bf16" if native_bf16("cpu") else "fp32"
+    assert Agent.from_checkpoint(folder, text_encoder=encoder).precision == native  # resolved for this CPU
+    assert Agent.from_checkpoint(folder, text_encoder=encoder, precision="fp32").precision == "fp32"  # the caller's wins
+    assert Agent.load(None, "auto").precision == native and Agent.load(None).precision == "fp32"
+    with pytest.raises(ValueError, match="precision"):
+        Agent.from_checkpoint(folder, text_encoder=encoder, precision="fp16")

@@ -146,6 +146,10 @@ def test_curve_over_intermediate_checkpoints(tmp_path):
     assert sub.test_time_shifts == 1
     assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "test_time_shifts": None})) is not None
     assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "test_time_shifts": 3})) is None
+    # the same for the precision: the checkpoint's (fp32, no inference section) is what the summary says
+    assert sub.precision == "fp32"
+    assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "precision": None})) is not None
+    assert E.finished_evaluation(E.EvalConfig(**{**asdict(sub), "precision": "bf16"})) is None
     # a summary written before the field existed ran with one copy
     done = json.loads((out / "step_0000010" / "eval.json").read_text())
     del done["config"]["test_time_shifts"]

@@ -21,6 +21,7 @@ from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy.checkpoint import Checkpoint, CheckpointError, load_checkpoint, make_config
 from rvt_ros.policy.decode import decode_translation
 from rvt_ros.policy.mvt import MVT, MVTConfig, MVTOutput
+from rvt_ros.policy.precision import resolve_precision
 from rvt_ros.policy.proprio import ProprioSpec
 from rvt_ros.policy.rotation import bins_to_quat
 from rvt_ros.policy.shift_ensemble import combine, shift_pattern, shifted_copies
@@ -67,8 +68,10 @@ def output_to_action(output: MVTOutput, renderer, index: int = 0) -> KeyframeAct
 
 
 class Agent:
-    """model + renderer + text encoder + proprio definition. precision: "fp32" or "bf16" (autocast).
-    test_time_shifts: copies of the scene per decision (policy.shift_ensemble; 1 = the views alone)."""
+    """model + renderer + text encoder + proprio definition. precision: "fp32", "bf16" (autocast) or
+    "auto" (bf16 where the model's device runs it natively, policy.precision); `self.precision` is
+    the one it runs in. test_time_shifts: copies of the scene per decision (policy.shift_ensemble;
+    1 = the views alone)."""
 
     def __init__(self, model: MVT, renderer, text_encoder: TextEncoder, proprio: ProprioSpec, precision: str = "fp32",
                  checkpoint: Checkpoint | None = None, test_time_shifts: int = 1):
@@ -80,16 +83,14 @@ class Agent:
             raise CheckpointError(f"renderer workspace {ws} is not the model's (center {c.workspace_center}, size {c.workspace_size_m} m)")
         if text_encoder.token_dim != c.lang_dim or text_encoder.max_tokens != c.lang_len:
             raise CheckpointError(f"text encoder {text_encoder.name} makes {text_encoder.max_tokens} x {text_encoder.token_dim} tokens, the model expects {c.lang_len} x {c.lang_dim}")
-        if precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+        self.device = next(model.parameters()).device
+        self.precision = resolve_precision(precision, self.device)  # raises ValueError on another word
         self.model = model.eval()
         self.renderer = renderer
         self.text_encoder = text_encoder
         self.proprio = proprio
-        self.precision = precision
         self.shift_moves = shift_pattern(test_time_shifts, c.patch_size)  # (K, 3) grid cells
         self.checkpoint = checkpoint
-        self.device = next(model.parameters()).device
         self.last_output: MVTOutput | None = None  # for /rvt/heatmaps
         self.last_views: torch.Tensor | None = None
         # wall s of the last act_views' stages: the command's tokens, the shifted copies, the
@@ -101,21 +102,23 @@ class Agent:
         return self.proprio.max_steps
 
     @classmethod
-    def from_checkpoint(cls, path, precision: str = "fp32", device: str = "cpu", text_encoder: TextEncoder | None = None,
+    def from_checkpoint(cls, path, precision: str | None = None, device: str = "cpu", text_encoder: TextEncoder | None = None,
                         test_time_shifts: int | None = None) -> "Agent":
-        """test_time_shifts: None = the checkpoint's (its config.json "inference" section, else 1)."""
+        """precision and test_time_shifts: None = the checkpoint's (its config.json "inference"
+        section, else fp32 and 1)."""
         ckpt = load_checkpoint(path, device=device)
         encoder = text_encoder or make_text_encoder(ckpt.text_encoder_config)
         shifts = ckpt.test_time_shifts if test_time_shifts is None else test_time_shifts
-        return cls(ckpt.model, ckpt.make_renderer(), encoder, ckpt.proprio, precision, ckpt, shifts)
+        return cls(ckpt.model, ckpt.make_renderer(), encoder, ckpt.proprio, precision or ckpt.precision, ckpt, shifts)
 
     @classmethod
-    def load(cls, checkpoint, precision: str = "fp32", test_time_shifts: int | None = None, untrained_seed: int = 0) -> "Agent":
+    def load(cls, checkpoint, precision: str | None = None, test_time_shifts: int | None = None, untrained_seed: int = 0) -> "Agent":
         """A checkpoint folder -> from_checkpoint; None or "" -> a random cpu-preset agent (untrained, seeded).
-        test_time_shifts: None = the checkpoint's. The caller decides whether an untrained agent is allowed."""
+        precision and test_time_shifts: None = the checkpoint's (fp32 and 1 untrained). The caller
+        decides whether an untrained agent is allowed."""
         if checkpoint:
             return cls.from_checkpoint(checkpoint, precision=precision, test_time_shifts=test_time_shifts)
-        return cls.untrained("cpu", precision=precision, seed=untrained_seed, test_time_shifts=test_time_shifts)
+        return cls.untrained("cpu", precision=precision or "fp32", seed=untrained_seed, test_time_shifts=test_time_shifts)
 
     @classmethod
     def untrained(cls, preset: str = "cpu", renderer=None, text_encoder: TextEncoder | None = None, max_steps: int = MAX_STEPS, precision: str = "fp32",

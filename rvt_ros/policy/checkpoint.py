@@ -9,8 +9,10 @@
         "text_encoder": TextEncoder.to_config(),
         "proprio": ProprioSpec.to_config(),
         "max_steps": int,
-        "inference": {"test_time_shifts": K}  (optional, default 1: copies of the scene per
-                     decision, policy.shift_ensemble; the setting the model was evaluated with),
+        "inference": {"test_time_shifts": K, "precision": "fp32" | "bf16" | "auto"}  (optional;
+                     the settings the model was evaluated with. test_time_shifts, default 1: copies
+                     of the scene per decision, policy.shift_ensemble; precision, default "fp32":
+                     "auto" is bf16 where the hardware runs it natively, policy.precision),
         "training": {...}  (free-form metadata: step, losses, data set)
     }
 
@@ -29,6 +31,7 @@ from safetensors.torch import load_file, save_file
 
 from rvt_ros.perception.render import OrthoRenderer, config_differences
 from rvt_ros.policy.mvt import MVT, MVTConfig
+from rvt_ros.policy.precision import PRECISION_CHOICES
 from rvt_ros.policy.proprio import ProprioSpec
 
 FORMAT = "rvt_ros.checkpoint"
@@ -70,6 +73,10 @@ class Checkpoint:
     def test_time_shifts(self) -> int:
         return test_time_shifts(self.config)
 
+    @property
+    def precision(self) -> str:
+        return inference_precision(self.config)
+
     def make_renderer(self):
         return OrthoRenderer.from_config(self.renderer_config)
 
@@ -88,6 +95,12 @@ def test_time_shifts(config: dict) -> int:
     """The copies of the scene a checkpoint config says to decide from (1 without an inference section;
     read_config has checked it is a positive integer)."""
     return (config.get("inference") or {}).get("test_time_shifts", 1)
+
+
+def inference_precision(config: dict) -> str:
+    """The precision a checkpoint config says to decide in: "fp32" (also without an inference section),
+    "bf16", or "auto" (policy.precision.resolve_precision picks per device)."""
+    return (config.get("inference") or {}).get("precision", "fp32")
 
 
 def consistency_errors(config: dict) -> list[str]:
@@ -124,6 +137,8 @@ def consistency_errors(config: dict) -> list[str]:
     shifts = test_time_shifts(config)
     if not isinstance(shifts, int) or isinstance(shifts, bool) or shifts < 1:
         errors.append(f"inference test_time_shifts must be a positive integer, got {shifts!r}")
+    if inference_precision(config) not in PRECISION_CHOICES:
+        errors.append(f"inference precision must be one of {', '.join(PRECISION_CHOICES)}, got {inference_precision(config)!r}")
     return errors
 
 

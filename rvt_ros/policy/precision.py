@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 
 PRECISIONS = ("fp32", "bf16")
+PRECISION_CHOICES = ("auto", *PRECISIONS)  # what configs and parameters accept
 
 
 def native_bf16(device: str | torch.device) -> bool:

@@ -21,7 +21,6 @@ nodes:
     parameters:
       checkpoint: ""
       allow_untrained: false
-      precision: fp32
     respawn: true
   - name: executor_node
     parameters:

@@ -23,4 +23,3 @@ nodes:
     parameters:
       checkpoint: none
       allow_untrained: true
-      precision: fp32

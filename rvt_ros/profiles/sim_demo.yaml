@@ -31,7 +31,6 @@ nodes:
     parameters:
       checkpoint: ""
       allow_untrained: false
-      precision: fp32
     respawn: true
     respawn_delay: 1.0
   - name: executor_node

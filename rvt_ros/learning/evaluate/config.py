@@ -9,6 +9,7 @@ import numpy as np
 from rvt_ros.core import seeds as seed_registry
 from rvt_ros.core.limits import MAX_STEPS
 from rvt_ros.learning.evaluate.held_out import held_out_wordings
+from rvt_ros.policy.precision import PRECISION_CHOICES
 from rvt_ros.policy.wordings import WordingFamilies
 from rvt_ros.sim import maniskill
 from rvt_ros.sim.tasks import task_names, variation_for_seed
@@ -49,7 +50,8 @@ class EvalConfig:
     untrained_seed: int = 0
     baselines: str = field(default="run", metadata={"help": "'run' (expert + replay on the same scenes), 'none', or a baselines.json"})
     camera_size: int = field(default=128, metadata={"help": "simulated camera width = height, px"})
-    precision: str = field(default="fp32", metadata={"choices": ["fp32", "bf16"], "help": "inference precision"})
+    precision: str | None = field(default=None, metadata={"choices": PRECISION_CHOICES, "help": (
+        "inference precision (default: the checkpoint's, fp32 without one; auto: bf16 where the CPU runs it natively)")})
     test_time_shifts: int | None = field(default=None, metadata={
         "metavar": "K", "help": "decide from K copies of the scene moved over the patch grid (policy.shift_ensemble; "
                                 "default: the checkpoint's; 1 = the views alone)"})

@@ -10,7 +10,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from rvt_ros.learning.evaluate.config import EvalConfig
-from rvt_ros.learning.evaluate.episodes import resolve_test_time_shifts
+from rvt_ros.learning.evaluate.episodes import resolve_inference
 from rvt_ros.learning.evaluate.run import evaluate
 from rvt_ros.policy.checkpoint import read_config
 
@@ -46,7 +46,7 @@ def finished_evaluation(config: EvalConfig) -> dict | None:
     if done.get("checkpoint") is None or Path(done["checkpoint"]).resolve() != Path(config.checkpoint).resolve():
         return None
 
-    mine = asdict(resolve_test_time_shifts(config, read_config(config.checkpoint)))
+    mine = asdict(resolve_inference(config, read_config(config.checkpoint)))
     return summary if all(done.get(k, _RAN_BEFORE_THE_FIELD.get(k)) == v for k, v in mine.items() if k not in _NOT_OUTCOME_FIELDS) else None
 
 

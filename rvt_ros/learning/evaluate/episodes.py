@@ -17,8 +17,9 @@ from rvt_ros.learning.evaluate.record import EpisodeRecord
 from rvt_ros.perception.render import OrthoRenderer
 from rvt_ros.policy import checkpoint
 from rvt_ros.policy.agent import Agent
-from rvt_ros.policy.checkpoint import read_config, test_time_shifts
+from rvt_ros.policy.checkpoint import inference_precision, read_config, test_time_shifts
 from rvt_ros.policy.grounding import Grounding, SceneObjects, checkpoint_grounding
+from rvt_ros.policy.precision import resolve_precision
 from rvt_ros.sim.camera import CAMERA_NAMES
 from rvt_ros.sim.maniskill_process import ManiSkillProcess
 
@@ -125,8 +126,10 @@ def run_policy_episode(env, agent, config: EvalConfig, task: str, variation: int
     ).to_dict()
 
 
-def resolve_test_time_shifts(config: EvalConfig, checkpoint_config: dict) -> EvalConfig:
-    """config with test_time_shifts set: None becomes the checkpoint config's (1 for an untrained model)."""
-    if config.test_time_shifts is not None:
-        return config
-    return replace(config, test_time_shifts=test_time_shifts(checkpoint_config))
+def resolve_inference(config: EvalConfig, checkpoint_config: dict) -> EvalConfig:
+    """config with the inference settings it runs with: test_time_shifts and precision None become the
+    checkpoint config's (1 and fp32 for an untrained model), and precision "auto" this CPU's
+    (policy.precision.resolve_precision), so that a summary says what ran."""
+    shifts = test_time_shifts(checkpoint_config) if config.test_time_shifts is None else config.test_time_shifts
+    precision = resolve_precision(config.precision or inference_precision(checkpoint_config), "cpu")
+    return replace(config, test_time_shifts=shifts, precision=precision)

@@ -15,7 +15,7 @@ from tqdm import tqdm
 from rvt_ros.core import seeds as seed_registry
 from rvt_ros.learning.evaluate.baselines import run_baselines
 from rvt_ros.learning.evaluate.config import EvalConfig, SeedOverlapError
-from rvt_ros.learning.evaluate.episodes import checkpoint_info, load_agent, make_world_env, resolve_test_time_shifts, run_policy_episode, step_cap
+from rvt_ros.learning.evaluate.episodes import checkpoint_info, load_agent, make_world_env, resolve_inference, run_policy_episode, step_cap
 from rvt_ros.learning.evaluate.pool import EpisodePool
 from rvt_ros.learning.evaluate.report import agreement, bar_chart, failure_rows, markdown, task_rows
 from rvt_ros.learning.evaluate.seeds import seed_overlap, training_seeds
@@ -41,7 +41,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
     if config.command and len(config.tasks) != 1:
         raise ValueError("--command is a goal for one task: give exactly one --tasks (and its --variations)")
     ckpt_config, name = checkpoint_info(config)
-    config = resolve_test_time_shifts(config, ckpt_config)
+    config = resolve_inference(config, ckpt_config)
     trained, source = training_seeds(ckpt_config)
     if trained is not None:
         overlap = seed_overlap(config, trained)
@@ -110,6 +110,7 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
         f"{max(1, min(config.groups, config.episodes))} seed groups per task"
     rows = task_rows(main_records, baselines, config)
     shifts = f", {config.test_time_shifts} shifted copies per decision" if config.test_time_shifts > 1 else ""
+    shifts += f", {config.precision}" if config.precision != "fp32" else ""
     words = f", command {config.command!r}" if config.command else ("" if config.wordings == "canonical" else f", {config.wordings} wordings")
     world = "" if config.world == "pybullet" else "ManiSkill3, "
     title = (f"rvt-ros eval: {name} ({world}{'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.. ({', '.join(seed_ranges)}), "

@@ -14,7 +14,7 @@ from rvt_ros.data.augmentation import AugmentationConfig
 from rvt_ros.learning.schedule import scaled_lr
 from rvt_ros.policy.losses import LossWeights
 from rvt_ros.policy.mvt import MVTConfig
-from rvt_ros.policy.precision import PRECISIONS
+from rvt_ros.policy.precision import PRECISION_CHOICES
 from rvt_ros.policy.wordings import WordingConfig
 
 
@@ -33,7 +33,7 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     lamb_clamp_value: float | None = 10.0
     grad_clip_norm: float | None = None
-    precision: str = field(default="auto", metadata={"choices": ("auto", *PRECISIONS), "help": "fp32, bf16 (autocast) or auto: bf16 where the device runs it natively"})
+    precision: str = field(default="auto", metadata={"choices": PRECISION_CHOICES, "help": "fp32, bf16 (autocast) or auto: bf16 where the device runs it natively"})
     loss_weights: dict = field(default_factory=dict)  # LossWeights fields; unnamed ones take its defaults
     heatmap_sigma_px: float = 1.5
     augmentation: dict = field(default_factory=dict)  # AugmentationConfig fields; unnamed ones take its defaults
@@ -68,7 +68,7 @@ class TrainConfig:
     def __post_init__(self):
         self.betas = tuple(float(b) for b in self.betas)
         self.workspace_center = tuple(float(c) for c in self.workspace_center)
-        if self.precision not in ("auto", *PRECISIONS):
+        if self.precision not in PRECISION_CHOICES:
             raise ValueError(f"precision must be auto, fp32 or bf16, got {self.precision!r}")
         for name in ("batch_size", "steps", "log_every", "eval_every", "checkpoint_every"):
             if int(getattr(self, name)) < 1:

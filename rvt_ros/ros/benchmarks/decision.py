@@ -4,8 +4,8 @@
                            [--scenes turn_tap:1:100001 ...] [--out bench_output] [NODE.PARAM:=VALUE ...]
 
 By default it measures what ships: the `sim_demo` graph (sim, cameras, fusion, policy, executor as
-processes) with the shipped checkpoint and its inference settings, on validation scenes the model
-solves. Each scene is reset, its command sent, and the episode followed to its end; every
+processes) with the shipped checkpoint and its inference settings (copies of the scene, precision),
+on validation scenes the model solves. Each scene is reset, its command sent, and the episode followed to its end; every
 decision's /rvt/status `timings` (policy_node's stages) and the /fusion/status of its frame set are
 read back. Two kinds of decision:
 - "command -> first action": the wait starts when the command arrives;
@@ -27,6 +27,9 @@ from matplotlib.figure import Figure
 from std_msgs.msg import String
 
 from rvt_ros.core import topics
+from rvt_ros.policy.checkpoint import inference_precision, read_config
+from rvt_ros.policy.precision import resolve_precision
+from rvt_ros.policy.shipped import resolve_checkpoint
 from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.launcher import Launcher
@@ -61,6 +64,16 @@ def graph_overrides(config: DecisionBenchConfig) -> list[str]:
         return ["policy_node.checkpoint:=none", "policy_node.allow_untrained:=true", "fusion_node.checkpoint:=none", "fusion_node.image_size:=110"]
     out = [f"policy_node.checkpoint:={config.checkpoint}", f"fusion_node.checkpoint:={config.checkpoint}"] if config.checkpoint else []
     return out + ([f"policy_node.test_time_shifts:={config.test_time_shifts}"] if config.test_time_shifts else [])
+
+
+def policy_precision(config: DecisionBenchConfig) -> str:
+    """The precision policy_node decides in on this machine: a policy_node.precision override's, else
+    the checkpoint's (fp32 untrained), resolved as policy.precision does for this CPU."""
+    asked = next((o.split(":=", 1)[1] for o in config.overrides if o.startswith("policy_node.precision:=")), "")
+    if not asked and not config.untrained:
+        path, _ = resolve_checkpoint(config.checkpoint)
+        asked = inference_precision(read_config(path)) if path else ""
+    return resolve_precision(asked or "fp32", "cpu")
 
 
 def stage_row(status: dict, fusion: dict | None) -> dict:
@@ -176,10 +189,11 @@ def main(argv=None) -> int:
     summary = summarize(rows)
     what = "untrained cpu preset" if config.untrained else (config.checkpoint or "the shipped checkpoint")
     shifts = 1 if config.untrained else (config.test_time_shifts or "the checkpoint's")
-    title = f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}"
+    precision = policy_precision(config)
+    title = f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}, {precision}"
     print_table(f"{title}; wall ms", summary)
     totals = {kind: statistics.median([r["total"] for r in rows if r["kind"] == kind and r["total"] is not None] or [float("nan")]) for kind in KINDS}
-    path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=totals,
+    path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=totals, precision=precision,
                       overrides=graph_overrides(config) + list(config.overrides), scenes=config.scenes)
     chart(summary, config.result_path("decision").with_suffix(".png"), title)
     print(f"wrote {path} and {config.result_path('decision').with_suffix('.png')}")

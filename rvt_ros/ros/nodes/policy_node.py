@@ -15,8 +15,9 @@ whose renderer config differs from the checkpoint's are refused with the differe
 
 Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped says: $RVT_ROS_CHECKPOINT,
 the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
-true: with no checkpoint, a random cpu-preset model for interface tests), precision ("fp32" | "bf16"), torch_threads (0 = torch's default, one per core),
-test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
+true: with no checkpoint, a random cpu-preset model for interface tests), precision ("" = the
+checkpoint's, fp32 without one; "fp32", "bf16", or "auto": bf16 where the CPU runs it natively),
+torch_threads (0 = torch's default, one per core), test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
 max_steps (0 = the checkpoint's: keyframes per episode at most; a larger value is capped at it, whose
 proprio encodes the step; `rvt-ros eval --max-steps` is the same cap),
 refuse_ungrounded (true: a command that matches nothing the checkpoint was trained on, or names an
@@ -70,7 +71,7 @@ class PolicyNode(EpisodeNode):
         super().__init__("policy_node")
         self.declare_parameter("checkpoint", "")
         self.declare_parameter("allow_untrained", False)
-        self.declare_parameter("precision", "fp32")
+        self.declare_parameter("precision", "")
         self.declare_parameter("torch_threads", 0)
         self.declare_parameter("test_time_shifts", 0)
         self.declare_parameter("max_steps", 0)
@@ -105,7 +106,7 @@ class PolicyNode(EpisodeNode):
                 raise ValueError(f"no checkpoint ({found}): set checkpoint:=DIR or ${CHECKPOINT_ENV} "
                                  "(or checkpoint:=none allow_untrained:=true for interface tests)")
             shifts = int(p("test_time_shifts")) or None  # the parameter's 0 is "the checkpoint's", None from here on
-            self.agent = Agent.load(checkpoint, str(p("precision")), shifts)
+            self.agent = Agent.load(checkpoint, str(p("precision")) or None, shifts)  # "" is the checkpoint's, None from here on
             self.ckpt_name = str(checkpoint) if checkpoint else "untrained"
             self.get_logger().info(f"checkpoint: {self.ckpt_name} ({found})")
             self.expected_config = self.agent.renderer.to_config()
