@@ -82,6 +82,19 @@ def test_the_shipped_checkpoint_loads_matches_its_training_config_and_decides(on
     assert np.isfinite(action.quaternion).all() and abs(np.linalg.norm(action.quaternion) - 1) < 1e-5
 
 
+def test_the_shipped_checkpoint_decides_in_bf16_only_where_the_cpu_runs_it_natively():
+    from rvt_ros.policy.checkpoint import read_config
+    from rvt_ros.policy.precision import native_bf16
+    from rvt_ros.ros.benchmarks.decision import DecisionBenchConfig, policy_precision
+
+    assert read_config(SOURCE)["inference"]["precision"] == "auto"  # E043, E044
+    native = "bf16" if native_bf16("cpu") else "fp32"
+    # the decision bench names what policy_node runs: the checkpoint's, an override's, fp32 untrained
+    assert policy_precision(DecisionBenchConfig(checkpoint=str(SOURCE))) == native
+    assert policy_precision(DecisionBenchConfig(checkpoint=str(SOURCE), overrides=["policy_node.precision:=fp32"])) == "fp32"
+    assert policy_precision(DecisionBenchConfig(untrained=True)) == "fp32"
+
+
 def test_policy_node_without_a_checkpoint_parameter_uses_the_environment_variables(ros_env, ros_client, tmp_path):
     from std_msgs.msg import String
 

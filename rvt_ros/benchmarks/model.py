@@ -182,10 +182,10 @@ def _agent_job(threads: int, repeats: int, points: int, precision: str) -> dict:
 
 def _checkpoint_job(path: str, copies: int, threads: int, repeats: int) -> dict:
     """The model stage of a decision (Agent.act_views' "model_s", the forward pass over the shifted
-    copies) of a trained checkpoint on the views of a random cloud, a real command's tokens."""
+    copies) of a trained checkpoint, in its own precision, on the views of a random cloud, a real command's tokens."""
 
     torch.set_num_threads(threads)
-    agent = Agent.load(path, "fp32", copies)
+    agent = Agent.load(path, None, copies)
     cloud, colors = _random_cloud(agent.renderer.workspace, 40000)
     views = agent.renderer.render(torch.from_numpy(cloud), torch.from_numpy(colors))
     proprio = make_proprio(True, [0.04, 0.04], 0, agent.max_steps)
@@ -194,7 +194,7 @@ def _checkpoint_job(path: str, copies: int, threads: int, repeats: int) -> dict:
         agent.act_views(views, "turn the right tap", proprio)
         if i >= 2:
             times.append(agent.last_timings["model_s"])
-    return {"checkpoint": Path(path).name, "copies": len(agent.shift_moves), "model_ms": 1000 * statistics.median(times),
+    return {"checkpoint": Path(path).name, "copies": len(agent.shift_moves), "precision": agent.precision, "model_ms": 1000 * statistics.median(times),
             "model_min_ms": 1000 * min(times), "repeats": repeats}
 
 
