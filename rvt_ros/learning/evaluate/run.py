@@ -109,12 +109,12 @@ def evaluate(config: EvalConfig, log=print, progress: bool = True, ros_episodes=
     std_over = f"{config.repeats} repeats" if config.repeats > 1 else \
         f"{max(1, min(config.groups, config.episodes))} seed groups per task"
     rows = task_rows(main_records, baselines, config)
-    shifts = f", {config.test_time_shifts} shifted copies per decision" if config.test_time_shifts > 1 else ""
-    shifts += f", {config.precision}" if config.precision != "fp32" else ""
+    inference = f", {config.test_time_shifts} shifted copies per decision" if config.test_time_shifts > 1 else ""
+    inference += f", {config.precision}" if config.precision != "fp32" else ""
     words = f", command {config.command!r}" if config.command else ("" if config.wordings == "canonical" else f", {config.wordings} wordings")
     world = "" if config.world == "pybullet" else "ManiSkill3, "
     title = (f"rvt-ros eval: {name} ({world}{'ROS graph' if config.ros else 'in process'}, seeds {config.seed_start}.. ({', '.join(seed_ranges)}), "
-             f"{cap} steps max{shifts}{words})")
+             f"{cap} steps max{inference}{words})")
     summary = {
         "command": "rvt-ros eval",
         "config": asdict(config),
