@@ -327,16 +327,17 @@ class OrthoRenderer:
         instead of uncovering the one behind it."""
         cells = [int(c) for c in cells]
         background = torch.tensor(_background_vector(), dtype=views.dtype, device=views.device)[:, None, None]  # (7, 1, 1)
-        moved = self.shift_pixels(views, cells, background)
+        moved = self.shift_pixels(views, cells, background)  # (V, 7, S, S)
         d = self.pixel_size_m
-        for v, view in enumerate(self.views):
-            hit = moved[v, 3] >= 0  # (S, S)
-            moved[v, 3][hit] += view.depth_sign * cells[view.depth_axis] * d
-            for axis in range(3):
-                moved[v, 4 + axis][hit] += cells[axis] * d
-            gone = hit & ((moved[v, 3] < 0) | (moved[v, 3] > self.workspace.size))  # left through a near or far face
-            moved[v][:, gone] = background[:, :, 0]
-        return moved
+        # per view, what the move adds to its depth and to x, y, z (m); masks instead of indexing:
+        # the same sums, without a gather and scatter per channel and view
+        offsets = torch.tensor([[view.depth_sign * cells[view.depth_axis] * d, *(c * d for c in cells)] for view in self.views],
+                               dtype=views.dtype, device=views.device)[:, :, None, None]  # (V, 4, 1, 1)
+        hit = moved[:, 3:4] >= 0  # (V, 1, S, S) a point, not background
+        moved[:, 3:] = torch.where(hit, moved[:, 3:] + offsets, moved[:, 3:])
+        depth = moved[:, 3:4]
+        gone = hit & ((depth < 0) | (depth > self.workspace.size))  # left through a near or far face
+        return torch.where(gone, background, moved)
 
 
 def pixel_index(uv) -> torch.Tensor:
