@@ -5,9 +5,9 @@
 
 By default it measures what ships: the `sim_demo` graph (sim, cameras, fusion, policy, executor as
 processes) with the shipped checkpoint and its inference settings (copies of the scene, precision),
-on validation scenes the model solves. Each scene is reset, its command sent, and the episode followed to its end; every
-decision's /rvt/status `timings` (policy_node's stages) and the /fusion/status of its frame set are
-read back. Two kinds of decision:
+on validation scenes the model solves. Each scene is reset, its command sent, and the episode
+followed to its end; every decision's /rvt/status `timings` (policy_node's stages) and the
+/fusion/status of its frame set are read back. Two kinds of decision:
 - "command -> first action": the wait starts when the command arrives;
 - "settled -> next action": it starts at the executor's `succeeded` status of the previous action.
 Stages (wall ms): `capture + cameras + transport` (from the wait's start to the views' arrival,

@@ -17,7 +17,8 @@ Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped sa
 the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
 true: with no checkpoint, a random cpu-preset model for interface tests), precision ("" = the
 checkpoint's, fp32 without one; "fp32", "bf16", or "auto": bf16 where the CPU runs it natively),
-torch_threads (0 = torch's default, one per core), test_time_shifts (0 = the checkpoint's: copies of the scene per decision, policy.shift_ensemble),
+torch_threads (0 = torch's default, one per core), test_time_shifts (0 = the checkpoint's: copies of
+the scene per decision, policy.shift_ensemble),
 max_steps (0 = the checkpoint's: keyframes per episode at most; a larger value is capped at it, whose
 proprio encodes the step; `rvt-ros eval --max-steps` is the same cap),
 refuse_ungrounded (true: a command that matches nothing the checkpoint was trained on, or names an
