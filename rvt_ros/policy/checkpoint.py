@@ -137,8 +137,9 @@ def consistency_errors(config: dict) -> list[str]:
     shifts = test_time_shifts(config)
     if not isinstance(shifts, int) or isinstance(shifts, bool) or shifts < 1:
         errors.append(f"inference test_time_shifts must be a positive integer, got {shifts!r}")
-    if inference_precision(config) not in PRECISION_CHOICES:
-        errors.append(f"inference precision must be one of {', '.join(PRECISION_CHOICES)}, got {inference_precision(config)!r}")
+    precision = inference_precision(config)
+    if precision not in PRECISION_CHOICES:
+        errors.append(f"inference precision must be one of {', '.join(PRECISION_CHOICES)}, got {precision!r}")
     return errors
 
 
