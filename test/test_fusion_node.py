@@ -128,6 +128,8 @@ def test_views_points_config_from_synthetic_cameras(launch_node, ros_client):
     assert decode_image(rgb_rec.last()).shape == (64, 5 * 64, 3)
     st = wait_for(lambda: (s := status(status_rec)) and s["frame_sets"] > 0 and s, 10, what="status")
     assert st["state"] in ("ok", "waiting") and st["cameras"]["wrist"]["state"] == "ok"
+    # the last set's wall times: the first of its 4 images here -> complete, fusion, views, publication
+    assert 0 <= st["assembly_ms"] < 5000 and st["fuse_ms"] > 0 and st["render_ms"] > 0 and st["publish_ms"] > 0, st
     assert node.alive()
 
 

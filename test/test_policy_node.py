@@ -318,6 +318,11 @@ def test_untrained_policy_in_the_full_graph(ros_domain, ros_client, tmp_path):
         a = wait_for(lambda: g.actions.last(), 120, what="/rvt/action from live views")
         schemas.validate("keyframe_action", a)
         assert a["observation_stamp"] > start and a["step"] == 0
+        # /rvt/status says what decided it and where the wait went: the capture was asked for within it
+        st = wait_for(lambda: next((s for s in g.status.all()[n:] if s["action_id"] == a["id"] and s["timings"]), None), 30,
+                      what="/rvt/status with the decision's timings")
+        assert st["precision"] == "fp32" and st["torch_threads"] >= 1, st
+        assert 0 <= st["timings"]["capture_request_s"] <= st["timings"]["wait_views_s"], st["timings"]
         # the executor takes it (succeeds or refuses the random pose); the loop follows its result
         done = wait_for(lambda: next((e for e in execs.all() if e["id"] == a["id"] and e["state"] in ("succeeded", "failed")), None),
                         120, what="the executor's result")

@@ -83,16 +83,16 @@ def test_the_shipped_checkpoint_loads_matches_its_training_config_and_decides(on
 
 
 def test_the_shipped_checkpoint_decides_in_bf16_only_where_the_cpu_runs_it_natively():
+    from rvt_ros.policy.agent import Agent
     from rvt_ros.policy.checkpoint import read_config
     from rvt_ros.policy.precision import native_bf16
-    from rvt_ros.ros.benchmarks.decision import DecisionBenchConfig, policy_precision
 
     assert read_config(SOURCE)["inference"]["precision"] == "auto"  # E043, E044
     native = "bf16" if native_bf16("cpu") else "fp32"
-    # the decision bench names what policy_node runs: the checkpoint's, an override's, fp32 untrained
-    assert policy_precision(DecisionBenchConfig(checkpoint=str(SOURCE))) == native
-    assert policy_precision(DecisionBenchConfig(checkpoint=str(SOURCE), overrides=["policy_node.precision:=fp32"])) == "fp32"
-    assert policy_precision(DecisionBenchConfig(untrained=True)) == "fp32"
+    # what the agent runs (policy_node reports it on /rvt/status): the checkpoint's, the caller's, fp32 untrained
+    assert Agent.load(SOURCE).precision == native
+    assert Agent.load(SOURCE, "fp32").precision == "fp32"
+    assert Agent.load(None).precision == "fp32"
 
 
 def test_policy_node_without_a_checkpoint_parameter_uses_the_environment_variables(ros_env, ros_client, tmp_path):
@@ -111,6 +111,8 @@ def test_policy_node_without_a_checkpoint_parameter_uses_the_environment_variabl
     try:
         status = wait_for(lambda: next((s for s in statuses if s.get("lifecycle") == "active"), None), 120, what="/rvt/status, active")
         assert status["state"] == "idle" and status["checkpoint"] == str(folder.resolve()), status
+        # what decides, as this machine runs it: the untrained checkpoint says no precision (fp32)
+        assert status["precision"] == "fp32" and status["torch_threads"] >= 1, status
         assert f"${CHECKPOINT_ENV}" in node.log()
     finally:
         node.stop()

@@ -10,10 +10,15 @@ followed to its end; every decision's /rvt/status `timings` (policy_node's stage
 /fusion/status of its frame set are read back. Two kinds of decision:
 - "command -> first action": the wait starts when the command arrives;
 - "settled -> next action": it starts at the executor's `succeeded` status of the previous action.
-Stages (wall ms): `capture + cameras + transport` (from the wait's start to the views' arrival,
-less fusion's work), `fuse`, `render` (fusion_node), `views decode`, `text`, `shifted copies`,
-`model`, `combine + decode`, `publish`. The table gives the median and 90th percentile of each; the
-JSON keeps every decision, and `decision.png` stacks the medians.
+Stages (wall ms): `capture request` (from the wait's start to the /cameras/capture request whose
+frame set was used: more than a fraction of a millisecond only when a frame set from before settling
+was refused and another asked for), `cameras + transport` (the rest of the wait for the views: the
+camera's wait for a state, its rendering, the images' and the views' transport), `frame-set
+assembly`, `fuse`, `render`, `fusion publish` (fusion_node: its first image -> set complete, the
+cloud, the virtual views, /rvt/points and the views sent), `views decode`, `text`, `shifted copies`,
+`model`, `combine + decode`, `publish` (policy_node). The table gives the median and 90th
+percentile of each; the JSON keeps every decision, and `decision.png` stacks the medians. The title
+names the precision and torch threads policy_node reports on /rvt/status.
 """
 from __future__ import annotations
 
@@ -23,13 +28,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.figure import Figure
 from std_msgs.msg import String
 
 from rvt_ros.core import topics
-from rvt_ros.policy.checkpoint import inference_precision, read_config
-from rvt_ros.policy.precision import resolve_precision
-from rvt_ros.policy.shipped import resolve_checkpoint
 from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.launcher import Launcher
@@ -37,10 +40,13 @@ from rvt_ros.ros.qos import latched
 from rvt_ros.ros.tools import ros_client
 
 STATUS_DEPTH = 200
-#: (label, the /rvt/status timings key or the fusion key, in ms); "capture + cameras + transport" is the rest of the wait
-STAGES = (("capture + cameras + transport", None), ("fuse", "fuse_ms"), ("render", "render_ms"), ("views decode", "views_decode_s"),
+#: (label, the /rvt/status timings key (s) or the /fusion/status key (ms)); "cameras + transport" is the rest of the wait
+STAGES = (("capture request", "capture_request_s"), ("cameras + transport", None), ("frame-set assembly", "assembly_ms"),
+          ("fuse", "fuse_ms"), ("render", "render_ms"), ("fusion publish", "publish_ms"), ("views decode", "views_decode_s"),
           ("text", "text_s"), ("shifted copies", "copies_s"), ("model", "model_s"), ("combine + decode", "decode_s"),
           ("publish", "publish_s"))
+#: the stages inside policy_node's wait for the views; the wait less these is "cameras + transport"
+IN_WAIT = ("capture request", "frame-set assembly", "fuse", "render", "fusion publish")
 KINDS = ("command -> first action", "settled -> next action")
 
 
@@ -66,31 +72,21 @@ def graph_overrides(config: DecisionBenchConfig) -> list[str]:
     return out + ([f"policy_node.test_time_shifts:={config.test_time_shifts}"] if config.test_time_shifts else [])
 
 
-def policy_precision(config: DecisionBenchConfig) -> str:
-    """The precision policy_node decides in on this machine: a policy_node.precision override's, else
-    the checkpoint's (fp32 untrained), resolved as policy.precision does for this CPU."""
-    asked = next((o.split(":=", 1)[1] for o in config.overrides if o.startswith("policy_node.precision:=")), "")
-    if not asked and not config.untrained:
-        path, _ = resolve_checkpoint(config.checkpoint)
-        asked = inference_precision(read_config(path)) if path else ""
-    return resolve_precision(asked or "fp32", "cpu")
-
-
 def stage_row(status: dict, fusion: dict | None) -> dict:
-    """One decision's stages in ms, from its /rvt/status (timings) and its frame set's /fusion/status."""
+    """One decision's stages in ms, from its /rvt/status (timings) and its frame set's /fusion/status;
+    a stage neither reports is None."""
     t = status.get("timings") or {}
     row = {"kind": KINDS[0] if status["step"] == 0 else KINDS[1], "step": status["step"],
            "total": 1e3 * status["decision_latency_s"] if status.get("decision_latency_s") is not None else None}
-    fuse = fusion.get("fuse_ms") if fusion else None
-    render = fusion.get("render_ms") if fusion else None
     for label, key in STAGES:
         if key is None:
-            wait = 1e3 * t["wait_views_s"] if "wait_views_s" in t else None
-            row[label] = None if wait is None else max(0.0, wait - (fuse or 0.0) - (render or 0.0))
-        elif key.endswith("_ms"):
+            continue
+        if key.endswith("_ms"):
             row[label] = fusion.get(key) if fusion else None
         else:
             row[label] = 1e3 * t[key] if key in t else None
+    wait = 1e3 * t["wait_views_s"] if "wait_views_s" in t else None
+    row["cameras + transport"] = None if wait is None else max(0.0, wait - sum(row[s] or 0.0 for s in IN_WAIT))
     return row
 
 
@@ -128,7 +124,7 @@ def chart(summary: list[dict], path, title: str) -> None:
         left = 0.0
         for j, (label, _) in enumerate(STAGES):
             width = s.get(label) or 0.0
-            ax.barh(i, width, left=left, color=f"C{j}", label=label if i == 0 else None)
+            ax.barh(i, width, left=left, color=colormaps["tab20"](j), label=label if i == 0 else None)  # 12 stages, 12 colours
             left += width
         ax.text(left, i, f"  {s['total']:.0f} ms total (median, {s['n']} decisions)", va="center", fontsize=8)
     ax.set_yticks(range(len(medians)), [s["kind"] for s in medians])
@@ -140,8 +136,9 @@ def chart(summary: list[dict], path, title: str) -> None:
     fig.savefig(path, dpi=120)
 
 
-def decision_stages(config: DecisionBenchConfig, log=print) -> list[dict]:
-    """Run the scenes in turn until config.samples decisions; -> one stage_row per decision."""
+def decision_stages(config: DecisionBenchConfig, inference: dict, log=print) -> list[dict]:
+    """Run the scenes in turn until config.samples decisions; -> one stage_row per decision.
+    `inference` gets policy_node's precision and torch_threads from its /rvt/status."""
     rows: list[dict] = []
     scenes = [(t, int(v), int(s)) for t, v, s in (x.split(":") for x in config.scenes)]
     overrides = graph_overrides(config) + list(config.overrides)
@@ -154,7 +151,9 @@ def decision_stages(config: DecisionBenchConfig, log=print) -> list[dict]:
             fusion[status.get("frame_set_stamp")] = status
         node.create_subscription(String, topics.FUSION_STATUS, on_fusion, latched(100))
         graph.wait_ready(300.0)
-        log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}")
+        inference.update(precision=graph.last_status.get("precision"), torch_threads=graph.last_status.get("torch_threads"))
+        log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}, "
+            f"{inference['precision']}, {inference['torch_threads']} torch thread(s)")
         k = 0
         while len(rows) < config.samples:
             if k >= 3 * len(scenes):
@@ -185,15 +184,16 @@ def decision_stages(config: DecisionBenchConfig, log=print) -> list[dict]:
 
 def main(argv=None) -> int:
     config = parse_bench(DecisionBenchConfig, argv, "decision", __doc__.split("\n\n")[0])
-    rows = decision_stages(config)
+    inference: dict = {}
+    rows = decision_stages(config, inference)
     summary = summarize(rows)
     what = "untrained cpu preset" if config.untrained else (config.checkpoint or "the shipped checkpoint")
     shifts = 1 if config.untrained else (config.test_time_shifts or "the checkpoint's")
-    precision = policy_precision(config)
-    title = f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}, {precision}"
+    title = (f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}, "
+             f"{inference['precision']}, {inference['torch_threads']} torch thread(s)")
     print_table(f"{title}; wall ms", summary)
     totals = {kind: statistics.median([r["total"] for r in rows if r["kind"] == kind and r["total"] is not None] or [float("nan")]) for kind in KINDS}
-    path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=totals, precision=precision,
+    path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=totals, **inference,
                       overrides=graph_overrides(config) + list(config.overrides), scenes=config.scenes)
     chart(summary, config.result_path("decision").with_suffix(".png"), title)
     print(f"wrote {path} and {config.result_path('decision').with_suffix('.png')}")

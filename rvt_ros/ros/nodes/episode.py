@@ -108,6 +108,10 @@ class EpisodeNode(ManagedNode):
         """Wall s of the last decision's own stages (policy_node: the agent's); {} if none."""
         return {}
 
+    def inference(self) -> dict:
+        """/rvt/status's precision and torch_threads of the model that decides (None: no model)."""
+        return {"precision": None, "torch_threads": None}
+
     # ---- helpers -----------------------------------------------------------------------------------
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -133,6 +137,7 @@ class EpisodeNode(ManagedNode):
             "settled_stamp": loop.observation_after if loop is not None else None,
             "decision_latency_s": self.last_latency_s,
             "checkpoint": self.checkpoint_name(),
+            **self.inference(),
             "episode_start_stamp": self.episode.get("start_stamp") if self.episode else None,
             "lifecycle": self.lifecycle_state(),
             "timings": self.last_timings,
@@ -302,6 +307,7 @@ class EpisodeNode(ManagedNode):
             published = time.perf_counter()
             self.last_latency_s = published - armed_wall if armed_wall is not None else None
             self.last_timings = {"wait_views_s": arrived - armed_wall if armed_wall is not None else None,
+                                 "capture_request_s": self.waiter.capture_request_s(),
                                  "views_decode_s": built - arrived, "decide_s": decided - decide_start, **self.decider_timings(),
                                  "publish_s": published - decided}
             self.last_timings = {k: v for k, v in self.last_timings.items() if v is not None}

@@ -10,7 +10,9 @@ Publishes, each stamped with the frame set's stamp (its oldest image):
   both rendered only while someone subscribes;
 - /rvt/virtual_views/config (latched String JSON: OrthoRenderer.to_config(), schema
   virtual_views_config) so a policy can refuse views that don't match its checkpoint;
-- /fusion/status (latched String JSON, schema fusion_status) on every frame set and every second.
+- /fusion/status (latched String JSON, schema fusion_status) on every frame set and every second,
+  with the last set's wall times: assembly_ms (its first image here -> complete), fuse_ms, render_ms
+  and publish_ms (/rvt/points and the views).
 
 Renderer settings: from `checkpoint` (a directory whose config.json has a "renderer" key holding
 OrthoRenderer.to_config(), and optionally "cameras"; "" = the shipped one, found as policy_node
@@ -25,6 +27,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +52,8 @@ from rvt_ros.ros.nodes.pointcloud import points_to_cloud
 from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW
 
 DEFAULT_CAMERAS = ["front", "left_shoulder", "right_shoulder", "wrist"]
+#: image stamps whose first arrival is kept (for a frame set's assembly_ms): a few sets of four cameras
+FIRST_RX_KEPT = 64
 
 
 def renderer_from_checkpoint(path: str) -> tuple[OrthoRenderer, list[str] | None]:
@@ -95,7 +100,9 @@ class FusionNode(Node):
         p = lambda name: self.get_parameter(name).value  # noqa: E731
 
         self.pub_status = self.create_publisher(String, topics.FUSION_STATUS, LATCHED)
-        self.last = {"state": "waiting", "message": "starting", "frame_set_stamp": None, "missing": [], "points": 0, "fuse_ms": None, "render_ms": None, "views_published": False}
+        self.last = {"state": "waiting", "message": "starting", "frame_set_stamp": None, "missing": [], "points": 0, "assembly_ms": None,
+                     "fuse_ms": None, "render_ms": None, "publish_ms": None, "views_published": False}
+        self.first_rx: OrderedDict[float, float] = OrderedDict()  # image stamp -> perf_counter of its first image here
         self.cam_points: dict[str, int] = {}
         self.lock = threading.Lock()
         self.error = None
@@ -217,6 +224,7 @@ class FusionNode(Node):
         self.try_fuse()
 
     def on_image(self, name: str, kind: str, msg: Image) -> None:
+        received = time.perf_counter()
         if kind == "depth":
             self.frame_rates.setdefault(name, Rate()).tick()
         try:
@@ -226,6 +234,9 @@ class FusionNode(Node):
             return
         stamp, now = stamp_to_sec(msg.header.stamp), self.now_s()
         with self.lock:
+            self.first_rx.setdefault(stamp, received)
+            while len(self.first_rx) > FIRST_RX_KEPT:
+                self.first_rx.popitem(last=False)
             (self.assembler.add_color if kind == "color" else self.assembler.add_depth)(name, stamp, array, now)
         self.try_fuse()
 
@@ -247,6 +258,8 @@ class FusionNode(Node):
         with self.lock:
             dropped = self.assembler.dropped_stale
             frame_set = self.assembler.pop(self.now_s())
+            first_rx = None if frame_set is None else min(
+                (self.first_rx[f.stamp] for f in frame_set.frames if f.stamp in self.first_rx), default=None)
             if self.assembler.dropped_stale > dropped:
                 self.get_logger().warning(
                     f"dropped a frame set older than {self.assembler.stale_after_s} s (clock {self.now_s():.3f}); "
@@ -254,12 +267,15 @@ class FusionNode(Node):
                     throttle_duration_sec=5.0,
                 )
         if frame_set is not None:
-            self.process(frame_set)
+            self.process(frame_set, first_rx)
 
-    def process(self, frame_set: FrameSet) -> None:
+    def process(self, frame_set: FrameSet, first_rx: float | None = None) -> None:
+        """Fuse a frame set and publish what it gives; first_rx (perf_counter s): when its first image
+        arrived, for the status's assembly_ms."""
         stamp = sec_to_stamp(frame_set.stamp)
-        self.last.update(frame_set_stamp=frame_set.stamp, missing=list(frame_set.missing))
         t0 = time.perf_counter()
+        assembly_ms = None if first_rx is None else round((t0 - first_rx) * 1e3, 3)
+        self.last.update(frame_set_stamp=frame_set.stamp, missing=list(frame_set.missing), assembly_ms=assembly_ms)
         try:
             cloud = fuse(frame_set.frames, self.renderer.workspace, self.voxel_size_m)
         except ValueError as e:
@@ -273,10 +289,12 @@ class FusionNode(Node):
             empty = [n for n, k in cloud.per_camera.items() if k == 0]
             message = f"frame set at {frame_set.stamp:.3f}: no point inside the workspace (no return or outside the cube: {', '.join(empty)}); nothing published"
             self.get_logger().warning(message, throttle_duration_sec=5.0)
-            self.last.update(render_ms=None, views_published=False)
+            self.last.update(render_ms=None, publish_ms=None, views_published=False)
             self.publish_status("empty", message)
             return
+        t_publish = time.perf_counter()
         self.pub_points.publish(points_to_cloud(cloud.points, cloud.colors, stamp, BASE_FRAME))
+        publish_s = time.perf_counter() - t_publish
 
         want_views = self.pub_views.get_subscription_count() > 0
         want_rgb = self.pub_rgb.get_subscription_count() > 0
@@ -285,12 +303,14 @@ class FusionNode(Node):
             t0 = time.perf_counter()
             points = torch.from_numpy(cloud.points).to(self.device)
             views = self.renderer.render(points, torch.from_numpy(cloud.colors).to(self.device)).cpu()
-            render_ms = round((time.perf_counter() - t0) * 1e3, 3)
+            t_publish = time.perf_counter()
+            render_ms = round((t_publish - t0) * 1e3, 3)
             if want_views:
                 self.pub_views.publish(numpy_to_image(stack_views(views), f"32FC{views.shape[1]}", stamp, BASE_FRAME))
             if want_rgb:
                 self.pub_rgb.publish(numpy_to_image(rgb_mosaic(views), "rgb8", stamp, BASE_FRAME))
-        self.last.update(render_ms=render_ms, views_published=want_views)
+            publish_s += time.perf_counter() - t_publish
+        self.last.update(render_ms=render_ms, publish_ms=round(publish_s * 1e3, 3), views_published=want_views)
         if frame_set.partial:
             self.publish_status("partial", f"fused without {', '.join(frame_set.missing)}")
         else:

@@ -36,6 +36,7 @@ class ObservationWaiter:
         self.status: dict | None = None  # the last /executor/status
         self.after_s: float | None = None  # armed: waiting for a stamp after this
         self.armed_wall: float | None = None  # perf_counter when armed (decision latency)
+        self.requested_wall: float | None = None  # perf_counter of the newest capture request sent
         self._last_capture = 0.0
         self._expect: tuple[str, Callable[[dict], None]] | None = None
         node.create_subscription(String, status_topic, self._on_status, LATCHED, callback_group=callback_group)
@@ -95,6 +96,7 @@ class ObservationWaiter:
         self._last_capture = time.perf_counter()
         if self.capture is not None and self.capture.service_is_ready():
             self.capture.call_async(Trigger.Request())  # the answer is the frame set itself
+            self.requested_wall = time.perf_counter()
 
     def offer(self, stamp_s: float) -> bool:
         """True (once) when a frame set stamped stamp_s satisfies the armed wait, and no action is
@@ -113,3 +115,9 @@ class ObservationWaiter:
     @property
     def armed(self) -> bool:
         return self.after_s is not None
+
+    def capture_request_s(self) -> float | None:
+        """Wall s from arming to the newest capture request (a frame set from before settling asks
+        again), or None when none was sent since arming."""
+        armed, asked = self.armed_wall, self.requested_wall
+        return None if armed is None or asked is None or asked < armed else asked - armed

@@ -167,6 +167,11 @@ class PolicyNode(EpisodeNode):
     def decider_timings(self) -> dict[str, float]:
         return dict(self.agent.last_timings) if self.agent is not None else {}
 
+    def inference(self) -> dict:
+        if self.agent is None:
+            return super().inference()
+        return {"precision": self.agent.precision, "torch_threads": torch.get_num_threads()}
+
     def make_decider(self):
         return AgentDecider(self.agent)
 
