@@ -23,6 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rvt_ros.policy.precision import PRECISIONS
+
 # Channel layout of a rendered view (rvt_ros.perception.render.CHANNELS).
 RGB, DEPTH, XYZ = slice(0, 3), 3, slice(4, 7)
 PIXEL_LOCATION_CHANNELS = 3  # view index, row, column; each in [-1, 1]
@@ -501,8 +503,8 @@ class MVT(nn.Module):
             raise ValueError(f"proprio must be ({B}, {c.proprio_dim}), got {tuple(proprio.shape)}")
         if lang.shape != (B, c.lang_len, c.lang_dim):
             raise ValueError(f"lang must be ({B}, {c.lang_len}, {c.lang_dim}), got {tuple(lang.shape)}")
-        if precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         with torch.autocast(views.device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
             out = self._forward(views, proprio, lang, lang_mask)
         return MVTOutput(*(x.float() for x in out))

@@ -18,7 +18,7 @@ assembly`, `fuse`, `render`, `fusion publish` (fusion_node: its first image -> s
 cloud, the virtual views, /rvt/points and the views sent), `views decode`, `text`, `shifted copies`,
 `model`, `combine + decode`, `publish` (policy_node). The table gives the median and 90th
 percentile of each; the JSON keeps every decision, and `decision.png` stacks the medians. The title
-names the precision and torch threads policy_node reports on /rvt/status.
+names the precision, torch threads and scheduling policy_node reports on /rvt/status.
 """
 from __future__ import annotations
 
@@ -70,6 +70,13 @@ def graph_overrides(config: DecisionBenchConfig) -> list[str]:
         return ["policy_node.checkpoint:=none", "policy_node.allow_untrained:=true", "fusion_node.checkpoint:=none", "fusion_node.image_size:=110"]
     out = [f"policy_node.checkpoint:={config.checkpoint}", f"fusion_node.checkpoint:={config.checkpoint}"] if config.checkpoint else []
     return out + ([f"policy_node.test_time_shifts:={config.test_time_shifts}"] if config.test_time_shifts else [])
+
+
+def describe(inference: dict) -> str:
+    """policy_node's precision, torch threads and scheduling, as its /rvt/status gave them, in words."""
+    rt = inference.get("realtime_priority")
+    return (f"{inference.get('precision')}, {inference.get('torch_threads')} torch thread(s), "
+            + (f"SCHED_FIFO {rt}" if rt else "normal scheduler"))
 
 
 def stage_row(status: dict, fusion: dict | None) -> dict:
@@ -138,7 +145,7 @@ def chart(summary: list[dict], path, title: str) -> None:
 
 def decision_stages(config: DecisionBenchConfig, inference: dict, log=print) -> list[dict]:
     """Run the scenes in turn until config.samples decisions; -> one stage_row per decision.
-    `inference` gets policy_node's precision and torch_threads from its /rvt/status."""
+    `inference` gets policy_node's precision, torch_threads and realtime_priority from its /rvt/status."""
     rows: list[dict] = []
     scenes = [(t, int(v), int(s)) for t, v, s in (x.split(":") for x in config.scenes)]
     overrides = graph_overrides(config) + list(config.overrides)
@@ -151,9 +158,8 @@ def decision_stages(config: DecisionBenchConfig, inference: dict, log=print) -> 
             fusion[status.get("frame_set_stamp")] = status
         node.create_subscription(String, topics.FUSION_STATUS, on_fusion, latched(100))
         graph.wait_ready(300.0)
-        inference.update(precision=graph.last_status.get("precision"), torch_threads=graph.last_status.get("torch_threads"))
-        log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}, "
-            f"{inference['precision']}, {inference['torch_threads']} torch thread(s)")
+        inference.update({k: graph.last_status.get(k) for k in ("precision", "torch_threads", "realtime_priority")})
+        log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}, {describe(inference)}")
         k = 0
         while len(rows) < config.samples:
             if k >= 3 * len(scenes):
@@ -189,8 +195,7 @@ def main(argv=None) -> int:
     summary = summarize(rows)
     what = "untrained cpu preset" if config.untrained else (config.checkpoint or "the shipped checkpoint")
     shifts = 1 if config.untrained else (config.test_time_shifts or "the checkpoint's")
-    title = (f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}, "
-             f"{inference['precision']}, {inference['torch_threads']} torch thread(s)")
+    title = f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}, {describe(inference)}"
     print_table(f"{title}; wall ms", summary)
     totals = {kind: statistics.median([r["total"] for r in rows if r["kind"] == kind and r["total"] is not None] or [float("nan")]) for kind in KINDS}
     path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=totals, **inference,

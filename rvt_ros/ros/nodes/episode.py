@@ -22,6 +22,7 @@ executor_timeout_s (120: no final executor status -> failed), capture_service ("
 """
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections import deque
@@ -108,9 +109,13 @@ class EpisodeNode(ManagedNode):
         """Wall s of the last decision's own stages (policy_node: the agent's); {} if none."""
         return {}
 
+    def deciding(self):
+        """A context manager around each decision (policy_node: the model under real-time scheduling)."""
+        return contextlib.nullcontext()
+
     def inference(self) -> dict:
-        """/rvt/status's precision and torch_threads of the model that decides (None: no model)."""
-        return {"precision": None, "torch_threads": None}
+        """/rvt/status's precision, torch_threads and realtime_priority of the model that decides (None: no model, or off)."""
+        return {"precision": None, "torch_threads": None, "realtime_priority": None}
 
     # ---- helpers -----------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -296,7 +301,8 @@ class EpisodeNode(ManagedNode):
             now = self.now_s()
             self.publish_status("deciding", "")
             decide_start = time.perf_counter()
-            action = loop.decide(obs, now)
+            with self.deciding():
+                action = loop.decide(obs, now)
             if action is None:
                 self.publish_status()
                 return False

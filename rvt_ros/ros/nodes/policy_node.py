@@ -17,7 +17,10 @@ Parameters: checkpoint ("" = the shipped one, found as rvt_ros.policy.shipped sa
 the installed package, the source tree; a folder; "none" = no checkpoint), allow_untrained (false;
 true: with no checkpoint, a random cpu-preset model for interface tests), precision ("" = the
 checkpoint's, fp32 without one; "fp32", "bf16", or "auto": bf16 where the CPU runs it natively),
-torch_threads (0 = torch's default, one per core), test_time_shifts (0 = the checkpoint's: copies of
+torch_threads (0 = torch's default, one per core), realtime_priority (0 = off; 1-99: each decision,
+and the model's worker threads, under SCHED_FIFO at that priority where the OS allows it, as
+ros2_control's controller_manager runs its loop; where it does not, a warning and the normal
+scheduler; rvt_ros.core.realtime), test_time_shifts (0 = the checkpoint's: copies of
 the scene per decision, policy.shift_ensemble),
 max_steps (0 = the checkpoint's: keyframes per episode at most; a larger value is capped at it, whose
 proprio encodes the step; `rvt-ros eval --max-steps` is the same cap),
@@ -40,7 +43,7 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from rvt_ros.core import topics
+from rvt_ros.core import realtime, topics
 from rvt_ros.core.franka import BASE_FRAME
 from rvt_ros.core.images import decode_image
 from rvt_ros.core.limits import MAX_STEPS
@@ -74,12 +77,14 @@ class PolicyNode(EpisodeNode):
         self.declare_parameter("allow_untrained", False)
         self.declare_parameter("precision", "")
         self.declare_parameter("torch_threads", 0)
+        self.declare_parameter("realtime_priority", 0)
         self.declare_parameter("test_time_shifts", 0)
         self.declare_parameter("max_steps", 0)
         self.declare_parameter("refuse_ungrounded", True)
         self.declare_parameter("nearest_trained_command", True)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         self.max_steps_asked = int(p("max_steps"))
+        self.realtime_priority = self._realtime_priority(int(p("realtime_priority")))
         if int(p("torch_threads")) > 0:
             torch.set_num_threads(int(p("torch_threads")))
         self.agent = None
@@ -118,9 +123,9 @@ class PolicyNode(EpisodeNode):
             self.get_logger().error(self.error)
             self.agent = None
             return FAILURE
+        self._warm_up()  # first: nothing before it may run a parallel operator (see _warm_up)
         self.refuse_ungrounded, self.nearest_trained_command = bool(p("refuse_ungrounded")), bool(p("nearest_trained_command"))
         self.grounding = self._make_grounding(checkpoint) if self.refuse_ungrounded or self.nearest_trained_command else None
-        self._warm_up()
         if self.views_config_text is not None:
             self._check_views_config()
         self.get_logger().info(f"policy ready: {self.ckpt_name}, max_steps {self.max_steps}, {self.agent.precision}, "
@@ -149,12 +154,34 @@ class PolicyNode(EpisodeNode):
         self.grounding = None
         return super().on_cleanup(state)
 
+    def _realtime_priority(self, asked: int) -> int | None:
+        """The SCHED_FIFO priority decisions run at, or None (0 asked, or the OS refuses: logged)."""
+        if asked == 0:
+            return None
+        refused = realtime.fifo_allowed(asked)
+        if refused is not None:
+            self.get_logger().warning(f"realtime_priority {asked}: {refused}; deciding under the normal scheduler")
+            return None
+        return asked
+
     def _warm_up(self) -> None:
-        """One forward on empty views: the first real decision then pays no lazy initialization."""
+        """One forward on empty views: the first real decision then pays no lazy initialization. Under
+        realtime_priority it runs under SCHED_FIFO, so torch's worker threads, made by its first
+        parallel operator, inherit the policy."""
         c = self.agent.model.config
         views = torch.zeros(c.num_views, c.in_channels, c.image_size, c.image_size)
-        self.agent.act_views(views, "warm up", np.array([1.0, 0.04, 0.04, 1.0], dtype=np.float32))
+        with self.deciding():
+            self.agent.act_views(views, "warm up", np.array([1.0, 0.04, 0.04, 1.0], dtype=np.float32))
         self.agent.last_output = None
+        if self.realtime_priority is not None:
+            workers = realtime.fifo_threads()
+            if workers == 0 and torch.get_num_threads() > 1:
+                self.get_logger().warning("realtime_priority: torch's worker threads were made before the warm-up and "
+                                          "stay under the normal scheduler; only the deciding thread is real-time")
+            self.get_logger().info(f"decisions under SCHED_FIFO {self.realtime_priority} ({workers} worker thread(s) with it)")
+
+    def deciding(self):
+        return realtime.fifo(self.realtime_priority)
 
     @property
     def max_steps(self) -> int:
@@ -170,7 +197,7 @@ class PolicyNode(EpisodeNode):
     def inference(self) -> dict:
         if self.agent is None:
             return super().inference()
-        return {"precision": self.agent.precision, "torch_threads": torch.get_num_threads()}
+        return {"precision": self.agent.precision, "torch_threads": torch.get_num_threads(), "realtime_priority": self.realtime_priority}
 
     def make_decider(self):
         return AgentDecider(self.agent)
