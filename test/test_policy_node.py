@@ -4,10 +4,12 @@ observation rule (views stamped after settled_stamp) is checked exactly."""
 from __future__ import annotations
 
 import json
+import re
 import time
 
 import numpy as np
 import pytest
+import torch
 from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -276,6 +278,26 @@ def test_views_with_another_renderer_config_are_refused(graph):
     f = g.wait_state("failed", n)
     assert "views refused" in f["reason"] and "image_size: expected 110, got 220" in f["reason"]
     assert g.actions.all() == [] and g.proc.alive()
+
+
+def test_realtime_priority_decides_under_sched_fifo_where_allowed_and_warns_where_not(graph):
+    from rvt_ros.core.realtime import fifo_allowed
+
+    g = graph(realtime_priority=10)
+    g.ready()
+    allowed = fifo_allowed(10) is None  # the node runs as this user
+    assert g.status.last()["realtime_priority"] == (10 if allowed else None)
+    if allowed:  # the warm-up made torch's worker threads under it (one per core: some, on more than one core)
+        line = wait_for(lambda: re.search(r"decisions under SCHED_FIFO 10 \((\d+) worker", g.proc.log()), 10, what="the log line")
+        assert int(line.group(1)) >= (1 if torch.get_num_threads() > 1 else 0), line.group(0)
+    else:
+        assert "deciding under the normal scheduler" in g.proc.log()
+    n = len(g.status.all())
+    g.command("stack 2 red blocks")
+    t0 = g.wait_state("waiting_for_views", n)["settled_stamp"]
+    g.send_views(t0 + 0.05)
+    a = wait_for(lambda: g.actions.last(), 60, what="/rvt/action")
+    assert a["step"] == 0 and g.proc.alive()
 
 
 def test_missing_checkpoint_is_an_error_status_and_never_acts(launch_node, ros_client, tmp_path):
