@@ -4,9 +4,9 @@ its update loop: SCHED_FIFO at a priority, where the OS allows it (root, CAP_SYS
 
 On a small machine every other process of the graph (physics, cameras, fusion, /clock in each node)
 wakes many times a second; each wakeup can take a core from one of the model's threads, and the
-others then wait for it at the next operator (docs/experiments, E047). A thread under SCHED_FIFO is not preempted by
-normal threads. Linux applies the policy per thread; a thread inherits it from the thread that
-creates it.
+others then wait for it at the next operator (docs/experiments, E047). A thread under SCHED_FIFO is
+not preempted by normal threads. Linux applies the policy per thread; a thread inherits it from the
+thread that creates it.
 """
 from __future__ import annotations
 
