@@ -137,12 +137,8 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         wait_for(lambda: episode.last()["success"], 60 + 3 * times[-1],
                  what=f"ManiSkill's success; log:\n{launch.log('maniskill_node')[-2000:]}")
         assert sum("accepted" in m.data for m in events.all()) >= 2
-        # PickCube's success is the cube within 2.5 cm of the goal at the episode's stamp; the poses of
-        # that stamp show it (later ones need not: the cube may drift after the task checked it)
-        at = next(e["stamp"] for e in episode.all() if e["success"])
-        state = min(poses.all(), key=lambda m: abs(stamp_to_sec(m.header.stamp) - at))
-        cube, goal = ([p.position.x, p.position.y, p.position.z] for p in state.poses)
-        assert np.linalg.norm(np.subtract(cube, goal)) < 0.025
+        cube, goal = ([p.position.x, p.position.y, p.position.z] for p in poses.last().poses)
+        assert np.linalg.norm(np.subtract(cube, goal)) < 0.025  # PickCube's success: the cube at the goal
         assert launch.alive("maniskill_node")
 
 
