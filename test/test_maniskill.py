@@ -26,7 +26,7 @@ from rvt_ros.core import franka, schemas, topics
 from rvt_ros.core.environments import environment_env, environment_python
 from rvt_ros.core.images import decode_image
 from rvt_ros.core.transforms import pose_message_matrix
-from rvt_ros.ros.common import stamp_to_sec
+from rvt_ros.ros.common import sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import LATCHED, RELIABLE
@@ -131,14 +131,23 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
 
         # ManiSkill's planner, streamed as one arm and one hand trajectory: ManiSkill says success
         arm, hand = motion.trajectories()
-        arm_pub.publish(trajectory(arm["joint_names"], zip(arm["times_s"], arm["positions"])))
-        hand_pub.publish(trajectory(hand["joint_names"], zip(hand["times_s"], hand["positions"])))
+        # one start stamp for both, not "on receipt": the grasp must not depend on when each arrives
+        start = sec_to_stamp(stamp_to_sec(clock.last().clock) + 1.0)
+        for pub, part in ((arm_pub, arm), (hand_pub, hand)):
+            msg = trajectory(part["joint_names"], zip(part["times_s"], part["positions"]))
+            msg.header.stamp = start
+            pub.publish(msg)
         times = arm["times_s"]
         wait_for(lambda: episode.last()["success"], 60 + 3 * times[-1],
                  what=f"ManiSkill's success; log:\n{launch.log('maniskill_node')[-2000:]}")
         assert sum("accepted" in m.data for m in events.all()) >= 2
-        cube, goal = ([p.position.x, p.position.y, p.position.z] for p in poses.last().poses)
-        assert np.linalg.norm(np.subtract(cube, goal)) < 0.025  # PickCube's success: the cube at the goal
+        # PickCube's success: the cube within 2.5 cm of the goal, on the poses of the verdict's stamp
+        # (they may arrive after /sim/episode, and the cube still moves after it)
+        at = next(e["stamp"] for e in episode.all() if e["success"])
+        state = wait_for(lambda: next((m for m in poses.all() if abs(stamp_to_sec(m.header.stamp) - at) < 1e-6), None), 10,
+                         what=f"/sim/object_poses of the success's stamp {at}")
+        cube, goal = ([p.position.x, p.position.y, p.position.z] for p in state.poses)
+        assert np.linalg.norm(np.subtract(cube, goal)) <= 0.025
         assert launch.alive("maniskill_node")
 
 
