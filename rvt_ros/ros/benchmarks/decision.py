@@ -2,6 +2,7 @@
 
     rvt-ros bench decision [--samples 12] [--checkpoint DIR] [--test-time-shifts K] [--untrained]
                            [--scenes turn_tap:1:100001 ...] [--out bench_output] [NODE.PARAM:=VALUE ...]
+    rvt-ros bench decision [NODE.PARAM:=VALUE ...] --against NODE.PARAM:=VALUE ... [--rounds 3]
 
 By default it measures what ships: the `sim_demo` graph (sim, cameras, fusion, policy, executor as
 processes) with the shipped checkpoint and its inference settings (copies of the scene, precision),
@@ -19,6 +20,13 @@ cloud, the virtual views, /rvt/points and the views sent), `views decode`, `text
 `model`, `combine + decode`, `publish` (policy_node). The table gives the median and 90th
 percentile of each; the JSON keeps every decision, and `decision.png` stacks the medians. The title
 names the precision, torch threads and scheduling policy_node reports on /rvt/status.
+
+With `--against`, two settings are compared: A (the overrides before it) and B (A plus the ones
+after it), each in `rounds` fresh graphs, alternating A B, B A, A B, ... so that a drift of the
+machine's speed over minutes (tens of percent on a shared 2-core machine, docs/experiments E048)
+favours neither. The table gives each round's median of each kind for A and B and B - A, then the
+median of each over the rounds and in how many rounds B was faster; `decision_compare.json` keeps
+every run's decisions, and `decision_compare.png` draws each run's median.
 """
 from __future__ import annotations
 
@@ -31,6 +39,7 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 from std_msgs.msg import String
+from tqdm import tqdm
 
 from rvt_ros.core import topics
 from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
@@ -62,6 +71,10 @@ class DecisionBenchConfig(BenchConfig):
     overrides: list = field(default_factory=list, metadata={"positional": True, "metavar": "NODE.PARAM:=VALUE",
                                                             "help": "parameter overrides of the profile (after the ones above)"})
     episode_timeout_s: float = field(default=600.0, metadata={"help": "wall s per episode"})
+    against: list = field(default_factory=list, metadata={
+        "metavar": "NODE.PARAM:=VALUE",
+        "help": "a second setting to compare with: these overrides on top of the others (give those first)"})
+    rounds: int = field(default=3, metadata={"help": "with --against: graphs of each setting, in alternating order"})
 
 
 def graph_overrides(config: DecisionBenchConfig) -> list[str]:
@@ -70,6 +83,12 @@ def graph_overrides(config: DecisionBenchConfig) -> list[str]:
         return ["policy_node.checkpoint:=none", "policy_node.allow_untrained:=true", "fusion_node.checkpoint:=none", "fusion_node.image_size:=110"]
     out = [f"policy_node.checkpoint:={config.checkpoint}", f"fusion_node.checkpoint:={config.checkpoint}"] if config.checkpoint else []
     return out + ([f"policy_node.test_time_shifts:={config.test_time_shifts}"] if config.test_time_shifts else [])
+
+
+def setting_overrides(config: DecisionBenchConfig, extra=()) -> list[str]:
+    """All overrides of one graph: the model's (graph_overrides), the positional ones, then `extra`
+    (the compared setting's)."""
+    return graph_overrides(config) + list(config.overrides) + list(extra)
 
 
 def describe(inference: dict) -> str:
@@ -143,12 +162,71 @@ def chart(summary: list[dict], path, title: str) -> None:
     fig.savefig(path, dpi=120)
 
 
-def decision_stages(config: DecisionBenchConfig, inference: dict, log=print) -> list[dict]:
+def run_medians(rows: list[dict]) -> dict[str, float | None]:
+    """Per kind, the median total (ms) of one run's decisions (None: no decision of that kind)."""
+    out = {}
+    for kind in KINDS:
+        totals = [r["total"] for r in rows if r["kind"] == kind and r["total"] is not None]
+        out[kind] = statistics.median(totals) if totals else None
+    return out
+
+
+def compare_order(rounds: int) -> list[tuple[int, str]]:
+    """(round, setting) in run order: A B, then B A, then A B, ..."""
+    return [(r, s) for r in range(1, rounds + 1) for s in (("A", "B") if r % 2 else ("B", "A"))]
+
+
+def compare_rounds(runs: list[dict]) -> list[dict]:
+    """runs: [{"round", "setting": "A" | "B", "median_ms": {kind: ms}}] -> per kind, one row per round
+    (A, B, B - A, ms) and a last one: the median of each over the rounds and in how many B was faster."""
+    out = []
+    for kind in KINDS:
+        by_round: dict[int, dict[str, float | None]] = {}
+        for run in runs:
+            by_round.setdefault(run["round"], {})[run["setting"]] = run["median_ms"].get(kind)
+        pairs = [(r, v.get("A"), v.get("B")) for r, v in sorted(by_round.items())]
+        diffs = []
+        for r, a, b in pairs:
+            diff = None if a is None or b is None else b - a
+            diffs += [] if diff is None else [diff]
+            out.append({"kind": kind, "round": r, "A": _ms(a), "B": _ms(b), "B - A": _ms(diff), "B faster": None if diff is None else diff < 0})
+        column = lambda i: [p[i] for p in pairs if p[i] is not None]  # noqa: E731
+        out.append({"kind": kind, "round": "median", "A": _ms(statistics.median(column(1))) if column(1) else None,
+                    "B": _ms(statistics.median(column(2))) if column(2) else None,
+                    "B - A": _ms(statistics.median(diffs)) if diffs else None, "B faster": f"{sum(d < 0 for d in diffs)} of {len(diffs)}"})
+    return out
+
+
+def _ms(value: float | None) -> float | None:
+    return None if value is None else round(float(value), 1)
+
+
+def compare_chart(runs: list[dict], path, title: str) -> None:
+    """Each run's median per kind, by round: A and B side by side (ms)."""
+    fig = Figure(figsize=(10, 4.5))
+    axes = fig.subplots(1, len(KINDS), squeeze=False)[0]
+    for ax, kind in zip(axes, KINDS):
+        for setting, colour in (("A", "tab:blue"), ("B", "tab:orange")):
+            mine = [r for r in runs if r["setting"] == setting and r["median_ms"].get(kind) is not None]
+            ax.plot([r["round"] for r in mine], [r["median_ms"][kind] for r in mine], "o-", color=colour, label=setting)
+        ax.set_title(kind, fontsize=9)
+        ax.set_xlabel("round")
+        ax.set_ylabel("median wall ms of the run")
+        ax.set_xticks(sorted({r["round"] for r in runs}))
+        ax.set_ylim(0, 1.15 * max([r["median_ms"][kind] for r in runs if r["median_ms"].get(kind) is not None] or [1.0]))
+        ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def decision_stages(config: DecisionBenchConfig, inference: dict, log=print, extra: list[str] = ()) -> list[dict]:
     """Run the scenes in turn until config.samples decisions; -> one stage_row per decision.
-    `inference` gets policy_node's precision, torch_threads and realtime_priority from its /rvt/status."""
+    `inference` gets policy_node's precision, torch_threads and realtime_priority from its /rvt/status;
+    `extra`: overrides after config's own (the compared setting)."""
     rows: list[dict] = []
     scenes = [(t, int(v), int(s)) for t, v, s in (x.split(":") for x in config.scenes)]
-    overrides = graph_overrides(config) + list(config.overrides)
+    overrides = setting_overrides(config, extra)
     fusion: dict[float, dict] = {}
     with Launcher(config.profile, overrides=overrides, output="log") as launch, launch.joined(), \
             ros_client("bench_decision") as (node, executor):
@@ -188,8 +266,40 @@ def decision_stages(config: DecisionBenchConfig, inference: dict, log=print) -> 
     return rows[: config.samples]
 
 
+def compare(config: DecisionBenchConfig) -> int:
+    """--against: A and B in alternating graphs, `rounds` each; the table, JSON and chart."""
+    if config.rounds < 1:
+        raise SystemExit(f"bench decision: --rounds {config.rounds}: at least 1")
+    settings = {"A": [], "B": list(config.against)}
+    runs = []
+    for round_, setting in tqdm(compare_order(config.rounds), desc="bench decision: graphs", unit="graph"):
+        inference: dict = {}
+        rows = decision_stages(config, inference, log=tqdm.write, extra=settings[setting])
+        runs.append({"round": round_, "setting": setting, "against": settings[setting], "inference": inference,
+                     "median_ms": run_medians(rows), "decisions": rows})
+        tqdm.write(f"  round {round_} {setting}: " + ", ".join(f"{k} {v:.0f} ms" for k, v in runs[-1]["median_ms"].items() if v is not None))
+    described = {s: describe(next(r["inference"] for r in runs if r["setting"] == s)) for s in settings}
+    title = (f"policy decision through the {config.profile} graph\nA: {describe_overrides(config)} ({described['A']})\n"
+             f"B: {describe_overrides(config, config.against)} ({described['B']})")
+    table = compare_rounds(runs)
+    print_table(title.replace("\n", ", ") + "; median of each run, wall ms", table)
+    path = config.result_path("decision_compare")
+    write_json(path, "decision_compare", table, runs=runs, overrides=setting_overrides(config),
+               against=list(config.against), scenes=config.scenes)
+    compare_chart(runs, path.with_suffix(".png"), title)
+    print(f"wrote {path} and {path.with_suffix('.png')}")
+    return 0
+
+
+def describe_overrides(config: DecisionBenchConfig, extra=()) -> str:
+    """A setting's overrides of the profile, in words."""
+    return " ".join(setting_overrides(config, extra)) or "the profile as it ships"
+
+
 def main(argv=None) -> int:
     config = parse_bench(DecisionBenchConfig, argv, "decision", __doc__.split("\n\n")[0])
+    if config.against:
+        return compare(config)
     inference: dict = {}
     rows = decision_stages(config, inference)
     summary = summarize(rows)
@@ -197,9 +307,8 @@ def main(argv=None) -> int:
     shifts = 1 if config.untrained else (config.test_time_shifts or "the checkpoint's")
     title = f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}, {describe(inference)}"
     print_table(f"{title}; wall ms", summary)
-    totals = {kind: statistics.median([r["total"] for r in rows if r["kind"] == kind and r["total"] is not None] or [float("nan")]) for kind in KINDS}
-    path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=totals, **inference,
-                      overrides=graph_overrides(config) + list(config.overrides), scenes=config.scenes)
+    path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=run_medians(rows), **inference,
+                      overrides=setting_overrides(config), scenes=config.scenes)
     chart(summary, config.result_path("decision").with_suffix(".png"), title)
     print(f"wrote {path} and {config.result_path('decision').with_suffix('.png')}")
     return 0
