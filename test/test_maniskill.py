@@ -26,7 +26,7 @@ from rvt_ros.core import franka, schemas, topics
 from rvt_ros.core.environments import environment_env, environment_python
 from rvt_ros.core.images import decode_image
 from rvt_ros.core.transforms import pose_message_matrix
-from rvt_ros.ros.common import sec_to_stamp, stamp_to_sec
+from rvt_ros.ros.common import stamp_to_sec
 from rvt_ros.ros.env import node_env
 from rvt_ros.ros.launcher import Launcher
 from rvt_ros.ros.qos import LATCHED, RELIABLE
@@ -132,11 +132,9 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         # ManiSkill's planner, streamed as one arm and one hand trajectory: ManiSkill says success
         arm, hand = motion.trajectories()
         # one start stamp for both, not "on receipt": the grasp must not depend on when each arrives
-        start = sec_to_stamp(stamp_to_sec(clock.last().clock) + 1.0)
-        for pub, part in ((arm_pub, arm), (hand_pub, hand)):
-            msg = trajectory(part["joint_names"], zip(part["times_s"], part["positions"]))
-            msg.header.stamp = start
-            pub.publish(msg)
+        start_s = stamp_to_sec(clock.last().clock) + 1.0
+        arm_pub.publish(trajectory(arm["joint_names"], zip(arm["times_s"], arm["positions"]), start_s))
+        hand_pub.publish(trajectory(hand["joint_names"], zip(hand["times_s"], hand["positions"]), start_s))
         times = arm["times_s"]
         wait_for(lambda: episode.last()["success"], 60 + 3 * times[-1],
                  what=f"ManiSkill's success; log:\n{launch.log('maniskill_node')[-2000:]}")

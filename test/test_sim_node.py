@@ -15,7 +15,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rvt_ros.core import franka, schemas
-from rvt_ros.ros.common import stamp_to_sec
+from rvt_ros.ros.common import sec_to_stamp, stamp_to_sec
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 
 STARTUP_S = 60.0  # generous: the machine is shared
@@ -26,10 +26,12 @@ def arm_q(js: JointState) -> np.ndarray:
     return np.array([d[n] for n in franka.ARM_JOINTS])
 
 
-def trajectory(names, points, stamp_zero=True) -> JointTrajectory:
-    """points: [(time_s, positions)]"""
+def trajectory(names, points, start_s: float | None = None) -> JointTrajectory:
+    """points: [(time_s, positions)]; start_s: the header stamp (sim s), None: 0, start on receipt."""
     msg = JointTrajectory()
     msg.joint_names = list(names)
+    if start_s is not None:
+        msg.header.stamp = sec_to_stamp(start_s)
     for t, q in points:
         p = JointTrajectoryPoint()
         p.positions = [float(v) for v in q]
