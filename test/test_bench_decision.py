@@ -16,15 +16,17 @@ def status(step, latency_s, **timings):
     return {"step": step, "decision_latency_s": latency_s, "timings": timings}
 
 
-def test_a_decisions_stages_split_its_wait_and_cameras_are_the_rest():
+def test_a_decisions_stages_split_its_wait_and_transport_is_the_rest():
     s = status(1, 0.2, wait_views_s=0.05, capture_request_s=0.001, views_decode_s=0.002, model_s=0.1)
     fusion = {"assembly_ms": 6.0, "fuse_ms": 4.0, "render_ms": 10.0, "publish_ms": 3.0}
-    row = stage_row(s, fusion)
+    camera = {"state_wait_ms": 5.0, "render_ms": 15.0, "publish_ms": 2.0}
+    row = stage_row(s, fusion, camera)
     assert row["kind"] == "settled -> next action" and row["total"] == pytest.approx(200.0)
-    assert row["model"] == pytest.approx(100.0) and row["render"] == 10.0 and row["text"] is None
-    assert row["cameras + transport"] == pytest.approx(50.0 - 1.0 - 6.0 - 4.0 - 10.0 - 3.0)
-    alone = stage_row(status(0, 0.3, wait_views_s=0.05), None)  # no /fusion/status of its frame set
-    assert alone["kind"] == "command -> first action" and alone["render"] is None and alone["cameras + transport"] == pytest.approx(50.0)
+    assert row["model"] == pytest.approx(100.0) and row["views render"] == 10.0 and row["camera render"] == 15.0 and row["text"] is None
+    assert row["transport"] == pytest.approx(50.0 - 1.0 - 5.0 - 15.0 - 2.0 - 6.0 - 4.0 - 10.0 - 3.0)
+    alone = stage_row(status(0, 0.3, wait_views_s=0.05), None)  # neither /fusion/status nor /cameras/status of its frame set
+    assert alone["kind"] == "command -> first action" and alone["views render"] is None and alone["camera render"] is None
+    assert alone["transport"] == pytest.approx(50.0)
 
 
 def test_the_frame_set_status_is_the_one_of_the_views_stamp_within_a_millisecond():
@@ -70,7 +72,8 @@ def test_bench_decision_compares_two_settings_through_the_graph(ros_env, tmp_pat
     for run in data["runs"]:
         assert sorted(d["kind"] for d in run["decisions"]) == sorted(KINDS)  # the command's decision, then one after settling
         for d in run["decisions"]:
-            assert 0 < d["model"] < d["total"] and d["cameras + transport"] >= 0 and d["render"] is not None, d
+            assert 0 < d["model"] < d["total"] and d["transport"] >= 0 and d["views render"] is not None, d
+            assert d["camera render"] > 0 and d["camera state wait"] >= 0 and d["camera publish"] > 0, d  # the camera's own report
         assert all(v is not None and v > 0 for v in run["median_ms"].values())
     medians = [r for r in data["rows"] if r["round"] == "median"]
     assert [r["kind"] for r in medians] == list(KINDS) and all(r["B faster"] in ("0 of 1", "1 of 1") for r in medians)

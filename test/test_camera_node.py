@@ -8,15 +8,17 @@ from conftest import Rec, wait_for
 from geometry_msgs.msg import PoseArray, PoseStamped
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from test_sim_node import trajectory, wait_subscribed
 from trajectory_msgs.msg import JointTrajectory
 
-from rvt_ros.core import franka
+from rvt_ros.core import franka, schemas, topics
 from rvt_ros.core.images import decode_image
 from rvt_ros.perception import depth_to_points
 from rvt_ros.ros.common import stamp_to_sec
-from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW, reliable
+from rvt_ros.ros.nodes.camera_node import CAPTURE_WAIT_S
+from rvt_ros.ros.qos import LATCHED, RELIABLE, RELIABLE_SHALLOW, latched, reliable
 from rvt_ros.sim.camera import CAMERA_NAMES, DEFAULT_CAMERAS
 
 BLOCK_M = 0.05
@@ -178,6 +180,7 @@ def test_wrist_camera_pose_is_forward_kinematics_at_the_frame_stamp(launch_node,
 def test_capture_service_with_one_camera(launch_node, ros_client):
     sim, cam = start_graph(launch_node, ros_client, cameras=["front"], rate_hz=0.0)
     frames = Frames(ros_client, ["front"])
+    reports = Rec(ros_client, String, topics.CAMERA_STATUS, latched(10), parse=lambda m: schemas.parse("camera_status", m.data))
     capture = ros_client.create_client(Trigger, "/cameras/capture")
     assert capture.wait_for_service(timeout_sec=60)
 
@@ -198,6 +201,13 @@ def test_capture_service_with_one_camera(launch_node, ros_client):
     res2 = wait_for(lambda: (r := call()).success and float(r.message) > key * 1e-9 and r, 30, what="a capture asked after the first frame set")
     key2 = wait_for(lambda: frame_set_after(float(res2.message)), 30, what="the second captured frame set")
     assert key2 > key
+    # each frame set's /cameras/status: its stamp, asked for, and where its wall time went
+    both = wait_for(lambda: len(r := {round(m["frame_set_stamp"] * 1e9): m for m in reports.all()}) >= 2 and r, 30, what="/cameras/status")
+    for k in (key, key2):
+        report = both[k]
+        assert report["cameras"] == ["front"] and report["trigger"] == "capture", report
+        assert report["render_ms"] > 0 and report["publish_ms"] > 0 and 0 <= report["state_wait_ms"] < 1e3 * CAPTURE_WAIT_S + 500, report
+    assert both[key2]["frame_sets"] == both[key]["frame_sets"] + 1
     info = frames.info["front"]
     assert np.allclose(np.array(info.k).reshape(3, 3), DEFAULT_CAMERAS["front"].intrinsics())
     assert ros_client.count_publishers("/cameras/wrist/color/image_raw") == 0

@@ -66,6 +66,7 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
         poses = Rec(ros_client, PoseArray, topics.OBJECT_POSES)
         episode = Rec(ros_client, String, topics.EPISODE, LATCHED, parse=lambda m: schemas.parse("sim_episode", m.data))
         events = Rec(ros_client, String, topics.CONTROLLER_EVENTS)
+        camera_reports = Rec(ros_client, String, topics.CAMERA_STATUS, LATCHED, parse=lambda m: schemas.parse("camera_status", m.data))
         cams = {(n, kind): Rec(ros_client, typ, topics.camera_topic(n, kind), LATCHED if kind in ("camera_info", "pose") else None)
                 for n in CAMERA_NAMES
                 for kind, typ in (("color", ImageMessage), ("depth", ImageMessage), ("camera_info", CameraInfo), ("pose", PoseStamped))}
@@ -116,7 +117,10 @@ def test_world_topics_match_the_contract_and_the_planner_solves_through_them(man
                 heights = (T[:3, :3] @ points + T[:3, 3:4])[2]
                 table = heights[np.abs(heights) < 0.05]
                 assert len(table) > 0.3 * d.size and abs(np.median(table)) < 0.005, np.percentile(heights, [5, 50, 95])
-        assert len(frame_stamps) == 1 and frame_stamps.pop() >= asked - 1e-9
+        assert len(frame_stamps) == 1 and (frame_stamp := frame_stamps.pop()) >= asked - 1e-9
+        report = wait_for(lambda: next((m for m in camera_reports.all() if abs(m["frame_set_stamp"] - frame_stamp) < 1e-6), None), 10,
+                          what="the frame set's /cameras/status")
+        assert report["trigger"] == "capture" and report["cameras"] == list(CAMERA_NAMES) and report["render_ms"] > 0, report
 
         # a trajectory beyond the joint limits is refused; the arm does not move
         arm_pub = ros_client.create_publisher(JointTrajectory, topics.ARM_TRAJECTORY, RELIABLE)

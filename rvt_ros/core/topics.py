@@ -7,6 +7,7 @@ JOINT_STATES = "/joint_states"
 ARM_TRAJECTORY = "/panda_arm_controller/joint_trajectory"
 HAND_TRAJECTORY = "/panda_hand_controller/joint_trajectory"
 CAMERA_CAPTURE = "/cameras/capture"  # service: render one frame set now
+CAMERA_STATUS = "/cameras/status"  # each frame set's wait, rendering and publication
 # the simulator
 EPISODE = "/sim/episode"
 OBJECT_POSES = "/sim/object_poses"

@@ -8,16 +8,17 @@ By default it measures what ships: the `sim_demo` graph (sim, cameras, fusion, p
 processes) with the shipped checkpoint and its inference settings (copies of the scene, precision),
 on validation scenes the model solves. Each scene is reset, its command sent, and the episode
 followed to its end; every decision's /rvt/status `timings` (policy_node's stages) and the
-/fusion/status of its frame set are read back. Two kinds of decision:
+/cameras/status and /fusion/status of its frame set are read back. Two kinds of decision:
 - "command -> first action": the wait starts when the command arrives;
 - "settled -> next action": it starts at the executor's `succeeded` status of the previous action.
 Stages (wall ms): `capture request` (from the wait's start to the /cameras/capture request whose
 frame set was used: more than a fraction of a millisecond only when a frame set from before settling
-was refused and another asked for), `cameras + transport` (the rest of the wait for the views: the
-camera's wait for a state, its rendering, the images' and the views' transport), `frame-set
-assembly`, `fuse`, `render`, `fusion publish` (fusion_node: its first image -> set complete, the
-cloud, the virtual views, /rvt/points and the views sent), `views decode`, `text`, `shifted copies`,
-`model`, `combine + decode`, `publish` (policy_node). The table gives the median and 90th
+was refused and another asked for), `camera state wait`, `camera render`, `camera publish` (the
+camera node: request -> a state from after it, the cameras rendered, the images sent), `transport`
+(the rest of the wait for the views: the request, the images and the views in transit), `frame-set
+assembly`, `fuse`, `views render`, `fusion publish` (fusion_node: its first image -> set complete,
+the cloud, the virtual views, /rvt/points and the views sent), `views decode`, `text`, `shifted
+copies`, `model`, `combine + decode`, `publish` (policy_node). The table gives the median and 90th
 percentile of each; the JSON keeps every decision, and `decision.png` stacks the medians. The title
 names the precision, torch threads and scheduling policy_node reports on /rvt/status.
 
@@ -49,13 +50,17 @@ from rvt_ros.ros.qos import latched
 from rvt_ros.ros.tools import ros_client
 
 STATUS_DEPTH = 200
-#: (label, the /rvt/status timings key (s) or the /fusion/status key (ms)); "cameras + transport" is the rest of the wait
-STAGES = (("capture request", "capture_request_s"), ("cameras + transport", None), ("frame-set assembly", "assembly_ms"),
-          ("fuse", "fuse_ms"), ("render", "render_ms"), ("fusion publish", "publish_ms"), ("views decode", "views_decode_s"),
-          ("text", "text_s"), ("shifted copies", "copies_s"), ("model", "model_s"), ("combine + decode", "decode_s"),
-          ("publish", "publish_s"))
-#: the stages inside policy_node's wait for the views; the wait less these is "cameras + transport"
-IN_WAIT = ("capture request", "frame-set assembly", "fuse", "render", "fusion publish")
+#: (label, where it is read: "policy" /rvt/status timings (s), "camera" /cameras/status (ms), "fusion"
+#: /fusion/status (ms), None: the rest of the wait for the views; the key)
+STAGES = (("capture request", "policy", "capture_request_s"), ("camera state wait", "camera", "state_wait_ms"),
+          ("camera render", "camera", "render_ms"), ("camera publish", "camera", "publish_ms"), ("transport", None, None),
+          ("frame-set assembly", "fusion", "assembly_ms"), ("fuse", "fusion", "fuse_ms"), ("views render", "fusion", "render_ms"),
+          ("fusion publish", "fusion", "publish_ms"), ("views decode", "policy", "views_decode_s"), ("text", "policy", "text_s"),
+          ("shifted copies", "policy", "copies_s"), ("model", "policy", "model_s"), ("combine + decode", "policy", "decode_s"),
+          ("publish", "policy", "publish_s"))
+#: the stages inside policy_node's wait for the views; the wait less these is "transport"
+IN_WAIT = ("capture request", "camera state wait", "camera render", "camera publish", "frame-set assembly", "fuse",
+           "views render", "fusion publish")
 KINDS = ("command -> first action", "settled -> next action")
 
 
@@ -98,31 +103,30 @@ def describe(inference: dict) -> str:
             + (f"SCHED_FIFO {rt}" if rt else "normal scheduler"))
 
 
-def stage_row(status: dict, fusion: dict | None) -> dict:
-    """One decision's stages in ms, from its /rvt/status (timings) and its frame set's /fusion/status;
-    a stage neither reports is None."""
+def stage_row(status: dict, fusion: dict | None, camera: dict | None = None) -> dict:
+    """One decision's stages in ms, from its /rvt/status (timings) and its frame set's /fusion/status
+    and /cameras/status; a stage none reports is None."""
     t = status.get("timings") or {}
     row = {"kind": KINDS[0] if status["step"] == 0 else KINDS[1], "step": status["step"],
            "total": 1e3 * status["decision_latency_s"] if status.get("decision_latency_s") is not None else None}
-    for label, key in STAGES:
-        if key is None:
-            continue
-        if key.endswith("_ms"):
-            row[label] = fusion.get(key) if fusion else None
-        else:
+    for label, source, key in STAGES:
+        if source == "policy":
             row[label] = 1e3 * t[key] if key in t else None
+        elif source is not None:
+            report = camera if source == "camera" else fusion
+            row[label] = report.get(key) if report else None
     wait = 1e3 * t["wait_views_s"] if "wait_views_s" in t else None
-    row["cameras + transport"] = None if wait is None else max(0.0, wait - sum(row[s] or 0.0 for s in IN_WAIT))
+    row["transport"] = None if wait is None else max(0.0, wait - sum(row[s] or 0.0 for s in IN_WAIT))
     return row
 
 
-def frame_set_status(fusion: dict, stamp: float | None) -> dict | None:
-    """The /fusion/status of the frame set stamped `stamp` (s; within 1 ms: the views' stamp went
-    through a message header), or None."""
-    if stamp is None or not fusion:
+def frame_set_status(statuses: dict, stamp: float | None) -> dict | None:
+    """Of `statuses` (frame-set stamp -> /fusion/status or /cameras/status), the one of the frame set
+    stamped `stamp` (s; within 1 ms: the views' stamp went through a message header), or None."""
+    if stamp is None or not statuses:
         return None
-    near = min((k for k in fusion if k is not None), key=lambda k: abs(k - stamp), default=None)
-    return fusion[near] if near is not None and abs(near - stamp) < 1e-3 else None
+    near = min((k for k in statuses if k is not None), key=lambda k: abs(k - stamp), default=None)
+    return statuses[near] if near is not None and abs(near - stamp) < 1e-3 else None
 
 
 def summarize(rows: list[dict]) -> list[dict]:
@@ -134,7 +138,7 @@ def summarize(rows: list[dict]) -> list[dict]:
             continue
         for stat, fn in (("median", np.median), ("p90", lambda v: np.percentile(v, 90))):
             entry = {"kind": kind, "stat": stat, "n": len(mine)}
-            for label in ["total", *(s for s, _ in STAGES)]:
+            for label in ["total", *(s for s, *_ in STAGES)]:
                 values = [r[label] for r in mine if r.get(label) is not None]
                 entry[label] = round(float(fn(values)), 1) if values else None
             out.append(entry)
@@ -148,9 +152,9 @@ def chart(summary: list[dict], path, title: str) -> None:
     ax = fig.subplots()
     for i, s in enumerate(medians):
         left = 0.0
-        for j, (label, _) in enumerate(STAGES):
+        for j, (label, *_) in enumerate(STAGES):
             width = s.get(label) or 0.0
-            ax.barh(i, width, left=left, color=colormaps["tab20"](j), label=label if i == 0 else None)  # 12 stages, 12 colours
+            ax.barh(i, width, left=left, color=colormaps["tab20"](j), label=label if i == 0 else None)  # 15 stages, 20 colours
             left += width
         ax.text(left, i, f"  {s['total']:.0f} ms total (median, {s['n']} decisions)", va="center", fontsize=8)
     ax.set_yticks(range(len(medians)), [s["kind"] for s in medians])
@@ -227,14 +231,15 @@ def decision_stages(config: DecisionBenchConfig, inference: dict, log=print, ext
     rows: list[dict] = []
     scenes = [(t, int(v), int(s)) for t, v, s in (x.split(":") for x in config.scenes)]
     overrides = setting_overrides(config, extra)
-    fusion: dict[float, dict] = {}
+    reports: dict[str, dict[float, dict]] = {topics.FUSION_STATUS: {}, topics.CAMERA_STATUS: {}}  # by frame-set stamp
     with Launcher(config.profile, overrides=overrides, output="log") as launch, launch.joined(), \
             ros_client("bench_decision") as (node, executor):
         graph = PolicyGraph(node, executor, history=STATUS_DEPTH)
-        def on_fusion(msg) -> None:
+        def on_report(msg, topic) -> None:
             status = json.loads(msg.data)
-            fusion[status.get("frame_set_stamp")] = status
-        node.create_subscription(String, topics.FUSION_STATUS, on_fusion, latched(100))
+            reports[topic][status.get("frame_set_stamp")] = status
+        for topic in reports:
+            node.create_subscription(String, topic, lambda m, t=topic: on_report(m, t), latched(100))
         graph.wait_ready(300.0)
         inference.update({k: graph.last_status.get(k) for k in ("precision", "torch_threads", "realtime_priority")})
         log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}, {describe(inference)}")
@@ -252,7 +257,9 @@ def decision_stages(config: DecisionBenchConfig, inference: dict, log=print, ext
                 for s in graph.statuses_since(mark):
                     if s["state"] == "executing" and s["action_id"] and s["action_id"] not in seen and s.get("timings"):
                         seen.add(s["action_id"])
-                        rows.append(stage_row(s, frame_set_status(fusion, s.get("observation_stamp"))))
+                        stamp = s.get("observation_stamp")
+                        rows.append(stage_row(s, frame_set_status(reports[topics.FUSION_STATUS], stamp),
+                                              frame_set_status(reports[topics.CAMERA_STATUS], stamp)))
                 if len(rows) >= config.samples:
                     graph.stop()
                     return True

@@ -7,7 +7,8 @@ carries the snapshot's stamp. /cameras/capture (std_srvs/Trigger) answers at onc
 frame set of the first snapshot from after the request (or, when none comes within CAPTURE_WAIT_S,
 of the newest one); `message` is the sim time it asked from (seconds, as text).
 
-Per camera the four topics of rvt_ros.ros.nodes.camera_topics.
+Per camera the four topics of rvt_ros.ros.nodes.camera_topics, and after each frame set
+/cameras/status (its wait for a state after the request, rendering and publication, wall ms).
 
 Parameters: cameras (list of names, or "a,b" text; default all of front, left_shoulder,
 right_shoulder, wrist), width and height (int, 128), rate_hz (float, 5; 0 = only on capture),
@@ -60,6 +61,7 @@ class CameraNode(Node):
         # asked for a frame set of a state from at least this sim time (s), until this monotonic deadline
         self.capture_after: float | None = None
         self.capture_deadline = 0.0
+        self.capture_asked_wall = 0.0  # perf_counter of the request being answered
         self.create_subscription(String, topics.EPISODE, self.on_episode, LATCHED)
         self.sim_state = SimStateListener(self, on_state=self.on_state)
         self.frame_rate = Rate()
@@ -92,8 +94,9 @@ class CameraNode(Node):
             self.get_logger().info(f"mirroring {ep['task']} variation {ep['variation']} seed {ep['seed']}")
 
     # --- rendering ----------------------------------------------------------------------------
-    def capture(self, force: bool) -> SceneState | None:
-        """Render and publish a frame set from the newest complete snapshot; returns it, or None."""
+    def capture(self, force: bool, asked_wall: float | None = None) -> SceneState | None:
+        """Render and publish a frame set from the newest complete snapshot; returns it, or None.
+        asked_wall: the perf_counter of the capture request it answers (None: the rate's frame set)."""
         state = self.sim_state.latest
         if state is None:
             return None
@@ -102,12 +105,14 @@ class CameraNode(Node):
             return state  # nothing new since the last frame set (sim paused)
         if self.mirror.scene is None or state.time_s < self.mirror.start_s - 1e-9:
             return None
+        start = time.perf_counter()
         try:
             frames = self.mirror.render(state, self.specs)
         except ValueError as e:  # the state does not fit the mirrored scene (mid-reset)
             self.get_logger().warning(f"skipping a frame set: {e}")
             return None
-        self.cameras.publish(frames, state.time_s)
+        self.cameras.publish(frames, state.time_s, render_ms=1e3 * (time.perf_counter() - start),
+                             state_wait_ms=None if asked_wall is None else 1e3 * (start - asked_wall))
         self.last_rendered_ns = key
         self.frame_rate.tick()
         return state
@@ -136,6 +141,7 @@ class CameraNode(Node):
             return response
         if self.capture_after is None:
             self.capture_after, self.capture_deadline = asked, time.monotonic() + CAPTURE_WAIT_S
+            self.capture_asked_wall = time.perf_counter()
         response.success, response.message = True, f"{asked:.9f}"
         return response
 
@@ -150,7 +156,7 @@ class CameraNode(Node):
     def fulfil_capture(self, last_try: bool = False) -> None:
         """Render the asked-for frame set; a render that fails (mid-reset) is tried again with the
         next state until the deadline's last try."""
-        if self.capture(force=True) is not None or last_try:
+        if self.capture(force=True, asked_wall=self.capture_asked_wall) is not None or last_try:
             self.capture_after = None
 
     def close(self) -> None:

@@ -3,19 +3,23 @@ maniskill_node): the `cameras`, `width` and `height` parameters, and per camera 
 /cameras/<name>/color/image_raw (rgb8), /cameras/<name>/depth/image_raw (32FC1 m, NaN = no
 return), /cameras/<name>/camera_info and /cameras/<name>/pose (PoseStamped, panda_link0 <-
 <name>_optical_frame), the last two latched. Every image of a frame set carries its state's stamp.
+After each frame set, /cameras/status (latched JSON, msg_schemas/camera_status) says how long it
+waited for its state, rendered and took to publish.
 """
 from __future__ import annotations
 
 import functools
+import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import String
 
 from rvt_ros.core import topics
-from rvt_ros.ros.common import numpy_to_image, pose_stamped, sec_to_stamp
+from rvt_ros.ros.common import json_msg, numpy_to_image, pose_stamped, sec_to_stamp
 from rvt_ros.ros.qos import LATCHED, RELIABLE_SHALLOW
 from rvt_ros.sim.camera import CAMERA_NAMES, CameraSpec, Frame, camera_specs
 
@@ -62,10 +66,13 @@ def declare_cameras(node: Node) -> list[CameraSpec]:
 
 
 class CameraPublishers:
-    """The four topics of each camera in `specs`; `publish(frames, time_s)` sends one frame set."""
+    """The four topics of each camera in `specs` and /cameras/status; `publish` sends one frame set."""
 
     def __init__(self, node: Node, specs: list[CameraSpec]):
+        self.node = node
         self.specs = specs
+        self.frame_sets = 0
+        self.status = node.create_publisher(String, topics.CAMERA_STATUS, LATCHED)
         self.pubs = {}
         for spec in specs:
             topic = functools.partial(topics.camera_topic, spec.name)
@@ -76,7 +83,11 @@ class CameraPublishers:
                 node.create_publisher(PoseStamped, topic("pose"), LATCHED),
             )
 
-    def publish(self, frames: dict[str, Frame], time_s: float) -> None:
+    def publish(self, frames: dict[str, Frame], time_s: float, render_ms: float, state_wait_ms: float | None = None) -> None:
+        """Send the frame set `frames` of the state at sim time `time_s` (s), then its /cameras/status.
+        render_ms: wall ms its rendering took; state_wait_ms: wall ms from the capture request to the
+        start of rendering (None: rendered at the node's rate, not asked for)."""
+        start = time.perf_counter()
         stamp = sec_to_stamp(time_s)
         for spec in self.specs:
             f = frames[spec.name]
@@ -85,3 +96,9 @@ class CameraPublishers:
             depth.publish(numpy_to_image(f.depth, "32FC1", stamp, spec.optical_frame))
             info.publish(camera_info(spec, f.K, stamp))
             pose.publish(pose_stamped(f.pose, time_s))
+        self.frame_sets += 1
+        self.status.publish(json_msg("camera_status", {
+            "stamp": self.node.get_clock().now().nanoseconds * 1e-9, "frame_set_stamp": time_s,
+            "cameras": [spec.name for spec in self.specs], "trigger": "rate" if state_wait_ms is None else "capture",
+            "frame_sets": self.frame_sets, "state_wait_ms": state_wait_ms, "render_ms": render_ms,
+            "publish_ms": 1e3 * (time.perf_counter() - start)}))

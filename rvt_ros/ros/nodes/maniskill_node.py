@@ -9,7 +9,7 @@ joint_trajectory_controller topics like sim_node (rvt_ros.ros.nodes.world_topics
 in the physics thread between two steps, so a frame set shows exactly the state of its stamp and
 sim time waits while they render (about 40 ms a camera): at rate_hz of sim time, or on
 /cameras/capture (std_srvs/Trigger, answered at once, `message` the sim time asked from; the
-frame set follows at the next step). /sim/episode (latched) carries the task's command and
+frame set follows at the next step), each frame set followed by /cameras/status. /sim/episode (latched) carries the task's command and
 ManiSkill's verdict (`success`, from info["success"], checked every step). /sim/reset rebuilds the
 scene from the task and seed parameters.
 
@@ -24,6 +24,7 @@ Runs in the ManiSkill environment (`make install-maniskill`; a profile names it 
 from __future__ import annotations
 
 import threading
+import time
 
 import rclpy
 from rclpy.node import Node
@@ -66,7 +67,7 @@ class ManiSkillNode(Node):
         self.controllers = ControllerTopics(self, self.world, self.lock, self.counts)
         self.create_service(Trigger, topics.SIM_RESET, self.on_reset)
         self.create_service(Trigger, topics.CAMERA_CAPTURE, self.on_capture)
-        self.capture_asked = False
+        self.capture_asked: float | None = None  # perf_counter of a capture request not yet rendered
         self.next_frame_s = 0.0
         self.frame_rate = Rate()
         self.diagnostics = Diagnostics(self, self.diagnose, "ManiSkill3 physics and cameras")
@@ -87,15 +88,18 @@ class ManiSkillNode(Node):
                 success = self.world.success()
                 frames = None
                 due = self.rate_hz > 0 and snap.time_s >= self.next_frame_s
-                if self.capture_asked or due:
+                if self.capture_asked is not None or due:
+                    start = time.perf_counter()
                     frames = self.world.frames()
-                    self.capture_asked = False
+                    render_ms = 1e3 * (time.perf_counter() - start)
+                    state_wait_ms = None if self.capture_asked is None else 1e3 * (start - self.capture_asked)
+                    self.capture_asked = None
                     if due:
                         self.next_frame_s = snap.time_s + 1.0 / self.rate_hz
             try:
                 self.topics.state(snap)
                 if frames is not None:
-                    self.cameras.publish(frames, snap.time_s)
+                    self.cameras.publish(frames, snap.time_s, render_ms, state_wait_ms)
                     self.frame_rate.tick()
                 if success != self.success:
                     self.success = success
@@ -126,7 +130,8 @@ class ManiSkillNode(Node):
     # --- services -----------------------------------------------------------------------------
     def on_capture(self, request, response):
         with self.lock:
-            self.capture_asked = True
+            if self.capture_asked is None:
+                self.capture_asked = time.perf_counter()
             asked = self.world.time_s
         response.success, response.message = True, f"{asked:.9f}"
         return response
