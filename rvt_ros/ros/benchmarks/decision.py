@@ -15,10 +15,12 @@ Stages (wall ms): `capture request` (from the wait's start to the /cameras/captu
 frame set was used: more than a fraction of a millisecond only when a frame set from before settling
 was refused and another asked for), `camera state wait`, `camera render`, `camera publish` (the
 camera node: request -> a state from after it, the cameras rendered, the images sent), `transport`
-(the rest of the wait for the views: the request, the images and the views in transit), `frame-set
-assembly`, `fuse`, `views render`, `fusion publish` (fusion_node: its first image -> set complete,
-the cloud, the virtual views, /rvt/points and the views sent), `views decode`, `text`, `shifted
-copies`, `model`, `combine + decode`, `publish` (policy_node). The table gives the median and 90th
+(the rest of the wait for the views: the request, the images and the views in transit; fusion takes
+in the first images while the camera still sends the others, so when that overlap is the larger
+the rest is negative and reads 0), `frame-set assembly`, `fuse`, `views render`, `fusion publish`
+(fusion_node: its first image -> set complete, the cloud, the virtual views, /rvt/points and the
+views sent), `views decode`, `text`, `shifted copies`, `model`, `combine + decode`, `publish`
+(policy_node). The table gives the median and 90th
 percentile of each; the JSON keeps every decision, and `decision.png` stacks the medians. The title
 names the precision, torch threads and scheduling policy_node reports on /rvt/status.
 
