@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rvt_ros import schemas
+from rvt_ros.core import schemas
 from rvt_ros.episode.deciders import ExpertDecider
 from rvt_ros.episode.loop import Decision, EpisodeLoop, EpisodeRunner, Observation
 from rvt_ros.episode.sim_env import SimEnv, SimEnvConfig, SimEnvHooks
