@@ -20,9 +20,9 @@ in the first images while the camera still sends the others, so when that overla
 the rest is negative and reads 0), `frame-set assembly`, `fuse`, `views render`, `fusion publish`
 (fusion_node: its first image -> set complete, the cloud, the virtual views, /rvt/points and the
 views sent), `views decode`, `text`, `shifted copies`, `model`, `combine + decode`, `publish`
-(policy_node). The table gives the median and 90th
-percentile of each; the JSON keeps every decision, and `decision.png` stacks the medians. The title
-names the precision, torch threads and scheduling policy_node reports on /rvt/status.
+(policy_node). The table gives the median and 90th percentile of each; the JSON keeps every
+decision, and `decision.png` stacks the medians. The title names the precision, torch threads and
+scheduling policy_node reports on /rvt/status.
 
 With `--against`, two settings are compared: A (the overrides before it) and B (A plus the ones
 after it), each in `rounds` fresh graphs, alternating A B, B A, A B, ... so that a drift of the
