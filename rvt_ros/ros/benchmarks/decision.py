@@ -194,7 +194,8 @@ def compare_rounds(runs: list[dict]) -> list[dict]:
         diffs = []
         for r, a, b in pairs:
             diff = None if a is None or b is None else b - a
-            diffs += [] if diff is None else [diff]
+            if diff is not None:
+                diffs.append(diff)
             out.append({"kind": kind, "round": r, "A": _ms(a), "B": _ms(b), "B - A": _ms(diff), "B faster": None if diff is None else diff < 0})
         column = lambda i: [p[i] for p in pairs if p[i] is not None]  # noqa: E731
         out.append({"kind": kind, "round": "median", "A": _ms(statistics.median(column(1))) if column(1) else None,
