@@ -60,7 +60,7 @@ def test_a_comparison_alternates_the_settings_and_counts_the_rounds_b_wins():
 def test_bench_decision_compares_two_settings_through_the_graph(ros_env, tmp_path):
     out = tmp_path / "bench"
     cmd = [sys.executable, "-m", "rvt_ros.cli", "bench", "decision", "--samples", "2", "--scenes", "turn_tap:1:100001", "--out", str(out),
-           "--against", "policy_node.torch_threads:=1", "--rounds", "1"]
+           "--against", "policy_node.torch_threads:=1", "--rounds", "1", "--cpu-isa", "avx2"]
     result = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=600)
     log = result.stdout + result.stderr
     assert result.returncode == 0, log[-4000:]
@@ -69,6 +69,9 @@ def test_bench_decision_compares_two_settings_through_the_graph(ros_env, tmp_pat
     a, b = data["runs"]
     assert b["against"] == ["policy_node.torch_threads:=1"] and b["inference"]["torch_threads"] == 1  # the override reached the graph
     assert a["against"] == [] and a["inference"]["torch_threads"] >= 1 and a["inference"]["precision"] == b["inference"]["precision"]
+    for run in data["runs"]:  # --cpu-isa avx2 reached the policy: AVX2 kernels, and so fp32 under the checkpoint's "auto"
+        assert (run["inference"]["cpu_capability"], run["inference"]["precision"]) == ("AVX2", "fp32"), run["inference"]
+    assert data["cpu_isa"] == "avx2"
     for run in data["runs"]:
         assert sorted(d["kind"] for d in run["decisions"]) == sorted(KINDS)  # the command's decision, then one after settling
         for d in run["decisions"]:

@@ -343,7 +343,7 @@ def test_untrained_policy_in_the_full_graph(ros_domain, ros_client, tmp_path):
         # /rvt/status says what decided it and where the wait went: the capture was asked for within it
         st = wait_for(lambda: next((s for s in g.status.all()[n:] if s["action_id"] == a["id"] and s["timings"]), None), 30,
                       what="/rvt/status with the decision's timings")
-        assert st["precision"] == "fp32" and st["torch_threads"] >= 1, st
+        assert st["precision"] == "fp32" and st["torch_threads"] >= 1 and st["cpu_capability"] in ("AVX2", "AVX512"), st
         assert 0 <= st["timings"]["capture_request_s"] <= st["timings"]["wait_views_s"], st["timings"]
         # the executor takes it (succeeds or refuses the random pose); the loop follows its result
         done = wait_for(lambda: next((e for e in execs.all() if e["id"] == a["id"] and e["state"] in ("succeeded", "failed")), None),

@@ -4,7 +4,10 @@ with, determinism with --seed, --resume, the task-uniform sampler, configs and o
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from dataclasses import fields, replace
 from pathlib import Path
 
@@ -19,7 +22,7 @@ from rvt_ros.learning import train as T
 from rvt_ros.learning.metrics import sample_errors, summarize
 from rvt_ros.policy.checkpoint import CheckpointError
 from rvt_ros.policy.mvt import MVTOutput
-from rvt_ros.policy.precision import resolve_precision
+from rvt_ros.policy.precision import AVX2_KERNELS_ENV, resolve_precision
 from rvt_ros.policy.rotation import euler_deg_to_quat, flip_about_tool_z, quat_to_bins
 
 CONFIGS = Path(__file__).parents[1] / "configs"
@@ -244,6 +247,13 @@ def test_precision_auto_is_bf16_only_where_the_device_runs_it_natively():
         resolve_precision("fp16", "cpu")
     with pytest.raises(ValueError, match="precision"):
         T.TrainConfig(precision="fp16")
+
+
+def test_kernels_held_to_avx2_run_fp32_under_auto():
+    probe = ("import torch; from rvt_ros.policy.precision import native_bf16, resolve_precision; "
+             "print(torch.backends.cpu.get_cpu_capability(), native_bf16('cpu'), resolve_precision('auto', 'cpu'))")
+    out = subprocess.run([sys.executable, "-c", probe], env={**os.environ, **AVX2_KERNELS_ENV}, capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["AVX2", "False", "fp32"], out.stdout + out.stderr  # even where the CPU has AVX-512 BF16
 
 
 def test_resume_without_state_is_an_error(tmp_path, bags):

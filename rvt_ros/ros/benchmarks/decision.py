@@ -21,8 +21,10 @@ the rest is negative and reads 0), `frame-set assembly`, `fuse`, `views render`,
 (fusion_node: its first image -> set complete, the cloud, the virtual views, /rvt/points and the
 views sent), `views decode`, `text`, `shifted copies`, `model`, `combine + decode`, `publish`
 (policy_node). The table gives the median and 90th percentile of each; the JSON keeps every
-decision, and `decision.png` stacks the medians. The title names the precision, torch threads and
-scheduling policy_node reports on /rvt/status.
+decision, and `decision.png` stacks the medians. The title names the precision, CPU kernels, torch
+threads and scheduling policy_node reports on /rvt/status. `--cpu-isa avx2` runs the graph with its
+kernels restricted to AVX2 (policy.precision.AVX2_KERNELS_ENV): an AVX2-only machine's kernel path,
+fp32 under the shipped "auto" precision, on a machine that has more.
 
 With `--against`, two settings are compared: A (the overrides before it) and B (A plus the ones
 after it), each in `rounds` fresh graphs, alternating A B, B A, A B, ... so that a drift of the
@@ -34,6 +36,7 @@ every run's decisions, and `decision_compare.png` draws each run's median.
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -45,9 +48,11 @@ from std_msgs.msg import String
 from tqdm import tqdm
 
 from rvt_ros.core import topics
+from rvt_ros.policy.precision import AVX2_KERNELS_ENV
 from rvt_ros.report import BenchConfig, parse_bench, print_table, write_json
 from rvt_ros.ros.driver import PolicyGraph
 from rvt_ros.ros.launcher import Launcher
+from rvt_ros.ros.nodes.episode import INFERENCE_FIELDS
 from rvt_ros.ros.qos import latched
 from rvt_ros.ros.tools import ros_client
 
@@ -82,6 +87,8 @@ class DecisionBenchConfig(BenchConfig):
         "metavar": "NODE.PARAM:=VALUE",
         "help": "a second setting to compare with: these overrides on top of the others (give those first)"})
     rounds: int = field(default=3, metadata={"help": "with --against: graphs of each setting, in alternating order"})
+    cpu_isa: str = field(default="native", metadata={"choices": ("native", "avx2"),
+                                                     "help": "CPU kernels of the graph: the machine's, or AVX2 only (an AVX2-only machine's path)"})
 
 
 def graph_overrides(config: DecisionBenchConfig) -> list[str]:
@@ -98,10 +105,15 @@ def setting_overrides(config: DecisionBenchConfig, extra=()) -> list[str]:
     return graph_overrides(config) + list(config.overrides) + list(extra)
 
 
+def graph_env(config: DecisionBenchConfig) -> dict | None:
+    """The launched graph's environment: this process's (None), or with the kernels held to AVX2."""
+    return {**os.environ, **AVX2_KERNELS_ENV} if config.cpu_isa == "avx2" else None
+
+
 def describe(inference: dict) -> str:
-    """policy_node's precision, torch threads and scheduling, as its /rvt/status gave them, in words."""
+    """policy_node's precision, CPU kernels, torch threads and scheduling, as its /rvt/status gave them, in words."""
     rt = inference.get("realtime_priority")
-    return (f"{inference.get('precision')}, {inference.get('torch_threads')} torch thread(s), "
+    return (f"{inference.get('precision')}, {inference.get('cpu_capability')} kernels, {inference.get('torch_threads')} torch thread(s), "
             + (f"SCHED_FIFO {rt}" if rt else "normal scheduler"))
 
 
@@ -229,13 +241,13 @@ def compare_chart(runs: list[dict], path, title: str) -> None:
 
 def decision_stages(config: DecisionBenchConfig, inference: dict, log=print, extra: list[str] = ()) -> list[dict]:
     """Run the scenes in turn until config.samples decisions; -> one stage_row per decision.
-    `inference` gets policy_node's precision, torch_threads and realtime_priority from its /rvt/status;
+    `inference` gets policy_node's precision, cpu_capability, torch_threads and realtime_priority from its /rvt/status;
     `extra`: overrides after config's own (the compared setting)."""
     rows: list[dict] = []
     scenes = [(t, int(v), int(s)) for t, v, s in (x.split(":") for x in config.scenes)]
     overrides = setting_overrides(config, extra)
     reports: dict[str, dict[float, dict]] = {topics.FUSION_STATUS: {}, topics.CAMERA_STATUS: {}}  # by frame-set stamp
-    with Launcher(config.profile, overrides=overrides, output="log") as launch, launch.joined(), \
+    with Launcher(config.profile, overrides=overrides, output="log", env=graph_env(config)) as launch, launch.joined(), \
             ros_client("bench_decision") as (node, executor):
         graph = PolicyGraph(node, executor, history=STATUS_DEPTH)
         def on_report(msg, topic) -> None:
@@ -244,7 +256,7 @@ def decision_stages(config: DecisionBenchConfig, inference: dict, log=print, ext
         for topic in reports:
             node.create_subscription(String, topic, lambda m, t=topic: on_report(m, t), latched(100))
         graph.wait_ready(300.0)
-        inference.update({k: graph.last_status.get(k) for k in ("precision", "torch_threads", "realtime_priority")})
+        inference.update({k: graph.last_status.get(k) for k in INFERENCE_FIELDS})
         log(f"bench decision: graph up ({launch.log_dir}); checkpoint {graph.last_status.get('checkpoint')}, {describe(inference)}")
         k = 0
         while len(rows) < config.samples:
@@ -295,7 +307,7 @@ def compare(config: DecisionBenchConfig) -> int:
     print_table(title.replace("\n", ", ") + "; median of each run, wall ms", table)
     path = config.result_path("decision_compare")
     write_json(path, "decision_compare", table, runs=runs, overrides=setting_overrides(config),
-               against=list(config.against), scenes=config.scenes)
+               against=list(config.against), scenes=config.scenes, cpu_isa=config.cpu_isa)
     compare_chart(runs, path.with_suffix(".png"), title)
     print(f"wrote {path} and {path.with_suffix('.png')}")
     return 0
@@ -318,7 +330,7 @@ def main(argv=None) -> int:
     title = f"policy decision through the {config.profile} graph: {what}, shifted copies {shifts}, {describe(inference)}"
     print_table(f"{title}; wall ms", summary)
     path = write_json(config.result_path("decision"), "decision", summary, decisions=rows, median_ms=run_medians(rows), **inference,
-                      overrides=setting_overrides(config), scenes=config.scenes)
+                      overrides=setting_overrides(config), scenes=config.scenes, cpu_isa=config.cpu_isa)
     chart(summary, config.result_path("decision").with_suffix(".png"), title)
     print(f"wrote {path} and {config.result_path('decision').with_suffix('.png')}")
     return 0

@@ -41,6 +41,8 @@ from rvt_ros.ros.nodes.managed import SUCCESS, ManagedNode
 from rvt_ros.ros.nodes.observation import ObservationWaiter
 from rvt_ros.ros.qos import LATCHED, RELIABLE
 
+#: /rvt/status's fields about how the model computes (EpisodeNode.inference)
+INFERENCE_FIELDS = ("precision", "cpu_capability", "torch_threads", "realtime_priority")
 NO_EXECUTOR = "no executor subscribed to /rvt/action yet: the action would be lost"
 
 
@@ -114,8 +116,8 @@ class EpisodeNode(ManagedNode):
         return contextlib.nullcontext()
 
     def inference(self) -> dict:
-        """/rvt/status's precision, torch_threads and realtime_priority of the model that decides (None: no model, or off)."""
-        return {"precision": None, "torch_threads": None, "realtime_priority": None}
+        """/rvt/status's precision, cpu_capability, torch_threads and realtime_priority of the model that decides (None: no model, or off)."""
+        return dict.fromkeys(INFERENCE_FIELDS)
 
     # ---- helpers -----------------------------------------------------------------------------------
     def now_s(self) -> float:

@@ -197,7 +197,8 @@ class PolicyNode(EpisodeNode):
     def inference(self) -> dict:
         if self.agent is None:
             return super().inference()
-        return {"precision": self.agent.precision, "torch_threads": torch.get_num_threads(), "realtime_priority": self.realtime_priority}
+        return {"precision": self.agent.precision, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                "torch_threads": torch.get_num_threads(), "realtime_priority": self.realtime_priority}
 
     def make_decider(self):
         return AgentDecider(self.agent)
