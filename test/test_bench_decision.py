@@ -9,11 +9,21 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rvt_ros.ros.benchmarks.decision import KINDS, compare_order, compare_rounds, frame_set_status, run_medians, stage_row, summarize
+from rvt_ros.policy.precision import AVX2_KERNELS_ENV
+from rvt_ros.ros.benchmarks.decision import KINDS, DecisionBenchConfig, compare_order, compare_rounds, frame_set_status, graph_env, run_medians, stage_row, summarize
 
 
 def status(step, latency_s, **timings):
     return {"step": step, "decision_latency_s": latency_s, "timings": timings}
+
+
+def test_cpu_isa_avx2_holds_the_graphs_kernels_to_avx2(monkeypatch):
+    for name in AVX2_KERNELS_ENV:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("RVT_ROS_PROBE", "kept")
+    native, avx2 = graph_env(DecisionBenchConfig()), graph_env(DecisionBenchConfig(cpu_isa="avx2"))
+    assert native["RVT_ROS_PROBE"] == avx2["RVT_ROS_PROBE"] == "kept" and not set(AVX2_KERNELS_ENV) & set(native)
+    assert {k: avx2[k] for k in AVX2_KERNELS_ENV} == {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
 
 
 def test_a_decisions_stages_split_its_wait_and_transport_is_the_rest():

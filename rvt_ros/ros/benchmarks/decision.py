@@ -69,6 +69,8 @@ STAGES = (("capture request", "policy", "capture_request_s"), ("camera state wai
 IN_WAIT = ("capture request", "camera state wait", "camera render", "camera publish", "frame-set assembly", "fuse",
            "views render", "fusion publish")
 KINDS = ("command -> first action", "settled -> next action")
+#: --cpu-isa: what each choice adds to the launched graph's environment
+CPU_ISA_ENV = {"native": {}, "avx2": AVX2_KERNELS_ENV}
 
 
 @dataclass
@@ -87,7 +89,7 @@ class DecisionBenchConfig(BenchConfig):
         "metavar": "NODE.PARAM:=VALUE",
         "help": "a second setting to compare with: these overrides on top of the others (give those first)"})
     rounds: int = field(default=3, metadata={"help": "with --against: graphs of each setting, in alternating order"})
-    cpu_isa: str = field(default="native", metadata={"choices": ("native", "avx2"),
+    cpu_isa: str = field(default="native", metadata={"choices": tuple(CPU_ISA_ENV),
                                                      "help": "CPU kernels of the graph: the machine's, or AVX2 only (an AVX2-only machine's path)"})
 
 
@@ -105,9 +107,9 @@ def setting_overrides(config: DecisionBenchConfig, extra=()) -> list[str]:
     return graph_overrides(config) + list(config.overrides) + list(extra)
 
 
-def graph_env(config: DecisionBenchConfig) -> dict | None:
-    """The launched graph's environment: this process's (None), or with the kernels held to AVX2."""
-    return {**os.environ, **AVX2_KERNELS_ENV} if config.cpu_isa == "avx2" else None
+def graph_env(config: DecisionBenchConfig) -> dict:
+    """The launched graph's environment: this process's, with the kernels held to AVX2 under --cpu-isa avx2."""
+    return {**os.environ, **CPU_ISA_ENV[config.cpu_isa]}
 
 
 def describe(inference: dict) -> str:
